@@ -1,0 +1,379 @@
+"""Closed uniform periodic quadratic B-spline contours (the conventions' ``closed-bspline``).
+
+All lengths are metres in the object frame. ``n`` control points give ``n`` spans; the curve
+parameter ``s`` lies in ``[0, n)`` and is periodic. Span ``i`` with local ``u = s - i`` is::
+
+    r_i(u) = 0.5 (1-u)^2 P_i + (0.5 + u - u^2) P_{i+1} + 0.5 u^2 P_{i+2}
+           = a_i + b_i u + c_i u^2
+
+Control points run counter-clockwise, so the outward normal is the unit tangent turned clockwise.
+Every evaluator is vectorised: arrays of ``s`` (any shape) in, arrays of shape ``s.shape + (2,)`` out.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = ["Contour", "ContourError"]
+
+
+class ContourError(ValueError):
+    """A contour that is not a valid closed, simple, counter-clockwise quadratic B-spline."""
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+@dataclass(frozen=True, eq=False)
+class Contour:
+    """A closed quadratic B-spline ``r(s)``, ``s`` in ``[0, n)``; control points (n, 2) in metres."""
+
+    control_points: np.ndarray
+    _samples_per_span: int = field(default=48, repr=False)
+
+    def __post_init__(self) -> None:
+        P = np.array(self.control_points, dtype=float)
+        if P.ndim != 2 or P.shape[1] != 2:
+            raise ContourError(f"control points must be an (n, 2) array, got shape {P.shape}")
+        if P.shape[0] < 3:
+            raise ContourError(f"a closed quadratic B-spline needs at least 3 control points, got {P.shape[0]}")
+        if not np.all(np.isfinite(P)):
+            raise ContourError("control points contain NaN or infinite values")
+        P.setflags(write=False)
+        object.__setattr__(self, "control_points", P)
+
+    # ------------------------------------------------------------------ basic structure
+    @property
+    def n(self) -> int:
+        """Number of spans (= number of control points)."""
+        return int(self.control_points.shape[0])
+
+    @cached_property
+    def coefficients(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Power-basis coefficients ``(a, b, c)``, each (n, 2): ``r_i(u) = a_i + b_i u + c_i u^2``."""
+        P0 = self.control_points
+        P1 = np.roll(P0, -1, axis=0)
+        P2 = np.roll(P0, -2, axis=0)
+        a = 0.5 * (P0 + P1)
+        b = P1 - P0
+        c = 0.5 * P0 - P1 + 0.5 * P2
+        for arr in (a, b, c):
+            arr.setflags(write=False)
+        return a, b, c
+
+    @cached_property
+    def bezier(self) -> np.ndarray:
+        """Bezier control points of each span, (n, 3, 2): start, middle (= P_{i+1}), end."""
+        P0 = self.control_points
+        P1 = np.roll(P0, -1, axis=0)
+        P2 = np.roll(P0, -2, axis=0)
+        B = np.stack([0.5 * (P0 + P1), P1, 0.5 * (P1 + P2)], axis=1)
+        B.setflags(write=False)
+        return B
+
+    @cached_property
+    def span_boxes(self) -> np.ndarray:
+        """Axis-aligned bounding boxes of the spans, (n, 2, 2) as ``[[xmin, ymin], [xmax, ymax]]``.
+
+        Taken from the Bezier convex hull, so each span lies inside its box."""
+        B = self.bezier
+        return np.stack([B.min(axis=1), B.max(axis=1)], axis=1)
+
+    def split(self, s) -> tuple[np.ndarray, np.ndarray]:
+        """Span index (int array) and local parameter u in [0, 1) of curve parameters ``s``."""
+        s = np.mod(np.asarray(s, dtype=float), self.n)
+        i = np.floor(s).astype(int)
+        i = np.minimum(i, self.n - 1)
+        return i, s - i
+
+    # ------------------------------------------------------------------ evaluation
+    def eval(self, s) -> np.ndarray:
+        """Points r(s), shape ``s.shape + (2,)``."""
+        i, u = self.split(s)
+        a, b, c = self.coefficients
+        u = u[..., None]
+        return a[i] + b[i] * u + c[i] * u * u
+
+    __call__ = eval
+
+    def d1(self, s) -> np.ndarray:
+        """First derivative dr/ds (metres per unit parameter)."""
+        i, u = self.split(s)
+        _, b, c = self.coefficients
+        return b[i] + 2.0 * c[i] * u[..., None]
+
+    def d2(self, s) -> np.ndarray:
+        """Second derivative d2r/ds2 (constant on each span)."""
+        i, _ = self.split(s)
+        _, _, c = self.coefficients
+        return np.broadcast_to(2.0 * c[i], np.shape(i) + (2,)).copy()
+
+    def tangent(self, s) -> np.ndarray:
+        """Unit tangent in the direction of increasing s (counter-clockwise)."""
+        t = self.d1(s)
+        return t / np.linalg.norm(t, axis=-1, keepdims=True)
+
+    def normal(self, s) -> np.ndarray:
+        """Unit OUTWARD normal: the unit tangent turned clockwise, (t_y, -t_x)."""
+        t = self.tangent(s)
+        return np.stack([t[..., 1], -t[..., 0]], axis=-1)
+
+    def curvature(self, s) -> np.ndarray:
+        """Signed curvature (1/m); positive where the contour is convex (CCW orientation)."""
+        r1 = self.d1(s)
+        r2 = self.d2(s)
+        return _cross(r1, r2) / np.linalg.norm(r1, axis=-1) ** 3
+
+    def sample(self, per_span: int = 16) -> tuple[np.ndarray, np.ndarray]:
+        """Uniform parameter samples ``s`` (per_span per span) and the points r(s)."""
+        s = np.arange(self.n * per_span) / per_span
+        return s, self.eval(s)
+
+    # ------------------------------------------------------------------ global properties
+    @cached_property
+    def signed_area(self) -> float:
+        """Exact signed area (m^2) enclosed by the curve: positive when counter-clockwise."""
+        a, b, c = self.coefficients
+        # integral_0^1 x(u) y'(u) du with x = ax + bx u + cx u^2, y' = by + 2 cy u
+        ax, bx, cx = a[:, 0], b[:, 0], c[:, 0]
+        by, cy = b[:, 1], c[:, 1]
+        xdy = ax * by + (ax * 2 * cy + bx * by) / 2 + (bx * 2 * cy + cx * by) / 3 + cx * 2 * cy / 4
+        ay, bxx = a[:, 1], b[:, 0]
+        ydx = ay * bxx + (ay * 2 * c[:, 0] + by * bxx) / 2 + (by * 2 * c[:, 0] + cy * bxx) / 3 + cy * 2 * c[:, 0] / 4
+        return float(0.5 * np.sum(xdy - ydx))
+
+    @property
+    def area(self) -> float:
+        """Enclosed area (m^2)."""
+        return abs(self.signed_area)
+
+    @property
+    def is_ccw(self) -> bool:
+        return self.signed_area > 0.0
+
+    @cached_property
+    def centroid(self) -> np.ndarray:
+        """Area centroid (m), from a dense polygon."""
+        _, pts = self.sample(64)
+        x, y = pts[:, 0], pts[:, 1]
+        xn, yn = np.roll(x, -1), np.roll(y, -1)
+        cr = x * yn - xn * y
+        A = cr.sum() / 2
+        return np.array([((x + xn) * cr).sum() / (6 * A), ((y + yn) * cr).sum() / (6 * A)])
+
+    @cached_property
+    def bbox(self) -> np.ndarray:
+        """Bounding box ``[[xmin, ymin], [xmax, ymax]]`` of the curve (m)."""
+        _, pts = self.sample(64)
+        return np.stack([pts.min(axis=0), pts.max(axis=0)])
+
+    @property
+    def size(self) -> float:
+        """Characteristic size: the bounding-box diagonal (m)."""
+        lo, hi = self.bbox
+        return float(np.linalg.norm(hi - lo))
+
+    @cached_property
+    def length(self) -> float:
+        """Arc length (m), by Gauss-Legendre quadrature per span."""
+        x, w = np.polynomial.legendre.leggauss(8)
+        u = 0.5 * (x + 1)
+        s = (np.arange(self.n)[:, None] + u[None, :])
+        return float(np.sum(np.linalg.norm(self.d1(s), axis=-1) * 0.5 * w))
+
+    def reversed(self) -> "Contour":
+        """The same curve traversed the other way (control points reversed)."""
+        return Contour(self.control_points[::-1].copy())
+
+    # ------------------------------------------------------------------ implicit conics
+    @cached_property
+    def conics(self) -> np.ndarray:
+        """Implicit equation of each span's parabola, (n, 6) coefficients (A, B, C, D, E, F) with
+        ``Q(x, y) = A x^2 + B x y + C y^2 + D x + E y + F``; ``Q = 0`` on the whole parabola through
+        the span. With ``w = x - a``: ``Q = (w x c)^2 + (w x b)(b x c)``, normalised by ``|b x c|^2``
+        so that Q has units of (parameter)^2. Spans that are straight (b x c = 0) get the line
+        equation ``(w x b) / |b|`` in D, E, F (A = B = C = 0)."""
+        a, b, c = self.coefficients
+        out = np.zeros((self.n, 6))
+        bc = _cross(b, c)
+        for i in range(self.n):
+            ax, ay = a[i]
+            bx, by = b[i]
+            cx, cy = c[i]
+            k = bc[i]
+            if abs(k) <= 1e-14 * max(np.dot(b[i], b[i]), 1e-300):
+                # straight span: (w x b)/|b| = ((x-ax) by - (y-ay) bx)/|b|
+                nb = np.hypot(bx, by)
+                out[i] = [0, 0, 0, by / nb, -bx / nb, (-ax * by + ay * bx) / nb]
+                continue
+            # (w x c) = (x-ax) cy - (y-ay) cx = cy x - cx y + (ay cx - ax cy)
+            p = np.array([cy, -cx, ay * cx - ax * cy])  # linear form L1 = p0 x + p1 y + p2
+            q = np.array([by, -bx, ay * bx - ax * by]) * k  # (w x b)(b x c)
+            A = p[0] ** 2
+            B = 2 * p[0] * p[1]
+            C = p[1] ** 2
+            D = 2 * p[0] * p[2] + q[0]
+            E = 2 * p[1] * p[2] + q[1]
+            F = p[2] ** 2 + q[2]
+            out[i] = np.array([A, B, C, D, E, F]) / (k * k)
+        out.setflags(write=False)
+        return out
+
+    def conic_value(self, i, pts: np.ndarray) -> np.ndarray:
+        """Value of span ``i``'s implicit conic at points ``pts`` (..., 2); zero on the parabola."""
+        A, B, C, D, E, F = np.moveaxis(self.conics[i], -1, 0)
+        x, y = pts[..., 0], pts[..., 1]
+        return A * x * x + B * x * y + C * y * y + D * x + E * y + F
+
+    def span_parameter(self, i, pts: np.ndarray) -> np.ndarray:
+        """Local parameter u of points that lie on span ``i``'s parabola: ``u = (w x c)/(b x c)``
+        (straight spans: the projection onto b)."""
+        a, b, c = self.coefficients
+        w = pts - a[i]
+        bc = _cross(b[i], c[i])
+        straight = np.abs(bc) <= 1e-14 * np.maximum(np.einsum("...k,...k", b[i], b[i]), 1e-300)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u_curved = _cross(w, c[i]) / np.where(straight, 1.0, bc)
+            u_line = np.einsum("...k,...k", w, b[i]) / np.einsum("...k,...k", b[i], b[i])
+        return np.where(straight, u_line, u_curved)
+
+    # ------------------------------------------------------------------ inside / distance
+    def contains(self, pts) -> np.ndarray:
+        """True for points strictly inside the curve (exact crossing count of a +x ray against
+        every span's quadratic y(u) = y0). Shape ``pts.shape[:-1]``."""
+        pts = np.asarray(pts, dtype=float)
+        shape = pts.shape[:-1]
+        q = pts.reshape(-1, 2)
+        a, b, c = self.coefficients
+        inside = np.zeros(q.shape[0], dtype=bool)
+        lo, hi = self.span_boxes[:, 0], self.span_boxes[:, 1]
+        for i in range(self.n):
+            sel = np.nonzero((q[:, 1] >= lo[i, 1]) & (q[:, 1] <= hi[i, 1]) & (q[:, 0] <= hi[i, 0]))[0]
+            if sel.size == 0:
+                continue
+            x0, y0 = q[sel, 0], q[sel, 1]
+            A, B, C = c[i, 1], b[i, 1], a[i, 1] - y0  # A u^2 + B u + C = 0
+            roots = _quadratic_roots(A, B, C)  # (m, 2), NaN where absent
+            for k in range(2):
+                u = roots[:, k]
+                ok = np.isfinite(u) & (u >= 0.0) & (u < 1.0)
+                xr = a[i, 0] + b[i, 0] * u + c[i, 0] * u * u
+                ok &= xr > x0
+                # half-open rule on the y direction avoids double counting at span joints
+                dy = b[i, 1] + 2 * c[i, 1] * u
+                ok &= dy != 0
+                inside[sel[ok]] ^= True
+        return inside.reshape(shape)
+
+    @cached_property
+    def _kdtree(self) -> tuple[cKDTree, np.ndarray]:
+        s, pts = self.sample(self._samples_per_span)
+        return cKDTree(pts), s
+
+    def closest(self, pts) -> tuple[np.ndarray, np.ndarray]:
+        """Closest curve parameter ``s`` and unsigned distance (m) for points (..., 2).
+
+        Dense-sample nearest neighbour followed by Newton polishing of ``(r(s) - x) . r'(s) = 0``
+        (converges to machine precision for points away from the medial axis)."""
+        pts = np.asarray(pts, dtype=float)
+        shape = pts.shape[:-1]
+        q = pts.reshape(-1, 2)
+        tree, ss = self._kdtree
+        _, idx = tree.query(q)
+        s = ss[idx].copy()
+        h = 1.0 / self._samples_per_span
+        for _ in range(8):
+            r = self.eval(s) - q
+            r1 = self.d1(s)
+            r2 = self.d2(s)
+            g = np.einsum("ij,ij->i", r, r1)
+            H = np.einsum("ij,ij->i", r1, r1) + np.einsum("ij,ij->i", r, r2)
+            step = np.where(H > 0, -g / np.where(H > 0, H, 1.0), 0.0)
+            step = np.clip(step, -h, h)
+            s = np.mod(s + step, self.n)
+            if np.all(np.abs(step) < 1e-13):
+                break
+        d = np.linalg.norm(self.eval(s) - q, axis=-1)
+        return s.reshape(shape), d.reshape(shape)
+
+    def signed_distance(self, pts) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance (m, positive OUTSIDE) and closest parameter ``s`` for points (..., 2)."""
+        s, d = self.closest(pts)
+        inside = self.contains(pts)
+        return np.where(inside, -d, d), s
+
+    # ------------------------------------------------------------------ validity
+    def self_intersections(self, per_span: int = 24) -> list[tuple[int, int]]:
+        """Pairs of non-adjacent polyline segments (dense sampling) that cross: empty for a simple curve."""
+        _, p = self.sample(per_span)
+        m = p.shape[0]
+        A = p
+        Bp = np.roll(p, -1, axis=0)
+        lo = np.minimum(A, Bp)
+        hi = np.maximum(A, Bp)
+        # candidate pairs by box overlap
+        order = np.argsort(lo[:, 0])
+        hits: list[tuple[int, int]] = []
+        tree = cKDTree((A + Bp) / 2)
+        seglen = np.linalg.norm(Bp - A, axis=1).max()
+        pairs = tree.query_pairs(seglen * 1.01, output_type="ndarray")
+        del order, lo, hi
+        for i, j in pairs:
+            if abs(i - j) <= 1 or abs(i - j) == m - 1:
+                continue
+            if _segments_cross(A[i], Bp[i], A[j], Bp[j]):
+                hits.append((int(i), int(j)))
+        return hits
+
+    def validate(self) -> None:
+        """Raise ContourError if the curve is degenerate (zero area, zero-length spans) or self-intersecting."""
+        a, b, c = self.coefficients
+        scale = self.size
+        if not scale > 0:
+            raise ContourError("contour is degenerate: all control points coincide")
+        if self.area < 1e-6 * scale * scale:
+            raise ContourError("contour is degenerate: it encloses no area")
+        speed = np.linalg.norm(self.d1(np.arange(self.n) + 0.5), axis=-1)
+        if np.any(speed < 1e-9 * scale):
+            raise ContourError("contour has a degenerate span (repeated control points)")
+        if self.self_intersections():
+            raise ContourError("contour is self-intersecting")
+
+    def oriented(self) -> tuple["Contour", bool]:
+        """A counter-clockwise copy and whether a reversal was needed."""
+        if self.is_ccw:
+            return self, False
+        return self.reversed(), True
+
+
+def _quadratic_roots(A, B, C) -> np.ndarray:
+    """Real roots of A u^2 + B u + C = 0 (A scalar, B scalar, C array); (m, 2), NaN where none."""
+    C = np.asarray(C, dtype=float)
+    out = np.full(C.shape + (2,), np.nan)
+    if abs(A) < 1e-300:
+        if abs(B) > 0:
+            out[..., 0] = -C / B
+        return out
+    disc = B * B - 4 * A * C
+    ok = disc >= 0
+    sq = np.sqrt(np.where(ok, disc, 0.0))
+    # numerically stable form
+    qv = -0.5 * (B + np.copysign(sq, B if B != 0 else 1.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r1 = qv / A
+        r2 = np.where(qv != 0, C / qv, -B / A - r1)
+    out[..., 0] = np.where(ok, r1, np.nan)
+    out[..., 1] = np.where(ok & (disc > 0), r2, np.nan)
+    return out
+
+
+def _segments_cross(p1, p2, q1, q2) -> bool:
+    d1 = _cross(p2 - p1, q1 - p1)
+    d2 = _cross(p2 - p1, q2 - p1)
+    d3 = _cross(q2 - q1, p1 - q1)
+    d4 = _cross(q2 - q1, p2 - q1)
+    return bool((d1 * d2 < 0) and (d3 * d4 < 0))

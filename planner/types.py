@@ -1,0 +1,129 @@
+"""Value types of the caging analysis (small frozen dataclasses; units in the field docs).
+
+Fingers are 0-based in code (``0, 1, 2``) and 1-based in files and reports. Poses are
+``(x, y, theta)`` of the gripper in the object frame (m, m, rad); sigma is the opening (m);
+contacts are curve parameters ``s`` in ``[0, n)`` of the contour.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+__all__ = ["CriticalPoint", "ContactChain", "Grasp", "CagingReport"]
+
+TWO_FINGER = "two-finger"
+THREE_FINGER = "three-finger"
+
+
+@dataclass(frozen=True)
+class CriticalPoint:
+    """A critical point of sigma on a contact stratum of free space.
+
+    kind: ``"two-finger"`` (on F_ij) or ``"three-finger"`` (on F_123).
+    fingers: the touching fingers (0-based), aligned with ``contacts`` and ``multipliers``.
+    contacts: curve parameter s of each touching finger's contact point.
+    pose: gripper pose (x, y, theta) in the object frame (m, m, rad). sigma: opening (m).
+    index: Morse index of sigma restricted to the stratum (two-finger: number of negative
+        eigenvalues of the Hessian of sigma(s_i, s_j); three-finger: 0 for a minimum along F_123,
+        1 for a maximum).
+    multipliers: KKT multipliers mu_a of grad sigma = sum mu_a grad d_a (d_a = signed distance of
+        finger a, positive outside): contact force magnitudes up to a common positive scale.
+    is_equilibrium: every multiplier > 0: a frictionless equilibrium grasp. False: a false critical
+        point (some finger would have to pull).
+    hessian_eigs: eigenvalues of the stratum Hessian (two-finger: of sigma(s_i, s_j), in m per
+        parameter^2; three-finger: the second derivative of sigma along the chain's slice parameter).
+    descent_directions: unit directions in contact coordinates along which sigma decreases fastest
+        (two-finger saddle: the eigenvector of the negative eigenvalue, (ds_i, ds_j); empty otherwise).
+    degenerate: the Hessian is (numerically) singular: part of a continuous family.
+    """
+
+    kind: str
+    fingers: tuple[int, ...]
+    contacts: tuple[float, ...]
+    pose: tuple[float, float, float]
+    sigma: float
+    index: int
+    multipliers: tuple[float, ...]
+    is_equilibrium: bool
+    hessian_eigs: tuple[float, ...] = ()
+    descent_directions: tuple[tuple[float, ...], ...] = ()
+    degenerate: bool = False
+    chain: Optional[int] = None        # three-finger: index of the ContactChain it lies on
+    chain_position: Optional[float] = None  # three-finger: fractional index along that chain
+
+    @property
+    def role(self) -> str:
+        """``"grasp"`` (immobilizing: index 0 and equilibrium), ``"puncture"`` (index-1 equilibrium),
+        ``"false"`` (fails the equilibrium test) or ``"maximum"`` (two-finger index 2: ignored)."""
+        if not self.is_equilibrium:
+            return "false"
+        if self.index == 0:
+            return "grasp"
+        if self.index == 1:
+            return "puncture"
+        return "maximum"
+
+    def contacts_dict(self) -> dict[int, float]:
+        return dict(zip(self.fingers, self.contacts))
+
+
+@dataclass(frozen=True)
+class ContactChain:
+    """One connected component of the three-finger contact stratum F_123 (a closed loop or an arc).
+
+    s: (m, 3) curve parameters of fingers 0, 1, 2 at successive points along the component.
+    sigma: (m,) opening at those points (m). poses: (m, 3) gripper poses.
+    closed: True for a closed loop, False for an arc (ends where the construction stops, e.g. at
+        sigma = 0 or where the configuration ceases to exist).
+    """
+
+    s: np.ndarray
+    sigma: np.ndarray
+    poses: np.ndarray
+    closed: bool
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """An immobilizing grasp and the puncture of its maximal caging set.
+
+    grasp: the index-0 equilibrium critical point (sigma_0 = grasp.sigma).
+    puncture: the index-1 critical point where the grasp's cage first joins another component of
+        free space, or None when none lies below the gripper's sigma_max.
+    copies: number of relabelled copies of this physical grasp in C-space (3 for the equilateral
+        gripper, 2 for the two-finger gripper, 1 otherwise); only one representative is reported,
+        with theta in [0, 2 pi / copies).
+    """
+
+    grasp: CriticalPoint
+    puncture: Optional[CriticalPoint]
+    copies: int = 1
+
+    @property
+    def sigma0(self) -> float:
+        return self.grasp.sigma
+
+    @property
+    def sigma1(self) -> Optional[float]:
+        return None if self.puncture is None else self.puncture.sigma
+
+    @property
+    def cage_depth(self) -> float:
+        """sigma_1 - sigma_0 (m); 0 when there is no puncture below sigma_max."""
+        return 0.0 if self.puncture is None else self.puncture.sigma - self.grasp.sigma
+
+
+@dataclass(frozen=True)
+class CagingReport:
+    """Result of :func:`planner.analyze`: grasps with their punctures, every critical point found,
+    the F_123 chains, a degeneracy flag, and wall-clock timings per stage (s)."""
+
+    gripper: object
+    contour: object
+    grasps: tuple[Grasp, ...]
+    critical_points: tuple[CriticalPoint, ...]
+    chains: tuple[ContactChain, ...]
+    degenerate: bool
+    timings_s: dict = field(default_factory=dict)
