@@ -200,22 +200,30 @@ class Gripper(ABC):
         sig_eval = np.where(valid, sigma, max(self.sigma_max, 1e-3) * 0.5)
         return self.fingers(pose, sig_eval)[..., k, :], valid
 
-    def canonical_pose(self, pose, contacts: Mapping[int, float] | None = None):
-        """Map a configuration to the representative with theta in [0, symmetry_period) and relabel
-        the contacts accordingly. Returns (pose, contacts)."""
+    def canonical_relabel(self, pose) -> tuple[np.ndarray, dict[int, int]]:
+        """The representative of a configuration with theta in [0, symmetry_period) and the finger
+        relabelling {old label: new label} that goes with it (identity for asymmetric grippers)."""
         pose = np.array(pose, dtype=float)
         period = self.symmetry_period
         perm = self.symmetry_permutation()
+        mapping = {k: k for k in range(self.n_fingers)}
         theta = pose[2] % (2 * np.pi)
-        shifts = int(np.floor(theta / period + 1e-12)) if period < 2 * np.pi - 1e-12 else 0
-        contacts = dict(contacts) if contacts is not None else None
-        for _ in range(shifts):
-            theta -= period
-            # fingers(theta)[k] == fingers(theta - period)[perm[k]]: old label k becomes perm[k]
-            if contacts is not None:
-                contacts = {perm[k]: v for k, v in contacts.items()}
-        pose[2] = theta % period if period < 2 * np.pi - 1e-12 else theta
-        return pose, contacts
+        if period < 2 * np.pi - 1e-12:
+            shifts = int(np.floor(theta / period + 1e-12))
+            for _ in range(shifts):
+                # fingers(theta)[k] == fingers(theta - period)[perm[k]]: label k becomes perm[k]
+                mapping = {k: perm[v] for k, v in mapping.items()}
+            theta = (theta - shifts * period) % period
+        pose[2] = theta
+        return pose, mapping
+
+    def canonical_pose(self, pose, contacts: Mapping[int, float] | None = None):
+        """Map a configuration to the representative with theta in [0, symmetry_period) and relabel
+        the contacts {finger: s} accordingly. Returns (pose, contacts)."""
+        pose, mapping = self.canonical_relabel(pose)
+        if contacts is None:
+            return pose, None
+        return pose, {mapping[k]: v for k, v in contacts.items()}
 
     @property
     def copies(self) -> int:

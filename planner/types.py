@@ -95,11 +95,14 @@ class Grasp:
     copies: number of relabelled copies of this physical grasp in C-space (3 for the equilateral
         gripper, 2 for the two-finger gripper, 1 otherwise); only one representative is reported,
         with theta in [0, 2 pi / copies).
+    family_size: on a degenerate shape (continuous families of critical points), how many found
+        grasps of the same family (same sigma within tolerance) this entry stands for.
     """
 
     grasp: CriticalPoint
     puncture: Optional[CriticalPoint]
     copies: int = 1
+    family_size: int = 1   # > 1 on degenerate shapes: grasps of one continuous family merged into this one
 
     @property
     def sigma0(self) -> float:

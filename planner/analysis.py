@@ -1,0 +1,149 @@
+"""The complete caging analysis of a contour for a one-parameter gripper.
+
+Pipeline (paper, Sections 3-5): two-finger strata critical points (double normals) ->
+three-finger contact stratum F_123 and its extrema -> classification (Morse index on the stratum,
+frictionless equilibrium test, false critical points pruned) -> relabelled copies merged ->
+topological check (puncture of each immobilizing grasp).
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import time
+
+import numpy as np
+
+from .contour import Contour, ContourError
+from .grippers import Gripper
+from .strata2 import two_finger_critical_points
+from .stratum3 import three_finger_critical_points, three_finger_stratum
+from .topology import assign_punctures
+from .types import CagingReport, CriticalPoint, Grasp
+
+log = logging.getLogger(__name__)
+
+__all__ = ["analyze", "PlannerError", "prepare_contour"]
+
+
+class PlannerError(ValueError):
+    """The analysis cannot give a meaningful answer for this input (e.g. the object is too large)."""
+
+
+def prepare_contour(contour: Contour) -> Contour:
+    """Validate a contour and return it counter-clockwise (a clockwise one is reversed with a warning)."""
+    contour.validate()
+    oriented, flipped = contour.oriented()
+    if flipped:
+        log.warning("contour is clockwise: reversed to counter-clockwise (conventions.md)")
+    return oriented
+
+
+def _dedupe(gripper: Gripper, cps: list[CriticalPoint], L: float) -> list[CriticalPoint]:
+    """Merge critical points that are relabelled copies of one physical configuration (same canonical
+    pose and sigma), keeping one representative with theta in [0, symmetry_period)."""
+    out: list[CriticalPoint] = []
+    keys: list[np.ndarray] = []
+    for cp in sorted(cps, key=lambda c: c.sigma):
+        pose, mapping = gripper.canonical_relabel(cp.pose)
+        key = np.r_[pose[:2], L * pose[2], cp.sigma]
+        if any(o.kind == cp.kind and _close(key, k, L) for k, o in zip(keys, out)):
+            continue
+        new_labels = [mapping[f] for f in cp.fingers]
+        order = np.argsort(new_labels)
+        pick = lambda seq: tuple(seq[k] for k in order)  # noqa: E731
+        out.append(CriticalPoint(
+            kind=cp.kind, fingers=pick(new_labels), contacts=pick(cp.contacts),
+            pose=tuple(float(x) for x in pose), sigma=cp.sigma, index=cp.index,
+            multipliers=pick(cp.multipliers), is_equilibrium=cp.is_equilibrium,
+            hessian_eigs=cp.hessian_eigs,
+            descent_directions=tuple(pick(d) for d in cp.descent_directions),
+            degenerate=cp.degenerate, chain=cp.chain, chain_position=cp.chain_position))
+        keys.append(key)
+    return out
+
+
+def _close(a: np.ndarray, b: np.ndarray, L: float) -> bool:
+    dth = abs(((a[2] - b[2]) / L + np.pi) % (2 * np.pi) - np.pi) * L
+    return float(np.linalg.norm([a[0] - b[0], a[1] - b[1], dth, a[3] - b[3]])) < 1e-7 * L
+
+
+def _collapse_families(grasps: list[Grasp], L: float) -> list[Grasp]:
+    """On a degenerate shape, merge grasps of one continuous family (equal sigma_0 and equal sigma_1 within
+    1e-4 L) into one entry with family_size."""
+    out: list[Grasp] = []
+    for g in sorted(grasps, key=lambda g: g.sigma0):
+        for k, o in enumerate(out):
+            same0 = abs(o.sigma0 - g.sigma0) < 1e-4 * L
+            same1 = (o.sigma1 is None and g.sigma1 is None) or (
+                o.sigma1 is not None and g.sigma1 is not None and abs(o.sigma1 - g.sigma1) < 1e-4 * L)
+            if same0 and same1:
+                out[k] = Grasp(o.grasp, o.puncture, o.copies, o.family_size + g.family_size)
+                break
+        else:
+            out.append(g)
+    return out
+
+
+def _critical_points(contour: Contour, gripper: Gripper, samples_per_span: int, timings: dict):
+    t0 = time.perf_counter()
+    two = two_finger_critical_points(contour, gripper)
+    timings["two_finger_strata"] = time.perf_counter() - t0
+    chains = []
+    three: list[CriticalPoint] = []
+    if gripper.n_fingers == 3:
+        t0 = time.perf_counter()
+        chains = three_finger_stratum(contour, gripper, samples_per_span=samples_per_span)
+        timings["three_finger_stratum"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        three = three_finger_critical_points(contour, gripper, chains)
+        timings["three_finger_critical_points"] = time.perf_counter() - t0
+    return two, three, chains
+
+
+def analyze(contour: Contour, gripper: Gripper, *, samples_per_span: int = 8,
+            check_size: bool = True) -> CagingReport:
+    """Immobilizing grasps of ``contour`` (point-finger contour, metres, CCW) for ``gripper`` and the
+    puncture of each grasp's maximal caging set. Returns a :class:`CagingReport`; raises
+    :class:`PlannerError` when the object is too large for the gripper's sigma_max."""
+    t_start = time.perf_counter()
+    timings: dict = {}
+    contour = prepare_contour(contour)
+    L = contour.size
+    two, three, chains = _critical_points(contour, gripper, samples_per_span, timings)
+
+    t0 = time.perf_counter()
+    cps = _dedupe(gripper, [c for c in two + three if c.sigma <= gripper.sigma_max], L)
+    grasp_cps = [c for c in cps if c.role == "grasp"]
+    candidates = [c for c in cps if c.role == "puncture"]
+    timings["classification"] = time.perf_counter() - t0
+    if not grasp_cps and check_size:
+        _raise_if_too_large(contour, gripper, samples_per_span)
+
+    t0 = time.perf_counter()
+    punct, _records = assign_punctures(contour, gripper, grasp_cps, candidates, chains)
+    timings["topological_check"] = time.perf_counter() - t0
+
+    degenerate = any(c.degenerate for c in cps if c.role in ("grasp", "puncture"))
+    grasps = [Grasp(g, p, copies=gripper.copies) for g, p in zip(grasp_cps, punct)]
+    if degenerate:
+        log.warning("shape is degenerate for this gripper: continuous families of critical points")
+        grasps = _collapse_families(grasps, L)
+    timings["total"] = time.perf_counter() - t_start
+    return CagingReport(gripper=gripper, contour=contour, grasps=tuple(grasps), critical_points=tuple(cps),
+                        chains=tuple(chains), degenerate=degenerate, timings_s=timings)
+
+
+def _raise_if_too_large(contour: Contour, gripper: Gripper, samples_per_span: int) -> None:
+    """No grasp below sigma_max: if grasps exist at a larger opening, the gripper is too small."""
+    big = copy.copy(gripper)
+    big.sigma_max = max(gripper.sigma_max * 4, 2 * contour.size)
+    two, three, _ = _critical_points(contour, big, samples_per_span, {})
+    need = [c.sigma for c in two + three if c.role == "grasp"]
+    if need:
+        raise PlannerError(
+            f"object too large for the gripper: its smallest immobilizing grasp needs sigma = {min(need):.4f} m "
+            f"but sigma_max = {gripper.sigma_max:.4f} m")
+    # otherwise: the shape has no immobilizing grasp for this gripper at any opening (reported as empty)
+
+
+__all__ += ["ContourError"]

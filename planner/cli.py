@@ -1,0 +1,117 @@
+"""Command line: ``python -m planner cage CONTOUR GRIPPER`` and ``python -m planner plot CONTOUR GRIPPER``.
+
+Errors in the input (files, fields, shapes) end with one line on stderr and exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+
+from .contour import ContourError
+from .grippers import GripperError
+from .io import InputError, load_contour, load_gripper, report_to_dict
+
+log = logging.getLogger("planner")
+
+EXIT_INPUT = 2
+
+
+def _prepare(args):
+    contour = load_contour(args.contour)
+    gripper = load_gripper(args.gripper)
+    if args.finger_radius < 0 or not math.isfinite(args.finger_radius):
+        raise InputError(f"--finger-radius must be a non-negative number of metres, got {args.finger_radius}")
+    if args.finger_radius > 0:
+        from .offset import offset_contour
+        from .analysis import prepare_contour
+        contour = offset_contour(prepare_contour(contour), args.finger_radius)
+    return contour, gripper
+
+
+def _fmt_pose(p):
+    return f"({p[0] * 1e3:7.2f}, {p[1] * 1e3:7.2f}) mm {math.degrees(p[2]):7.2f} deg"
+
+
+def cmd_cage(args) -> int:
+    from .analysis import analyze
+    contour, gripper = _prepare(args)
+    report = analyze(contour, gripper, samples_per_span=args.samples_per_span)
+    d = report_to_dict(report, str(args.contour))
+    print(f"contour {args.contour}: {report.contour.n} spans; gripper {gripper.to_dict()}; "
+          f"finger radius {args.finger_radius * 1e3:.1f} mm")
+    print(f"{len(report.grasps)} immobilizing grasp(s)"
+          + (f" ({gripper.copies} relabelled copies each, one listed)" if gripper.copies > 1 else "")
+          + ("; DEGENERATE shape (continuous families of critical points)" if report.degenerate else ""))
+    print(f"{'#':>2} {'sigma0 mm':>9}  {'grasp pose':<36} {'puncture':<12} {'sigma1 mm':>9} {'depth mm':>8}")
+    for k, g in enumerate(report.grasps):
+        kind = g.puncture.kind if g.puncture else "none"
+        s1 = f"{g.sigma1 * 1e3:9.3f}" if g.puncture else f"{'-':>9}"
+        print(f"{k:>2} {g.sigma0 * 1e3:9.3f}  {_fmt_pose(g.grasp.pose):<36} {kind:<12} {s1} {g.cage_depth * 1e3:8.3f}")
+    t = report.timings_s
+    print("timings: " + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in t.items()))
+    if any(g.puncture is None for g in report.grasps):
+        print("note: a grasp without a puncture has no escape below sigma_max: any opening up to sigma_max cages it")
+    if args.json:
+        Path(args.json).write_text(json.dumps(d, indent=2) + "\n")
+        print(f"report written to {args.json}")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from .analysis import analyze
+    from .plot import plot_report
+    contour, gripper = _prepare(args)
+    report = analyze(contour, gripper, samples_per_span=args.samples_per_span)
+    if report.grasps and not (0 <= args.grasp < len(report.grasps)):
+        raise InputError(f"--grasp {args.grasp} does not exist: the object has {len(report.grasps)} grasp(s) "
+                         f"(0..{len(report.grasps) - 1})")
+    out = plot_report(report, args.out, grasp=args.grasp)
+    print(f"figure written to {out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m planner", description="Three-finger caging planner")
+    ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    def common(p):
+        p.add_argument("contour", help="*.contour.json (closed quadratic B-spline, metres)")
+        p.add_argument("gripper", help="*.gripper.json (conventions' gripper table)")
+        p.add_argument("--finger-radius", type=float, default=0.0, metavar="R",
+                       help="finger radius in metres: the outline is grown by R first (default 0: point fingers)")
+        p.add_argument("--samples-per-span", type=int, default=8, metavar="N",
+                       help="samples per span for the three-finger stratum (default 8)")
+
+    p = sub.add_parser("cage", help="immobilizing grasps and their punctures")
+    common(p)
+    p.add_argument("--json", metavar="OUT", help="write the caging report (conventions.md) to OUT")
+    p.set_defaults(func=cmd_cage)
+    p = sub.add_parser("plot", help="contact space, cage and grasp figure")
+    common(p)
+    p.add_argument("--grasp", type=int, default=0, help="which grasp's cage to shade (default 0)")
+    p.add_argument("--out", default="cage.png", help="output image (default cage.png)")
+    p.set_defaults(func=cmd_plot)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except (InputError, ContourError, GripperError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    except ValueError as e:  # PlannerError and other meaningful refusals
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_INPUT
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,333 @@
+"""The topological check (paper, Section 5 and Figure 5): which immobilizing grasp each puncture belongs to.
+
+From each index-1 equilibrium critical point (two-finger saddle or three-finger maximum) the planner
+descends on BOTH sides with a monotone-decreasing-sigma path through free space, keeping track of
+which fingers touch the object:
+
+* the path follows the projected gradient of sigma on the current stratum (the fingers in contact
+  stay on the curve; C-space metric (x, y, L theta, sigma) with L the contour size);
+* when a free finger touches the object (its signed distance changes sign) the path continues on
+  the stratum with that contact added;
+* when a contact would have to pull (negative KKT multiplier: a false minimum of the current
+  stratum), that finger breaks contact and the descent goes on in the lower stratum;
+* it stops at an immobilizing grasp (all multipliers positive, no descent direction left), or when
+  sigma falls below every grasp's sigma_0 (escape to the outside component, where sigma closes
+  freely to zero).
+
+The two sides' end points are merged in a union-find over grasps plus the OUTSIDE component, with the
+saddles processed in increasing sigma. A saddle is grasp I's puncture when exactly one of its sides
+is (already) in I's component: at that sigma, I's cage joins another component of F_c. This is the
+per-grasp test of Figure 5 ("one side reaches I, the other does not") made consistent for all grasps
+at once. Symmetric relabelled copies of a grasp are one node (they are the same physical grasp).
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from .contour import Contour
+from .grippers import Gripper
+from .types import THREE_FINGER, TWO_FINGER, CriticalPoint, ContactChain
+
+log = logging.getLogger(__name__)
+
+__all__ = ["DescentResult", "descend", "assign_punctures", "OUTSIDE", "side_starts"]
+
+OUTSIDE = -1
+UNKNOWN = -2
+
+
+@dataclass(frozen=True)
+class DescentResult:
+    """End of a descent: ``label`` is a grasp index, OUTSIDE (-1) or UNKNOWN (-2, stalled at a
+    minimum that matches no known grasp); ``path`` is (m, 4) of (x, y, theta, sigma)."""
+
+    label: int
+    pose: tuple[float, float, float]
+    sigma: float
+    contacts: dict
+    path: np.ndarray
+    steps: int
+
+
+class _Descender:
+    """Active-set projected-gradient descent of sigma in C-space over the contact strata."""
+
+    def __init__(self, contour: Contour, gripper: Gripper, grasps: list[CriticalPoint],
+                 length_scale: float | None = None):
+        self.c = contour
+        self.g = gripper
+        self.L = contour.size if length_scale is None else float(length_scale)
+        self.Minv = np.array([1.0, 1.0, 1.0 / self.L ** 2, 1.0])  # inverse metric (x, y, L theta, sigma)
+        self.grasps = grasps
+        self.grasp_sigma = np.array([gp.sigma for gp in grasps]) if grasps else np.zeros(0)
+        self.grasp_canon = [self._canon(np.r_[gp.pose, gp.sigma]) for gp in grasps]
+        self.sigma_floor = (self.grasp_sigma.min() if grasps else np.inf)
+        self.tol = 1e-6 * self.L
+
+    # ---------------------------------------------------------------- helpers
+    def _canon(self, q):
+        pose, _ = self.g.canonical_pose(q[:3])
+        return np.r_[pose, q[3]]
+
+    def _local_contact(self, x, s):
+        """Track the closest curve parameter near s for point x; return (s, signed distance)."""
+        n = self.c.n
+        for _ in range(6):
+            r = self.c.eval(s) - x
+            r1 = self.c.d1(s)
+            r2 = self.c.d2(s)
+            gr = r @ r1
+            H = r1 @ r1 + r @ r2
+            if H <= 0:
+                break
+            step = float(np.clip(-gr / H, -0.25, 0.25))
+            s = (s + step) % n
+            if abs(step) < 1e-14:
+                break
+        d = float((x - self.c.eval(s)) @ self.c.normal(s))
+        return float(s), d
+
+    def _grads(self, q, active):
+        J = self.g.finger_jacobian(q[:3], q[3])
+        rows = []
+        for f, s in active.items():
+            rows.append(self.c.normal(s) @ J[f])
+        return np.array(rows).reshape(len(active), 4)
+
+    def _direction(self, q, active):
+        """Projected steepest-descent direction of sigma with the active contacts kept, releasing
+        contacts whose multiplier is negative. Returns (v, mu, active)."""
+        active = dict(active)
+        e = np.array([0.0, 0.0, 0.0, 1.0])
+        while True:
+            if not active:
+                return -self.Minv * e, np.zeros(0), active
+            G = self._grads(q, active)
+            GM = G * self.Minv
+            A = GM @ G.T
+            b = GM @ e
+            mu = np.linalg.lstsq(A, b, rcond=None)[0]
+            keys = list(active)
+            if np.any(mu < -1e-12 * max(1.0, np.abs(mu).max())):
+                k = keys[int(np.argmin(mu))]
+                del active[k]
+                continue
+            v = -self.Minv * (e - G.T @ mu)
+            return v, mu, active
+
+    def _project(self, q, active, iters=8):
+        """Restore the active contacts (signed distance 0) by Gauss-Newton in the metric."""
+        q = q.copy()
+        active = dict(active)
+        for _ in range(iters):
+            F = self.g.fingers(q[:3], q[3])
+            d = np.zeros(len(active))
+            for a, (f, s) in enumerate(list(active.items())):
+                s2, dd = self._local_contact(F[f], s)
+                active[f] = s2
+                d[a] = dd
+            if np.all(np.abs(d) < 1e-12 * self.L):
+                break
+            G = self._grads(q, active)
+            GM = G * self.Minv
+            dq = -GM.T @ np.linalg.lstsq(GM @ G.T, d, rcond=None)[0]
+            q = q + dq
+        return q, active
+
+    def _free_distances(self, q, active):
+        F = self.g.fingers(q[:3], q[3])
+        free = [k for k in range(self.g.n_fingers) if k not in active]
+        if not free:
+            return free, np.zeros(0), np.zeros(0)
+        d, s = self.c.signed_distance(F[free])
+        return free, d, s
+
+    def _match(self, q):
+        """Index of the known grasp at configuration q (canonicalised), or UNKNOWN."""
+        cq = self._canon(q)
+        best, bd = UNKNOWN, np.inf
+        for k, gq in enumerate(self.grasp_canon):
+            dth = (cq[2] - gq[2] + np.pi) % (2 * np.pi) - np.pi
+            dist = np.linalg.norm([cq[0] - gq[0], cq[1] - gq[1], self.L * dth, 4 * (cq[3] - gq[3])])
+            if dist < bd:
+                best, bd = k, dist
+        if best != UNKNOWN and bd < 0.02 * self.L:
+            return best
+        return UNKNOWN
+
+    # ---------------------------------------------------------------- main loop
+    def run(self, q0, active0, max_steps=4000) -> DescentResult:
+        q, active = self._project(np.asarray(q0, float), dict(active0))
+        h = 2e-3 * self.L
+        path = [q.copy()]
+        steps = 0
+        label = None
+        while steps < max_steps:
+            steps += 1
+            if q[3] < self.sigma_floor - 1e-4 * self.L or q[3] <= 1e-6 * self.L:
+                label = OUTSIDE
+                break
+            v, mu, active = self._direction(q, active)
+            vn = np.sqrt(np.sum(v * v / self.Minv))  # metric norm
+            if vn < 1e-9:
+                label = self._match(q)
+                break
+            accepted = False
+            while h > 1e-9 * self.L:
+                qn = q + (h / vn) * v
+                qn, act_n = self._project(qn, active)
+                free, dfree, sfree = self._free_distances(qn, act_n)
+                if len(free) and np.any(dfree < -1e-12 * self.L):
+                    # a free finger entered the object: back up to first contact (secant on its distance)
+                    _, d_old, _ = self._free_distances(q, active)
+                    k = int(np.argmin(dfree))
+                    t = float(np.clip(d_old[k] / (d_old[k] - dfree[k]), 0.0, 1.0))
+                    qc = q + (t * h / vn) * v
+                    act_c = dict(active)
+                    Fk = self.g.fingers(qc[:3], qc[3])[free[k]]
+                    sk, _ = self.c.closest(Fk[None])
+                    act_c[free[k]] = float(sk[0])
+                    qc, act_c = self._project(qc, act_c)
+                    if qc[3] < q[3] + 1e-12 * self.L and self._all_free_ok(qc, act_c):
+                        q, active = qc, act_c
+                        accepted = True
+                        break
+                    h *= 0.5
+                    continue
+                if qn[3] < q[3] - 1e-15 and self._all_free_ok(qn, act_n):
+                    q, active = qn, act_n
+                    accepted = True
+                    h = min(h * 1.5, 0.02 * self.L)
+                    break
+                h *= 0.5
+            if not accepted:
+                label = self._match(q)
+                break
+            path.append(q.copy())
+        if label is None:
+            log.warning("descent did not converge in %d steps (sigma %.6f)", max_steps, q[3])
+            label = self._match(q)
+        canon_pose, canon_contacts = self.g.canonical_pose(q[:3], active)
+        return DescentResult(label=label, pose=tuple(canon_pose), sigma=float(q[3]),
+                             contacts=canon_contacts, path=np.array(path), steps=steps)
+
+    def _all_free_ok(self, q, active):
+        free, d, _ = self._free_distances(q, active)
+        return not len(free) or np.all(d > -1e-9 * self.L)
+
+
+def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: list[ContactChain] | None,
+                drop: float | None = None) -> list[tuple[np.ndarray, dict]]:
+    """The two starting configurations just below an index-1 critical point (q, contacts): for a two-finger
+    saddle A +- sqrt(2 eps / |lambda|) e along the negative eigenvector (paper, Figure 5); for a three-finger
+    maximum the neighbouring points of its F_123 chain on either side."""
+    L = contour.size
+    eps = (1e-5 * L) if drop is None else drop
+    starts = []
+    if cp.kind == TWO_FINGER:
+        i, j = cp.fingers
+        lam = min(cp.hessian_eigs)
+        e = np.asarray(cp.descent_directions[0], float)
+        delta = np.sqrt(2 * eps / abs(lam))
+        for sign in (+1, -1):
+            si = (cp.contacts[0] + sign * delta * e[0]) % contour.n
+            sj = (cp.contacts[1] + sign * delta * e[1]) % contour.n
+            pose, sigma, valid = gripper.pose_from_pair(i, j, contour.eval(si), contour.eval(sj))
+            starts.append((np.r_[pose, sigma], {i: float(si), j: float(sj)}))
+        return starts
+    # three-finger maximum: walk along its chain to both sides
+    ch = chains[cp.chain]
+    m = len(ch.sigma)
+    pos = cp.chain_position
+    base = int(np.floor(pos))
+    for direction in (+1, -1):
+        k = base + (1 if direction > 0 else 0)
+        for _ in range(m):
+            if not ch.closed and (k < 0 or k >= m):
+                k = None
+                break
+            kk = k % m
+            if ch.sigma[kk] < cp.sigma - 1e-9 * L:
+                k = kk
+                break
+            k += direction
+        else:
+            k = None
+        if k is None:
+            continue
+        q = np.r_[ch.poses[k], ch.sigma[k]]
+        starts.append((q, {0: float(ch.s[k, 0]), 1: float(ch.s[k, 1]), 2: float(ch.s[k, 2])}))
+    return starts
+
+
+def descend(contour: Contour, gripper: Gripper, q0, contacts: dict, grasps: list[CriticalPoint],
+            max_steps: int = 4000) -> DescentResult:
+    """Descend sigma from configuration q0 = (x, y, theta, sigma) with the given touching fingers
+    {finger: s} until an immobilizing grasp (returns its index into ``grasps``), escape (OUTSIDE) or a
+    stall (UNKNOWN)."""
+    return _Descender(contour, gripper, grasps).run(q0, contacts, max_steps=max_steps)
+
+
+class _UnionFind:
+    def __init__(self):
+        self.parent = {}
+
+    def find(self, a):
+        self.parent.setdefault(a, a)
+        while self.parent[a] != a:
+            self.parent[a] = self.parent[self.parent[a]]
+            a = self.parent[a]
+        return a
+
+    def union(self, a, b):
+        ra, rb = self.find(a), self.find(b)
+        if ra != rb:
+            self.parent[ra] = rb
+
+
+def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPoint],
+                     candidates: list[CriticalPoint], chains: list[ContactChain] | None = None,
+                     ) -> tuple[list[CriticalPoint | None], list[dict]]:
+    """For each grasp, its puncture among ``candidates`` (index-1 equilibria), by descent on both sides
+    and a union-find merge in increasing sigma. Returns (punctures aligned with grasps, a log of every
+    candidate examined: sigma, kind, side labels)."""
+    desc = _Descender(contour, gripper, grasps)
+    uf = _UnionFind()
+    punct: list[CriticalPoint | None] = [None] * len(grasps)
+    records = []
+    unknown_counter = [0]
+    floor = min((gp.sigma for gp in grasps), default=np.inf)
+    for cp in sorted(candidates, key=lambda c: c.sigma):
+        if cp.sigma <= floor:
+            continue
+        if all(p is not None for p in punct):
+            break
+        labels = []
+        ends = []
+        for q0, act in side_starts(contour, gripper, cp, chains):
+            res = desc.run(q0, act)
+            lab = res.label
+            if lab == UNKNOWN:
+                unknown_counter[0] += 1
+                lab = ("unknown", unknown_counter[0])
+                log.warning("descent from %s critical point at sigma %.6f stalled at sigma %.6f pose %s "
+                            "(no known grasp there)", cp.kind, cp.sigma, res.sigma, np.round(res.pose, 5))
+            labels.append(lab)
+            ends.append(res)
+        if len(labels) < 2:
+            records.append({"sigma": cp.sigma, "kind": cp.kind, "sides": labels, "puncture_of": []})
+            continue
+        ra, rb = uf.find(labels[0]), uf.find(labels[1])
+        of = []
+        if ra != rb:
+            for gi in range(len(grasps)):
+                if punct[gi] is None and uf.find(gi) in (ra, rb):
+                    punct[gi] = cp
+                    of.append(gi)
+            uf.union(labels[0], labels[1])
+        records.append({"sigma": cp.sigma, "kind": cp.kind, "sides": [str(x) for x in labels], "puncture_of": of,
+                        "ends": ends})
+    return punct, records
