@@ -335,13 +335,13 @@ class Contour:
         scale = self.size
         if not scale > 0:
             raise ContourError("contour is degenerate: all control points coincide")
-        if self.area < 1e-6 * scale * scale:
-            raise ContourError("contour is degenerate: it encloses no area")
         speed = np.linalg.norm(self.d1(np.arange(self.n) + 0.5), axis=-1)
         if np.any(speed < 1e-9 * scale):
             raise ContourError("contour has a degenerate span (repeated control points)")
         if self.self_intersections():
             raise ContourError("contour is self-intersecting")
+        if self.area < 1e-6 * scale * scale:
+            raise ContourError("contour is degenerate: it encloses no area")
 
     def oriented(self) -> tuple["Contour", bool]:
         """A counter-clockwise copy and whether a reversal was needed."""

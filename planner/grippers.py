@@ -245,7 +245,8 @@ class ScaledTriangleGripper(Gripper):
         V = np.asarray(vertices, dtype=float)
         if V.shape != (3, 2):
             raise GripperError("a scaled-triangle gripper needs three 2D vertices")
-        if abs(np.cross(V[1] - V[0], V[2] - V[0])) < 1e-9:
+        a, b = V[1] - V[0], V[2] - V[0]
+        if abs(a[0] * b[1] - a[1] * b[0]) < 1e-9:
             raise GripperError("the finger triangle is degenerate")
         self.vertices = V
 

@@ -66,35 +66,56 @@ class _Descender:
         self.grasp_canon = [self._canon(np.r_[gp.pose, gp.sigma]) for gp in grasps]
         self.sigma_floor = (self.grasp_sigma.min() if grasps else np.inf)
         self.tol = 1e-6 * self.L
+        a, b, c = contour.coefficients
+        self._abc = [(tuple(a[i]), tuple(b[i]), tuple(c[i])) for i in range(contour.n)]
 
     # ---------------------------------------------------------------- helpers
     def _canon(self, q):
         pose, _ = self.g.canonical_pose(q[:3])
         return np.r_[pose, q[3]]
 
+    def _curve(self, s):
+        """Scalar r(s), r'(s), r''(s) and the outward normal, without numpy overhead."""
+        n = self.c.n
+        s = s % n
+        i = min(int(s), n - 1)
+        u = s - i
+        a, b, c = self._abc[i]
+        r = (a[0] + b[0] * u + c[0] * u * u, a[1] + b[1] * u + c[1] * u * u)
+        r1 = (b[0] + 2 * c[0] * u, b[1] + 2 * c[1] * u)
+        r2 = (2 * c[0], 2 * c[1])
+        return r, r1, r2
+
+    def _normal(self, s):
+        _, r1, _ = self._curve(s)
+        m = (r1[0] ** 2 + r1[1] ** 2) ** 0.5
+        return np.array([r1[1] / m, -r1[0] / m])
+
     def _local_contact(self, x, s):
         """Track the closest curve parameter near s for point x; return (s, signed distance)."""
         n = self.c.n
-        for _ in range(6):
-            r = self.c.eval(s) - x
-            r1 = self.c.d1(s)
-            r2 = self.c.d2(s)
-            gr = r @ r1
-            H = r1 @ r1 + r @ r2
+        x0, x1 = float(x[0]), float(x[1])
+        for _ in range(8):
+            r, r1, r2 = self._curve(s)
+            d0, d1 = r[0] - x0, r[1] - x1
+            gr = d0 * r1[0] + d1 * r1[1]
+            H = r1[0] ** 2 + r1[1] ** 2 + d0 * r2[0] + d1 * r2[1]
             if H <= 0:
                 break
-            step = float(np.clip(-gr / H, -0.25, 0.25))
+            step = max(-0.25, min(0.25, -gr / H))
             s = (s + step) % n
             if abs(step) < 1e-14:
                 break
-        d = float((x - self.c.eval(s)) @ self.c.normal(s))
-        return float(s), d
+        r, r1, _ = self._curve(s)
+        m = (r1[0] ** 2 + r1[1] ** 2) ** 0.5
+        d = ((x0 - r[0]) * r1[1] - (x1 - r[1]) * r1[0]) / m
+        return float(s), float(d)
 
     def _grads(self, q, active):
         J = self.g.finger_jacobian(q[:3], q[3])
         rows = []
         for f, s in active.items():
-            rows.append(self.c.normal(s) @ J[f])
+            rows.append(self._normal(s) @ J[f])
         return np.array(rows).reshape(len(active), 4)
 
     def _direction(self, q, active):
@@ -145,6 +166,22 @@ class _Descender:
         d, s = self.c.signed_distance(F[free])
         return free, d, s
 
+    def _near_grasp(self, q):
+        """A grasp whose small sublevel neighbourhood contains q (sigma within 1e-4 L above sigma_0 and
+        within 0.01 L in the metric): the descent can only end there. None otherwise."""
+        if not len(self.grasp_sigma):
+            return None
+        cand = np.nonzero((q[3] >= self.grasp_sigma - 1e-9 * self.L) & (q[3] < self.grasp_sigma + 1e-4 * self.L))[0]
+        if not len(cand):
+            return None
+        cq = self._canon(q)
+        for k in cand:
+            gq = self.grasp_canon[k]
+            dth = (cq[2] - gq[2] + np.pi) % (2 * np.pi) - np.pi
+            if np.linalg.norm([cq[0] - gq[0], cq[1] - gq[1], self.L * dth]) < 0.01 * self.L:
+                return int(k)
+        return None
+
     def _match(self, q):
         """Index of the known grasp at configuration q (canonicalised), or UNKNOWN."""
         cq = self._canon(q)
@@ -169,6 +206,10 @@ class _Descender:
             steps += 1
             if q[3] < self.sigma_floor - 1e-4 * self.L or q[3] <= 1e-6 * self.L:
                 label = OUTSIDE
+                break
+            near = self._near_grasp(q)
+            if near is not None:
+                label = near
                 break
             v, mu, active = self._direction(q, active)
             vn = np.sqrt(np.sum(v * v / self.Minv))  # metric norm
@@ -200,7 +241,7 @@ class _Descender:
                 if qn[3] < q[3] - 1e-15 and self._all_free_ok(qn, act_n):
                     q, active = qn, act_n
                     accepted = True
-                    h = min(h * 1.5, 0.02 * self.L)
+                    h = min(h * 1.6, 0.05 * self.L)
                     break
                 h *= 0.5
             if not accepted:

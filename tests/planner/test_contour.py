@@ -1,0 +1,135 @@
+"""Contour model: evaluation, derivatives, implicit conics, inside test, distances, validation."""
+import numpy as np
+import pytest
+from matplotlib.path import Path
+from scipy.spatial import cKDTree
+
+from planner.contour import Contour, ContourError
+from planner.shapes import SHAPES, ellipse, peanut, pear, star
+
+
+@pytest.mark.parametrize("name", sorted(SHAPES))
+def test_closed_and_c1_at_span_joints(name):
+    c = SHAPES[name]()
+    k = np.arange(c.n)
+    left = c.eval(k - 1e-12)
+    right = c.eval(k.astype(float))
+    assert np.abs(left - right).max() < 1e-12
+    assert np.abs(c.d1(k - 1e-12) - c.d1(k.astype(float))).max() < 1e-9
+    assert np.allclose(c.eval(np.array([c.n])), c.eval(np.array([0.0])))
+
+
+def test_span_formula_matches_conventions():
+    c = pear()
+    P = c.control_points
+    n = c.n
+    for i in (0, 5, n - 1):
+        for u in (0.0, 0.3, 0.9):
+            expect = 0.5 * (1 - u) ** 2 * P[i] + (0.5 + u - u * u) * P[(i + 1) % n] + 0.5 * u * u * P[(i + 2) % n]
+            assert np.allclose(c.eval(np.array(i + u)), expect, atol=1e-15)
+
+
+def test_derivatives_match_finite_differences():
+    c = star()
+    s = np.linspace(0.1, c.n - 0.1, 37) + 0.013
+    h = 1e-6
+    assert np.allclose(c.d1(s), (c.eval(s + h) - c.eval(s - h)) / (2 * h), atol=1e-8)
+    assert np.allclose(c.d2(s), (c.d1(s + h) - c.d1(s - h)) / (2 * h), atol=1e-6)
+
+
+def test_area_orientation_length():
+    c = pear()
+    _, p = c.sample(400)
+    x, y = p[:, 0], p[:, 1]
+    poly_area = 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)
+    assert c.signed_area == pytest.approx(poly_area, rel=1e-6)
+    assert c.is_ccw and not c.reversed().is_ccw
+    assert c.reversed().signed_area == pytest.approx(-c.signed_area)
+    assert c.length == pytest.approx(np.sum(np.linalg.norm(np.roll(p, -1, 0) - p, axis=1)), rel=1e-6)
+
+
+@pytest.mark.parametrize("name", ["pear", "peanut", "rounded-l"])
+def test_implicit_conic_vanishes_on_span_and_recovers_parameter(name):
+    c = SHAPES[name]()
+    u = np.linspace(0, 0.999, 11)
+    for i in range(c.n):
+        pts = c.eval(i + u)
+        assert np.abs(c.conic_value(i, pts)).max() < 1e-9
+        assert np.abs(c.span_parameter(i, pts) - u).max() < 1e-9
+    # off the curve the conic is not zero
+    off = c.eval(np.array([0.5])) + 0.01 * c.normal(np.array([0.5]))
+    assert abs(c.conic_value(0, off)[0]) > 1e-6
+
+
+def test_bezier_boxes_contain_spans():
+    c = peanut()
+    u = np.linspace(0, 1, 50)
+    for i in range(c.n):
+        pts = c.eval(i + np.minimum(u, 1 - 1e-12))
+        lo, hi = c.span_boxes[i]
+        assert np.all(pts >= lo - 1e-15) and np.all(pts <= hi + 1e-15)
+
+
+@pytest.mark.parametrize("name", ["pear", "peanut", "star", "rounded-l"])
+def test_contains_matches_dense_polygon(name):
+    c = SHAPES[name]()
+    rng = np.random.default_rng(3)
+    lo, hi = c.bbox
+    q = rng.uniform(lo - 0.01, hi + 0.01, size=(20000, 2))
+    _, poly = c.sample(200)
+    ref = Path(poly).contains_points(q)
+    _, d = c.closest(q)
+    far = d > 1e-5  # the polygon and the curve differ by < 1e-6 m
+    assert np.array_equal(c.contains(q)[far], ref[far])
+
+
+def test_closest_and_signed_distance():
+    c = pear()
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-0.08, 0.08, size=(3000, 2))
+    sd, s = c.signed_distance(q)
+    _, dense = c.sample(2000)
+    brute, _ = cKDTree(dense).query(q)  # nearest of 48,000 samples: independent of the Newton polish
+    assert np.all(np.abs(sd) <= brute + 1e-12)
+    assert np.abs(np.abs(sd) - brute).max() < 2e-7
+    # the closest point is a foot of the normal: (x - r(s)) parallel to the normal
+    r = c.eval(s)
+    t = c.tangent(s)
+    assert np.abs(np.einsum("ij,ij->i", q - r, t)).max() < 1e-10
+    assert np.array_equal(sd < 0, c.contains(q))
+
+
+def test_normal_points_outward():
+    for c in (pear(), peanut(), star()):
+        s = np.linspace(0, c.n, 200, endpoint=False)
+        eps = 1e-4
+        assert not c.contains(c.eval(s) + eps * c.normal(s)).any()
+        assert c.contains(c.eval(s) - eps * c.normal(s)).all()
+
+
+def test_curvature():
+    r = 0.04
+    c = SHAPES["circle"]()
+    s = np.linspace(0, c.n, 100, endpoint=False)
+    k = c.curvature(s)
+    assert np.all(k > 0)
+    assert np.median(1 / k) == pytest.approx(r, rel=0.05)
+    assert (peanut().curvature(np.linspace(0, 24, 500)) < 0).any()  # the waist is concave
+
+
+def test_validation_errors():
+    with pytest.raises(ContourError, match="at least 3"):
+        Contour(np.zeros((2, 2)))
+    with pytest.raises(ContourError, match="NaN"):
+        Contour(np.array([[0, 0], [1, 0], [np.nan, 1]]))
+    with pytest.raises(ContourError, match="self-intersecting"):
+        # figure-eight control polygon
+        t = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+        Contour(np.c_[0.05 * np.sin(t), 0.03 * np.sin(2 * t)]).validate()
+    with pytest.raises(ContourError, match="no area|degenerate"):
+        Contour(np.array([[0, 0], [1, 0], [2, 0], [3, 0.0]])).validate()
+    with pytest.raises(ContourError, match="repeated|degenerate"):
+        P = ellipse().control_points.copy()
+        P = np.vstack([P[:3], P[2:3], P[2:3], P[3:]])
+        Contour(P).validate()
+    ellipse().validate()
