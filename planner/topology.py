@@ -211,7 +211,9 @@ class _Descender:
             if near is not None:
                 label = near
                 break
+            before = set(active)
             v, mu, active = self._direction(q, active)
+            released = before - set(active)
             vn = np.sqrt(np.sum(v * v / self.Minv))  # metric norm
             if vn < 1e-9:
                 label = self._match(q)
@@ -225,6 +227,11 @@ class _Descender:
                     # a free finger entered the object: back up to first contact (secant on its distance)
                     _, d_old, _ = self._free_distances(q, active)
                     k = int(np.argmin(dfree))
+                    if free[k] in released:
+                        # a finger that must break contact re-enters at second order (concave surface):
+                        # a shorter step lets the first-order separation win
+                        h *= 0.5
+                        continue
                     t = float(np.clip(d_old[k] / (d_old[k] - dfree[k]), 0.0, 1.0))
                     qc = q + (t * h / vn) * v
                     act_c = dict(active)
@@ -238,7 +245,7 @@ class _Descender:
                         break
                     h *= 0.5
                     continue
-                if qn[3] < q[3] - 1e-15 and self._all_free_ok(qn, act_n):
+                if qn[3] < q[3] - 1e-15:  # (no free finger penetrates: checked above)
                     q, active = qn, act_n
                     accepted = True
                     h = min(h * 1.6, 0.05 * self.L)
@@ -248,6 +255,10 @@ class _Descender:
                 label = self._match(q)
                 break
             path.append(q.copy())
+            if len(path) > 60 and path[-60][3] - q[3] < 1e-9 * self.L:
+                log.debug("descent stalled at sigma %.6f (no progress in 60 steps)", q[3])
+                label = self._match(q)
+                break
         if label is None:
             log.warning("descent did not converge in %d steps (sigma %.6f)", max_steps, q[3])
             label = self._match(q)

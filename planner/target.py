@@ -1,0 +1,405 @@
+"""Cage membership, cage slices, the maximal-tolerance target and the prediction of displacements.
+
+Frames and units: gripper poses (x, y, theta) in the object (contour) frame, metres and radians; the
+contour is the point-finger contour (already grown by the finger radius). Object displacements
+(dx, dy, dtheta) are a translation of the object in its own frame's axes plus a rotation dtheta about
+the object's area centroid. Tolerances are radii in the metric sqrt(dx^2 + dy^2 + (L_c dtheta)^2) with
+a characteristic length L_c (default: the mean distance of the contour from its centroid).
+
+Membership of the maximal caging set K of grasp I (sigma_0, puncture sigma_1):
+q = (x, y, theta, sigma) is in K iff it is free, sigma < sigma_1, and a sigma-decreasing path in free
+space from q ends at I. Two methods, one checking the other:
+
+* ``descent``: the planner's quasi-static frictionless closing descent (planner.topology), exact up to
+  the descent's tolerances, about 10-50 ms per configuration;
+* ``slice``: at a fixed opening sigma_t the free configurations are labelled on an (x, y, theta) grid
+  (theta periodic over the gripper's symmetry period, so relabelled copies of I are the same grasp),
+  split into connected components, and ONE descent from the deepest cell of each component tells
+  where the whole component drains (all of a component is connected at level sigma_t < sigma_1, so it
+  lies in one component of F_{sigma_t}; that component is K's slice exactly when it drains to I).
+  Lookups are then vectorised array indexing: thousands of predictions in milliseconds.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from .contour import Contour
+from .grippers import Gripper
+from .topology import OUTSIDE, UNKNOWN, _Descender
+from .types import CagingReport, Grasp
+
+log = logging.getLogger(__name__)
+
+__all__ = ["TargetError", "CageSlice", "Plan", "cage_slice", "in_cage", "plan_target", "predict",
+           "rank_grasps", "PREDICTED", "OTHER_GRASP", "ESCAPES", "FINGER_ON_OBJECT", "OUTCOME_NAMES",
+           "displaced_gripper_poses", "characteristic_length"]
+
+PREDICTED, OTHER_GRASP, ESCAPES, FINGER_ON_OBJECT = 0, 1, 2, 3
+OUTCOME_NAMES = {PREDICTED: "predicted-grasp", OTHER_GRASP: "other-grasp", ESCAPES: "escapes",
+                 FINGER_ON_OBJECT: "finger-on-object"}
+
+
+class TargetError(ValueError):
+    """No meaningful target: unknown grasp, no puncture below sigma_max, margins leave nothing feasible."""
+
+
+def characteristic_length(contour: Contour) -> float:
+    """Default L_c (m): mean distance of the contour from its area centroid (turns dtheta into metres)."""
+    _, pts = contour.sample(32)
+    return float(np.mean(np.linalg.norm(pts - contour.centroid, axis=1)))
+
+
+class _InsideRaster:
+    """Boolean occupancy raster of the object (cv2.fillPoly of a dense polygon) for fast inside tests."""
+
+    def __init__(self, contour: Contour, resolution: float):
+        _, pts = contour.sample(64)
+        lo, hi = contour.bbox
+        self.h = resolution
+        self.origin = lo - 2 * resolution
+        shape = np.ceil((hi - lo) / resolution).astype(int) + 5
+        self.img = np.zeros((shape[1], shape[0]), np.uint8)
+        pix = np.round((pts - self.origin) / resolution * 16).astype(np.int32)  # 4-bit sub-pixel shift
+        cv2.fillPoly(self.img, [pix.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=4)
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        ij = np.round((p - self.origin) / self.h).astype(np.int64)
+        ok = (ij[..., 0] >= 0) & (ij[..., 1] >= 0) & (ij[..., 0] < self.img.shape[1]) & (ij[..., 1] < self.img.shape[0])
+        out = np.zeros(p.shape[:-1], bool)
+        out[ok] = self.img[ij[..., 1][ok], ij[..., 0][ok]] > 0
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class CageSlice:
+    """Free configurations of the gripper at opening ``sigma`` on a grid, labelled by where closing ends.
+
+    x, y: cell centres (m, object frame); theta: cell centres over one symmetry period (rad, periodic).
+    labels: (nx, ny, nt) component label per cell, 0 where a finger is inside the object.
+    drain: component label -> index of the grasp (into report.grasps) the closing descent ends in, or
+        OUTSIDE (-1, escapes) or UNKNOWN (-2, too small to examine or the descent stalled).
+    grasp_index: the grasp whose cage this slice is about; ``in_cage`` the cells of its cage slice.
+    """
+
+    grasp_index: int
+    sigma: float
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    labels: np.ndarray
+    drain: dict
+    gripper: Gripper = field(repr=False)
+
+    @property
+    def in_cage(self) -> np.ndarray:
+        good = [lab for lab, d in self.drain.items() if d == self.grasp_index]
+        return np.isin(self.labels, good)
+
+    @property
+    def steps(self) -> tuple[float, float, float]:
+        return (float(self.x[1] - self.x[0]), float(self.y[1] - self.y[0]), float(self.theta[1] - self.theta[0]))
+
+    def cells(self, poses) -> tuple[np.ndarray, np.ndarray]:
+        """Grid indices (m, 3) of gripper poses (m, 3) and a mask of those inside the grid box."""
+        poses = np.asarray(poses, float).reshape(-1, 3)
+        period = self.gripper.symmetry_period
+        dx, dy, dt = self.steps
+        ix = np.round((poses[:, 0] - self.x[0]) / dx).astype(np.int64)
+        iy = np.round((poses[:, 1] - self.y[0]) / dy).astype(np.int64)
+        it = np.round(((poses[:, 2] % period) - self.theta[0]) / dt).astype(np.int64) % len(self.theta)
+        ok = (ix >= 0) & (iy >= 0) & (ix < len(self.x)) & (iy < len(self.y))
+        return np.stack([np.clip(ix, 0, len(self.x) - 1), np.clip(iy, 0, len(self.y) - 1), it], 1), ok
+
+    def drains(self, poses) -> np.ndarray:
+        """Where closing from each gripper pose (m, 3) at this opening ends: grasp index, OUTSIDE or UNKNOWN;
+        a pose with a finger inside the object gives UNKNOWN - 1 (= -3)."""
+        idx, ok = self.cells(poses)
+        lab = self.labels[idx[:, 0], idx[:, 1], idx[:, 2]]
+        lut = np.full(self.labels.max() + 2, UNKNOWN, dtype=np.int64)
+        for k, d in self.drain.items():
+            lut[k] = d
+        out = lut[lab]
+        out[lab == 0] = UNKNOWN - 1
+        out[~ok] = OUTSIDE
+        return out
+
+
+def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step: float | None = None,
+               theta_steps: int | None = None, min_component_cells: int = 6, max_descents: int = 40) -> CageSlice:
+    """Label the free (x, y, theta) configurations at opening ``sigma`` by where closing from them ends."""
+    contour, gripper = report.contour, report.gripper
+    _check_grasp(report, grasp_index)
+    L = contour.size
+    h = xy_step if xy_step is not None else L / 120
+    period = gripper.symmetry_period
+    nt = theta_steps if theta_steps is not None else max(24, int(round(period / math.radians(2.0))))
+    lo, hi = contour.bbox
+    x = np.arange(lo[0] + h / 2, hi[0], h)
+    y = np.arange(lo[1] + h / 2, hi[1], h)
+    th = (np.arange(nt) + 0.5) * period / nt
+    raster = _InsideRaster(contour, h / 4)
+    # finger k at cell (i, j, t) = (x_i, y_j) + R(theta_t) l_k(sigma): the offsets depend on theta only
+    offsets = gripper.fingers(np.c_[np.zeros((nt, 2)), th], np.full(nt, sigma))  # (nt, n, 2)
+    free = np.ones((len(x), len(y), nt), bool)
+    for k in range(gripper.n_fingers):
+        F = np.empty(free.shape + (2,))
+        F[..., 0] = x[:, None, None] + offsets[None, None, :, k, 0]
+        F[..., 1] = y[None, :, None] + offsets[None, None, :, k, 1]
+        free &= ~raster.contains(F)
+    labels, n = ndimage.label(free)
+    labels = _merge_periodic(labels, n)
+    # one descent per (large enough) component, from its deepest cell
+    dist = ndimage.distance_transform_edt(free, sampling=(h, h, characteristic_length(contour) * period / nt))
+    comp_ids, sizes = np.unique(labels[labels > 0], return_counts=True)
+    order = np.argsort(-sizes)
+    grasps = [g.grasp for g in report.grasps]
+    desc = _Descender(contour, gripper, grasps)
+    drain = {}
+    examined = 0
+    for k in order:
+        lab = int(comp_ids[k])
+        if sizes[k] < min_component_cells or examined >= max_descents:
+            drain[lab] = UNKNOWN
+            continue
+        pos = ndimage.maximum_position(dist, labels, lab)
+        q0 = np.r_[x[pos[0]], y[pos[1]], th[pos[2]], sigma]
+        # the grid cell is free by the raster; start the exact descent where the exact test agrees
+        res = desc.run(q0, {})
+        drain[lab] = int(res.label)
+        examined += 1
+    log.debug("cage slice sigma=%.5f: %d components, %d examined", sigma, len(comp_ids), examined)
+    return CageSlice(grasp_index=grasp_index, sigma=float(sigma), x=x, y=y, theta=th, labels=labels, drain=drain,
+                     gripper=gripper)
+
+
+def _merge_periodic(labels: np.ndarray, n: int) -> np.ndarray:
+    """Join components across the theta seam (index 0 and nt-1 are neighbours)."""
+    parent = np.arange(n + 1)
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    a, b = labels[..., 0].ravel(), labels[..., -1].ravel()
+    sel = (a > 0) & (b > 0)
+    for u, v in set(zip(a[sel].tolist(), b[sel].tolist())):
+        ru, rv = find(u), find(v)
+        if ru != rv:
+            parent[ru] = rv
+    roots = np.array([find(k) for k in range(n + 1)])
+    return roots[labels]
+
+
+def _check_grasp(report: CagingReport, k: int) -> Grasp:
+    if not isinstance(k, (int, np.integer)) or not (0 <= k < len(report.grasps)):
+        raise TargetError(f"grasp {k} does not exist: the report has {len(report.grasps)} grasp(s)"
+                          + (f" (0..{len(report.grasps) - 1})" if report.grasps else ""))
+    return report.grasps[k]
+
+
+def in_cage(report: CagingReport, grasp_index: int, configs, method: str = "descent") -> np.ndarray:
+    """Whether each configuration (m, 4) = (x, y, theta, sigma) lies in the maximal caging set of grasp
+    ``grasp_index``. ``method`` "descent" (exact, per configuration) or "slice" (groups the configurations
+    by sigma into bins of 1/200 of the cage depth and labels one slice per bin)."""
+    g = _check_grasp(report, grasp_index)
+    configs = np.asarray(configs, float).reshape(-1, 4)
+    sigma1 = g.sigma1 if g.sigma1 is not None else report.gripper.sigma_max
+    out = np.zeros(len(configs), bool)
+    below = (configs[:, 3] < sigma1) & (configs[:, 3] > 0)
+    if method == "descent":
+        desc = _Descender(report.contour, report.gripper, [x.grasp for x in report.grasps])
+        F = report.gripper.fingers(configs[:, :3], configs[:, 3])
+        d, _ = report.contour.signed_distance(F)
+        free = np.all(d > 0, axis=1)
+        for k in np.nonzero(below & free)[0]:
+            out[k] = desc.run(configs[k], {}).label == grasp_index
+        return out
+    if method != "slice":
+        raise ValueError(f"unknown membership method {method!r} (descent or slice)")
+    width = max((sigma1 - g.sigma0) / 200, 1e-6)
+    bins = np.floor(configs[:, 3] / width)
+    for b in np.unique(bins[below]):
+        sel = below & (bins == b)
+        sl = cage_slice(report, grasp_index, float(np.median(configs[sel, 3])))
+        out[sel] = sl.drains(configs[sel, :3]) == grasp_index
+    return out
+
+
+# ------------------------------------------------------------------------------------- displacements
+def displaced_gripper_poses(target_pose, displacements, centroid) -> np.ndarray:
+    """Gripper poses in the frame of the displaced object: the object moved by (dx, dy) and turned by
+    dtheta about ``centroid`` (m, object frame); the gripper stayed at ``target_pose``. (m, 3)."""
+    d = np.asarray(displacements, float).reshape(-1, 3)
+    p = np.asarray(target_pose, float)
+    c = np.asarray(centroid, float)
+    rel = p[:2] - c - d[:, :2]
+    cs, sn = np.cos(-d[:, 2]), np.sin(-d[:, 2])
+    rot = np.stack([cs * rel[:, 0] - sn * rel[:, 1], sn * rel[:, 0] + cs * rel[:, 1]], 1)
+    return np.c_[rot + c, p[2] - d[:, 2]]
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """A caging target for one immobilizing grasp.
+
+    pose: gripper pose (x, y, theta) at the target, object frame; sigma_t: opening at the target (m).
+    tolerance: radius (m, metric with L_c) of the ball of object displacements (dx, dy, L_c dtheta) that all
+        still close into the grasp; tolerance_xy (m): pure translations; tolerance_theta (rad): pure rotations.
+    clearance: smallest finger-to-contour distance at the target (m, point-finger contour: physical edge
+        clearance for fingers of the contour's offset radius).
+    slice: the labelled cage slice at sigma_t used for predictions.
+    """
+
+    grasp_index: int
+    grasp: Grasp
+    pose: tuple[float, float, float]
+    sigma_t: float
+    tolerance: float
+    tolerance_xy: float
+    tolerance_theta: float
+    clearance: float
+    char_length: float
+    centroid: tuple[float, float]
+    slice: CageSlice = field(repr=False)
+    naive_tolerance: float = float("nan")
+    candidates: tuple = ()
+
+
+def _outcomes_from_drain(drain: np.ndarray, grasp_index: int) -> np.ndarray:
+    out = np.full(drain.shape, ESCAPES, dtype=np.int64)
+    out[drain == grasp_index] = PREDICTED
+    out[(drain >= 0) & (drain != grasp_index)] = OTHER_GRASP
+    out[drain == UNKNOWN - 1] = FINGER_ON_OBJECT
+    return out
+
+
+def predict(plan: Plan, displacements) -> np.ndarray:
+    """Predicted outcome of closing from the plan's target after the object was displaced by each
+    (dx, dy, dtheta) (m, 3): PREDICTED, OTHER_GRASP, ESCAPES or FINGER_ON_OBJECT (a finger lands on the
+    object as it comes down). Vectorised (slice lookups)."""
+    poses = displaced_gripper_poses(plan.pose, displacements, plan.centroid)
+    return _outcomes_from_drain(plan.slice.drains(poses), plan.grasp_index)
+
+
+def _directions(n_random: int = 200, seed: int = 0) -> np.ndarray:
+    """Unit directions in (dx, dy, L dtheta): the 26 grid directions plus seeded random ones."""
+    g = np.array([[a, b, c] for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)], float)
+    r = np.random.default_rng(seed).normal(size=(n_random, 3))
+    d = np.vstack([g, r])
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def _tolerance(sl: CageSlice, grasp_index: int, pose, centroid, Lc: float, dirs: np.ndarray,
+               r_max: float) -> float:
+    """Smallest first-exit radius over the directions (m in the displacement metric)."""
+    step = min(sl.steps[0], sl.steps[1]) * 0.5
+    radii = np.arange(0.0, r_max + step, step)
+    disp = dirs[:, None, :] * radii[None, :, None]
+    disp = disp.reshape(-1, 3) * np.array([1.0, 1.0, 1.0 / Lc])
+    poses = displaced_gripper_poses(pose, disp, centroid)
+    ok = (sl.drains(poses) == grasp_index).reshape(len(dirs), len(radii))
+    first_bad = np.where(~ok.all(axis=1), np.argmin(ok, axis=1), len(radii))
+    if np.any(first_bad == 0):
+        return 0.0
+    return float(radii[first_bad.min() - 1])
+
+
+def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0.002,
+                puncture_margin: float = 0.15, sigma_max_margin: float = 0.002, char_length: float | None = None,
+                n_sigma: int = 5, xy_step: float | None = None) -> Plan:
+    """The target (pose, sigma_t) inside grasp ``grasp_index``'s cage that maximises the displacement
+    tolerance, subject to: every finger at least ``margin`` (m) from the (point-finger) contour at the
+    target, sigma_t at most sigma_1 - puncture_margin * (sigma_1 - sigma_0), and at most
+    sigma_max - sigma_max_margin. Candidates: ``n_sigma`` openings in (sigma_0, that bound]; at each, the
+    cells of the cage slice deepest in the (x, y, L_c theta) metric; the winner has the largest
+    displacement tolerance (smallest first-exit radius over 226 directions)."""
+    g = _check_grasp(report, grasp_index)
+    contour, gripper = report.contour, report.gripper
+    if g.puncture is None:
+        raise TargetError(
+            f"grasp {grasp_index} has no puncture below sigma_max = {gripper.sigma_max * 1e3:.1f} mm: its cage is "
+            "bounded only by the gripper's stroke; plan with a larger sigma_max or choose another grasp")
+    Lc = characteristic_length(contour) if char_length is None else float(char_length)
+    s0, s1 = g.sigma0, g.sigma1
+    top = min(s1 - puncture_margin * (s1 - s0), gripper.sigma_max - sigma_max_margin)
+    if top <= s0:
+        raise TargetError(f"the margins leave no opening between sigma_0 = {s0 * 1e3:.2f} mm and "
+                          f"sigma_1 = {s1 * 1e3:.2f} mm (puncture_margin {puncture_margin}, "
+                          f"sigma_max margin {sigma_max_margin * 1e3:.1f} mm)")
+    sigmas = s0 + (top - s0) * np.linspace(1.0 / n_sigma, 1.0, n_sigma)
+    dirs = _directions()
+    centroid = tuple(contour.centroid)
+    best = None
+    cands = []
+    for sig in sigmas:
+        sl = cage_slice(report, grasp_index, float(sig), xy_step=xy_step)
+        cage = sl.in_cage
+        if not cage.any():
+            continue
+        dx, dy, dt = sl.steps
+        pad = cage.shape[2]
+        tiled = np.concatenate([cage, cage, cage], axis=2)
+        depth = ndimage.distance_transform_edt(tiled, sampling=(dx, dy, Lc * dt))[:, :, pad:2 * pad]
+        flat = np.argsort(depth.ravel())[::-1][:12]
+        for fi in flat:
+            i, j, k = np.unravel_index(fi, depth.shape)
+            if depth[i, j, k] <= 0:
+                break
+            pose = (float(sl.x[i]), float(sl.y[j]), float(sl.theta[k]))
+            F = gripper.fingers(np.asarray(pose), sig)
+            clr = float(contour.signed_distance(F)[0].min())
+            if clr < margin:
+                continue
+            tol = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs, r_max=4 * float(depth[i, j, k]) + 4 * dx)
+            cands.append((tol, float(sig), pose, clr))
+            if best is None or tol > best[0]:
+                best = (tol, float(sig), pose, clr, sl)
+    if best is None:
+        raise TargetError(f"no target of grasp {grasp_index} keeps every finger {margin * 1e3:.1f} mm clear of the "
+                          "object inside the cage: reduce the margin or the finger radius")
+    tol, sig, pose, clr, sl = best
+    dirs_xy = np.c_[np.cos(np.linspace(0, 2 * np.pi, 72, endpoint=False)),
+                    np.sin(np.linspace(0, 2 * np.pi, 72, endpoint=False)), np.zeros(72)]
+    tol_xy = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs_xy, r_max=contour.size / 2)
+    tol_th = _tolerance(sl, grasp_index, pose, centroid, Lc, np.array([[0, 0, 1.0], [0, 0, -1.0]]),
+                        r_max=Lc * math.pi) / Lc
+    naive = naive_tolerance(report, grasp_index, char_length=Lc, xy_step=xy_step)
+    return Plan(grasp_index=grasp_index, grasp=g, pose=pose, sigma_t=sig, tolerance=tol, tolerance_xy=tol_xy,
+                tolerance_theta=tol_th, clearance=clr, char_length=Lc, centroid=centroid, slice=sl,
+                naive_tolerance=naive, candidates=tuple(sorted(cands, reverse=True)[:10]))
+
+
+def naive_tolerance(report: CagingReport, grasp_index: int, *, char_length: float | None = None,
+                    xy_step: float | None = None) -> float:
+    """Tolerance (m, same metric) of the naive target: the grasp's own pose opened halfway to sigma_1."""
+    g = _check_grasp(report, grasp_index)
+    if g.puncture is None:
+        return float("nan")
+    Lc = characteristic_length(report.contour) if char_length is None else char_length
+    sig = 0.5 * (g.sigma0 + g.sigma1)
+    sl = cage_slice(report, grasp_index, sig, xy_step=xy_step)
+    return _tolerance(sl, grasp_index, g.grasp.pose, tuple(report.contour.centroid), Lc, _directions(),
+                      r_max=report.contour.size / 2)
+
+
+def rank_grasps(report: CagingReport, **kwargs) -> list[dict]:
+    """Every grasp with its plan (or the reason there is none), ranked by displacement tolerance, then by
+    cage depth sigma_1 - sigma_0 (the grasp-quality measure: how far the gripper may open before the object
+    can escape)."""
+    rows = []
+    for k, g in enumerate(report.grasps):
+        try:
+            p = plan_target(report, k, **kwargs)
+            rows.append({"grasp": k, "plan": p, "tolerance": p.tolerance, "cage_depth": g.cage_depth, "error": None})
+        except TargetError as e:
+            rows.append({"grasp": k, "plan": None, "tolerance": 0.0, "cage_depth": g.cage_depth, "error": str(e)})
+    rows.sort(key=lambda r: (-r["tolerance"], -r["cage_depth"]))
+    return rows
