@@ -88,9 +88,9 @@ def test_cli_clockwise_contour_is_reversed_with_warning(tmp_path, capsys):
     cw = {"kind": "closed-bspline", "degree": 2, "control_points": pear().control_points[::-1].tolist()}
     cpath = _write(tmp_path, "cw.contour.json", cw)
     out_json = tmp_path / "r.json"
-    code = main(["cage", str(cpath), str(DATA / "grippers" / "equilateral.gripper.json"), "--json", str(out_json)])
+    code, _, err = _run_cli(["cage", cpath, DATA / "grippers" / "equilateral.gripper.json", "--json", out_json])
     assert code == 0
-    assert "clockwise" in capsys.readouterr().err
+    assert "clockwise" in err and "reversed" in err
     ccw = tmp_path / "r2.json"
     assert main(["cage", str(DATA / "contours" / "pear.contour.json"),
                  str(DATA / "grippers" / "equilateral.gripper.json"), "--json", str(ccw)]) == 0
