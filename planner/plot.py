@@ -72,8 +72,7 @@ def cage_mask(grid: dict, s_grasp: tuple[float, float], sigma1: float | None) ->
     third = grid.get("third_distance")
     if third is not None and np.any(np.isfinite(third)):
         free &= ~(third < 0)
-    top = np.inf if sigma1 is None else sigma1
-    mask = free & (np.nan_to_num(sig, nan=np.inf) < top)
+    mask = free & (np.nan_to_num(sig, nan=np.inf) < (np.inf if sigma1 is None else sigma1))
     if not mask.any():
         return mask
     s = grid["s"]
@@ -128,17 +127,21 @@ def draw_contact_space(ax, report: CagingReport, i: int, j: int, grasp: Grasp | 
     if levels is not None:
         ax.contour(s, s, np.where(exists, sig, np.nan).T, levels=levels, colors="0.6", linewidths=0.4)
     if grasp is not None:
-        cm = cage_mask(grid, _pair_params(grasp.grasp, i, j, contour, gripper), grasp.sigma1)
+        # just below sigma_1: at sigma_1 itself grid cells on both sides of the puncture saddle touch
+        top = None if grasp.sigma1 is None else grasp.sigma0 + 0.995 * (grasp.sigma1 - grasp.sigma0)
+        cm = cage_mask(grid, _pair_params(grasp.grasp, i, j, contour, gripper), top)
         if cm.any():
             shade = np.zeros(sig.shape + (4,))
             shade[cm] = (0.15, 0.15, 0.35, 0.65)
             ax.imshow(shade.transpose(1, 0, 2), origin="lower", extent=ext, interpolation="nearest", aspect="equal")
     for ch in report.chains:
         a, b = ch.s[:, i], ch.s[:, j]
-        jumps = np.r_[np.abs(np.diff(a)) > n / 2, False] | np.r_[np.abs(np.diff(b)) > n / 2, False]
-        a = np.where(np.r_[False, jumps[:-1]], np.nan, a)
-        seq_a, seq_b = (np.r_[a, a[:1]], np.r_[b, b[:1]]) if ch.closed else (a, b)
-        ax.plot(seq_a, seq_b, color="k", lw=0.9)
+        if ch.closed:
+            a, b = np.r_[a, a[:1]], np.r_[b, b[:1]]
+        # split the polyline where it wraps around the periodic seams
+        cut = np.nonzero((np.abs(np.diff(a)) > n / 2) | (np.abs(np.diff(b)) > n / 2))[0] + 1
+        for seg_a, seg_b in zip(np.split(a, cut), np.split(b, cut)):
+            ax.plot(seg_a, seg_b, color="k", lw=0.9)
     seen = set()
     for cp in report.critical_points:
         st = _ROLE_STYLE[cp.role]
