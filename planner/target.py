@@ -131,8 +131,13 @@ class CageSlice:
 
 
 def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step: float | None = None,
-               theta_steps: int | None = None, min_component_cells: int = 6, max_descents: int = 40) -> CageSlice:
-    """Label the free (x, y, theta) configurations at opening ``sigma`` by where closing from them ends."""
+               theta_steps: int | None = None, box=None, min_component_cells: int = 6,
+               max_descents: int = 40) -> CageSlice:
+    """Label the free (x, y, theta) configurations at opening ``sigma`` by where closing from them ends.
+
+    The grid covers the contour's bounding box (every pose whose fingers can surround the object) or
+    ``box`` = ((xmin, xmax), (ymin, ymax)) in metres; theta always covers one symmetry period.
+    Default steps: L/120 in x and y (L = contour size), 2 degrees in theta."""
     contour, gripper = report.contour, report.gripper
     _check_grasp(report, grasp_index)
     L = contour.size
@@ -140,10 +145,15 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
     period = gripper.symmetry_period
     nt = theta_steps if theta_steps is not None else max(24, int(round(period / math.radians(2.0))))
     lo, hi = contour.bbox
+    if box is not None:
+        (lo0, hi0), (lo1, hi1) = box
+        lo, hi = np.array([lo0, lo1]), np.array([hi0, hi1])
     x = np.arange(lo[0] + h / 2, hi[0], h)
     y = np.arange(lo[1] + h / 2, hi[1], h)
+    if len(x) < 2 or len(y) < 2:
+        raise TargetError("cage slice box is smaller than two grid steps")
     th = (np.arange(nt) + 0.5) * period / nt
-    raster = _InsideRaster(contour, h / 4)
+    raster = _InsideRaster(contour, max(h / 4, 2e-5))
     # finger k at cell (i, j, t) = (x_i, y_j) + R(theta_t) l_k(sigma): the offsets depend on theta only
     offsets = gripper.fingers(np.c_[np.zeros((nt, 2)), th], np.full(nt, sigma))  # (nt, n, 2)
     free = np.ones((len(x), len(y), nt), bool)
@@ -155,7 +165,8 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
     labels, n = ndimage.label(free)
     labels = _merge_periodic(labels, n)
     # one descent per (large enough) component, from its deepest cell
-    dist = ndimage.distance_transform_edt(free, sampling=(h, h, characteristic_length(contour) * period / nt))
+    # chamfer distance (cheap) to pick a deep cell of each component as the descent's start
+    dist = ndimage.distance_transform_cdt(free, metric="taxicab")
     comp_ids, sizes = np.unique(labels[labels > 0], return_counts=True)
     order = np.argsort(-sizes)
     grasps = [g.grasp for g in report.grasps]
@@ -269,8 +280,14 @@ class Plan:
     char_length: float
     centroid: tuple[float, float]
     slice: CageSlice = field(repr=False)
+    fine_slice: CageSlice | None = field(default=None, repr=False)
     naive_tolerance: float = float("nan")
     candidates: tuple = ()
+
+    def drains(self, poses) -> np.ndarray:
+        """Slice lookup for gripper poses at sigma_t: the fine local slice where it covers them, else the
+        coarse one (see CageSlice.drains)."""
+        return _drains(self.slice, self.fine_slice, poses)
 
 
 def _outcomes_from_drain(drain: np.ndarray, grasp_index: int) -> np.ndarray:
@@ -281,12 +298,22 @@ def _outcomes_from_drain(drain: np.ndarray, grasp_index: int) -> np.ndarray:
     return out
 
 
+def _drains(coarse: CageSlice, fine: CageSlice | None, poses) -> np.ndarray:
+    poses = np.asarray(poses, float).reshape(-1, 3)
+    out = coarse.drains(poses)
+    if fine is not None:
+        _, ok = fine.cells(poses)
+        if ok.any():
+            out[ok] = fine.drains(poses[ok])
+    return out
+
+
 def predict(plan: Plan, displacements) -> np.ndarray:
     """Predicted outcome of closing from the plan's target after the object was displaced by each
     (dx, dy, dtheta) (m, 3): PREDICTED, OTHER_GRASP, ESCAPES or FINGER_ON_OBJECT (a finger lands on the
     object as it comes down). Vectorised (slice lookups)."""
     poses = displaced_gripper_poses(plan.pose, displacements, plan.centroid)
-    return _outcomes_from_drain(plan.slice.drains(poses), plan.grasp_index)
+    return _outcomes_from_drain(plan.drains(poses), plan.grasp_index)
 
 
 def _directions(n_random: int = 200, seed: int = 0) -> np.ndarray:
@@ -298,28 +325,31 @@ def _directions(n_random: int = 200, seed: int = 0) -> np.ndarray:
 
 
 def _tolerance(sl: CageSlice, grasp_index: int, pose, centroid, Lc: float, dirs: np.ndarray,
-               r_max: float) -> float:
-    """Smallest first-exit radius over the directions (m in the displacement metric)."""
-    step = min(sl.steps[0], sl.steps[1]) * 0.5
+               r_max: float, fine: CageSlice | None = None) -> float:
+    """Smallest first-exit radius over the directions (m in the displacement metric), marched in steps of
+    half a grid cell of the finest slice that covers the poses."""
+    ref = fine if fine is not None else sl
+    step = min(ref.steps[0], ref.steps[1]) * 0.5
     radii = np.arange(0.0, r_max + step, step)
     disp = dirs[:, None, :] * radii[None, :, None]
     disp = disp.reshape(-1, 3) * np.array([1.0, 1.0, 1.0 / Lc])
     poses = displaced_gripper_poses(pose, disp, centroid)
-    ok = (sl.drains(poses) == grasp_index).reshape(len(dirs), len(radii))
+    ok = (_drains(sl, fine, poses) == grasp_index).reshape(len(dirs), len(radii))
     first_bad = np.where(~ok.all(axis=1), np.argmin(ok, axis=1), len(radii))
     if np.any(first_bad == 0):
         return 0.0
     return float(radii[first_bad.min() - 1])
 
 
-def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0.002,
+def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0.0005,
                 puncture_margin: float = 0.15, sigma_max_margin: float = 0.002, char_length: float | None = None,
-                n_sigma: int = 5, xy_step: float | None = None) -> Plan:
+                n_sigma: int = 6, xy_step: float | None = None, refine: int = 4,
+                candidates_per_sigma: int = 20) -> Plan:
     """The target (pose, sigma_t) inside grasp ``grasp_index``'s cage that maximises the displacement
     tolerance, subject to: every finger at least ``margin`` (m) from the (point-finger) contour at the
     target, sigma_t at most sigma_1 - puncture_margin * (sigma_1 - sigma_0), and at most
     sigma_max - sigma_max_margin. Candidates: ``n_sigma`` openings in (sigma_0, that bound]; at each, the
-    cells of the cage slice deepest in the (x, y, L_c theta) metric; the winner has the largest
+    ``candidates_per_sigma`` cells of the cage slice deepest in the (x, y, L_c theta) metric that clear the margin; the winner has the largest
     displacement tolerance (smallest first-exit radius over 226 directions)."""
     g = _check_grasp(report, grasp_index)
     contour, gripper = report.contour, report.gripper
@@ -345,49 +375,94 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
         if not cage.any():
             continue
         dx, dy, dt = sl.steps
-        pad = cage.shape[2]
-        tiled = np.concatenate([cage, cage, cage], axis=2)
-        depth = ndimage.distance_transform_edt(tiled, sampling=(dx, dy, Lc * dt))[:, :, pad:2 * pad]
-        flat = np.argsort(depth.ravel())[::-1][:12]
-        for fi in flat:
-            i, j, k = np.unravel_index(fi, depth.shape)
-            if depth[i, j, k] <= 0:
-                break
-            pose = (float(sl.x[i]), float(sl.y[j]), float(sl.theta[k]))
-            F = gripper.fingers(np.asarray(pose), sig)
-            clr = float(contour.signed_distance(F)[0].min())
-            if clr < margin:
-                continue
-            tol = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs, r_max=4 * float(depth[i, j, k]) + 4 * dx)
-            cands.append((tol, float(sig), pose, clr))
-            if best is None or tol > best[0]:
-                best = (tol, float(sig), pose, clr, sl)
-    if best is None:
+        depth, (i0, j0, k0) = _cage_depth(cage, (dx, dy, Lc * dt))
+        flat = np.argsort(depth.ravel())[::-1][:400]
+        flat = flat[depth.ravel()[flat] > 0]
+        if not len(flat):
+            continue
+        a, b, c = np.unravel_index(flat, depth.shape)
+        ii, jj, kk = a + i0, b + j0, (c + k0) % cage.shape[2]
+        poses = np.c_[sl.x[ii], sl.y[jj], sl.theta[kk]]
+        # exact finger clearance of the deepest cells; keep those clearing the margin, best depth first
+        F = gripper.fingers(poses, np.full(len(poses), sig))
+        clr_all = contour.signed_distance(F.reshape(-1, 2))[0].reshape(len(poses), -1).min(axis=1)
+        keep = np.nonzero(clr_all >= margin)[0][:candidates_per_sigma]
+        # the grasp's own pose at this opening is always a candidate (so the plan is never worse than it)
+        gpose = np.asarray(g.grasp.pose)
+        g_clr = float(contour.signed_distance(gripper.fingers(gpose, sig))[0].min())
+        todo = [(tuple(float(v) for v in poses[q]), float(clr_all[q]), float(depth[a[q], b[q], c[q]])) for q in keep]
+        if g_clr >= margin:
+            todo.append((tuple(float(v) for v in gpose), g_clr, 2 * dx))
+        for pose, clr, dep in todo:
+            tol = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs, r_max=4 * dep + 4 * dx)
+            cands.append((tol, float(sig), pose, clr, sl))
+    if not cands:
         raise TargetError(f"no target of grasp {grasp_index} keeps every finger {margin * 1e3:.1f} mm clear of the "
                           "object inside the cage: reduce the margin or the finger radius")
-    tol, sig, pose, clr, sl = best
+    # the best few on the coarse slices, re-measured on fine local slices
+    cands.sort(key=lambda cnd: -cnd[0])
+    best = None
+    for tol0, sig, pose, clr, sl in cands[:3]:
+        tol, fine, reach = _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine)
+        if best is None or tol > best[0]:
+            best = (tol, sig, pose, clr, sl, fine)
+    tol, sig, pose, clr, sl, fine = best
     dirs_xy = np.c_[np.cos(np.linspace(0, 2 * np.pi, 72, endpoint=False)),
                     np.sin(np.linspace(0, 2 * np.pi, 72, endpoint=False)), np.zeros(72)]
-    tol_xy = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs_xy, r_max=contour.size / 2)
+    tol_xy = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs_xy, r_max=contour.size / 2, fine=fine)
     tol_th = _tolerance(sl, grasp_index, pose, centroid, Lc, np.array([[0, 0, 1.0], [0, 0, -1.0]]),
-                        r_max=Lc * math.pi) / Lc
-    naive = naive_tolerance(report, grasp_index, char_length=Lc, xy_step=xy_step)
+                        r_max=Lc * math.pi, fine=fine) / Lc
+    naive = naive_tolerance(report, grasp_index, char_length=Lc, xy_step=xy_step, refine=refine)
     return Plan(grasp_index=grasp_index, grasp=g, pose=pose, sigma_t=sig, tolerance=tol, tolerance_xy=tol_xy,
                 tolerance_theta=tol_th, clearance=clr, char_length=Lc, centroid=centroid, slice=sl,
-                naive_tolerance=naive, candidates=tuple(sorted(cands, reverse=True)[:10]))
+                fine_slice=fine, naive_tolerance=naive, candidates=tuple(c[:4] for c in cands[:10]))
+
+
+def _cage_depth(cage: np.ndarray, sampling) -> tuple[np.ndarray, tuple[int, int, int]]:
+    """Euclidean distance (metric ``sampling``) of each cage cell to the nearest non-cage cell, on the cage's
+    bounding box grown by one cell (theta periodic: the whole period, tiled, when the cage spans it).
+    Returns the depth array and the offset (i0, j0, k0) of its origin in the slice grid."""
+    idx = np.argwhere(cage)
+    lo = np.maximum(idx.min(axis=0) - 1, 0)
+    hi = np.minimum(idx.max(axis=0) + 2, cage.shape)
+    nt = cage.shape[2]
+    if hi[2] - lo[2] >= nt - 2:
+        sub = cage[lo[0]:hi[0], lo[1]:hi[1], :]
+        tiled = np.concatenate([sub, sub, sub], axis=2)
+        depth = ndimage.distance_transform_edt(tiled, sampling=sampling)[:, :, nt:2 * nt]
+        return depth, (int(lo[0]), int(lo[1]), 0)
+    # not spanning the period: crop in theta too, with the wrap handled by rolling the cage to start at lo
+    ks = np.arange(lo[2] - 1, hi[2] + 1) % nt
+    sub = np.pad(cage[lo[0]:hi[0], lo[1]:hi[1], :][:, :, ks], ((1, 1), (1, 1), (0, 0)))
+    depth = ndimage.distance_transform_edt(sub, sampling=sampling)[1:-1, 1:-1, :]
+    return depth, (int(lo[0]), int(lo[1]), int(ks[0]))
+
+
+def _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine):
+    """Tolerance re-marched on a local slice at 1/refine of the grid step (twice the theta resolution)
+    around ``pose``. Returns (tolerance, fine slice, reach of its box)."""
+    h = sl.steps[0]
+    reach = 2.5 * tol0 + 6 * h
+    box = ((pose[0] - reach, pose[0] + reach), (pose[1] - reach, pose[1] + reach))
+    fine = cage_slice(report, grasp_index, sl.sigma, xy_step=h / refine, theta_steps=len(sl.theta) * 2, box=box)
+    tol = _tolerance(sl, grasp_index, pose, tuple(report.contour.centroid), Lc, dirs, r_max=reach, fine=fine)
+    return tol, fine, reach
 
 
 def naive_tolerance(report: CagingReport, grasp_index: int, *, char_length: float | None = None,
-                    xy_step: float | None = None) -> float:
-    """Tolerance (m, same metric) of the naive target: the grasp's own pose opened halfway to sigma_1."""
+                    xy_step: float | None = None, refine: int = 4) -> float:
+    """Tolerance (m, same metric and refinement) of the naive target: the grasp's own pose opened halfway
+    to sigma_1."""
     g = _check_grasp(report, grasp_index)
     if g.puncture is None:
         return float("nan")
     Lc = characteristic_length(report.contour) if char_length is None else char_length
     sig = 0.5 * (g.sigma0 + g.sigma1)
     sl = cage_slice(report, grasp_index, sig, xy_step=xy_step)
-    return _tolerance(sl, grasp_index, g.grasp.pose, tuple(report.contour.centroid), Lc, _directions(),
+    dirs = _directions()
+    tol0 = _tolerance(sl, grasp_index, g.grasp.pose, tuple(report.contour.centroid), Lc, dirs,
                       r_max=report.contour.size / 2)
+    return _refined_tolerance(report, grasp_index, sl, g.grasp.pose, tol0, Lc, dirs, refine)[0]
 
 
 def rank_grasps(report: CagingReport, **kwargs) -> list[dict]:
