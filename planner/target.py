@@ -412,6 +412,7 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     tol_xy = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs_xy, r_max=contour.size / 2, fine=fine)
     tol_th = _tolerance(sl, grasp_index, pose, centroid, Lc, np.array([[0, 0, 1.0], [0, 0, -1.0]]),
                         r_max=Lc * math.pi, fine=fine) / Lc
+    tol = min(tol, tol_xy, Lc * tol_th)  # the ball cannot exceed the pure-translation/rotation radii
     naive = naive_tolerance(report, grasp_index, char_length=Lc, xy_step=xy_step, refine=refine)
     return Plan(grasp_index=grasp_index, grasp=g, pose=pose, sigma_t=sig, tolerance=tol, tolerance_xy=tol_xy,
                 tolerance_theta=tol_th, clearance=clr, char_length=Lc, centroid=centroid, slice=sl,
