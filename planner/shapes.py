@@ -1,8 +1,9 @@
 """Generic test and demo shapes as closed quadratic B-splines (metres, object frame, CCW).
 
-Each shape is about 10 cm across. ``ellipse``, ``pear``, ``peanut``, ``rounded_l`` and ``star``
-are generic (isolated critical points); ``circle`` and ``regular_polygon`` are symmetric shapes
-with continuous families of critical points (the planner reports them as degenerate).
+Each shape is about 10 cm across. ``ellipse``, ``pear``, ``peanut``, ``tapered_l`` and ``star`` are
+generic (isolated critical points). ``rounded_l`` has exactly parallel straight sides, so two fingers
+across an arm form a continuous family of double normals; ``circle`` and ``regular_polygon`` are
+symmetric. The planner reports such families as degenerate.
 """
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import numpy as np
 
 from .contour import Contour
 
-__all__ = ["ellipse", "pear", "peanut", "rounded_l", "star", "circle", "regular_polygon", "SHAPES", "by_name"]
+__all__ = ["ellipse", "pear", "peanut", "rounded_l", "tapered_l", "star", "circle", "regular_polygon", "SHAPES", "by_name"]
 
 
 def _polar(radius_fn, n: int, offset: float = 0.0) -> Contour:
@@ -48,6 +49,24 @@ def rounded_l(n_per_edge: int = 2, arm: float = 0.09, width: float = 0.04) -> Co
     return Contour(P)
 
 
+def tapered_l(n_per_edge: int = 2, arm: float = 0.09, width: float = 0.04, taper: float = 0.12) -> Contour:
+    """An L whose arms taper (no two sides parallel) and whose corners are rounded by the B-spline:
+    the generic counterpart of :func:`rounded_l`."""
+    w0, w1 = width * (1 + taper / 2), width * (1 - taper / 2)
+    corners = np.array([[0, 0], [arm, 0], [arm, w1], [w0, w0 * 1.05], [w1 * 1.1, arm * 0.85], [0, arm * 0.85]])
+    corners[5, 0] -= 0.004  # the outer left side leans
+    pts = []
+    for k in range(len(corners)):
+        p, q = corners[k], corners[(k + 1) % len(corners)]
+        m = max(1, int(round(n_per_edge * np.linalg.norm(q - p) / width)))
+        normal = np.array([q[1] - p[1], p[0] - q[0]]) / np.linalg.norm(q - p)  # outward for a CCW outline
+        for t in np.arange(m) / m:
+            # bow every side slightly (no straight spans: straight facing sides give families)
+            pts.append(p + t * (q - p) + 0.0025 * np.sin(np.pi * t) * normal * (1 + 0.3 * k % 2))
+    P = np.array(pts) - corners.mean(axis=0)
+    return Contour(P)
+
+
 def star(n: int = 40, lobes: int = 5) -> Contour:
     """A lobed star, slightly irregular so that its critical points are isolated."""
     return _polar(lambda p: 0.042 * (1 + 0.18 * np.cos(lobes * p) + 0.04 * np.cos(2 * p) + 0.02 * np.sin(p)), n)
@@ -70,6 +89,7 @@ SHAPES = {
     "pear": pear,
     "peanut": peanut,
     "rounded-l": rounded_l,
+    "tapered-l": tapered_l,
     "star": star,
     "circle": circle,
     "square": lambda: regular_polygon(4),
