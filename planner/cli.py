@@ -74,6 +74,55 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_target(args) -> int:
+    from .analysis import analyze
+    from .target import rank_grasps, TargetError
+    contour, gripper = _prepare(args)
+    report = analyze(contour, gripper, samples_per_span=args.samples_per_span)
+    if not report.grasps:
+        raise TargetError("the object has no immobilizing grasp for this gripper: nothing to target")
+    kw = dict(margin=args.margin, puncture_margin=args.puncture_margin, char_length=args.char_length)
+    rows = rank_grasps(report, **kw)
+    chosen = args.grasp
+    if chosen is None:
+        chosen = next((r["grasp"] for r in rows if r["plan"] is not None), None)
+        if chosen is None:
+            raise TargetError("no grasp has a feasible target: " + "; ".join(
+                f"grasp {r['grasp']}: {r['error']}" for r in rows))
+    elif not (0 <= chosen < len(report.grasps)):
+        raise TargetError(f"grasp {chosen} does not exist: the report has {len(report.grasps)} grasp(s) "
+                          f"(0..{len(report.grasps) - 1})")
+    row = next(r for r in rows if r["grasp"] == chosen)
+    if row["plan"] is None:
+        raise TargetError(f"grasp {chosen}: {row['error']}")
+    plan = row["plan"]
+    print(f"{'rank':>4} {'grasp':>5} {'sigma0 mm':>9} {'sigma1 mm':>9} {'depth mm':>8} {'tolerance mm':>12}  note")
+    for k, r in enumerate(rows):
+        g = report.grasps[r["grasp"]]
+        s1 = f"{g.sigma1 * 1e3:9.3f}" if g.puncture else f"{'-':>9}"
+        note = "chosen" if r["grasp"] == chosen else (r["error"] or "")
+        print(f"{k:>4} {r['grasp']:>5} {g.sigma0 * 1e3:9.3f} {s1} {g.cage_depth * 1e3:8.3f} "
+              f"{r['tolerance'] * 1e3:12.3f}  {note[:70]}")
+    print(f"target of grasp {chosen}: pose {_fmt_pose(plan.pose)}, sigma_t {plan.sigma_t * 1e3:.3f} mm")
+    print(f"tolerance: {plan.tolerance * 1e3:.2f} mm ball (dx, dy, L_c dtheta; L_c = {plan.char_length * 1e3:.1f} mm), "
+          f"{plan.tolerance_xy * 1e3:.2f} mm pure translation, {math.degrees(plan.tolerance_theta):.2f} deg pure rotation; "
+          f"finger clearance {plan.clearance * 1e3:.2f} mm; naive target {plan.naive_tolerance * 1e3:.2f} mm")
+    if args.json:
+        doc = {"contour": str(args.contour), "gripper": gripper.to_dict(), "grasp": chosen,
+               "target": {"pose": list(plan.pose), "sigma": plan.sigma_t},
+               "tolerance_m": plan.tolerance, "tolerance_xy_m": plan.tolerance_xy,
+               "tolerance_theta_rad": plan.tolerance_theta, "char_length_m": plan.char_length,
+               "clearance_m": plan.clearance, "naive_tolerance_m": plan.naive_tolerance,
+               "ranking": [{"grasp": r["grasp"], "tolerance_m": r["tolerance"], "cage_depth_m": r["cage_depth"],
+                            "error": r["error"]} for r in rows]}
+        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+        print(f"target written to {args.json}")
+    if args.plot:
+        from .plot import plot_cage_slice
+        print(f"figure written to {plot_cage_slice(report, plan, args.plot)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m planner", description="Three-finger caging planner")
     ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -91,6 +140,16 @@ def build_parser() -> argparse.ArgumentParser:
     common(p)
     p.add_argument("--json", metavar="OUT", help="write the caging report (conventions.md) to OUT")
     p.set_defaults(func=cmd_cage)
+    p = sub.add_parser("target", help="caging target with maximal displacement tolerance, and the grasp ranking")
+    common(p)
+    p.add_argument("--grasp", type=int, default=None, help="grasp to target (default: the most tolerant)")
+    p.add_argument("--margin", type=float, default=0.0005, help="finger clearance at the target, m (default 0.0005)")
+    p.add_argument("--puncture-margin", type=float, default=0.15,
+                   help="keep sigma_t below sigma_1 - this fraction of the cage depth (default 0.15)")
+    p.add_argument("--char-length", type=float, default=None, help="L_c weighting dtheta, m (default: object radius)")
+    p.add_argument("--json", metavar="OUT", help="write the target and ranking as JSON")
+    p.add_argument("--plot", metavar="PNG", help="draw the cage slice at sigma_t")
+    p.set_defaults(func=cmd_target)
     p = sub.add_parser("plot", help="contact space, cage and grasp figure")
     common(p)
     p.add_argument("--grasp", type=int, default=0, help="which grasp's cage to shade (default 0)")

@@ -23,7 +23,7 @@ from .types import CagingReport, Grasp  # noqa: E402
 
 log = logging.getLogger(__name__)
 
-__all__ = ["plot_report", "draw_configuration", "draw_contact_space", "cage_mask"]
+__all__ = ["plot_report", "plot_cage_slice", "draw_configuration", "draw_contact_space", "cage_mask"]
 
 _ROLE_STYLE = {
     "grasp": dict(marker="o", color="tab:blue", label="immobilizing grasp (index 0)"),
@@ -225,4 +225,67 @@ def plot_report(report: CagingReport, out: str | Path, grasp: int = 0) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     log.info("figure written to %s", out)
+    return out
+
+
+def plot_cage_slice(report: CagingReport, plan, out: str | Path) -> Path:
+    """The cage slice at sigma_t: for several gripper angles around the target, the (x, y) cells of the
+    grasp's cage (fine local slice), the target and its translational tolerance circle; the predicted
+    outcome of object displacements (dx, dy) at dtheta = 0; and the object with the fingers at the target."""
+    from .target import OUTCOME_NAMES, predict
+
+    out = Path(out)
+    contour, gripper = report.contour, report.gripper
+    sl = plan.fine_slice if plan.fine_slice is not None else plan.slice
+    fig, axes = plt.subplots(2, 3, figsize=(13, 8.5))
+    cage = sl.in_cage
+    th0 = plan.pose[2]
+    offsets = np.array([-1.0, -0.5, 0.0, 0.5]) * max(plan.tolerance_theta, sl.steps[2])
+    ext = np.array([sl.x[0], sl.x[-1], sl.y[0], sl.y[-1]]) * 1e3
+    for ax, dth in zip(axes.ravel()[:4], offsets):
+        th = th0 + dth
+        k = int(np.round(((th % gripper.symmetry_period) - sl.theta[0]) / sl.steps[2])) % len(sl.theta)
+        free = sl.labels[:, :, k] > 0
+        img = np.where(cage[:, :, k], 2, np.where(free, 1, 0)).T
+        ax.imshow(img, origin="lower", extent=ext, cmap=matplotlib.colors.ListedColormap(["0.75", "white", "tab:blue"]),
+                  vmin=0, vmax=2, interpolation="nearest")
+        ax.plot(plan.pose[0] * 1e3, plan.pose[1] * 1e3, "k+", ms=12, mew=2, label="target")
+        circ = plt.Circle((plan.pose[0] * 1e3, plan.pose[1] * 1e3), plan.tolerance_xy * 1e3, fill=False,
+                          ec="tab:red", lw=1.2, label=f"xy tolerance {plan.tolerance_xy * 1e3:.2f} mm")
+        ax.add_patch(circ)
+        ax.set_title(f"gripper theta = target {np.degrees(dth):+.1f} deg", fontsize=9)
+        ax.set_xlabel("gripper x (mm, object frame)")
+        ax.set_ylabel("gripper y (mm)")
+        ax.legend(fontsize=7, loc="upper right")
+    # predicted outcome of object displacements (dx, dy), dtheta = 0
+    ax = axes.ravel()[4]
+    R = 3 * plan.tolerance_xy
+    g = np.linspace(-R, R, 121)
+    DX, DY = np.meshgrid(g, g, indexing="xy")
+    o = predict(plan, np.c_[DX.ravel(), DY.ravel(), np.zeros(DX.size)]).reshape(DX.shape)
+    cmap = matplotlib.colors.ListedColormap(["tab:green", "tab:orange", "tab:red", "0.3"])
+    ax.imshow(o, origin="lower", extent=[-R * 1e3, R * 1e3, -R * 1e3, R * 1e3], cmap=cmap, vmin=-0.5, vmax=3.5,
+              interpolation="nearest")
+    ax.add_patch(plt.Circle((0, 0), plan.tolerance_xy * 1e3, fill=False, ec="k", lw=1.0, ls="--"))
+    handles = [matplotlib.patches.Patch(color=cmap(i), label=OUTCOME_NAMES[i]) for i in range(4)]
+    ax.legend(handles=handles, fontsize=7, loc="upper right")
+    ax.set_title("predicted outcome of object displacement (dtheta = 0)", fontsize=9)
+    ax.set_xlabel("dx (mm)")
+    ax.set_ylabel("dy (mm)")
+    # object with fingers at the target
+    ax = axes.ravel()[5]
+    g0 = plan.grasp
+    draw_configuration(ax, contour, gripper, g0.grasp.pose, g0.sigma0, style="open", color="tab:blue",
+                       label=f"grasp sigma0 {g0.sigma0 * 1e3:.2f} mm")
+    draw_configuration(ax, contour, gripper, plan.pose, plan.sigma_t, style="filled", color="tab:green",
+                       label=f"target sigma_t {plan.sigma_t * 1e3:.2f} mm")
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title(f"tolerance {plan.tolerance * 1e3:.2f} mm (ball, L_c {plan.char_length * 1e3:.0f} mm), "
+                 f"{np.degrees(plan.tolerance_theta):.1f} deg; naive {plan.naive_tolerance * 1e3:.2f} mm", fontsize=8)
+    fig.suptitle(f"cage slice of grasp {plan.grasp_index} at sigma_t = {plan.sigma_t * 1e3:.2f} mm "
+                 f"(sigma0 {g0.sigma0 * 1e3:.2f}, sigma1 {g0.sigma1 * 1e3:.2f} mm): blue = cage, white = free, "
+                 "grey = finger in object", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
     return out

@@ -116,3 +116,16 @@ def test_cli_report_follows_conventions(tmp_path):
             p = g["puncture"]
             assert p["kind"] in ("two-finger", "three-finger") and p["sigma"] > g["sigma"]
             assert set(p) >= {"sigma", "pose", "kind", "contacts"}
+
+
+def test_cli_target_json_and_bad_grasp(tmp_path):
+    out_json = tmp_path / "target.json"
+    code, out, err = _run_cli(["target", DATA / "contours" / "pear.contour.json",
+                               DATA / "grippers" / "equilateral.gripper.json", "--json", out_json])
+    assert code == 0, err
+    doc = json.loads(out_json.read_text())
+    assert doc["grasp"] == 0 and len(doc["target"]["pose"]) == 3 and doc["tolerance_m"] > 0
+    assert doc["ranking"][0]["grasp"] == 0
+    code, out, err = _run_cli(["target", DATA / "contours" / "pear.contour.json",
+                               DATA / "grippers" / "equilateral.gripper.json", "--grasp", "7"])
+    assert code == 2 and "does not exist" in err and len(err.strip().splitlines()) == 1
