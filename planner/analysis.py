@@ -77,7 +77,7 @@ def _collapse_families(grasps: list[Grasp], L: float) -> list[Grasp]:
             same1 = (o.sigma1 is None and g.sigma1 is None) or (
                 o.sigma1 is not None and g.sigma1 is not None and abs(o.sigma1 - g.sigma1) < 1e-4 * L)
             if same0 and same1:
-                out[k] = Grasp(o.grasp, o.puncture, o.copies, o.family_size + g.family_size)
+                out[k] = Grasp(o.grasp, o.puncture, o.copies, o.family_size + g.family_size, o.escape)
                 break
         else:
             out.append(g)
@@ -120,11 +120,11 @@ def analyze(contour: Contour, gripper: Gripper, *, samples_per_span: int = 8,
         _raise_if_too_large(contour, gripper, samples_per_span)
 
     t0 = time.perf_counter()
-    punct, _records = assign_punctures(contour, gripper, grasp_cps, candidates, chains)
+    punct, escapes, _records = assign_punctures(contour, gripper, grasp_cps, candidates, chains)
     timings["topological_check"] = time.perf_counter() - t0
 
     degenerate = any(c.degenerate for c in cps if c.role in ("grasp", "puncture"))
-    grasps = [Grasp(g, p, copies=gripper.copies) for g, p in zip(grasp_cps, punct)]
+    grasps = [Grasp(g, p, copies=gripper.copies, escape=e) for g, p, e in zip(grasp_cps, punct, escapes)]
     if degenerate:
         log.warning("shape is degenerate for this gripper: continuous families of critical points")
         grasps = _collapse_families(grasps, L)

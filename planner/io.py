@@ -93,12 +93,17 @@ def critical_point_to_dict(cp: CriticalPoint) -> dict:
 
 def report_to_dict(report: CagingReport, contour_path: str | None = None) -> dict:
     """The caging report of conventions.md. Each physical grasp appears ONCE with a ``"copies"`` field
-    (3 for the equilateral gripper: the relabelled copies differ by 2 pi / 3 in theta)."""
+    (3 for the equilateral gripper: the relabelled copies differ by 2 pi / 3 in theta). Extra fields per
+    grasp: ``"degenerate"`` (the grasp belongs to a continuous family: its puncture is not certified) and
+    ``"escape"`` (sigma and kind of the critical point where its component, merged with other grasps'
+    cages, joins the outside: the group cage)."""
     grasps = []
     for g in report.grasps:
         d = critical_point_to_dict(g.grasp)
         d["puncture"] = None if g.puncture is None else critical_point_to_dict(g.puncture)
         d["copies"] = g.copies
+        d["degenerate"] = bool(g.grasp.degenerate)
+        d["escape"] = None if g.escape is None else {"sigma": round(float(g.escape.sigma), 9), "kind": g.escape.kind}
         if g.family_size > 1:
             d["family_size"] = g.family_size
         grasps.append(d)

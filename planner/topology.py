@@ -342,20 +342,23 @@ class _UnionFind:
 
 def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPoint],
                      candidates: list[CriticalPoint], chains: list[ContactChain] | None = None,
-                     ) -> tuple[list[CriticalPoint | None], list[dict]]:
+                     ) -> tuple[list[CriticalPoint | None], list[CriticalPoint | None], list[dict]]:
     """For each grasp, its puncture among ``candidates`` (index-1 equilibria), by descent on both sides
-    and a union-find merge in increasing sigma. Returns (punctures aligned with grasps, a log of every
-    candidate examined: sigma, kind, side labels)."""
+    and a union-find merge in increasing sigma; and its ESCAPE: the critical point at which its component
+    (possibly already merged with other grasps' cages) joins the outside component. Below the escape,
+    closing from anywhere in that component ends in one of the grasps merged into it.
+    Returns (punctures, escapes, a log of every candidate examined: sigma, kind, side labels)."""
     desc = _Descender(contour, gripper, grasps)
     uf = _UnionFind()
     punct: list[CriticalPoint | None] = [None] * len(grasps)
+    escape: list[CriticalPoint | None] = [None] * len(grasps)
     records = []
-    unknown_counter = [0]
+    unknown_counter = 0
     floor = min((gp.sigma for gp in grasps), default=np.inf)
     for cp in sorted(candidates, key=lambda c: c.sigma):
         if cp.sigma <= floor:
             continue
-        if all(p is not None for p in punct):
+        if all(p is not None for p in punct) and all(e is not None for e in escape):
             break
         labels = []
         ends = []
@@ -363,23 +366,29 @@ def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPo
             res = desc.run(q0, act)
             lab = res.label
             if lab == UNKNOWN:
-                unknown_counter[0] += 1
-                lab = ("unknown", unknown_counter[0])
+                unknown_counter += 1
+                lab = ("unknown", unknown_counter)
                 log.warning("descent from %s critical point at sigma %.6f stalled at sigma %.6f pose %s "
                             "(no known grasp there)", cp.kind, cp.sigma, res.sigma, np.round(res.pose, 5))
             labels.append(lab)
             ends.append(res)
         if len(labels) < 2:
-            records.append({"sigma": cp.sigma, "kind": cp.kind, "sides": labels, "puncture_of": []})
+            records.append({"sigma": cp.sigma, "kind": cp.kind, "sides": labels, "puncture_of": [], "ends": ends})
             continue
         ra, rb = uf.find(labels[0]), uf.find(labels[1])
+        out_root = uf.find(OUTSIDE)
         of = []
         if ra != rb:
             for gi in range(len(grasps)):
-                if punct[gi] is None and uf.find(gi) in (ra, rb):
+                root = uf.find(gi)
+                if root not in (ra, rb):
+                    continue
+                if punct[gi] is None:
                     punct[gi] = cp
                     of.append(gi)
+                if escape[gi] is None and out_root in (ra, rb) and root != out_root:
+                    escape[gi] = cp
             uf.union(labels[0], labels[1])
         records.append({"sigma": cp.sigma, "kind": cp.kind, "sides": [str(x) for x in labels], "puncture_of": of,
                         "ends": ends})
-    return punct, records
+    return punct, escape, records

@@ -97,12 +97,22 @@ class Grasp:
         with theta in [0, 2 pi / copies).
     family_size: on a degenerate shape (continuous families of critical points), how many found
         grasps of the same family (same sigma within tolerance) this entry stands for.
+    escape: the critical point at which the component holding this grasp (after merging with other
+        grasps' cages at their punctures) joins the outside; below it, closing from that component ends in
+        one of its grasps (a "group cage"). None when it does not happen below sigma_max.
     """
 
     grasp: CriticalPoint
     puncture: Optional[CriticalPoint]
     copies: int = 1
     family_size: int = 1   # > 1 on degenerate shapes: grasps of one continuous family merged into this one
+    escape: Optional[CriticalPoint] = None
+
+    @property
+    def escape_sigma(self) -> Optional[float]:
+        """Opening (m) at which this grasp's component, with any grasps it merged with, joins the outside;
+        None when that does not happen below sigma_max. Equals sigma1 when the puncture opens to the outside."""
+        return None if self.escape is None else self.escape.sigma
 
     @property
     def sigma0(self) -> float:

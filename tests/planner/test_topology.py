@@ -72,11 +72,13 @@ def test_every_puncture_separates_its_grasp(shape, gripper):
     assert r.grasps
     grasps = [g.grasp for g in r.grasps]
     cands = [c for c in r.critical_points if c.role == "puncture"]
-    punct, records = assign_punctures(r.contour, r.gripper, grasps, cands, list(r.chains))
-    for g, p in zip(r.grasps, punct):
+    punct, escapes, records = assign_punctures(r.contour, r.gripper, grasps, cands, list(r.chains))
+    for g, p, e in zip(r.grasps, punct, escapes):
         assert (g.puncture is None) == (p is None)
         if p is not None:
             assert p.sigma == pytest.approx(g.sigma1) and p.sigma > g.sigma0
+        if e is not None:  # the group cage opens to the outside at or after the grasp's own puncture
+            assert p is not None and e.sigma >= p.sigma
     for rec in records:
         if rec["puncture_of"]:
             assert len(rec["sides"]) == 2 and rec["sides"][0] != rec["sides"][1]

@@ -1,0 +1,256 @@
+"""Self-tests of the brute-force caging reference (planner.bruteforce) on cases with a known answer.
+
+Every expected value is derived by hand below (and measured from the spline itself where the spline differs
+from the ideal shape); none comes from the analytic planner.
+
+Note on two-finger cages of convex shapes: a two-finger (squeezing) gripper cannot cage a convex object (paper,
+abstract). On the ellipse the minor-axis squeeze is a saddle of sigma, not an immobilizing grasp: sliding the
+fingers along the major axis at a constant opening narrows the chord between them, so the object escapes by a
+translation. The sweep must therefore find NO cage for the ellipse or the (convex) spline square; the two-finger
+cages are tested on a four-lobed shape with concave valleys instead.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner import shapes
+from planner.bruteforce import BruteForceResult, CageEvent, GridSpec, brute_force_cages
+from planner.contour import Contour
+from planner.grippers import (EquilateralGripper, ParallelJawGripper, ScaledTriangleGripper,
+                              TwoFingerGripper)
+
+OFFSET = np.array([0.0031, -0.0017])  # off-grid shift so that no grid point sits on a symmetry centre
+
+
+def _shifted(contour: Contour, off=OFFSET) -> Contour:
+    return Contour(np.asarray(contour.control_points) + off)
+
+
+def _radii(contour: Contour, centre) -> np.ndarray:
+    _, p = contour.sample(400)
+    return np.linalg.norm(p - centre, axis=1)
+
+
+def _lobed(n: int = 32, lobes: int = 4, eps: float = 0.3, R: float = 0.04) -> Contour:
+    """r = R (1 + eps cos(lobes phi)), control points at n evenly spaced angles (n divisible by lobes, so the
+    spline keeps the lobes-fold symmetry exactly); concave valleys for eps > 1/(lobes^2 + 1)."""
+    phi = 2 * np.pi * np.arange(n) / n
+    r = R * (1 + eps * np.cos(lobes * phi))
+    return _shifted(Contour(np.c_[r * np.cos(phi), r * np.sin(phi)]))
+
+
+# ----------------------------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def circle_eq():
+    """Equilateral gripper around the spline circle of radius ~0.0392 m."""
+    c = _shifted(shapes.circle())
+    g = EquilateralGripper(0.12)
+    spec = GridSpec.auto(c, g, sigma_top=0.06)
+    return c, g, spec, brute_force_cages(c, g, spec)
+
+
+@pytest.fixture(scope="module")
+def lobed_two():
+    c = _lobed()
+    g = TwoFingerGripper(0.15)
+    return c, g, brute_force_cages(c, g)
+
+
+# ----------------------------------------------------------------------------------------------- equilateral
+def test_equilateral_circle_cage_matches_hand_derivation(circle_eq):
+    """Disc of radius rho, fingers at p + sigma u_k (u_k 120 degrees apart). All fingers are outside iff
+    |p - c + sigma u_k| > rho for every k. The smallest opening of a triangle around the disc is p = c,
+    sigma = rho (sigma_0 = rho: all three fingers touch). The disc escapes between two fingers once their
+    distance sigma sqrt(3) exceeds its diameter 2 rho, so the cage dies at sigma_1 = 2 rho / sqrt(3), merging
+    with the outside. The spline's radius varies between r_min and r_max (a few micrometres)."""
+    c, g, spec, res = circle_eq
+    r = _radii(c, OFFSET)
+    rmin, rmax = float(r.min()), float(r.max())
+    assert rmax - rmin < 2e-5
+    assert len(res.events) == 1, res.events
+    ev = res.events[0]
+    assert rmin - ev.birth_error <= ev.birth_sigma <= rmax + ev.birth_error
+    s1 = 2 / math.sqrt(3) * np.array([rmin, rmax])
+    assert s1[0] - ev.death_error <= ev.death_sigma <= s1[1] + ev.death_error
+    assert ev.merged_with == "outside" and not ev.boundary_death
+    # the grid error is sensible: about a millimetre, not a centimetre
+    assert 2e-4 < ev.birth_error < 3e-3 and 2e-4 < ev.death_error < 3e-3
+    # born with the palm at the disc centre (every theta is born together: a continuous family)
+    assert np.hypot(*(np.asarray(ev.birth_pose[:2]) - OFFSET)) <= 2 * spec.xy_step
+    assert 0 <= ev.birth_pose[2] < g.symmetry_period
+
+
+def test_component_at_membership(circle_eq):
+    c, g, spec, res = circle_eq
+    ev = res.events[0]
+    mid = 0.5 * (ev.birth_sigma + ev.death_sigma)
+    centre = (OFFSET[0], OFFSET[1], 0.3)
+    assert res.component_at(centre, mid) == ev.label
+    assert res.in_cage(ev, centre, mid)
+    # the same physical configuration relabelled (theta + period) is the same cell
+    assert res.component_at((OFFSET[0], OFFSET[1], 0.3 + g.symmetry_period), mid) == ev.label
+    # above the puncture the cage is gone
+    assert not res.in_cage(ev, centre, ev.death_sigma + 2 * ev.death_error)
+    assert res.component_at(centre, ev.death_sigma + 2 * ev.death_error) == 0
+    # below sigma_0 the centred triangle has its fingers inside the disc
+    assert res.component_at(centre, ev.birth_sigma - 3 * ev.birth_error) == -1
+    # a gripper far from the object, or off the grid, is outside
+    assert res.component_at((OFFSET[0] + 0.055, OFFSET[1], 0.3), mid) == 0
+    assert res.component_at((1.0, 1.0, 0.0), mid) == 0
+
+
+# ----------------------------------------------------------------------------------------------- two-finger
+@pytest.mark.parametrize("make", [lambda: shapes.ellipse(a=0.05, b=0.035), lambda: shapes.regular_polygon(4)],
+                         ids=["ellipse", "square"])
+def test_two_finger_convex_shapes_have_no_cage(make):
+    """A convex object cannot be caged by two squeezing fingers (see the module docstring)."""
+    c = _shifted(make())
+    g = TwoFingerGripper(0.15)
+    res = brute_force_cages(c, g)
+    assert res.events == []
+    assert res.n_births == res.n_noise + res.n_vanished + len(res.events)
+
+
+def test_two_finger_ellipse_minor_axis_squeeze_is_outside():
+    """The minor-axis squeeze (fingers at (0, +-b_eff)) becomes free at sigma = 2 b_eff and is then already
+    in the outside component: a saddle, not a cage. Across the major axis the same holds at 2 a_eff."""
+    c = _shifted(shapes.ellipse(a=0.05, b=0.035))
+    g = TwoFingerGripper(0.15)
+    res = brute_force_cages(c, g)
+    _, p = c.sample(400)
+    a_eff = 0.5 * float(p[:, 0].max() - p[:, 0].min())
+    b_eff = 0.5 * float(p[:, 1].max() - p[:, 1].min())
+    assert 0.034 < b_eff < 0.0352 and 0.049 < a_eff < 0.0502
+    e = res.error_at(2 * b_eff)
+    across_minor = (OFFSET[0], OFFSET[1], math.pi / 2)  # fingers along y
+    assert res.component_at(across_minor, 2 * b_eff - 2 * e) == -1
+    assert res.component_at(across_minor, 2 * b_eff + 2 * e) == 0
+    across_major = (OFFSET[0], OFFSET[1], 0.0)
+    e = res.error_at(2 * a_eff)
+    assert res.component_at(across_major, 2 * a_eff - 2 * e) == -1
+    assert res.component_at(across_major, 2 * a_eff + 2 * e) == 0
+
+
+def test_two_finger_four_lobed_shape_two_symmetric_cages(lobed_two):
+    """Four lobes, concave valleys at phi = pi/4 + k pi/2. Two fingers in opposite valleys squeeze across the
+    centre: moving either finger along the curve moves it away from the other (concave valley), so that pair
+    is an immobilizing grasp at sigma_0 = 2 r_valley (the smallest radius of the spline, measured). The
+    valley pairs at pi/4 and 3 pi/4 are images of each other under the shape's rotation by pi/2, so there are
+    two cages with equal sigma_0 and sigma_1, poses rotated by pi/2 (theta mod pi for this gripper)."""
+    c, g, res = lobed_two
+    r = _radii(c, OFFSET)
+    sigma0 = 2 * float(r.min())
+    assert len(res.events) == 2, res.events
+    e1, e2 = res.events
+    for ev in (e1, e2):
+        assert abs(ev.birth_sigma - sigma0) <= ev.birth_error
+        assert np.hypot(*(np.asarray(ev.birth_pose[:2]) - OFFSET)) <= 2 * res.spec.xy_step
+        assert ev.death_sigma is not None and ev.death_sigma - ev.birth_sigma > 3 * ev.death_error
+        assert ev.merged_with in ("outside", "component") and not ev.boundary_death
+    assert abs(e1.birth_sigma - e2.birth_sigma) <= max(e1.birth_error, e2.birth_error)
+    assert abs(e1.death_sigma - e2.death_sigma) <= max(e1.death_error, e2.death_error)
+    # valley directions pi/4 and 3 pi/4: the finger axis lies along a valley pair
+    thetas = sorted(ev.birth_pose[2] for ev in (e1, e2))
+    tol = 2 * res.spec.theta_step + 2 * e1.birth_error / 0.03
+    assert abs(thetas[0] - math.pi / 4) <= tol and abs(thetas[1] - 3 * math.pi / 4) <= tol
+    assert abs((thetas[1] - thetas[0]) - math.pi / 2) <= tol
+
+
+# ----------------------------------------------------------------------------------------------- parallel jaw
+def test_parallel_jaw_circle_cage_matches_hand_derivation():
+    """Jaw fingers f1, f2 a fixed c apart, thumb on their bisector at distance sigma. Around a disc of radius
+    rho (c < 2 rho, so the disc cannot pass between the jaw fingers) the tightest grasp has both jaw fingers
+    and the thumb on the circle: the centre is h = sqrt(rho^2 - c^2/4) from the jaw line and sigma_0 = h + rho.
+    The disc escapes between the thumb and a jaw finger once |f1 - f3| = sqrt(c^2/4 + sigma^2) reaches 2 rho:
+    sigma_1 = sqrt(4 rho^2 - c^2/4). The fixed pair also tests the phantom-free handling of fingers that do
+    not move with sigma (exactly one cage must come out)."""
+    c = _shifted(shapes.circle())
+    jaw = 0.06
+    g = ParallelJawGripper(c=jaw, sigma_max=0.15)
+    res = brute_force_cages(c, g, GridSpec.auto(c, g, sigma_top=0.09))
+    r = _radii(c, OFFSET)
+    rho = np.array([r.min(), r.max()])
+    s0 = np.sqrt(rho ** 2 - jaw ** 2 / 4) + rho
+    s1 = np.sqrt(4 * rho ** 2 - jaw ** 2 / 4)
+    assert len(res.events) == 1, res.events
+    ev = res.events[0]
+    assert s0[0] - ev.birth_error <= ev.birth_sigma <= s0[1] + ev.birth_error
+    assert s1[0] - ev.death_error <= ev.death_sigma <= s1[1] + ev.death_error
+    assert ev.merged_with == "outside"
+    # the palm centre sits on the jaw line, h from the disc centre
+    h = float(np.sqrt(rho.mean() ** 2 - jaw ** 2 / 4))
+    d = np.hypot(*(np.asarray(ev.birth_pose[:2]) - OFFSET))
+    assert abs(d - h) <= 2 * res.spec.xy_step
+
+
+# ----------------------------------------------------------------------------------------------- grid / input
+def test_gridspec_auto_and_refined():
+    c = shapes.pear()
+    g = EquilateralGripper(0.12)
+    s = GridSpec.auto(c, g)
+    assert s.periodic and s.theta_period == pytest.approx(2 * math.pi / 3)
+    assert s.sigma_top <= g.sigma_max + 1e-12 and s.sigma_top > g.sigma_max - s.sigma_step
+    _, p = c.sample(64)
+    assert s.xs[0] < p[:, 0].min() and s.xs[-1] > p[:, 0].max()
+    assert s.ys[0] < p[:, 1].min() and s.ys[-1] > p[:, 1].max()
+    r = s.refined(2)
+    assert r.xy_step == pytest.approx(s.xy_step / 2) and r.theta_steps == 2 * s.theta_steps
+    assert r.xs[-1] == pytest.approx(s.xs[-1]) and r.sigma_top == pytest.approx(s.sigma_top)
+
+
+def test_bad_input_raises():
+    c = shapes.pear()
+    g = EquilateralGripper(0.12)
+    with pytest.raises(ValueError, match="sigma_max"):
+        GridSpec.auto(c, g, sigma_top=0.2)
+    with pytest.raises(ValueError, match="xy_step"):
+        GridSpec(x_min=0, y_min=0, nx=5, ny=5, xy_step=-1.0, theta_period=1.0, theta_steps=4, sigma_min=0.01,
+                 sigma_step=0.001, sigma_layers=3)
+    spec = GridSpec.auto(c, g)
+    with pytest.raises(ValueError, match="symmetry period"):
+        brute_force_cages(c, TwoFingerGripper(0.12), spec)
+    with pytest.raises(ValueError, match="refine_factor"):
+        brute_force_cages(c, g, spec, refine_factor=3)
+    with pytest.raises(ValueError, match="death_factor"):
+        brute_force_cages(c, g, spec, death_factor=0)
+    with pytest.raises(ValueError, match="theta_count"):
+        GridSpec(x_min=0, y_min=0, nx=5, ny=5, xy_step=0.001, theta_period=1.0, theta_steps=4, sigma_min=0.01,
+                 sigma_step=0.001, sigma_layers=3, theta_count=9)
+
+    class Lopsided(ScaledTriangleGripper):  # claims a 3-fold symmetry its triangle does not have
+        symmetry_period = 2 * math.pi / 3
+
+    lop = Lopsided(0.12, [[1.0, 0.0], [-0.5, 0.9], [-0.5, -0.8]])
+    with pytest.raises(ValueError, match="not invariant"):
+        brute_force_cages(c, lop, GridSpec.auto(c, lop, xy_step=0.004, sigma_step=0.004))
+
+
+def test_result_types(circle_eq):
+    _, _, _, res = circle_eq
+    assert isinstance(res, BruteForceResult)
+    assert all(isinstance(e, CageEvent) for e in res.events)
+    assert set(res.timings_s) >= {"raster", "sweep", "refine", "total"}
+    assert res.error >= res.error_at(res.spec.sigma_min) > 0
+
+
+# ----------------------------------------------------------------------------------------------- convergence
+@pytest.mark.slow
+@pytest.mark.parametrize("name,gripper", [("pear", EquilateralGripper(0.12)),
+                                          ("peanut", TwoFingerGripper(0.15))], ids=["pear-eq", "peanut-two"])
+def test_halving_the_steps_moves_estimates_less_than_the_error(name, gripper):
+    """Halving every step (x, y, theta, sigma) moves each cage's birth and death by less than the coarse
+    grid's stated error, and finds the same cages."""
+    c = shapes.by_name(name)
+    spec = GridSpec.auto(c, gripper)
+    coarse = brute_force_cages(c, gripper, spec)
+    fine = brute_force_cages(c, gripper, spec.refined(2))
+    assert len(coarse.events) == len(fine.events) >= 1
+    for a, b in zip(coarse.events, fine.events):
+        assert abs(a.birth_sigma - b.birth_sigma) <= a.birth_error
+        assert (a.death_sigma is None) == (b.death_sigma is None)
+        if a.death_sigma is not None:
+            assert abs(a.death_sigma - b.death_sigma) <= a.death_error
+        assert b.death_error < a.death_error
