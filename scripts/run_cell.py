@@ -1,0 +1,136 @@
+#!/usr/bin/env python3
+"""Run one pick of the simulated caging cell (headless by default) and print a short summary.
+
+    python scripts/run_cell.py                       # pear prism, equilateral gripper, seed 0
+    python scripts/run_cell.py --object peanut --gripper parallel-jaw --displace 0.002 0 0.05
+    python scripts/run_cell.py --vibration 0.002 8 --images out/ --json out/result.json
+
+Exit status: 0 the object was picked in the predicted grasp; 1 the pick failed (other grasp, lost,
+finger on the object, physics failure); 2 bad arguments or a run that could not be set up (object not
+seen, unreachable target, no grasp), with one line ``error: ...`` on stderr. Everything the run does
+lives in cell.pick (run_pick); this script only parses arguments and prints.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import os
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
+
+
+@contextlib.contextmanager
+def _quiet_stderr():
+    """Silence file descriptor 2 (pybullet prints its build time there at import), so that stderr carries
+    nothing but this script's one-line errors."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
+
+with _quiet_stderr():
+    import pybullet  # noqa: E402,F401
+
+from cell.pick import ConfigError, PickConfig, Vibration, gui_available, run_pick  # noqa: E402
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line on stderr, status 2 (argparse prints usage too)
+        sys.stderr.write(f"error: {message}\n")
+        raise SystemExit(2)
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = _Parser(description="Perceive, plan, approach, close, evaluate and lift one object in the "
+                             "simulated caging pick cell.")
+    ap.add_argument("--object", default="pear",
+                    help="shape name of planner.shapes (pear, peanut, rounded-l, star, ellipse, ...), "
+                         "a *.contour.json file, or 'duck' (default: pear)")
+    ap.add_argument("--pose", nargs=3, type=float, metavar=("X", "Y", "THETA"), default=None,
+                    help="object pose on the table (m, m, rad); default 0.55 0 0.4")
+    ap.add_argument("--height", type=float, default=None, help="prism height (m), default 0.03")
+    ap.add_argument("--gripper", default="equilateral", help="equilateral, parallel-jaw or two-finger")
+    ap.add_argument("--sigma-max", type=float, default=None, help="gripper stroke (m)")
+    ap.add_argument("--c", type=float, default=None, help="parallel-jaw finger spacing (m), default 0.07")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--displace", nargs=3, type=float, metavar=("DX", "DY", "DTHETA"), default=None,
+                    help="move the object after perception: turn DTHETA (rad) about its centroid, shift DX, DY (m)")
+    ap.add_argument("--vibration", nargs=2, type=float, metavar=("AMP", "FREQ"), default=None,
+                    help="shake the table during approach and closing: amplitude (m), frequency (Hz)")
+    ap.add_argument("--push", nargs=2, type=float, metavar=("FORCE", "RATE"), default=None,
+                    help="random pushes on the object during approach and closing: force (N), pushes per second")
+    ap.add_argument("--finger-friction", type=float, default=None,
+                    help="finger friction while closing (default 0: frictionless, as the theory assumes)")
+    ap.add_argument("--lift-friction", type=float, default=None, help="finger friction for the lift (default 1.0)")
+    ap.add_argument("--table-friction", type=float, default=None, help="object-table friction (default 0.4)")
+    ap.add_argument("--speed", type=float, default=None, help="closing speed (m/s of sigma), default 0.01")
+    ap.add_argument("--force", type=float, default=None, help="finger drive force cap (N), default 20")
+    ap.add_argument("--target", choices=("auto", "planner", "midpoint"), default="auto",
+                    help="caging target: planner.target if available (auto), required, or the midpoint rule")
+    ap.add_argument("--time-step", type=float, default=None, help="physics step (s), default 1/240")
+    ap.add_argument("--gui", action="store_true", help="show the PyBullet GUI (needs a display)")
+    ap.add_argument("--json", metavar="OUT", default=None, help="write the full result as JSON")
+    ap.add_argument("--images", metavar="DIR", default=None,
+                    help="write camera.png (contour and planned fingers), grasp.png, final.png and run.gif")
+    ap.add_argument("-v", "--verbose", action="count", default=0, help="log warnings (-v) or progress (-vv)")
+    return ap
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    level = (logging.ERROR, logging.WARNING, logging.INFO)[min(args.verbose, 2)]
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    logging.captureWarnings(True)
+    if args.gui and not gui_available():
+        sys.stderr.write("error: --gui needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set)\n")
+        return 2
+    kw = {"object": args.object, "gripper": args.gripper, "sigma_max": args.sigma_max, "c": args.c,
+          "seed": args.seed, "target": args.target, "gui": args.gui, "images_dir": args.images}
+    optional = {"object_pose": args.pose, "object_height": args.height, "displacement": args.displace,
+                "finger_friction": args.finger_friction, "lift_friction": args.lift_friction,
+                "table_friction": args.table_friction, "closing_speed": args.speed, "force_limit": args.force,
+                "time_step": args.time_step}
+    kw.update({k: v for k, v in optional.items() if v is not None})
+    try:
+        vib = {}
+        if args.vibration is not None:
+            vib.update(amplitude=args.vibration[0], frequency=args.vibration[1])
+        if args.push is not None:
+            vib.update(push_force=args.push[0], push_rate=args.push[1])
+        config = PickConfig(vibration=Vibration(**vib), **kw)
+    except ConfigError as exc:
+        sys.stderr.write(f"error: {exc}\n")
+        return 2
+    result = run_pick(config)
+    print(result.summary())
+    if args.json:
+        try:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+        except OSError as exc:
+            sys.stderr.write(f"error: cannot write {args.json}: {exc}\n")
+            return 2
+    for name, path in result.images.items():
+        print(f"image {name}: {path}")
+    if result.exit_code == 2:
+        sys.stderr.write(f"error: {result.outcome.value}: {result.reason}\n")
+    return result.exit_code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
