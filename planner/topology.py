@@ -232,7 +232,8 @@ class _Descender:
                         # a shorter step lets the first-order separation win
                         h *= 0.5
                         continue
-                    t = float(np.clip(d_old[k] / (d_old[k] - dfree[k]), 0.0, 1.0))
+                    denom = d_old[k] - dfree[k]
+                    t = float(np.clip(d_old[k] / denom, 0.0, 1.0)) if denom > 0 else 0.0
                     qc = q + (t * h / vn) * v
                     act_c = dict(active)
                     Fk = self.g.fingers(qc[:3], qc[3])[free[k]]
