@@ -11,26 +11,26 @@ import json
 import statistics
 import sys
 import time
+from pathlib import Path
 
 from planner import analyze
-from planner.grippers import gripper_from_dict
+from planner.io import load_gripper
 from planner.shapes import SHAPES
 
-GRIPPERS = {"equilateral": {"type": "equilateral", "sigma_max": 0.12},
-            "parallel-jaw": {"type": "parallel-jaw", "c": 0.03, "sigma_max": 0.15},
-            "two-finger": {"type": "two-finger", "sigma_max": 0.15}}
+DATA = Path(__file__).resolve().parents[1] / "data" / "grippers"
+GRIPPERS = sorted(f.name.split(".")[0] for f in DATA.glob("*.gripper.json"))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--shape", default="pear", choices=[k for k in SHAPES if k not in ("circle", "square", "rounded-l")])
-    ap.add_argument("--gripper", default="equilateral", choices=sorted(GRIPPERS))
+    ap.add_argument("--gripper", default="equilateral", choices=GRIPPERS)
     ap.add_argument("--spans", type=int, nargs="+", default=[12, 24, 48])
     ap.add_argument("--no-bruteforce", action="store_true")
     ap.add_argument("--json", help="write the medians to this file")
     args = ap.parse_args(argv)
-    gripper = gripper_from_dict(GRIPPERS[args.gripper])
+    gripper = load_gripper(DATA / f"{args.gripper}.gripper.json")
     results = {}
     for n in args.spans:
         contour = SHAPES[args.shape](n)

@@ -10,26 +10,26 @@ import argparse
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from planner import analyze
-from planner.grippers import gripper_from_dict
+from planner.io import load_gripper
 from planner.shapes import SHAPES
 from planner.target import plan_target, predict
 
-GRIPPERS = {"equilateral": {"type": "equilateral", "sigma_max": 0.12},
-            "parallel-jaw": {"type": "parallel-jaw", "c": 0.03, "sigma_max": 0.15},
-            "two-finger": {"type": "two-finger", "sigma_max": 0.15}}
+DATA = Path(__file__).resolve().parents[1] / "data" / "grippers"
+GRIPPERS = sorted(f.name.split(".")[0] for f in DATA.glob("*.gripper.json"))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--shape", default="pear", choices=sorted(SHAPES))
-    ap.add_argument("--gripper", default="equilateral", choices=sorted(GRIPPERS))
+    ap.add_argument("--gripper", default="equilateral", choices=GRIPPERS)
     args = ap.parse_args(argv)
-    report = analyze(SHAPES[args.shape](), gripper_from_dict(GRIPPERS[args.gripper]))
+    report = analyze(SHAPES[args.shape](), load_gripper(DATA / f"{args.gripper}.gripper.json"))
     plan_target(report, 0)  # warm-up
     t_plan = []
     for _ in range(args.repeats):
