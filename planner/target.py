@@ -68,6 +68,16 @@ class _InsideRaster:
         pix = np.round((pts - self.origin) / resolution * 16).astype(np.int32)  # 4-bit sub-pixel shift
         cv2.fillPoly(self.img, [pix.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=4)
 
+    def contains_grid(self, x: np.ndarray, y: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Inside test of the points (x_i + ox_t, y_j + oy_t) for grid axes x (nx,), y (ny,) and per-theta
+        offsets (nt, 2): (nx, ny, nt). Separable pixel indices; points off the raster are outside (the
+        raster's border pixels are empty, indices are clipped onto them)."""
+        col = np.round((x[:, None] + offsets[None, :, 0] - self.origin[0]) / self.h).astype(np.int64)
+        row = np.round((y[:, None] + offsets[None, :, 1] - self.origin[1]) / self.h).astype(np.int64)
+        np.clip(col, 0, self.img.shape[1] - 1, out=col)
+        np.clip(row, 0, self.img.shape[0] - 1, out=row)
+        return self.img[row[None, :, :], col[:, None, :]] > 0
+
     def contains(self, p: np.ndarray) -> np.ndarray:
         ij = np.round((p - self.origin) / self.h).astype(np.int64)
         ok = (ij[..., 0] >= 0) & (ij[..., 1] >= 0) & (ij[..., 0] < self.img.shape[1]) & (ij[..., 1] < self.img.shape[0])
@@ -158,10 +168,7 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
     offsets = gripper.fingers(np.c_[np.zeros((nt, 2)), th], np.full(nt, sigma))  # (nt, n, 2)
     free = np.ones((len(x), len(y), nt), bool)
     for k in range(gripper.n_fingers):
-        F = np.empty(free.shape + (2,))
-        F[..., 0] = x[:, None, None] + offsets[None, None, :, k, 0]
-        F[..., 1] = y[None, :, None] + offsets[None, None, :, k, 1]
-        free &= ~raster.contains(F)
+        free &= ~raster.contains_grid(x, y, offsets[:, k, :])
     labels, n = ndimage.label(free)
     labels = _merge_periodic(labels, n)
     # one descent per (large enough) component, from its deepest cell
