@@ -152,3 +152,39 @@ def test_deterministic(pear_eq):
     r, plan = pear_eq
     again = plan_target(r, 0)
     assert again.pose == plan.pose and again.sigma_t == plan.sigma_t and again.tolerance == plan.tolerance
+
+
+def test_membership_agrees_with_brute_force_labelling():
+    """in_cage (slice method) against the independent 4-D grid labelling of planner.bruteforce: at least
+    99 % agreement on random configurations more than two grid steps from the brute-force cage boundary.
+    (Pear with the parallel jaw, c = 7 cm: a 9 mm deep cage, wide enough to have such interior points.)"""
+    from planner.bruteforce import GridSpec, brute_force_cages
+    from planner.grippers import ParallelJawGripper
+    r = analyze(pear(), ParallelJawGripper(0.07, 0.15))
+    g = r.grasps[0]
+    period = r.gripper.symmetry_period
+    plan = plan_target(r, 0)
+    # a finer grid around the target (the cage is ~2 mm wide in places: the default 1.4 mm grid has no cells
+    # two steps inside it); the box faces count as the outside, so the box is wide enough to hold the cage
+    h, ds, half = 6e-4, 6e-4, 0.03
+    spec = GridSpec(x_min=plan.pose[0] - half, y_min=plan.pose[1] - half, nx=int(2 * half / h) + 1,
+                    ny=int(2 * half / h) + 1, xy_step=h, theta_period=period, theta_steps=240,
+                    sigma_min=g.sigma0 - 0.0015, sigma_step=ds, sigma_layers=int((g.sigma1 - g.sigma0 + 0.0025) / ds) + 1)
+    bf = brute_force_cages(r.contour, r.gripper, spec)
+    ev = min(bf.events, key=lambda e: abs(e.birth_sigma - g.sigma0))
+    assert abs(ev.birth_sigma - g.sigma0) < 5e-4
+    s = bf.spec
+    rng = np.random.default_rng(11)
+    levels = g.sigma0 + (g.sigma1 - g.sigma0) * np.array([0.3, 0.5, 0.65, 0.8])
+    n = 400
+    near = np.asarray(plan.pose)[None, :] + rng.normal(scale=[0.0015, 0.0015, 0.03], size=(2 * n, 3))
+    far = np.asarray(plan.pose)[None, :] + rng.uniform(-1, 1, (n, 3)) * np.array([0.008, 0.008, np.pi])
+    configs = np.c_[np.vstack([near, far]), rng.choice(levels, 3 * n)]
+    steps = [np.r_[d * 2 * s.xy_step, 0, 0, 0] for d in (-1, 1)] + [np.r_[0, d * 2 * s.xy_step, 0, 0] for d in (-1, 1)] \
+        + [np.r_[0, 0, d * 2 * s.theta_step, 0] for d in (-1, 1)] + [np.r_[0, 0, 0, d * 2 * s.sigma_step] for d in (-1, 1)]
+    ref = np.array([bf.in_cage(ev, q[:3], q[3]) for q in configs])
+    interior = np.array([all(bf.in_cage(ev, (q + st)[:3], (q + st)[3]) == ref[k] for st in steps)
+                         for k, q in enumerate(configs)])
+    ours = in_cage(r, 0, configs[interior], method="slice")
+    assert interior.sum() >= 300 and ref[interior].sum() >= 25
+    assert np.mean(ours == ref[interior]) >= 0.99
