@@ -311,10 +311,15 @@ def perceive(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, finge
     _, dist = contour.closest(xy)
     t3 = time.perf_counter()
     if finger_radius > 0:
-        try:
-            finger = offset_contour(contour, finger_radius, tol=offset_tol)
-        except ValueError as exc:
-            raise PerceptionError(f"finger-radius offset by {finger_radius:.4g} m failed: {exc}") from None
+        finger = None
+        for k, tol_k in enumerate((offset_tol, 2 * offset_tol, 4 * offset_tol)):
+            try:
+                finger = offset_contour(contour, finger_radius, tol=tol_k)
+                break
+            except ValueError as exc:
+                if k == 2:
+                    raise PerceptionError(f"finger-radius offset by {finger_radius:.4g} m failed: {exc}") from None
+                log.info("finger-radius offset within %.2g m failed (%s); relaxing the tolerance", tol_k, exc)
     else:
         finger = contour
     t4 = time.perf_counter()
