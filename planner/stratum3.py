@@ -927,27 +927,24 @@ def _chains_from_links(nxt: np.ndarray) -> list[tuple[np.ndarray, bool]]:
     has = nxt >= 0
     prev[nxt[has]] = np.nonzero(has)[0]
     seen = np.zeros(m, bool)
+
+    def walk(p):
+        """Follow nxt from p until an end or an already-visited point; returns (path, last q)."""
+        path, q = [], p
+        while q >= 0 and not seen[q]:
+            seen[q] = True
+            path.append(q)
+            q = nxt[q]
+        return np.array(path), q
+
     out = []
     for p in range(m):  # arcs, from their first point
-        if prev[p] >= 0 or seen[p]:
-            continue
-        path = []
-        q = p
-        while q >= 0 and not seen[q]:
-            seen[q] = True
-            path.append(q)
-            q = nxt[q]
-        out.append((np.array(path), False))
+        if prev[p] < 0 and not seen[p]:
+            out.append((walk(p)[0], False))
     for p in range(m):  # loops, from their lowest-index point
-        if seen[p]:
-            continue
-        path = []
-        q = p
-        while q >= 0 and not seen[q]:
-            seen[q] = True
-            path.append(q)
-            q = nxt[q]
-        out.append((np.array(path), q == p))
+        if not seen[p]:
+            path, q = walk(p)
+            out.append((path, q == p))
     out.sort(key=lambda c: int(c[0].min()))
     return out
 
