@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from .contour import Contour, ContourError
+from .contour import Contour
 from .grippers import Gripper
 from .strata2 import two_finger_critical_points
 from .stratum3 import three_finger_critical_points, three_finger_stratum
@@ -145,5 +145,3 @@ def _raise_if_too_large(contour: Contour, gripper: Gripper, samples_per_span: in
             f"but sigma_max = {gripper.sigma_max:.4f} m")
     # otherwise: the shape has no immobilizing grasp for this gripper at any opening (reported as empty)
 
-
-__all__ += ["ContourError"]
