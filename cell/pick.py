@@ -65,7 +65,7 @@ from .robot import HOME_Q, Robot, pose_xyz_yaw
 from .sim import TABLE_CENTRE, TABLE_TOP_Z, Simulator
 
 __all__ = [
-    "Outcome", "Vibration", "PickConfig", "ConfigError", "PickPlan", "MotionPlan", "ClosingLog",
+    "Outcome", "Vibration", "PickConfig", "ConfigError", "PlanError", "Fault", "PickPlan", "MotionPlan", "ClosingLog",
     "GraspEvaluation", "LiftCheck", "PickResult", "Cell", "GRIPPER_DEFAULTS", "PARK_Q",
     "run_pick", "build_cell", "perceive_object", "plan_pick", "apply_displacement", "plan_motion",
     "approach", "close_gripper", "evaluate_grasp", "lift_object", "classify", "grasp_angle_tolerance",
@@ -125,13 +125,17 @@ class ConfigError(ValueError):
     """An invalid pick configuration (the message names the field)."""
 
 
-class _Fault(Exception):
-    """A run-ending event with its outcome (internal: run_pick turns it into a result)."""
+class Fault(Exception):
+    """A run-ending event with its outcome (run_pick turns it into a result; other drivers of the pick
+    steps, e.g. cell.experiment, catch it by its ``outcome`` and ``reason``)."""
 
     def __init__(self, outcome: Outcome, reason: str):
         super().__init__(reason)
         self.outcome = outcome
         self.reason = reason
+
+
+_Fault = Fault
 
 
 # =========================================================================================== config
@@ -709,8 +713,11 @@ class PickPlan:
             "grasps": [{"sigma0": g.sigma0, "sigma1": g.sigma1, "pose": g.grasp.pose} for g in self.report.grasps]})
 
 
-class _PlanError(Exception):
-    pass
+class PlanError(Exception):
+    """The planner gave no usable grasp or target (becomes the ``plan-failure`` outcome)."""
+
+
+_PlanError = PlanError  # the name used inside this module
 
 
 def _target_module(mode: str):
