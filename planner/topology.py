@@ -68,11 +68,33 @@ class _Descender:
         self.tol = 1e-6 * self.L
         a, b, c = contour.coefficients
         self._abc = [(tuple(a[i]), tuple(b[i]), tuple(c[i])) for i in range(contour.n)]
+        self._fj_cache = (None, None)
 
     # ---------------------------------------------------------------- helpers
     def _canon(self, q):
         pose, _ = self.g.canonical_pose(q[:3])
         return np.r_[pose, q[3]]
+
+    def _fj(self, q):
+        """Finger positions (n, 2) and Jacobians d f / d(x, y, theta, sigma) (n, 2, 4) at q, with one
+        rotation and the last result cached (the descent asks for the same q several times)."""
+        key = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+        if self._fj_cache[0] == key:
+            return self._fj_cache[1]
+        c, s = np.cos(key[2]), np.sin(key[2])
+        R = np.array([[c, -s], [s, c]])
+        sig = np.float64(key[3])
+        rel = self.g.local_fingers(sig) @ R.T
+        drel = self.g.local_fingers_dsigma(sig) @ R.T
+        F = rel + np.array(key[:2])
+        J = np.zeros((len(rel), 2, 4))
+        J[:, 0, 0] = 1.0
+        J[:, 1, 1] = 1.0
+        J[:, 0, 2] = -rel[:, 1]
+        J[:, 1, 2] = rel[:, 0]
+        J[:, :, 3] = drel
+        self._fj_cache = (key, (F, J))
+        return F, J
 
     def _curve(self, s):
         """Scalar r(s), r'(s), r''(s) and the outward normal, without numpy overhead."""
@@ -112,7 +134,7 @@ class _Descender:
         return float(s), float(d)
 
     def _grads(self, q, active):
-        J = self.g.finger_jacobian(q[:3], q[3])
+        J = self._fj(q)[1]
         rows = []
         for f, s in active.items():
             rows.append(self._normal(s) @ J[f])
@@ -144,7 +166,7 @@ class _Descender:
         q = q.copy()
         active = dict(active)
         for _ in range(iters):
-            F = self.g.fingers(q[:3], q[3])
+            F = self._fj(q)[0]
             d = np.zeros(len(active))
             for a, (f, s) in enumerate(list(active.items())):
                 s2, dd = self._local_contact(F[f], s)
@@ -159,7 +181,7 @@ class _Descender:
         return q, active
 
     def _free_distances(self, q, active):
-        F = self.g.fingers(q[:3], q[3])
+        F = self._fj(q)[0]
         free = [k for k in range(self.g.n_fingers) if k not in active]
         if not free:
             return free, np.zeros(0), np.zeros(0)
@@ -236,7 +258,7 @@ class _Descender:
                     t = float(np.clip(d_old[k] / denom, 0.0, 1.0)) if denom > 0 else 0.0
                     qc = q + (t * h / vn) * v
                     act_c = dict(active)
-                    Fk = self.g.fingers(qc[:3], qc[3])[free[k]]
+                    Fk = self._fj(qc)[0][free[k]]
                     sk, _ = self.c.closest(Fk[None])
                     act_c[free[k]] = float(sk[0])
                     qc, act_c = self._project(qc, act_c)
