@@ -7,7 +7,6 @@ displacements chosen by planner.target's prediction) are marked slow.
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import os
@@ -25,7 +24,6 @@ from cell.pick import (ConfigError, Outcome, PickConfig, Vibration, _apply, _com
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "run_cell.py"
-HAS_TARGET = importlib.util.find_spec("planner.target") is not None
 RHO = 0.005
 
 
@@ -147,9 +145,8 @@ def test_midpoint_target_rule():
 
 
 # ----------------------------------------------------------------------------------------- (4) parallel jaw
-@pytest.mark.skipif(not HAS_TARGET, reason="the parallel-jaw target needs planner.target (its jaw fingers "
-                                           "touch the object at the grasp pose at any opening)")
 def test_parallel_jaw_gripper():
+    """(Needs planner.target: the jaw fingers touch the object at the grasp pose at any opening.)"""
     res = run_pick(PickConfig(gripper="parallel-jaw"))
     assert res.config.params.kind == "parallel-jaw" and res.config.params.c == pytest.approx(0.07)
     # the two fixed jaws and the thumb hold the 0.1 kg prism with some tilt (~10 deg) once it hangs
@@ -301,7 +298,6 @@ def test_duck_mesh_runs_to_a_grasp_outcome():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not HAS_TARGET, reason="needs planner.target")
 def test_displacements_predicted_inside_the_cage_end_in_the_grasp():
     """Seeded displacements that planner.target predicts to close into the grasp do so in simulation."""
     rng = np.random.default_rng(7)
