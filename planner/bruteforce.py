@@ -558,7 +558,6 @@ def _sweep(S: GridSpec, gripper, rast: _Raster, min_persistence: float, refine_i
         for kk in range(nmov):
             free_cur &= sd_cur[kk] > 0
         first = j == 0
-        n_prev_cl = cl_rec.size
         lab, n, comp_lab, comp_pc = layer_graph(free_cur, first)
         ncomp = int(max(comp_lab.max(initial=-1), comp_pc.max(initial=-1))) + 1
         out_comp = int(comp_pc[0])

@@ -374,7 +374,6 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     sigmas = s0 + (top - s0) * np.linspace(1.0 / n_sigma, 1.0, n_sigma)
     dirs = _directions()
     centroid = tuple(contour.centroid)
-    best = None
     cands = []
     for sig in sigmas:
         sl = cage_slice(report, grasp_index, float(sig), xy_step=xy_step)

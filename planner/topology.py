@@ -29,7 +29,7 @@ import numpy as np
 
 from .contour import Contour
 from .grippers import Gripper
-from .types import THREE_FINGER, TWO_FINGER, CriticalPoint, ContactChain
+from .types import TWO_FINGER, CriticalPoint, ContactChain
 
 log = logging.getLogger(__name__)
 

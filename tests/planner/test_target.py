@@ -5,7 +5,7 @@ import pytest
 from planner import analyze
 from planner.grippers import EquilateralGripper, TwoFingerGripper
 from planner.shapes import peanut, pear, star
-from planner.target import (ESCAPES, FINGER_ON_OBJECT, PREDICTED, TargetError, _directions, cage_slice,
+from planner.target import (ESCAPES, FINGER_ON_OBJECT, PREDICTED, TargetError, _directions,
                             displaced_gripper_poses, in_cage, plan_target, predict, rank_grasps)
 from planner.topology import _Descender
 
