@@ -456,28 +456,19 @@ def _perceive(cell, calibration_error, camera_xy):
     """Render the true camera, perceive with the believed (biased) calibration. Returns a
     cell.pick.PerceptionState whose ``true_pose`` is the object pose as the perception saw it (the
     true pose through the bias), so that the evaluation's 'motion since perception' includes the bias."""
-    from .pick import PerceptionState, perceive_object
+    from .pick import perceive_object
 
     if not any(calibration_error):
-        return perceive_object(cell)
-    from .camera import CameraNoise, render
-    from .perception import perceive
-    from .sim import TABLE_TOP_Z
-
-    t0 = time.perf_counter()
-    cfg = cell.config
-    noise = CameraNoise(depth_sigma=cfg.depth_noise) if cfg.depth_noise > 0 else None
-    frame = render(cell.sim.client, cell.camera, noise=noise, rng=cell.rng if noise else None)
-    cell.last_frame = frame
+        return perceive_object(cell.hardware, cell.config)
     tx, ty, yaw = calibration_error
-    cam = cell.camera
+    cam = cell.calibration
     Rz = np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
     believed = dataclasses.replace(cam, position=tuple(np.asarray(cam.position) + [tx, ty, 0.0]),
                                    rotation=tuple(map(tuple, Rz @ np.asarray(cam.R))))
-    per = perceive(frame, believed, TABLE_TOP_Z, finger_radius=cell.params.finger_radius + cfg.margin)
-    x, y, th, _ = cell.object_pose()
+    st = perceive_object(cell.hardware, cell.config, calibration=believed)
+    x, y, th = st.true_pose
     seen = calibration_bias(camera_xy, calibration_error)(np.array([[x, y]]))[0]
-    return PerceptionState(per, frame, (float(seen[0]), float(seen[1]), float(th + yaw)), time.perf_counter() - t0)
+    return dataclasses.replace(st, true_pose=(float(seen[0]), float(seen[1]), float(th + yaw)))
 
 
 def _trial_body(spec: TrialSpec) -> dict:
@@ -555,7 +546,7 @@ def _trial_body(spec: TrialSpec) -> dict:
         t0 = time.perf_counter()
         apply_displacement(cell, centroid, d_cmd)
         try:
-            motion = plan_motion(cell, target, cfg, state.perception.height)
+            motion = plan_motion(cell.hardware, target, cfg, state.perception.height)
         except (IKError, TrajectoryError) as exc:
             rec.update(observed=Outcome.IK_FAILURE.value, reason=f"target not reachable: {exc}")
             return _finish(rec, timings)
@@ -563,10 +554,11 @@ def _trial_body(spec: TrialSpec) -> dict:
 
         t0 = time.perf_counter()
         try:
-            approach(cell, motion, target)
-            closing = close_gripper(cell, cfg)
-            ev = evaluate_grasp(cell, target, state)
-            lift = lift_object(cell, motion, state, cfg)
+            hw = cell.hardware
+            approach(hw, motion, target, cfg)
+            closing = close_gripper(hw, cfg)
+            ev = evaluate_grasp(hw, target, state)
+            lift = lift_object(hw, motion, state, cfg)
         except Exception as exc:
             oc = _fault_outcome(exc)
             if oc is None:

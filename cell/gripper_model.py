@@ -56,7 +56,7 @@ from planner.grippers import Gripper, gripper_from_dict
 
 __all__ = [
     "URDFCheckError", "GripperParams", "FingerSpec", "TableParams", "CameraMountParams",
-    "ARM_URDF", "ARM_MESH_DIR", "FLANGE_LINK", "FLANGE_OFFSET", "ARM_JOINTS",
+    "ARM_URDF", "ARM_MESH_DIR", "TCP_LINK", "PALM_LINK", "HOME_Q", "FLANGE_LINK", "FLANGE_OFFSET", "ARM_JOINTS",
     "build_robot", "build_gripper", "build_table", "build_camera_mount",
     "check_robot", "urdf_xml", "write_urdf", "cached_urdf", "default_models",
 ]
@@ -69,6 +69,12 @@ FLANGE_LINK = "lbr_iiwa_link_7"
 #: distance from the link-7 frame to the flange face along link-7 z (m), from the link_7 mesh
 FLANGE_OFFSET = 0.045
 ARM_JOINTS = tuple(f"lbr_iiwa_joint_{i}" for i in range(1, 8))
+#: the tool centre point and palm links of the robot URDF
+TCP_LINK = "tcp"
+PALM_LINK = "palm"
+#: a comfortable elbow-up configuration with the tool pointing straight down, tcp at about
+#: (0.55, 0, 0.30) m, yaw 0 (see tests/cell/test_motion.py)
+HOME_Q = (0.0, 0.5077, 0.0, -1.5897, 0.0, 1.0442, 0.0)
 
 _KINDS = ("equilateral", "parallel-jaw", "two-finger")
 _GREY = Material(name="gripper_grey", color=Color(rgba=np.array([0.35, 0.35, 0.38, 1.0])))

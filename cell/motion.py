@@ -20,18 +20,20 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 from ruckig import (DurationDiscretization, InputParameter, Result, Ruckig, RuckigError, Synchronization,
                     Trajectory)
 from scipy.spatial.transform import Rotation
 
-from .robot import Kinematics, Robot
-from .sim import yaw_quaternion
+from .motion_math import pose_xyz_yaw, yaw_quaternion
+
+if TYPE_CHECKING:  # the PyBullet robot is only a type here: this module does not import pybullet
+    from .robot import Kinematics, Robot
 
 __all__ = ["IKError", "TrajectoryError", "IKSolver", "JointLimits", "JointTrajectory", "JointLog",
-           "plan_segment", "chain", "plan_path", "plan_to_tcp_pose", "execute", "tcp_down_quaternion"]
+           "plan_segment", "chain", "plan_path", "plan_to_tcp_pose", "execute", "tcp_down_quaternion", "pose_xyz_yaw"]
 
 log = logging.getLogger(__name__)
 
@@ -199,9 +201,10 @@ class JointLimits:
         return int(self.lower.size)
 
     @classmethod
-    def for_robot(cls, robot: Robot, velocity=1.0, acceleration=3.0, jerk=20.0, margin: float = 0.01):
-        """The robot's position limits shrunk by ``margin`` (rad) with the given (scalar or (7,)) rates."""
-        return cls(robot.lower + margin, robot.upper - margin, velocity, acceleration, jerk)
+    def for_robot(cls, robot, velocity=1.0, acceleration=3.0, jerk=20.0, margin: float = 0.01):
+        """The position limits of ``robot`` (anything with ``lower``/``upper`` (n,) rad: a Robot, an Arm,
+        a kinematic model) shrunk by ``margin`` (rad), with the given (scalar or (n,)) rates."""
+        return cls(np.asarray(robot.lower) + margin, np.asarray(robot.upper) - margin, velocity, acceleration, jerk)
 
 
 @dataclass(frozen=True)

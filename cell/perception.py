@@ -128,12 +128,14 @@ _BAND_SIGMAS = 2.5
 
 def segment(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, *, min_height: float = 0.004,
             min_area_px: int = 30, multiple: str = "error", noise_sigma: float | None = None,
-            median_above: float = 1e-4) -> Segmentation:
+            median_above: float = 1e-4, pick_near=None) -> Segmentation:
     """Depth segmentation of the single object in ``frame`` (steps 1-3 of the module doc).
 
     min_height: pixels higher than this above the table (m) are object (raised to 6 x the noise
     level if that is larger). noise_sigma: depth noise std (m), None = estimate it on the table.
-    A 5x5 median filter is applied when the noise level exceeds ``median_above`` (m)."""
+    A 5x5 median filter is applied when the noise level exceeds ``median_above`` (m). pick_near: table
+    point (x, y) (m): with several objects in view, take the one whose pixel centroid, projected onto the
+    table, lies nearest it (instead of ``multiple``)."""
     if multiple not in ("error", "largest"):
         raise ValueError(f"multiple must be 'error' or 'largest', got {multiple!r}")
     depth = np.asarray(frame.depth_m, dtype=float)
@@ -156,6 +158,14 @@ def segment(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, *, min
     if not comps:
         raise PerceptionError(f"no object visible: no region of >= {min_area_px} pixels higher than "
                               f"{thr * 1e3:.1f} mm above the table")
+    if len(comps) > 1 and pick_near is not None:
+        _, _, _, cents = cv2.connectedComponentsWithStats(raw, connectivity=8)
+        uv = np.array([cents[k] for k in comps])
+        xy = calib.pixel_to_table(uv[:, 0], uv[:, 1], table_z)
+        d = np.hypot(xy[:, 0] - pick_near[0], xy[:, 1] - pick_near[1])
+        comps = [comps[int(np.argmin(d))]]
+        log.info("%d objects visible: picking the one %.1f mm from (%.3f, %.3f)", len(uv), d.min() * 1e3,
+                 pick_near[0], pick_near[1])
     if len(comps) > 1:
         if multiple == "error":
             areas = sorted((int(stats[k, cv2.CC_STAT_AREA]) for k in comps), reverse=True)
@@ -259,7 +269,7 @@ def perceive(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, finge
              fit_tol: float | None = None, n_control: int | None = None, offset_tol: float = 1e-4,
              min_height: float = 0.004, min_area_px: int = 30, multiple: str = "error",
              noise_sigma: float | None = None, smooth_px: float = 1.5, fit_relax_steps: int = 4,
-             fit_stride: int = 2, mode: str = "auto") -> Perception:
+             fit_stride: int = 2, mode: str = "auto", pick_near=None) -> Perception:
     """Perceive the single object in ``frame`` (see the module doc for the method).
 
     calib: the calibration believed true (may differ from the rendering one). table_z: table height
@@ -272,14 +282,15 @@ def perceive(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, finge
     1.5x up to ``fit_relax_steps`` times (logged; ``fit_residual`` reports what was reached).
     fit_stride: every fit_stride-th smoothed point goes to the fit (the smoothed points are
     correlated over a few pixels, and the fit's cost grows steeply with the point count).
-    mode: outline mode, "auto" (default), "top" or "silhouette" (see the module doc).
+    mode: outline mode, "auto" (default), "top" or "silhouette" (see the module doc). pick_near: table
+    point (x, y) (m) choosing the object when several are in view (see :func:`segment`).
     Raises PerceptionError (no object, several objects, object at the image border, failed fit or
     offset)."""
     if not (finger_radius >= 0 and np.isfinite(finger_radius)):
         raise ValueError(f"finger_radius must be a finite length >= 0 (m), got {finger_radius}")
     t0 = time.perf_counter()
     seg = segment(frame, calib, table_z, min_height=min_height, min_area_px=min_area_px,
-                  multiple=multiple, noise_sigma=noise_sigma)
+                  multiple=multiple, noise_sigma=noise_sigma, pick_near=pick_near)
     t1 = time.perf_counter()
 
     mode, chain, xy, top_edge = outline_points(seg, calib, table_z, mode)

@@ -26,7 +26,8 @@ import pybullet as p
 import pybullet_data
 from scipy.spatial.transform import Rotation
 
-from .gripper_model import ARM_JOINTS, GripperParams, build_gripper, build_robot, cached_urdf
+from .gripper_model import ARM_JOINTS, HOME_Q, PALM_LINK, TCP_LINK, GripperParams, build_gripper, build_robot, cached_urdf
+from .motion_math import pose_xyz_yaw
 from .sim import ROBOT_BASE, Simulator, yaw_quaternion
 
 __all__ = ["SimGripper", "Robot", "Kinematics", "FingerContact", "load_gripper", "HOME_Q", "joint_maps",
@@ -34,13 +35,8 @@ __all__ = ["SimGripper", "Robot", "Kinematics", "FingerContact", "load_gripper",
 
 log = logging.getLogger(__name__)
 
-TCP_LINK = "tcp"
-PALM_LINK = "palm"
 #: load flags for gripper bodies: true cylinders (PyBullet otherwise turns URDF cylinders into polyhedra)
 URDF_FLAGS = p.URDF_USE_IMPLICIT_CYLINDER
-#: a comfortable elbow-up configuration with the tool pointing straight down, tcp at about
-#: (0.55, 0, 0.30) m, yaw 0 (see tests/cell/test_motion.py)
-HOME_Q = (0.0, 0.5077, 0.0, -1.5897, 0.0, 1.0442, 0.0)
 
 
 def joint_maps(client: int, body: int) -> tuple[dict[str, int], dict[str, int]]:
@@ -51,12 +47,6 @@ def joint_maps(client: int, body: int) -> tuple[dict[str, int], dict[str, int]]:
         joints[info[1].decode()] = j
         links[info[12].decode()] = j
     return joints, links
-
-
-def pose_xyz_yaw(position, quaternion) -> np.ndarray:
-    """(x, y, z, yaw) of a frame whose z axis points up (yaw from the x axis; m, rad)."""
-    R = Rotation.from_quat(quaternion).as_matrix()
-    return np.array([position[0], position[1], position[2], math.atan2(R[1, 0], R[0, 0])])
 
 
 @dataclass(frozen=True)

@@ -20,25 +20,20 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
+from .config import CAMERA_MOUNT_BASE, ROBOT_BASE, TABLE_CENTRE, TABLE_TOP_Z
+from .motion_math import yaw_quaternion
+
 __all__ = ["Simulator", "SimulatorError", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
            "yaw_quaternion"]
 
 log = logging.getLogger(__name__)
 
-TABLE_TOP_Z = 0.0
-TABLE_CENTRE = (0.55, 0.0)
-ROBOT_BASE = (0.0, 0.0, 0.0)
-#: foot of the camera-mount post; with yaw pi its bar points along -x, over the table centre
-CAMERA_MOUNT_BASE = (0.95, 0.0, 0.0)
+# the layout constants are defined (pure data) in cell.config; CAMERA_MOUNT_BASE is the foot of the
+# camera-mount post: with yaw pi its bar points along -x, over the table centre
 
 
 class SimulatorError(RuntimeError):
     """A simulator that cannot be created or used (bad settings, closed client, missing file)."""
-
-
-def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
-    """Quaternion (x, y, z, w) of a rotation by ``yaw`` radians about world z."""
-    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
 
 
 class Simulator:

@@ -218,7 +218,7 @@ def test_calibration_error_biases_the_perception_as_predicted():
     cfg = spec.pick_config()
     cells = [build_cell(cfg), build_cell(cfg)]
     try:
-        exact = perceive_object(cells[0])
+        exact = perceive_object(cells[0].hardware, cfg)
         biased = ex._perceive(cells[1], spec.calibration_error, (0.55, 0.0))
     finally:
         for c in cells:
