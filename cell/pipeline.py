@@ -868,4 +868,4 @@ def run_pipeline(hw: CellHardware, config: PickConfig,
                "mode": pr.mode, "noise_sigma": pr.noise_sigma, "timings_s": dict(pr.timings_s)}
     log.info("pick %s: %s", outcome.value, reason)
     return PickResult(outcome, reason, config, per, run.plan, run.closing, run.evaluation, run.lift, run.predicted,
-                      time.perf_counter() - t_start, 0.0, timings, {}, dict(run.poses), run.motion, run=run)
+                      time.perf_counter() - t_start, hw.clock.now(), timings, {}, dict(run.poses), run.motion, run=run)

@@ -242,6 +242,7 @@ class Kinematics:
         info = [p.getJointInfo(self.body, j, physicsClientId=self.client) for j in self.arm_joints]
         self.lower = np.array([i[8] for i in info])
         self.upper = np.array([i[9] for i in info])
+        self._base_R = Rotation.from_quat(base_orientation).as_matrix()
 
     def set_q(self, q) -> None:
         for j, v in zip(self.arm_joints, q):
@@ -261,7 +262,9 @@ class Kinematics:
         allq = [s[0] for s in p.getJointStates(self.body, self._movable, physicsClientId=c)]
         zero = [0.0] * len(allq)
         lin, ang = p.calculateJacobian(self.body, self.link, [0.0, 0.0, 0.0], allq, zero, zero, physicsClientId=c)
-        return np.vstack([np.asarray(lin)[:, self._ik_slots], np.asarray(ang)[:, self._ik_slots]])
+        # PyBullet gives the Jacobian of a fixed-base body in its BASE frame: rotate it into the world
+        R = self._base_R
+        return np.vstack([R @ np.asarray(lin)[:, self._ik_slots], R @ np.asarray(ang)[:, self._ik_slots]])
 
     def ik_call(self, position, quaternion, q_start, max_iterations: int = 200,
                 residual: float = 1e-6) -> np.ndarray:

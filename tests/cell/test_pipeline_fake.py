@@ -1,0 +1,130 @@
+"""The pick pipeline driven through cell.interfaces by a fake cell (cell.fake) that never imports PyBullet."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import shapes
+from planner.contour import Contour
+
+ROOT = Path(__file__).resolve().parents[2]
+POSE = (0.55, 0.0, 0.4)
+
+
+def _fake_run(contour: Contour, pose=POSE, on_stage=None, **cfg):
+    from cell.config import PickConfig
+    from cell.fake import FakeCell
+    from cell.pipeline import run_pipeline
+
+    fc = FakeCell(contour, pose=pose)
+    config = PickConfig(object=cfg.pop("object", "pear"), object_pose=pose, depth_noise=0.0, **cfg)
+    return fc, run_pipeline(fc.hardware, config, on_stage=on_stage)
+
+
+def test_pipeline_runs_on_fake_hardware_without_pybullet():
+    """A fresh interpreter: the whole pick on the fake cell ends grasped-predicted and pybullet was never
+    imported (the pipeline, its interfaces, the planner and the numpy kinematics are PyBullet-free)."""
+    code = textwrap.dedent("""
+        import json, sys
+        from planner import shapes
+        from cell.config import PickConfig
+        from cell.fake import FakeCell
+        from cell.pipeline import run_pipeline
+        fc = FakeCell(shapes.pear(), pose=(0.55, 0.0, 0.4))
+        r = run_pipeline(fc.hardware, PickConfig(object="pear", object_pose=(0.55, 0.0, 0.4), depth_noise=0.0))
+        print(json.dumps({"outcome": r.outcome.value, "reason": r.reason, "phases": fc.phases,
+                          "pybullet": "pybullet" in sys.modules, "pybullet_data": "pybullet_data" in sys.modules,
+                          "executed": len(fc.arm.executed)}))
+    """)
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    # (pybullet_data, the wheel's model files, holds the arm's URDF: a data path, not the engine)
+    assert res["pybullet"] is False
+    assert res["outcome"] == "grasped-predicted", res["reason"]
+    assert res["phases"] == ["perception", "transfer", "descent", "closing", "grasp-settle", "lift", "hold"]
+    assert res["executed"] == 3          # transfer, descent, lift
+
+
+@pytest.fixture(scope="module")
+def pear_run():
+    return _fake_run(shapes.pear())
+
+
+def test_fake_run_measures_the_grasp_the_theory_predicts(pear_run):
+    fc, r = pear_run
+    assert r.outcome.value == "grasped-predicted", r.reason
+    ev = r.evaluation
+    # the fake closes exactly as the frictionless theory says: the only errors are the perception's
+    assert max(ev.finger_errors_mm) < 1.0
+    assert abs(ev.sigma_error_mm) < 0.3
+    assert all(ev.in_contact) and all(np.isfinite(ev.contact_errors_mm)) and max(ev.contact_errors_mm) < 1.0
+    # the trajectories were executed back to back: each starts at the previous one's end (FakeArm checks it)
+    tr = fc.arm.executed
+    for a, b in zip(tr, tr[1:]):
+        np.testing.assert_allclose(a.positions[-1], b.positions[0], atol=1e-12)
+    # the tcp ended at the target (x, y) at fingertip height before closing, and the lift raised the object
+    assert r.lift.held and abs(r.lift.object_rise - r.config.lift_height) < 1e-6
+    assert fc.gripper.moves[0][0] == pytest.approx(r.plan.sigma_t)
+    assert fc.gripper.moves[1][0] == pytest.approx(fc.params.sigma_lower)
+
+
+def test_fake_and_pybullet_perception_give_the_same_plan(pear_run):
+    """Same object, same camera: the plan from the fake's ray-cast image and from PyBullet's rendering
+    agree (target within 1 mm / 1 deg, same grasp)."""
+    from cell.pick import PickConfig, build_cell, perceive_object, plan_pick
+
+    _, r = pear_run
+    cfg = PickConfig(object="pear", object_pose=POSE, depth_noise=0.0)
+    cell = build_cell(cfg)
+    try:
+        st = perceive_object(cell.hardware, cfg)
+        plan = plan_pick(st, cell.params, cfg)
+    finally:
+        cell.close()
+    assert plan.grasp_index == r.plan.grasp_index
+    assert np.hypot(plan.pose[0] - r.plan.pose[0], plan.pose[1] - r.plan.pose[1]) < 1e-3
+    assert abs(plan.pose[2] - r.plan.pose[2]) < np.radians(1.0)
+    assert abs(plan.sigma_t - r.plan.sigma_t) < 1e-3
+
+
+def test_a_device_fault_becomes_the_outcome():
+    """The object moved 3 cm after planning: the fake's finger lands on it during the descent."""
+    def shove(name, run):
+        if name == "planned":
+            x, y, th = run.hw.truth.pose
+            run.hw.truth.pose = (x + 0.03, y, th)
+
+    fc, r = _fake_run(shapes.pear(), on_stage=shove)
+    assert r.outcome.value == "finger-on-object"
+    assert "landed on the object" in r.reason
+    assert fc.phases[-1] == "descent"
+
+
+def test_an_object_too_large_is_a_plan_failure():
+    big = shapes.ellipse(24, 0.09, 0.075)   # wider than the equilateral gripper's 12 cm stroke can cage
+    _, r = _fake_run(big, object="ellipse")
+    assert r.outcome.value == "plan-failure"
+    assert r.plan is None and r.reason
+
+
+def test_cell_hardware_rejects_an_incomplete_device():
+    from cell.fake import FakeCell
+    from cell.interfaces import CellHardware
+
+    fc = FakeCell(shapes.pear())
+
+    class NoCapture:
+        calibration = fc.camera.calibration
+
+    with pytest.raises(TypeError, match="camera does not implement cell.interfaces.Camera"):
+        CellHardware(NoCapture(), fc.arm, fc.gripper, fc.clock)
+    hw = CellHardware(fc.camera, fc.arm, fc.gripper, fc.clock)
+    with pytest.raises(ValueError, match="unknown phase"):
+        hw.phase("dance")
