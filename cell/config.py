@@ -192,6 +192,14 @@ class CellLayout:
             s(self, "camera_mount", _vec("layout.camera_mount", self.camera_mount, 3))
         _finite("layout.camera_mount_height (m)", self.camera_mount_height, 0.2, 3.0)
         _finite("layout.camera_bar_length (m)", self.camera_bar_length, 0.05, 2.0)
+        if isinstance(self.camera, Mapping):     # e.g. read back from a JSON run log
+            cam = dict(self.camera)
+            try:
+                cam["position"] = tuple(float(v) for v in cam["position"])
+                cam["rotation"] = tuple(tuple(float(v) for v in row) for row in cam["rotation"])
+                s(self, "camera", CameraCalibration(**cam))
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ConfigError(f"layout.camera: {exc}") from None
         if self.camera is not None and not isinstance(self.camera, CameraCalibration):
             raise ConfigError(f"layout.camera must be a CameraCalibration, got {type(self.camera).__name__}")
 
@@ -410,6 +418,18 @@ class PickConfig:
     @property
     def params(self) -> GripperParams:
         return self.gripper
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> "PickConfig":
+        """The PickConfig of a :meth:`to_dict` dict (e.g. a run log's meta["config"])."""
+        d = dict(d)
+        unknown = sorted(set(d) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise ConfigError(f"unknown PickConfig field(s) {', '.join(unknown)}")
+        g = d.get("gripper")
+        if isinstance(g, Mapping):
+            d["gripper"] = GripperParams(**g)
+        return cls(**d)
 
     @property
     def margin(self) -> float:
