@@ -28,7 +28,7 @@ from .objects import MESHES
 
 __all__ = [
     "Outcome", "SETUP_FAILURES", "Fault", "ConfigError", "Vibration", "PickConfig", "ObjectSpec", "CellLayout",
-    "GRIPPER_DEFAULTS", "PARK_Q", "MESH_MARGIN", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
+    "GRIPPER_DEFAULTS", "PARK_Q", "IIWA_VELOCITY_LIMITS", "MESH_MARGIN", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
     "make_gripper_params", "object_contour", "gui_available", "jsonable",
 ]
 
@@ -69,6 +69,9 @@ GRIPPER_DEFAULTS = {
 
 #: arm parked out of the overhead camera's view (HOME_Q turned by -90 degrees about the base axis)
 PARK_Q = (-math.pi / 2,) + tuple(HOME_Q[1:])
+
+#: LBR iiwa 7 R800 maximum joint speeds (rad/s) from KUKA's data sheet (98, 98, 100, 130, 140, 180, 180 deg/s)
+IIWA_VELOCITY_LIMITS = tuple(round(math.radians(v), 4) for v in (98, 98, 100, 130, 140, 180, 180))
 
 #: default growth (m) of a mesh object's perceived outline: its convex (V-HACD) collision parts stand
 #: out of the rendered surface the camera sees, and mesh bodies behave ~1 mm larger (field notes)
@@ -165,7 +168,11 @@ class CellLayout:
     its bar points along -x); None = no mount (a ceiling camera). camera_mount_height, camera_bar_length:
     the post's height and the bar's length (m). camera: the overhead RGB-D camera's calibration
     (cell.camera.CameraCalibration: intrinsics, clipping planes, pose); None = the default overhead
-    camera above PickConfig.camera_center at PickConfig.camera_distance."""
+    camera above PickConfig.camera_center at PickConfig.camera_distance. joint_velocity_limits (rad/s),
+    joint_acceleration_limits (rad/s^2), joint_jerk_limits (rad/s^3): the arm's rate limits per joint (7
+    values or one for all): the motion is planned within them and the commissioning checks hold the
+    executed trajectory to them. Defaults: the LBR iiwa 7 R800 data-sheet joint speeds; acceleration
+    5 rad/s^2 and jerk 50 rad/s^3 are assumed (the data sheet gives none): enter your robot's values."""
 
     robot_base: tuple[float, float, float, float] = (*ROBOT_BASE, 0.0)
     table_centre: tuple[float, float] = TABLE_CENTRE
@@ -175,9 +182,20 @@ class CellLayout:
     camera_mount_height: float = 1.0
     camera_bar_length: float = 0.4
     camera: CameraCalibration | None = None
+    joint_velocity_limits: tuple[float, ...] = IIWA_VELOCITY_LIMITS
+    joint_acceleration_limits: tuple[float, ...] = (5.0,) * 7
+    joint_jerk_limits: tuple[float, ...] = (50.0,) * 7
 
     def __post_init__(self):
         s = object.__setattr__
+        for name, hi in (("joint_velocity_limits", 10.0), ("joint_acceleration_limits", 100.0),
+                         ("joint_jerk_limits", 5000.0)):
+            v = getattr(self, name)
+            vals = (v,) * 7 if isinstance(v, (int, float)) and not isinstance(v, bool) else v
+            vals = _vec(f"layout.{name}", vals, 7)
+            for i, x in enumerate(vals):
+                _finite(f"layout.{name}[{i}]", x, 0.0, hi, strict_lo=True)
+            s(self, name, vals)
         rb = _vec("layout.robot_base", self.robot_base, 4)
         if abs(rb[2]) > 0.5:
             raise ConfigError(f"layout.robot_base z must be within 0.5 m of the table top, got {rb[2]:g}")

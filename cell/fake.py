@@ -204,6 +204,15 @@ class FakeArm:
     def kinematics(self):
         return self._kin
 
+    @property
+    def limits(self):
+        from .config import CellLayout
+        from .motion import JointLimits
+
+        lay = CellLayout()
+        return JointLimits(self._kin.lower, self._kin.upper, lay.joint_velocity_limits, lay.joint_acceleration_limits,
+                           lay.joint_jerk_limits)
+
     def joint_state(self) -> JointState:
         return JointState(self.q.copy(), np.zeros_like(self.q), self.q.copy(), self._clock.now())
 

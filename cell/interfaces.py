@@ -6,7 +6,7 @@ pipeline with a fake cell that never imports PyBullet (tests/cell/test_pipeline_
 
 * :class:`Camera`: an RGB-D camera: ``calibration`` (intrinsics + pose, cell.camera.CameraCalibration)
   and ``capture() -> Frame`` (rgb (H, W, 3) uint8, depth (H, W) metres along the optical axis).
-* :class:`Arm`: the arm: joint state, limits, a kinematic model, ``execute(trajectory)`` of a timed
+* :class:`Arm`: the arm: joint state, limits (position, velocity, acceleration, jerk), a kinematic model, ``execute(trajectory)`` of a timed
   joint trajectory (one sample per control period) and the measured tcp pose.
 * :class:`Gripper`: the one-parameter gripper: read / command the opening sigma at a speed with a
   force limit, the finger state (positions, contacts with the workpiece).
@@ -105,6 +105,11 @@ class Arm(Protocol):
 
     @property
     def kinematics(self) -> KinematicModel: ...
+
+    @property
+    def limits(self):
+        """The arm's joint limits (cell.motion.JointLimits: position, velocity, acceleration, jerk)."""
+        ...
 
     def joint_state(self) -> JointState: ...
 

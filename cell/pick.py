@@ -55,7 +55,7 @@ from .config import (GRIPPER_DEFAULTS, MESH_MARGIN, PARK_Q, SETUP_FAILURES, TABL
                      make_gripper_params, object_contour)
 from .gripper_model import GripperParams, TableParams, CameraMountParams
 from .interfaces import PHASES, CellHardware, FingerContact, JointState
-from .motion import JointTrajectory, TrajectoryError
+from .motion import JointLimits, JointTrajectory, TrajectoryError
 from .objects import MESHES, object_pose, spawn_mesh, spawn_prism
 from .pipeline import (STAGES, ClosingLog, GraspEvaluation, LiftCheck, MotionPlan, PerceptionState,  # noqa: F401
                        PickPlan, PickResult, PipelineRun, PlanError, approach, classify, close_gripper,
@@ -144,6 +144,12 @@ class SimArm:
     @property
     def kinematics(self):
         return self.robot.kinematics
+
+    @property
+    def limits(self) -> JointLimits:
+        lay = self._cell.config.layout
+        return JointLimits(self.robot.lower, self.robot.upper, lay.joint_velocity_limits,
+                           lay.joint_acceleration_limits, lay.joint_jerk_limits)
 
     def hold(self, q) -> None:
         """Command the arm to hold joints ``q`` (7,)."""
@@ -619,7 +625,7 @@ def _run_log(cell: Cell, result: PickResult):
 
     from .gripper_model import ARM_JOINTS
 
-    lim = motion_limits(cell.arm)["fast"]
+    lim = cell.arm.limits
     meta = {
         "config": result.config.to_dict(), "seed": result.config.seed, "outcome": result.outcome.value,
         "reason": result.reason, "plan": result.plan.to_dict() if result.plan is not None else None,

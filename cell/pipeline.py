@@ -341,8 +341,14 @@ SLOW_RATES = (0.3, 1.0, 8.0)
 
 
 def motion_limits(arm) -> dict[str, JointLimits]:
-    """The JointLimits the pipeline plans with ('fast' transfer, 'slow' vertical moves) for an Arm."""
-    return {"fast": JointLimits.for_robot(arm, *FAST_RATES), "slow": JointLimits.for_robot(arm, *SLOW_RATES)}
+    """The JointLimits the pipeline plans with for an Arm: 'fast' (transfer) and 'slow' (vertical moves)
+    rates, each capped by the arm's own limits; positions 0.01 rad inside the arm's."""
+    hw = arm.limits
+    out = {}
+    for name, (v, a, j) in (("fast", FAST_RATES), ("slow", SLOW_RATES)):
+        out[name] = JointLimits(hw.lower + 0.01, hw.upper - 0.01, np.minimum(v, hw.velocity),
+                                np.minimum(a, hw.acceleration), np.minimum(j, hw.jerk))
+    return out
 
 
 def plan_motion(hw: CellHardware, plan: PickPlan, config: PickConfig, height: float,

@@ -89,3 +89,26 @@ def test_replay_script(golden, tmp_path):
                          timeout=120)
     assert bad.returncode == 2
     assert bad.stderr.strip().count("\n") == 0 and bad.stderr.startswith("error:")
+
+
+def test_the_arm_rate_limits_of_the_layout_bound_the_executed_motion(golden):
+    """A slower arm (0.5 rad/s, 2 rad/s^2) in the cell layout: the motion is planned within it, the
+    commissioning checks measure it against it, and the cycle is longer than the golden run's."""
+    from cell.config import CellLayout
+
+    _, gold = golden
+    r = run_pick(PickConfig(layout=CellLayout(joint_velocity_limits=0.5, joint_acceleration_limits=2.0)),
+                 keep_log=True)
+    assert r.outcome.value == "grasped-predicted", r.reason
+    dq = np.abs(r.log.channels["dq_cmd"])
+    assert dq.max() <= 0.5 + 1e-6
+    checks = {c.name: c for c in r.checks}
+    assert checks["joint-velocity"].passed and checks["joint-velocity"].value == pytest.approx(1.0, abs=1e-3)
+    assert checks["joint-acceleration"].passed and checks["joint-acceleration"].value <= 1.0 + 1e-3
+    assert r.log.cycle_time > gold.log.cycle_time + 0.5
+    # the same executed motion judged against a stricter arm fails the velocity check, naming the joint
+    from cell.commissioning import run_checks
+
+    strict = dict(r.log.meta["limits"], velocity=[0.4] * 7)
+    bad = {c.name: c for c in run_checks(r.log, strict)}
+    assert bad["joint-velocity"].passed is False and "joint" in bad["joint-velocity"].detail
