@@ -35,26 +35,12 @@ from .camera import CameraCalibration, Frame, default_overhead_camera
 from .config import PARK_Q, TABLE_CENTRE, TABLE_TOP_Z, Fault, Outcome
 from .gripper_model import GripperParams
 from .interfaces import CellHardware, FingerContact, JointState
-from .motion_math import pose_xyz_yaw, yaw_quaternion
+from .motion_math import planar_compose as _compose, planar_inverse as _inverse, planar_rot as _rot, pose_xyz_yaw, \
+    yaw_quaternion
 
 __all__ = ["FakeCamera", "FakeArm", "FakeGripper", "FakeClock", "FakeTruth", "FakeCell"]
 
 log = logging.getLogger(__name__)
-
-
-def _rot(th: float) -> np.ndarray:
-    c, s = math.cos(th), math.sin(th)
-    return np.array([[c, -s], [s, c]])
-
-
-def _compose(A, B):
-    t = _rot(A[2]) @ np.asarray(B[:2]) + np.asarray(A[:2])
-    return float(t[0]), float(t[1]), float(A[2] + B[2])
-
-
-def _inverse(T):
-    t = -_rot(-T[2]) @ np.asarray(T[:2])
-    return float(t[0]), float(t[1]), -float(T[2])
 
 
 class FakeClock:

@@ -38,7 +38,7 @@ from .config import PARK_Q, SETUP_FAILURES, TABLE_TOP_Z, ConfigError, Fault, Out
 from .gripper_model import HOME_Q, GripperParams
 from .interfaces import CellHardware
 from .motion import IKError, IKSolver, JointLimits, JointTrajectory, TrajectoryError, chain, plan_segment
-from .motion_math import pose_xyz_yaw
+from .motion_math import planar_apply, planar_compose, planar_inverse, planar_rot, pose_xyz_yaw, wrap_angle
 from .perception import Perception, PerceptionError, perceive
 
 __all__ = [
@@ -56,34 +56,10 @@ _Fault = Fault
 STAGES = ("perceived", "planned", "motion-planned", "closed", "evaluated", "lifted")
 
 
-# =========================================================================================== 2D rigid motions
-def _rot(th: float) -> np.ndarray:
-    c, s = math.cos(th), math.sin(th)
-    return np.array([[c, -s], [s, c]])
+# 2D rigid motions (x, y, theta) of cell.motion_math, by their short names here
+_rot, _apply, _inverse, _compose, _wrap = planar_rot, planar_apply, planar_inverse, planar_compose, wrap_angle
 
 
-def _wrap(a):
-    return (np.asarray(a, dtype=float) + np.pi) % (2 * np.pi) - np.pi
-
-
-def _apply(T, pts) -> np.ndarray:
-    """Points (k, 2) through the planar rigid motion T = (x, y, theta)."""
-    return np.asarray(pts, dtype=float) @ _rot(T[2]).T + np.asarray(T[:2])
-
-
-def _inverse(T) -> tuple[float, float, float]:
-    t = -_rot(-T[2]) @ np.asarray(T[:2])
-    return float(t[0]), float(t[1]), -float(T[2])
-
-
-def _compose(A, B) -> tuple[float, float, float]:
-    """A after B."""
-    t = _rot(A[2]) @ np.asarray(B[:2]) + np.asarray(A[:2])
-    return float(t[0]), float(t[1]), float(A[2] + B[2])
-
-
-
-# =========================================================================================== perception
 @dataclass(frozen=True, eq=False)
 class PerceptionState:
     """What was perceived, and the object's true pose at that moment (for the evaluation).
