@@ -4,8 +4,14 @@
     python scripts/run_cell.py                       # pear prism, equilateral gripper, seed 0
     python scripts/run_cell.py --object peanut --gripper parallel-jaw --displace 0.002 0 0.05
     python scripts/run_cell.py --vibration 0.002 8 --images out/ --json out/result.json
+    python scripts/run_cell.py --scenario scenarios/pear_centred.toml --record out/run.npz
 
-Exit status: 0 the object was picked in the predicted grasp; 1 the pick failed (other grasp, lost,
+With ``--scenario FILE`` the run is described by a scenario file (cell.scenario: the cell layout, the
+parts, disturbances, job parameters and expectations); the per-field options are then not allowed.
+The script prints the result, the commissioning checks and the verdict, and exits 0 when the scenario's
+expectations are met, 1 when they are not, 2 for a bad file (one ``error:`` line on stderr).
+
+Exit status without --scenario: 0 the object was picked in the predicted grasp; 1 the pick failed (other grasp, lost,
 finger on the object, physics failure); 2 bad arguments or a run that could not be set up (object not
 seen, unreachable target, no grasp), with one line ``error: ...`` on stderr. Everything the run does
 lives in cell.pick (run_pick); this script only parses arguments and prints.
@@ -47,6 +53,11 @@ with _quiet_stderr():
     import pybullet  # noqa: E402,F401
 
 from cell.pick import ConfigError, PickConfig, Vibration, gui_available, run_pick  # noqa: E402
+from cell.scenario import ScenarioError, load_scenario, run_scenario  # noqa: E402
+
+#: options that set PickConfig fields (not allowed with --scenario); their defaults are applied below
+_FIELD_OPTIONS = ("object", "pose", "height", "gripper", "sigma_max", "c", "seed", "displace", "vibration", "push",
+                  "finger_friction", "lift_friction", "table_friction", "speed", "force", "target", "time_step")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -58,16 +69,19 @@ class _Parser(argparse.ArgumentParser):
 def _parser() -> argparse.ArgumentParser:
     ap = _Parser(description="Perceive, plan, approach, close, evaluate and lift one object in the "
                              "simulated caging pick cell.")
-    ap.add_argument("--object", default="pear",
+    ap.add_argument("--scenario", metavar="FILE", default=None,
+                    help="run a scenario file (TOML: cell layout, parts, disturbances, job, expectations); "
+                         "excludes the per-field options below")
+    ap.add_argument("--object", default=None,
                     help="shape name of planner.shapes (pear, peanut, rounded-l, star, ellipse, ...), "
                          "a *.contour.json file, or 'duck' (default: pear)")
     ap.add_argument("--pose", nargs=3, type=float, metavar=("X", "Y", "THETA"), default=None,
                     help="object pose on the table (m, m, rad); default 0.55 0 0.4")
     ap.add_argument("--height", type=float, default=None, help="prism height (m), default 0.03")
-    ap.add_argument("--gripper", default="equilateral", help="equilateral, parallel-jaw or two-finger")
+    ap.add_argument("--gripper", default=None, help="equilateral, parallel-jaw or two-finger (default: equilateral)")
     ap.add_argument("--sigma-max", type=float, default=None, help="gripper stroke (m)")
     ap.add_argument("--c", type=float, default=None, help="parallel-jaw finger spacing (m), default 0.07")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=None, help="seeds every random draw of the run (default 0)")
     ap.add_argument("--displace", nargs=3, type=float, metavar=("DX", "DY", "DTHETA"), default=None,
                     help="move the object after perception: turn DTHETA (rad) about its centroid, shift DX, DY (m)")
     ap.add_argument("--vibration", nargs=2, type=float, metavar=("AMP", "FREQ"), default=None,
@@ -80,11 +94,13 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--table-friction", type=float, default=None, help="object-table friction (default 0.4)")
     ap.add_argument("--speed", type=float, default=None, help="closing speed (m/s of sigma), default 0.01")
     ap.add_argument("--force", type=float, default=None, help="finger drive force cap (N), default 20")
-    ap.add_argument("--target", choices=("auto", "planner", "midpoint"), default="auto",
-                    help="caging target: planner.target if available (auto), required, or the midpoint rule")
+    ap.add_argument("--target", choices=("auto", "planner", "midpoint"), default=None,
+                    help="caging target: planner.target if available (auto, the default), required, or the midpoint rule")
     ap.add_argument("--time-step", type=float, default=None, help="physics step (s), default 1/240")
     ap.add_argument("--gui", action="store_true", help="show the PyBullet GUI (needs a display)")
     ap.add_argument("--json", metavar="OUT", default=None, help="write the full result as JSON")
+    ap.add_argument("--record", metavar="PATH", default=None,
+                    help="write the run log (cell.recording.RunLog, .npz: telemetry, camera frame, checks) there")
     ap.add_argument("--images", metavar="DIR", default=None,
                     help="write camera.png (contour and planned fingers), grasp.png, final.png and run.gif")
     ap.add_argument("-v", "--verbose", action="count", default=0, help="log warnings (-v) or progress (-vv)")
@@ -99,8 +115,15 @@ def main(argv=None) -> int:
     if args.gui and not gui_available():
         sys.stderr.write("error: --gui needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set)\n")
         return 2
-    kw = {"object": args.object, "gripper": args.gripper, "sigma_max": args.sigma_max, "c": args.c,
-          "seed": args.seed, "target": args.target, "gui": args.gui, "images_dir": args.images}
+    if args.scenario is not None:
+        given = [f"--{k.replace('_', '-')}" for k in _FIELD_OPTIONS if getattr(args, k) is not None]
+        if given:
+            sys.stderr.write(f"error: --scenario excludes {', '.join(given)} (set them in the scenario file)\n")
+            return 2
+        return _run_scenario(args)
+    kw = {"object": args.object or "pear", "gripper": args.gripper or "equilateral", "sigma_max": args.sigma_max,
+          "c": args.c, "seed": 0 if args.seed is None else args.seed, "target": args.target or "auto",
+          "gui": args.gui, "images_dir": args.images, "record": args.record}
     optional = {"object_pose": args.pose, "object_height": args.height, "displacement": args.displace,
                 "finger_friction": args.finger_friction, "lift_friction": args.lift_friction,
                 "table_friction": args.table_friction, "closing_speed": args.speed, "force_limit": args.force,
@@ -118,6 +141,8 @@ def main(argv=None) -> int:
         return 2
     result = run_pick(config)
     print(result.summary())
+    if args.record is not None:
+        _print_checks(result)
     if args.json:
         try:
             Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -130,6 +155,47 @@ def main(argv=None) -> int:
     if result.exit_code == 2:
         sys.stderr.write(f"error: {result.outcome.value}: {result.reason}\n")
     return result.exit_code
+
+
+def _print_checks(result) -> None:
+    from cell.commissioning import format_checks
+
+    if getattr(result, "checks", None):
+        print(format_checks(result.checks))
+
+
+def _run_scenario(args) -> int:
+    """--scenario FILE: load (exit 2 on a bad file), run, print result, checks and verdict; 0 met, 1 not."""
+    import dataclasses
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        sys.stderr.write(f"error: {exc}\n")
+        return 2
+    if args.gui:
+        scenario = dataclasses.replace(scenario, config=dataclasses.replace(scenario.config, gui=True))
+    try:
+        sr = run_scenario(scenario, record=args.record, images_dir=args.images)
+    except OSError as exc:
+        sys.stderr.write(f"error: cannot write the run log {args.record}: {exc}\n")
+        return 2
+    print(f"scenario {scenario.name}: {scenario.description}" if scenario.description else f"scenario {scenario.name}")
+    print(sr.result.summary())
+    _print_checks(sr.result)
+    if args.json:
+        try:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps(sr.to_dict(), indent=2) + "\n")
+        except OSError as exc:
+            sys.stderr.write(f"error: cannot write {args.json}: {exc}\n")
+            return 2
+    for name, path in sr.result.images.items():
+        print(f"image {name}: {path}")
+    if args.record is not None:
+        print(f"run log: {args.record}")
+    print(sr.verdict())
+    return 0 if sr.passed else 1
 
 
 if __name__ == "__main__":
