@@ -282,6 +282,12 @@ class _Descender:
                 log.debug("descent stalled at sigma %.6f (no progress in 60 steps)", q[3])
                 label = self._match(q)
                 break
+            if len(path) > 200 and path[-200][3] - q[3] < 1e-6 * self.L:
+                # crawling along a (numerically) flat valley of sigma, e.g. between nearly parallel
+                # straight sides: the opening is constant to 1e-6 L; end here rather than after max_steps
+                log.debug("descent crawling at sigma %.6f (less than 1e-6 L in 200 steps)", q[3])
+                label = self._match(q)
+                break
         if label is None:
             log.warning("descent did not converge in %d steps (sigma %.6f)", max_steps, q[3])
             label = self._match(q)
