@@ -641,11 +641,12 @@ def _run_log(cell: Cell, result: PickResult):
     }
     frames = {}
     st = result.run.state if result.run is not None else None
-    frame = st.frame if st is not None else cell.last_frame
-    if frame is not None:
-        frames["perception"] = {"rgb": np.asarray(frame.rgb, dtype=np.uint8),
-                                "depth": np.asarray(frame.depth_m, dtype=np.float32),
-                                "calibration": _config.jsonable(_calibration_dict(cell.calibration))}
+    cal = _config.jsonable(_calibration_dict(cell.calibration))
+    for name, frame in (("perception", st.frame if st is not None else cell.last_frame),
+                        ("closed", getattr(cell, "closed_frame", None))):
+        if frame is not None:
+            frames[name] = {"rgb": np.asarray(frame.rgb, dtype=np.uint8),
+                            "depth": np.asarray(frame.depth_m, dtype=np.float32), "calibration": cal}
     return RunLog(meta, cell.telemetry.arrays(), frames)
 
 
@@ -681,6 +682,8 @@ def run_pick(config: PickConfig, keep_log: bool = False) -> PickResult:
         def on_stage(name: str, run: PipelineRun) -> None:
             if name == "planned":
                 apply_displacement(cell, run.plan.report.contour.centroid, config.displacement)
+            elif name == "closed" and record:      # the second decision point: the grasp is judged here
+                cell.closed_frame = render(cell.sim.client, cell.calibration)
             elif name == "evaluated" and config.images_dir is not None:
                 grasp_rgb[0] = _grasp_image(cell, run.state, run.plan, run.evaluation)
 

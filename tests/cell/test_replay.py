@@ -40,7 +40,9 @@ def test_the_log_holds_what_the_run_did(golden):
     # the object rose with the gripper in the lift phase (ground truth channel)
     z = ch["object_pose"][:, 3]
     assert z[-1] - z[0] > 0.09
-    assert "perception" in log.frames and log.frames["perception"]["rgb"].shape == (480, 640, 3)
+    assert set(log.frames) == {"perception", "closed"} and log.frames["perception"]["rgb"].shape == (480, 640, 3)
+    # the closed frame shows the gripper over the part: it differs from the perception frame there
+    assert np.abs(log.frames["closed"]["depth"] - log.frames["perception"]["depth"]).max() > 0.05
     assert {c.name for c in r.checks} >= {"joint-jerk", "no-collision", "fingers-never-landed", "lift-held"}
     assert all(c.passed is not False for c in r.checks), [c.detail for c in r.checks if c.passed is False]
 
