@@ -189,6 +189,16 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
         q0 = np.r_[x[pos[0]], y[pos[1]], th[pos[2]], sigma]
         # the grid cell is free by the raster; start the exact descent where the exact test agrees
         res = desc.run(q0, {})
+        if res.label == UNKNOWN:
+            # a descent can stall on a numerically flat stretch (nearly straight sides): retry from up to
+            # two more cells of the component, drawn in a seeded order
+            cells = np.argwhere(labels == lab)
+            rng = np.random.default_rng(lab)
+            for c in cells[rng.permutation(len(cells))[:2]]:
+                r2 = desc.run(np.r_[x[c[0]], y[c[1]], th[c[2]], sigma], {})
+                if r2.label != UNKNOWN:
+                    res = r2
+                    break
         drain[lab] = int(res.label)
         examined += 1
     log.debug("cage slice sigma=%.5f: %d components, %d examined", sigma, len(comp_ids), examined)

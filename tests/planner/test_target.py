@@ -188,3 +188,31 @@ def test_membership_agrees_with_brute_force_labelling():
     ours = in_cage(r, 0, configs[interior], method="slice")
     assert interior.sum() >= 300 and ref[interior].sum() >= 25
     assert np.mean(ours == ref[interior]) >= 0.99
+
+
+def test_target_on_a_perceived_l_shape_has_a_real_tolerance():
+    """A perceived (camera-fitted) tapered L with nearly straight sides: descents from some slice cells
+    stall on numerically flat stretches. The slice labelling retries from other cells, so the target's
+    tolerance is not zeroed by one stalled descent; displacements inside it drain to the grasp exactly."""
+    from pathlib import Path
+
+    from planner.io import load_contour
+    from planner.target import displaced_gripper_poses, in_cage, plan_target
+
+    c = load_contour(Path(__file__).parent / "data" / "perceived-tapered-l-rho8.contour.json")
+    rep = analyze(c, EquilateralGripper(sigma_max=0.12))
+    k = min(range(len(rep.grasps)), key=lambda i: rep.grasps[i].sigma0)
+    p = plan_target(rep, k)
+    assert p.tolerance > 1e-3, p.tolerance
+    assert in_cage(rep, k, [list(p.pose) + [p.sigma_t]])[0]
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(8, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    disp = 0.5 * p.tolerance * d * np.array([1.0, 1.0, 1.0 / p.char_length])
+    poses = displaced_gripper_poses(p.pose, disp, p.centroid)
+    # every closing from there ends in the grasp: at it, or (nearly straight sides make a flat family of
+    # minima around it) stalled within 0.05 mm of its sigma_0; never outside, never in another grasp
+    desc = _Descender(rep.contour, rep.gripper, [g.grasp for g in rep.grasps])
+    for q in poses:
+        r = desc.run(np.r_[q, p.sigma_t], {})
+        assert r.label == k or (r.label == -2 and abs(r.sigma - rep.grasps[k].sigma0) < 5e-5), (r.label, r.sigma)
