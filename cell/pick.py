@@ -57,9 +57,9 @@ from .gripper_model import GripperParams, TableParams, CameraMountParams
 from .interfaces import PHASES, CellHardware, FingerContact, JointState
 from .motion import JointLimits, JointTrajectory, TrajectoryError
 from .objects import MESHES, object_pose, spawn_mesh, spawn_prism
-from .pipeline import (STAGES, ClosingLog, GraspEvaluation, LiftCheck, MotionPlan, PerceptionState,  # noqa: F401
+from .pipeline import (ClosingLog, GraspEvaluation, LiftCheck, MotionPlan, PerceptionState,  # noqa: F401
                        PickPlan, PickResult, PipelineRun, PlanError, approach, classify, close_gripper,
-                       evaluate_grasp, grasp_angle_tolerance, lift_object, motion_limits, motion_since_perception,
+                       evaluate_grasp, grasp_angle_tolerance, lift_object, motion_since_perception,
                        perceive_object, plan_motion, plan_pick, run_pipeline, _apply, _compose, _inverse, _rot)
 from .robot import Robot, joint_maps
 from .sim import Simulator

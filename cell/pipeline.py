@@ -34,7 +34,7 @@ from planner.grippers import Gripper
 from planner.types import CagingReport, Grasp
 
 from .camera import Frame
-from .config import PARK_Q, SETUP_FAILURES, TABLE_TOP_Z, ConfigError, Fault, Outcome, PickConfig, jsonable
+from .config import SETUP_FAILURES, TABLE_TOP_Z, ConfigError, Fault, Outcome, PickConfig, jsonable
 from .gripper_model import HOME_Q, GripperParams
 from .interfaces import CellHardware
 from .motion import IKError, IKSolver, JointLimits, JointTrajectory, TrajectoryError, chain, plan_segment
