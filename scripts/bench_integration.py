@@ -60,6 +60,21 @@ def main(argv=None) -> int:
     print(f"run log load {t_load * 1e3:.0f} ms, replan from the recorded frame {t_replan:.2f} s, "
           f"compare_runs {t_cmp * 1e3:.0f} ms")
 
+    from cell.pick import build_cell, perceive_object, plan_pick
+
+    for obj in ("tapered-l", "star"):
+        cfg = PickConfig(object=obj)
+        cell = build_cell(cfg)
+        st = perceive_object(cell.hardware, cfg)
+        cell.close()
+        ts = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            plan = plan_pick(st, cfg.params, cfg)
+            ts.append(time.perf_counter() - t0)
+        print(f"planning on the perceived {obj} ({st.perception.finger_contour.n} control points): plan_pick median "
+              f"{statistics.median(ts):.2f} s, tolerance {plan.tolerance * 1e3:.2f} mm")
+
     from planner import shapes
     from cell.config import PickConfig as PC
     from cell.fake import FakeCell
