@@ -129,6 +129,14 @@ class FakeGripper:
     def sigma_lower(self) -> float:
         return float(self._params.sigma_lower)
 
+    @property
+    def max_force(self) -> float:
+        return float(self.params.finger_effort)
+
+    @property
+    def max_speed(self) -> float:
+        return float(self.params.finger_velocity)
+
     def sigma(self) -> float:
         dt = self._clock.now() - self._t0
         if self._to >= self._from:

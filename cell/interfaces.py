@@ -121,7 +121,8 @@ class Arm(Protocol):
 @runtime_checkable
 class Gripper(Protocol):
     """The one-parameter gripper (sigma = the opening, conventions.md). ``move(sigma, speed, force)``
-    starts a move (returns at once); the drive stops where the fingers are blocked at ``force`` (N).
+    starts a move (returns at once); the drive stops where the fingers are blocked at ``force`` (N, at
+    most ``max_force``; speed at most ``max_speed`` m/s). Stroke: [sigma_lower, params.sigma_max].
     ``finger_positions()``: finger centres (n, 3), table frame, from the gripper's state estimate.
     ``contacts()``: touching contacts with the workpiece."""
 
@@ -130,6 +131,16 @@ class Gripper(Protocol):
 
     @property
     def sigma_lower(self) -> float: ...
+
+    @property
+    def max_force(self) -> float:
+        """The drive's largest force limit (N)."""
+        ...
+
+    @property
+    def max_speed(self) -> float:
+        """The drive's largest speed (m/s of sigma)."""
+        ...
 
     def sigma(self) -> float: ...
 

@@ -196,6 +196,14 @@ class SimGripperDevice:
     def sigma_lower(self) -> float:
         return float(self.sim_gripper.params.sigma_lower)
 
+    @property
+    def max_force(self) -> float:
+        return float(self.params.finger_effort)
+
+    @property
+    def max_speed(self) -> float:
+        return float(self.params.finger_velocity)
+
     def sigma(self) -> float:
         return float(self.sim_gripper.sigma())
 

@@ -791,6 +791,12 @@ def run_pipeline(hw: CellHardware, config: PickConfig,
             run.poses[name] = tuple(float(v) for v in hw.truth.object_pose())
 
     try:
+        g = hw.gripper
+        if config.force_limit > g.max_force:
+            raise ConfigError(f"force_limit {config.force_limit:g} N exceeds the gripper's maximum {g.max_force:g} N")
+        if config.closing_speed > g.max_speed:
+            raise ConfigError(f"closing_speed {config.closing_speed:g} m/s exceeds the gripper's maximum "
+                              f"{g.max_speed:g} m/s")
         t0 = time.perf_counter()
         hw.phase("perception")
         try:

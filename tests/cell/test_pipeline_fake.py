@@ -128,3 +128,15 @@ def test_cell_hardware_rejects_an_incomplete_device():
     hw = CellHardware(fc.camera, fc.arm, fc.gripper, fc.clock)
     with pytest.raises(ValueError, match="unknown phase"):
         hw.phase("dance")
+
+
+def test_a_force_limit_beyond_the_gripper_is_refused_before_anything_moves():
+    from cell.config import PickConfig
+    from cell.fake import FakeCell
+    from cell.pipeline import run_pipeline
+
+    fc = FakeCell(shapes.pear())
+    r = run_pipeline(fc.hardware, PickConfig(force_limit=150.0, depth_noise=0.0))
+    assert r.outcome.value == "error"
+    assert r.reason == "bad configuration: force_limit 150 N exceeds the gripper's maximum 100 N"
+    assert fc.phases == [] and fc.arm.executed == []
