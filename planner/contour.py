@@ -248,6 +248,8 @@ class Contour:
         pts = np.asarray(pts, dtype=float)
         shape = pts.shape[:-1]
         q = pts.reshape(-1, 2)
+        if q.shape[0] * self.n <= _PAIRWISE_LIMIT:
+            return self._contains_pairwise(q).reshape(shape)
         a, b, c = self.coefficients
         inside = np.zeros(q.shape[0], dtype=bool)
         lo, hi = self.span_boxes[:, 0], self.span_boxes[:, 1]
@@ -269,6 +271,36 @@ class Contour:
                 inside[sel[ok]] ^= True
         return inside.reshape(shape)
 
+    def _contains_pairwise(self, q: np.ndarray) -> np.ndarray:
+        """:meth:`contains` for few points (m, 2): the same crossing count evaluated on all (point, span)
+        pairs at once (the same arithmetic as the per-span loop, so the same answers)."""
+        a, b, c = self.coefficients
+        lo, hi = self.span_boxes[:, 0], self.span_boxes[:, 1]
+        x0, y0 = q[:, 0:1], q[:, 1:2]                                    # (m, 1)
+        sel = (y0 >= lo[None, :, 1]) & (y0 <= hi[None, :, 1]) & (x0 <= hi[None, :, 0])   # (m, n)
+        A, B = c[:, 1][None, :], b[:, 1][None, :]                       # (1, n)
+        C = a[:, 1][None, :] - y0                                        # (m, n)
+        linear = np.abs(A) < 1e-300
+        disc = B * B - 4 * A * C
+        ok = disc >= 0
+        sq = np.sqrt(np.where(ok, disc, 0.0))
+        qv = -0.5 * (B + np.copysign(sq, np.where(B != 0, B, 1.0)))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r1 = qv / A
+            r2 = np.where(qv != 0, C / qv, -B / A - r1)
+            lin = np.where(np.abs(B) > 0, -C / np.where(np.abs(B) > 0, B, 1.0), np.nan)
+        u1 = np.where(linear, lin, np.where(ok, r1, np.nan))
+        u2 = np.where(linear, np.nan, np.where(ok & (disc > 0), r2, np.nan))
+        count = np.zeros(q.shape[0], dtype=np.int64)
+        for u in (u1, u2):
+            good = sel & np.isfinite(u) & (u >= 0.0) & (u < 1.0)
+            with np.errstate(invalid="ignore"):
+                xr = a[:, 0][None, :] + b[:, 0][None, :] * u + c[:, 0][None, :] * u * u
+                dy = b[:, 1][None, :] + 2 * c[:, 1][None, :] * u
+            good &= (xr > x0) & (dy != 0)
+            count += good.sum(axis=1)
+        return (count % 2) == 1
+
     @cached_property
     def _kdtree(self) -> tuple[cKDTree, np.ndarray]:
         s, pts = self.sample(self._samples_per_span)
@@ -286,10 +318,15 @@ class Contour:
         _, idx = tree.query(q)
         s = ss[idx].copy()
         h = 1.0 / self._samples_per_span
+        a, b, c = self.coefficients
         for _ in range(8):
-            r = self.eval(s) - q
-            r1 = self.d1(s)
-            r2 = self.d2(s)
+            # eval, d1 and d2 of the same s with one split (the same arithmetic as those methods)
+            i, u = self.split(s)
+            uu = u[..., None]
+            ci = c[i]
+            r = (a[i] + b[i] * uu + ci * uu * uu) - q
+            r1 = b[i] + 2.0 * ci * uu
+            r2 = 2.0 * ci
             g = np.einsum("ij,ij->i", r, r1)
             H = np.einsum("ij,ij->i", r1, r1) + np.einsum("ij,ij->i", r, r2)
             step = np.where(H > 0, -g / np.where(H > 0, H, 1.0), 0.0)
@@ -348,6 +385,10 @@ class Contour:
         if self.is_ccw:
             return self, False
         return self.reversed(), True
+
+
+#: contains() evaluates all (point, span) pairs at once up to this many pairs, span by span beyond it
+_PAIRWISE_LIMIT = 200_000
 
 
 def _quadratic_roots(A, B, C) -> np.ndarray:

@@ -133,3 +133,26 @@ def test_validation_errors():
         P = np.vstack([P[:3], P[2:3], P[2:3], P[3:]])
         Contour(P).validate()
     ellipse().validate()
+
+
+def test_contains_pairwise_matches_the_per_span_count():
+    """contains() takes the all-pairs path for few points and the per-span loop for many: same answers,
+    also for points at span-joint heights and on the curve."""
+    import planner.contour as pc
+    from planner import shapes
+
+    rng = np.random.default_rng(3)
+    for name in ("pear", "star", "peanut", "tapered-l", "circle"):
+        c = shapes.by_name(name)
+        lo, hi = c.bbox
+        J = c.eval(np.arange(c.n, dtype=float))
+        P = np.vstack([rng.uniform(lo - 0.01, hi + 0.01, size=(800, 2)), J + [1e-3, 0.0], J - [1e-3, 0.0],
+                       c.eval(rng.uniform(0, c.n, 200))])
+        fast = c._contains_pairwise(P)
+        saved = pc._PAIRWISE_LIMIT
+        try:
+            pc._PAIRWISE_LIMIT = -1
+            slow = c.contains(P)
+        finally:
+            pc._PAIRWISE_LIMIT = saved
+        np.testing.assert_array_equal(fast, slow)
