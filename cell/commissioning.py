@@ -35,6 +35,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from .motion import JointLimits
 from .recording import RunLog
 
 __all__ = ["ArmLimits", "Check", "CHECK_NAMES", "EXPECT_KEYS", "run_checks", "format_checks", "checks_ok"]
@@ -53,36 +54,10 @@ _NEVER_CONTACT = "arm-workpiece"
 
 
 @dataclass(frozen=True)
-class ArmLimits:
+class ArmLimits(JointLimits):
     """Per-joint limits (n_joints,): position lower/upper (rad), velocity (rad/s), acceleration (rad/s^2),
-    jerk (rad/s^3). Build from a mapping of lists (meta["limits"]) with :meth:`from_mapping`, or from any
-    object with those attributes (e.g. cell.motion.JointLimits) with :meth:`coerce`."""
-
-    lower: np.ndarray
-    upper: np.ndarray
-    velocity: np.ndarray
-    acceleration: np.ndarray
-    jerk: np.ndarray
-
-    def __post_init__(self):
-        n = np.size(self.lower)
-        for f in ("lower", "upper", "velocity", "acceleration", "jerk"):
-            try:
-                a = np.array(np.broadcast_to(np.asarray(getattr(self, f), dtype=float), (n,)))
-            except (ValueError, TypeError):
-                raise ValueError(f"arm limit {f!r} must be a scalar or {n} numbers, got "
-                                 f"{getattr(self, f)!r}") from None
-            if not np.all(np.isfinite(a)):
-                raise ValueError(f"arm limit {f!r} must be finite, got {a.tolist()}")
-            a.setflags(write=False)
-            object.__setattr__(self, f, a)
-        if n == 0:
-            raise ValueError("arm limits need at least one joint")
-        for f in ("velocity", "acceleration", "jerk"):
-            if np.any(getattr(self, f) <= 0):
-                raise ValueError(f"arm limit {f!r} must be positive for every joint")
-        if np.any(self.lower >= self.upper):
-            raise ValueError("arm position limits need lower < upper for every joint")
+    jerk (rad/s^3): cell.motion.JointLimits (same checks) with builders from a mapping of lists
+    (meta["limits"], :meth:`from_mapping`) or any object with those attributes (:meth:`coerce`)."""
 
     @property
     def n_joints(self) -> int:

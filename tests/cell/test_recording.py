@@ -428,7 +428,7 @@ def test_plot_cli(golden, tmp_path):
 
 def test_modules_do_not_import_pybullet():
     code = ("import sys, cell.recording, cell.commissioning; "
-            "bad = [m for m in ('pybullet', 'cell.motion', 'cell.robot', 'cell.sim', 'cell.pick') if m in sys.modules]; "
+            "bad = [m for m in ('pybullet', 'cell.robot', 'cell.sim', 'cell.pick') if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
