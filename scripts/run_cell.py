@@ -144,18 +144,24 @@ def main(argv=None) -> int:
     print(result.summary())
     if args.record is not None:
         _print_checks(result)
-    if args.json:
-        try:
-            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.json).write_text(json.dumps(result.to_dict(), indent=2) + "\n")
-        except OSError as exc:
-            sys.stderr.write(f"error: cannot write {args.json}: {exc}\n")
-            return 2
+    if args.json and not _write_json(args.json, result.to_dict()):
+        return 2
     for name, path in result.images.items():
         print(f"image {name}: {path}")
     if result.exit_code == 2:
         sys.stderr.write(f"error: {result.outcome.value}: {result.reason}\n")
     return result.exit_code
+
+
+def _write_json(path: str, data) -> bool:
+    """Write ``data`` as JSON to ``path``; False (after one ``error:`` line) if it cannot be written."""
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(data, indent=2) + "\n")
+    except OSError as exc:
+        sys.stderr.write(f"error: cannot write {path}: {exc}\n")
+        return False
+    return True
 
 
 def _print_checks(result) -> None:
@@ -184,13 +190,8 @@ def _run_scenario(args) -> int:
     print(f"scenario {scenario.name}: {scenario.description}" if scenario.description else f"scenario {scenario.name}")
     print(sr.result.summary())
     _print_checks(sr.result)
-    if args.json:
-        try:
-            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.json).write_text(json.dumps(sr.to_dict(), indent=2) + "\n")
-        except OSError as exc:
-            sys.stderr.write(f"error: cannot write {args.json}: {exc}\n")
-            return 2
+    if args.json and not _write_json(args.json, sr.to_dict()):
+        return 2
     for name, path in sr.result.images.items():
         print(f"image {name}: {path}")
     if args.record is not None:
