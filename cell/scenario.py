@@ -67,7 +67,9 @@ entries are numbered from 1 (``[[objects]][2]`` = the second object table).
     RunLog.cycle_time); ``checks`` = "all" (default) or a list of cell.commissioning.CHECK_NAMES that
     must pass; ``allowed_contacts`` (more contact channels the no-collision check tolerates) and
     ``min_lift_ratio`` (lift-held check), passed to cell.commissioning.run_checks together with the two
-    bounds above.
+    bounds above; ``golden`` = a recorded run (``.npz``, relative to the scenario file) the run must not
+    depart from beyond cell.recording.Tolerances (golden-run regression; record it with
+    ``run_cell.py --scenario FILE --record PATH`` on the reference machine).
 
 Expectation semantics (:func:`check_expectation`): the outcome must be one of the accepted ones; the
 reason must contain the substring; each given bound must hold (a bound on a run that never closed the
@@ -127,7 +129,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
     "objects": ("shape", "contour", "mesh", "pose", "height", "mass", "name", "pick"),
     "disturbance": ("displacement", "vibration"),
     "job": ("strategy", "seed", "solver_iterations") + _JOB_FLOATS,
-    "expect": ("outcome", "reason", "max_finger_error_mm", "max_sigma_error_mm", "max_cycle_time_s", "checks",
+    "expect": ("outcome", "reason", "max_finger_error_mm", "max_sigma_error_mm", "max_cycle_time_s", "checks", "golden",
                "allowed_contacts", "min_lift_ratio"),
 }
 
@@ -150,7 +152,8 @@ class Expectation:
     substring of the run's reason (None: any); max_finger_error_mm (mm, finger centres vs the prediction),
     max_sigma_error_mm (mm, |sigma - sigma_0|), max_cycle_time_s (s, recorded run duration): None = no
     bound; checks: "all" or the names of the commissioning checks that must pass; allowed_contacts,
-    min_lift_ratio: passed to cell.commissioning.run_checks (None / () = its defaults)."""
+    min_lift_ratio: passed to cell.commissioning.run_checks (None / () = its defaults); golden: a recorded
+    run (cell.recording.RunLog .npz) the run must not depart from beyond cell.recording.Tolerances."""
 
     outcomes: tuple[str, ...] = (Outcome.GRASPED_PREDICTED.value,)
     reason: str | None = None
@@ -160,6 +163,7 @@ class Expectation:
     checks: str | tuple[str, ...] = "all"
     allowed_contacts: tuple[str, ...] = ()
     min_lift_ratio: float | None = None
+    golden: str | None = None
 
     @property
     def expects_grasp(self) -> bool:
@@ -490,7 +494,15 @@ def parse_scenario(data: Mapping, path: str | os.PathLike | None = None, *,
             jb.probe(key, PickConfig, **{key: pick[key]})
 
     # ---- [expect]
-    expect = _expectation(table("expect"))
+    ext = table("expect")
+    expect = _expectation(ext)
+    if expect.golden is not None:
+        gp = Path(expect.golden)
+        gp = gp if gp.is_absolute() else base / gp
+        if not gp.is_file():
+            raise ext.error("golden", f"file not found: {gp} (record one with `python scripts/run_cell.py "
+                                      f"--scenario FILE --record {expect.golden}`)")
+        expect = dataclasses.replace(expect, golden=str(gp))
 
     # ---- the PickConfig
     target = objects[pick_index]
@@ -653,8 +665,9 @@ def _expectation(ex: _Table) -> Expectation:
     ratio = ex.number("min_lift_ratio", None)
     if ratio is not None and not 0 < ratio <= 1.5:
         raise ex.error("min_lift_ratio", f"must be in (0, 1.5], got {ratio:g}")
+    golden = ex.string("golden", None)
     return Expectation(outcomes=outcomes, reason=reason, checks=checks, allowed_contacts=allowed,
-                       min_lift_ratio=ratio, **bounds)
+                       min_lift_ratio=ratio, golden=golden, **bounds)
 
 
 def discover(folder: str | os.PathLike) -> list[Path]:
@@ -758,6 +771,23 @@ def check_expectation(scenario: Scenario, result) -> list[str]:
     return out
 
 
+def _golden_departures(golden_path: str, run_log, max_lines: int = 12) -> list[str]:
+    """One failure line per departure of the run from the golden run (cell.recording.compare_runs)."""
+    from .recording import RunLog, RunLogError, compare_runs
+
+    if run_log is None:
+        return ["golden: the run kept no log to compare"]
+    try:
+        golden = RunLog.load(golden_path)
+    except RunLogError as exc:
+        return [f"golden: {exc}"]
+    deps = compare_runs(golden, run_log).departures
+    lines = [f"golden: {d.line()}" for d in deps[:max_lines]]
+    if len(deps) > max_lines:
+        lines.append(f"golden: ... and {len(deps) - max_lines} more departure(s)")
+    return lines
+
+
 def run_scenario(scenario: Scenario, record: str | os.PathLike | None = None,
                  images_dir: str | os.PathLike | None = None) -> ScenarioResult:
     """Run the scenario in the simulated cell (``cell.pick.run_pick(config, keep_log=True)``), recompute
@@ -779,6 +809,8 @@ def run_scenario(scenario: Scenario, record: str | os.PathLike | None = None,
         except ValueError as exc:
             log.warning("scenario %s: could not re-run the checks with its bounds: %s", scenario.name, exc)
     failures = check_expectation(scenario, result)
+    if scenario.expect.golden is not None:
+        failures += _golden_departures(scenario.expect.golden, run_log)
     checks = list(getattr(result, "checks", None) or [])
     if run_log is not None:
         run_log.meta.update({

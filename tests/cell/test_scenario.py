@@ -613,3 +613,23 @@ def test_arm_rate_limits_reach_the_layout(tmp_path):
     lay = load_scenario(f).config.layout
     assert lay.joint_velocity_limits == (1.0, 1.0, 1.2, 1.5, 2.0, 2.5, 2.5)
     assert lay.joint_acceleration_limits == (4.0,) * 7
+
+
+def test_a_golden_run_in_the_expectations(tmp_path):
+    """Record a golden run of a scenario, then run the scenario against it: no departure; the same scenario
+    with the part displaced departs from it (each departure one failure line); a missing golden file is a
+    load error naming [expect].golden."""
+    from cell.scenario import load_scenario, run_scenario
+
+    base = "[[objects]]\nshape = \"pear\"\npose = [0.55, 0.0, 20.0]\n"
+    rec = tmp_path / "golden.npz"
+    first = run_scenario(load_scenario(_write(tmp_path, base, "a.toml")), record=rec)
+    assert first.passed, first.failures
+    same = run_scenario(load_scenario(_write(tmp_path, base + '[expect]\ngolden = "golden.npz"\n', "b.toml")))
+    assert same.passed, same.failures
+    moved = run_scenario(load_scenario(_write(
+        tmp_path, base + '[disturbance]\ndisplacement = [0.003, 0.0, 0.0]\n[expect]\ngolden = "golden.npz"\n', "c.toml")))
+    gold = [f for f in moved.failures if f.startswith("golden: ")]
+    assert gold and any("object_pose" in f and "transfer" in f for f in gold), moved.failures
+    with pytest.raises(ScenarioError, match=r"\[expect\]\.golden file not found"):
+        load_scenario(_write(tmp_path, base + '[expect]\ngolden = "nope.npz"\n', "d.toml"))
