@@ -444,12 +444,34 @@ def observed_class(outcome: str | None) -> str:
     return _OBSERVED_MAP.get(outcome or "", "failure")
 
 
-def _fault_outcome(exc: BaseException):
-    """The cell.pick Outcome of a run-ending simulator event (cell.pick's fault exception), else None."""
-    from .pick import Outcome
+def _believed_calibration(cal, calibration_error):
+    """The calibration the perception believes: the true one shifted by (tx, ty) (m) and turned by yaw
+    (rad) about the vertical (the experiment's calibration error)."""
+    tx, ty, yaw = calibration_error
+    Rz = np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+    return dataclasses.replace(cal, position=tuple(np.asarray(cal.position) + [tx, ty, 0.0]),
+                               rotation=tuple(map(tuple, Rz @ np.asarray(cal.R))))
 
-    oc = getattr(exc, "outcome", None)
-    return oc if isinstance(oc, Outcome) else None
+
+def _seen_pose(true_pose, calibration_error, camera_xy) -> tuple[float, float, float]:
+    """The object pose as a perception with the biased calibration sees it (the true pose through the bias)."""
+    x, y, th = true_pose
+    seen = calibration_bias(camera_xy, calibration_error)(np.array([[x, y]]))[0]
+    return float(seen[0]), float(seen[1]), float(th + calibration_error[2])
+
+
+class _BelievedCamera:
+    """A cell.interfaces.Camera: the cell's camera, perceived through the believed (biased) calibration."""
+
+    def __init__(self, camera, calibration):
+        self._camera, self._calibration = camera, calibration
+
+    @property
+    def calibration(self):
+        return self._calibration
+
+    def capture(self):
+        return self._camera.capture()
 
 
 def _perceive(cell, calibration_error, camera_xy):
@@ -460,25 +482,20 @@ def _perceive(cell, calibration_error, camera_xy):
 
     if not any(calibration_error):
         return perceive_object(cell.hardware, cell.config)
-    tx, ty, yaw = calibration_error
-    cam = cell.calibration
-    Rz = np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
-    believed = dataclasses.replace(cam, position=tuple(np.asarray(cam.position) + [tx, ty, 0.0]),
-                                   rotation=tuple(map(tuple, Rz @ np.asarray(cam.R))))
-    st = perceive_object(cell.hardware, cell.config, calibration=believed)
-    x, y, th = st.true_pose
-    seen = calibration_bias(camera_xy, calibration_error)(np.array([[x, y]]))[0]
-    return dataclasses.replace(st, true_pose=(float(seen[0]), float(seen[1]), float(th + yaw)))
+    st = perceive_object(cell.hardware, cell.config, calibration=_believed_calibration(cell.calibration,
+                                                                                       calibration_error))
+    return dataclasses.replace(st, true_pose=_seen_pose(st.true_pose, calibration_error, camera_xy))
 
 
 def _trial_body(spec: TrialSpec) -> dict:
-    """Run one trial (raises only on a bug or a bad spec; cell outcomes are results)."""
-    from .motion import IKError, TrajectoryError
-    from .perception import PerceptionError
-    from .pick import (Outcome, apply_displacement, approach, build_cell, classify, close_gripper,
-                       evaluate_grasp, lift_object, plan_motion)
+    """Run one trial through cell.pipeline.run_pipeline on the simulated cell (raises only on a bug or a
+    bad spec; cell outcomes are results). The experiment plugs in its planning (the strategy's target
+    from the per-process plan cache), its perception bias (a camera seen through the believed
+    calibration) and, after planning, its prediction and the displacement."""
+    from .interfaces import CellHardware
+    from .pick import apply_displacement, build_cell
+    from .pipeline import PlanError, run_pipeline
 
-    timings: dict = {}
     cfg = spec.pick_config()
     camera_xy = cfg.camera_center if cfg.camera_center is not None else _table_centre()
     rec: dict = {"observed": None, "reason": None, "distances": {}, "plan": None, "target": None,
@@ -486,89 +503,71 @@ def _trial_body(spec: TrialSpec) -> dict:
                                  "calibration_error": list(spec.calibration_error),
                                  "vibration": dict(spec.vibration), "depth_noise": spec.depth_noise},
                  "prediction": None, "plan_key": None}
-
-    def tick(name, t0):
-        timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
-
     t0 = time.perf_counter()
     cell = build_cell(cfg)
-    tick("setup_s", t0)
-    try:
-        t0 = time.perf_counter()
-        try:
-            state = _perceive(cell, spec.calibration_error, camera_xy)
-        except PerceptionError as exc:
-            rec.update(observed=Outcome.PERCEPTION_FAILURE.value, reason=str(exc))
-            return _finish(rec, timings)
-        tick("perception_s", t0)
+    setup_s = time.perf_counter() - t0
+    biased = any(spec.calibration_error)
+    ctx: dict = {}
 
-        t0 = time.perf_counter()
+    def plan_fn(state, params, config):
         try:
             plans = _get_plans(state, cfg, spec)
         except _plan_failure_types() as exc:
-            rec.update(observed=Outcome.PLAN_FAILURE.value, reason=str(exc))
-            return _finish(rec, timings)
+            raise PlanError(str(exc)) from None
         rec["plan_key"] = plans.key
-        tick("planning_s", t0)
-        caging = plans.caging
+        rec["plan"] = _plan_summary(plans.caging)
         target = plans.targets.get(spec.strategy)
-        rec["plan"] = _plan_summary(caging)
         if target is None:
-            rec.update(observed=Outcome.PLAN_FAILURE.value,
-                       reason=f"no {spec.strategy} target (its opening is outside the gripper's stroke)")
-            return _finish(rec, timings)
+            raise PlanError(f"no {spec.strategy} target (its opening is outside the gripper's stroke)")
         rec["target"] = {"pose": list(target.pose), "sigma_t": target.sigma_t, "clearance": target.clearance,
                          "source": target.source}
+        ctx["plans"] = plans
+        return target
 
-        # the disturbance: commanded displacement, and what the planner is asked about (effective)
-        ext = caging.external
-        Lc = ext.char_length if ext is not None else float("nan")
-        if spec.unit == "tolerance":
-            if ext is None:
-                raise ValueError("displacements in units of the tolerance need planner.target's plan")
-            a, b, c = spec.displacement
-            d_cmd = (a * ext.tolerance, b * ext.tolerance, c * ext.tolerance / Lc)
-        else:
-            d_cmd = spec.displacement
-        cfg = dataclasses.replace(cfg, displacement=d_cmd)          # validates the bounds
-        centroid = tuple(float(v) for v in caging.report.contour.centroid)
-        d_eff = effective_displacement(centroid, d_cmd, spec.calibration_error, camera_xy)
-        dist = rec["disturbance"]
-        dist.update(displacement=list(d_cmd), effective_displacement=list(d_eff))
-        if ext is not None:
-            m = _metric(d_eff, Lc)
-            dist.update(magnitude=m, magnitude_rel=m / ext.tolerance if ext.tolerance > 0 else None,
-                        magnitude_cmd=_metric(d_cmd, Lc))
-        t0 = time.perf_counter()
-        rec["prediction"] = _predict(plans, spec.strategy, d_eff)
-        tick("prediction_s", t0)
+    def on_stage(name, run):
+        if name == "perceived" and biased:
+            run.state = dataclasses.replace(run.state, true_pose=_seen_pose(run.state.true_pose,
+                                                                            spec.calibration_error, camera_xy))
+        elif name == "planned":
+            plans = ctx["plans"]
+            caging = plans.caging
+            # the disturbance: commanded displacement, and what the planner is asked about (effective)
+            ext = caging.external
+            Lc = ext.char_length if ext is not None else float("nan")
+            if spec.unit == "tolerance":
+                if ext is None:
+                    raise ValueError("displacements in units of the tolerance need planner.target's plan")
+                a, b, c = spec.displacement
+                d_cmd = (a * ext.tolerance, b * ext.tolerance, c * ext.tolerance / Lc)
+            else:
+                d_cmd = spec.displacement
+            dataclasses.replace(cfg, displacement=d_cmd)          # validates the bounds
+            centroid = tuple(float(v) for v in caging.report.contour.centroid)
+            d_eff = effective_displacement(centroid, d_cmd, spec.calibration_error, camera_xy)
+            dist = rec["disturbance"]
+            dist.update(displacement=list(d_cmd), effective_displacement=list(d_eff))
+            if ext is not None:
+                m = _metric(d_eff, Lc)
+                dist.update(magnitude=m, magnitude_rel=m / ext.tolerance if ext.tolerance > 0 else None,
+                            magnitude_cmd=_metric(d_cmd, Lc))
+            t1 = time.perf_counter()
+            rec["prediction"] = _predict(plans, spec.strategy, d_eff)
+            run.timings["prediction_s"] = time.perf_counter() - t1
+            apply_displacement(cell, centroid, d_cmd)
 
-        t0 = time.perf_counter()
-        apply_displacement(cell, centroid, d_cmd)
-        try:
-            motion = plan_motion(cell.hardware, target, cfg, state.perception.height)
-        except (IKError, TrajectoryError) as exc:
-            rec.update(observed=Outcome.IK_FAILURE.value, reason=f"target not reachable: {exc}")
-            return _finish(rec, timings)
-        tick("motion_planning_s", t0)
-
-        t0 = time.perf_counter()
-        try:
-            hw = cell.hardware
-            approach(hw, motion, target, cfg)
-            closing = close_gripper(hw, cfg)
-            ev = evaluate_grasp(hw, target, state)
-            lift = lift_object(hw, motion, state, cfg)
-        except Exception as exc:
-            oc = _fault_outcome(exc)
-            if oc is None:
-                raise
-            rec.update(observed=oc.value, reason=str(exc))
-            return _finish(rec, timings)
-        finally:
-            tick("physics_s", t0)
-        outcome, reason = classify(target, ev, lift, closing, cfg)
-        rec.update(observed=outcome.value, reason=reason)
+    try:
+        hw = cell.hardware
+        if biased:
+            hw = CellHardware(_BelievedCamera(cell.camera, _believed_calibration(cell.calibration,
+                                                                                spec.calibration_error)),
+                              hw.arm, hw.gripper, hw.clock, hw.events, hw.truth)
+        result = run_pipeline(hw, cfg, on_stage=on_stage, plan_fn=plan_fn, raise_errors=True)
+    finally:
+        cell.close()
+    timings = {"setup_s": setup_s, **{k: v for k, v in result.timings.items() if k != "physics_sim_s"}}
+    rec.update(observed=result.outcome.value, reason=result.reason)
+    ev, closing, lift = result.evaluation, result.closing, result.lift
+    if ev is not None and closing is not None and lift is not None:
         rec["distances"] = {
             "sigma_final_mm": ev.sigma_final * 1e3, "sigma_error_mm": ev.sigma_error_mm,
             "sigma_tolerance_mm": cfg.sigma_tolerance * 1e3, "position_error_mm": ev.position_error_mm,
@@ -580,9 +579,7 @@ def _trial_body(spec: TrialSpec) -> dict:
             "stalled": closing.stalled, "lift_held": lift.held, "object_rise_mm": lift.object_rise * 1e3,
             "tcp_rise_mm": lift.tcp_rise * 1e3, "slip_mm": lift.slip_mm,
             "fingers_in_contact": lift.fingers_in_contact, "between_fingers": lift.between_fingers}
-        return _finish(rec, timings)
-    finally:
-        cell.close()
+    return _finish(rec, timings)
 
 
 def _table_centre():

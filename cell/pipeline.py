@@ -766,11 +766,16 @@ def _predict(plan: PickPlan, displacement) -> str | None:
 
 
 def run_pipeline(hw: CellHardware, config: PickConfig,
-                 on_stage: Callable[[str, PipelineRun], None] | None = None) -> PickResult:
+                 on_stage: Callable[[str, PipelineRun], None] | None = None,
+                 plan_fn: Callable[[PerceptionState, GripperParams, PickConfig], PickPlan] | None = None,
+                 raise_errors: bool = False) -> PickResult:
     """Run one pick on ``hw`` (see the module doc). ``on_stage(name, run)`` is called after each stage
     of :data:`STAGES` (a bench applies its displacement after 'planned', renders images after
-    'evaluated'); time spent in it is not counted in the stage timings. Never raises for a failed run:
-    faults become outcomes with a one-line reason."""
+    'evaluated'; it may replace ``run.state``); time spent in it is not counted in the stage timings.
+    ``plan_fn(state, params, config)``: the planning stage (default :func:`plan_pick`; PlanError for no
+    target). Never raises for a failed run: faults become outcomes with a one-line reason; with
+    ``raise_errors`` an unexpected exception (a bug, a bad configuration) propagates instead of becoming
+    the 'error' outcome."""
     t_start = time.perf_counter()
     run = PipelineRun(hw, config)
     timings = run.timings
@@ -809,7 +814,7 @@ def run_pipeline(hw: CellHardware, config: PickConfig,
 
         t0 = time.perf_counter()
         try:
-            run.plan = plan_pick(run.state, hw.gripper.params, config)
+            run.plan = (plan_fn or plan_pick)(run.state, hw.gripper.params, config)
         except _PlanError as exc:
             raise _Fault(Outcome.PLAN_FAILURE, str(exc)) from None
         run.predicted = _predict(run.plan, config.displacement)
@@ -844,8 +849,12 @@ def run_pipeline(hw: CellHardware, config: PickConfig,
     except _Fault as f:
         outcome, reason = f.outcome, f.reason
     except ConfigError as exc:
+        if raise_errors:
+            raise
         outcome, reason = Outcome.ERROR, f"bad configuration: {exc}"
     except Exception as exc:  # a bug or an unforeseen device failure: report it, never raise
+        if raise_errors:
+            raise
         log.debug("pick run failed", exc_info=True)
         msg = str(exc).splitlines()[0] if str(exc) else ""
         outcome, reason = Outcome.ERROR, f"{type(exc).__name__}: {msg}"
