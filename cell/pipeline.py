@@ -347,9 +347,11 @@ def plan_motion(hw: CellHardware, plan: PickPlan, config: PickConfig, height: fl
     period = gripper.symmetry_period
     yaws = sorted((float(_wrap(th + k * period)) for k in range(gripper.copies)), key=abs)
     last = None
+    # the hover pose is seeded at the iiwa's elbow-up home (wrist-friendly); another arm seeds at its hold
+    seed = np.asarray(HOME_Q) if q_start.shape == (len(HOME_Q),) else q_start
     for yaw in yaws:
         try:
-            q_h = ik.tcp_pose_to_joints(x, y, z_h, yaw, q_seed=HOME_Q)
+            q_h = ik.tcp_pose_to_joints(x, y, z_h, yaw, q_seed=seed)
             transfer = plan_segment(q_start, q_h, fast, dt)
             segs, q_g = _vertical(kin, dt, ik, x, y, yaw, z_h, z_g, q_h, slow, max_deviation)
             lift_segs, q_l = _vertical(kin, dt, ik, x, y, yaw, z_g, z_l, q_g, slow, 2e-3)
@@ -367,7 +369,7 @@ def approach(hw: CellHardware, motion: MotionPlan, plan: PickPlan, config: PickC
     """Open to sigma_t, move over the target ('transfer'), descend vertically to the grasp height
     ('descent'). The cell raises Fault('finger-on-object') if the robot touches the object."""
     g = hw.gripper
-    g.move(plan.sigma_t, speed=0.05, force=config.force_limit)
+    g.move(plan.sigma_t, speed=min(0.05, g.max_speed), force=config.force_limit)
     hw.phase("transfer")
     hw.arm.execute(motion.transfer, settle_s=0.1)
     if abs(g.sigma() - plan.sigma_t) > 2e-4:   # the opening is reached long before the transfer ends
