@@ -159,6 +159,17 @@ class Vibration:
         return self.shaking or self.pushing
 
 
+def _object_spec(spec) -> str:
+    """A validated object spec (shape name, contour file or mesh name) as a string; ConfigError now
+    rather than mid-run."""
+    if not isinstance(spec, (str, os.PathLike)) or not str(spec):
+        raise ConfigError(f"object must be a shape name, a contour file or a mesh name, got {spec!r}")
+    spec = str(spec)
+    if spec not in MESHES:
+        object_contour(spec)
+    return spec
+
+
 @dataclass(frozen=True)
 class CellLayout:
     """Where the cell's fixed parts stand (table frame: z up, table top at z = 0; m, rad).
@@ -241,11 +252,7 @@ class ObjectSpec:
 
     def __post_init__(self):
         s = object.__setattr__
-        if not isinstance(self.object, (str, os.PathLike)) or not str(self.object):
-            raise ConfigError(f"object must be a shape name, a contour file or a mesh name, got {self.object!r}")
-        s(self, "object", str(self.object))
-        if self.object not in MESHES:
-            object_contour(self.object)
+        s(self, "object", _object_spec(self.object))
         s(self, "pose", _vec(f"object {self.object!r} pose", self.pose, 3))
         _finite(f"object {self.object!r} height (m)", self.height, 0.0, 0.07, strict_lo=True)
         _finite(f"object {self.object!r} mass (kg)", self.mass, 0.0, 5.0, strict_lo=True)
@@ -344,11 +351,7 @@ class PickConfig:
 
     def __post_init__(self):
         s = object.__setattr__
-        if not isinstance(self.object, (str, os.PathLike)) or not str(self.object):
-            raise ConfigError(f"object must be a shape name, a contour file or a mesh name, got {self.object!r}")
-        s(self, "object", str(self.object))
-        if self.object not in MESHES:
-            object_contour(self.object)   # ConfigError now rather than mid-run
+        s(self, "object", _object_spec(self.object))
         s(self, "object_pose", _vec("object_pose", self.object_pose, 3))
         _finite("object_height (m)", self.object_height, 0.0, 0.07, strict_lo=True)
         _finite("object_mass (kg)", self.object_mass, 0.0, 5.0, strict_lo=True)
