@@ -26,15 +26,18 @@ original's control points are evenly spaced along the curve the refit recovers i
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 from scipy import sparse
 from scipy.sparse import linalg as splinalg
+from scipy.spatial import cKDTree
 
 from .contour import Contour, ContourError
 
-__all__ = ["fit_closed_bspline", "clean_points", "max_point_distance"]
+__all__ = ["fit_closed_bspline", "fit_outline", "FitResult", "clean_points", "max_point_distance",
+           "estimate_noise", "polyline_crossings"]
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +55,8 @@ _RIDGE = 1e-7
 _TANGENT_WEIGHT = 1e-4
 # A span whose tangent turns by more than this (degrees) between its ends is a fold (or a cusp).
 _FOLD_DEG = 150.0
+# Share of the spans spread by turning rather than arc length in the second start parameterisation.
+_GAMMA = 0.5
 # Distance between the two pinned control points of a corner, as a fraction of the mean span chord: the
 # corner is rounded off within about this length.
 _CORNER_LEG = 1e-3
@@ -68,16 +73,16 @@ def _clean(points) -> tuple[np.ndarray, np.ndarray]:
     """clean_points plus the indices of the kept input points."""
     X = np.asarray(points, dtype=float)
     if X.ndim != 2 or X.shape[1] != 2:
-        raise ValueError(f"points must be a (k, 2) array, got shape {X.shape}")
+        raise ContourError(f"points must be a (k, 2) array, got shape {X.shape}")
     if not np.all(np.isfinite(X)):
-        raise ValueError("points contain NaN or infinite values")
+        raise ContourError("points contain NaN or infinite values")
     if X.shape[0] == 0:
-        raise ValueError("points are empty: need at least 3 distinct points")
+        raise ContourError("points are empty: need at least 3 distinct points")
     scale = float(np.ptp(X, axis=0).max())
     step = np.linalg.norm(np.roll(X, -1, axis=0) - X, axis=1)  # step[j] = |X[j+1] - X[j]|, cyclic
     idx = np.nonzero(step > 1e-12 * scale)[0] if scale > 0 else np.zeros(0, dtype=int)
     if idx.size < 3:
-        raise ValueError(f"need at least 3 distinct points for a closed curve, got {max(idx.size, 1)}")
+        raise ContourError(f"need at least 3 distinct points for a closed curve, got {max(idx.size, 1)}")
     return X[idx].copy(), idx
 
 
@@ -153,13 +158,17 @@ def _spacing_residual(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class _Setup:
     """Fixed data of one fit with n control points: weights, pinned control points, fairness rows."""
 
-    def __init__(self, X: np.ndarray, n: int, corners: tuple[np.ndarray, np.ndarray] | None):
+    def __init__(self, X: np.ndarray, n: int, corners: tuple[np.ndarray, np.ndarray] | None,
+                 gamma: float = 0.0, boost: np.ndarray | None = None):
         self.X, self.n = X, n
         k = X.shape[0]
         self.mu = _FAIRNESS * np.sqrt(k / n)
         chord = np.linalg.norm(np.roll(X, -1, axis=0) - X, axis=1)
-        cum = np.concatenate([[0.0], np.cumsum(chord)[:-1]])
         total = chord.sum()
+        if gamma > 0:  # spans spread by a blend of arc length and (smoothed) turning
+            chord = (1 - gamma) * chord / total + gamma * _turning(X, n)
+            total = chord.sum()
+        cum = np.concatenate([[0.0], np.cumsum(chord)[:-1]])
         self.fixed = np.zeros(n, dtype=bool)
         self.P_fixed = np.zeros((n, 2))
         if corners is None or len(corners[0]) == 0 or n < 2 * len(corners[0]):
@@ -188,6 +197,8 @@ class _Setup:
                 self.fixed[[K, (K + 1) % n]] = True
         # fairness rows that touch a pinned control point are dropped (the pinned leg is short on purpose)
         self.fair_rows = ~(self.fixed | np.roll(self.fixed, 1) | np.roll(self.fixed, -1))
+        # per-row fairness weight (a fold repair raises it around the fold)
+        self.fair_w = np.ones(n) if boost is None else np.asarray(boost, dtype=float)
         self.free_cols = np.concatenate([~self.fixed, ~self.fixed])  # unknowns (x_0..x_{n-1}, y_0..y_{n-1})
 
     def solve_linear(self, t: np.ndarray) -> np.ndarray:
@@ -202,7 +213,7 @@ class _Setup:
 
     def objective(self, c: Contour, t: np.ndarray) -> float:
         e, _ = _spacing_residual(c.control_points)
-        e = e[self.fair_rows]
+        e = (e * self.fair_w)[self.fair_rows]
         return float(np.sum((c.eval(t) - self.X) ** 2) + self.mu ** 2 * np.sum(e * e))
 
     def gauss_newton_step(self, c: Contour, t: np.ndarray) -> np.ndarray:
@@ -218,27 +229,47 @@ class _Setup:
         e, Tc = _spacing_residual(c.control_points)
         i = np.nonzero(self.fair_rows)[0]
         dcols = np.stack([(i - 1) % n, i, (i + 1) % n], axis=1)
-        dw = np.tile([1.0, -2.0, 1.0], (i.size, 1))
+        dw = np.tile([1.0, -2.0, 1.0], (i.size, 1)) * self.fair_w[i][:, None]
 
         def xy(cl, wt, vec):  # rows  sum_m wt_m (vec_x x_{cl_m} + vec_y y_{cl_m})
             return _sparse_rows(np.hstack([cl, cl + n]), np.hstack([wt * vec[:, :1], wt * vec[:, 1:]]),
                                 (cl.shape[0], 2 * n))
 
         J = sparse.vstack([xy(cols, w, N), xy(cols, _TANGENT_WEIGHT * w, T), xy(dcols, mu * dw, Tc[i])]).tocsr()
-        rhs = np.concatenate([-d, np.zeros(k), -mu * e[i]])
+        rhs = np.concatenate([-d, np.zeros(k), -mu * e[i] * self.fair_w[i]])
         step = np.zeros(2 * n)
         step[self.free_cols] = _normal_solve(J[:, np.nonzero(self.free_cols)[0]], rhs)
         return step.reshape(2, n).T
 
 
+def _turning(X: np.ndarray, n: int) -> np.ndarray:
+    """Share (k,) of the absolute turning of the closed point list X at each point (sums to 1), from
+    tangents smoothed over about a quarter span (n spans) so that pixel noise does not count."""
+    k = X.shape[0]
+    w = max(1, int(k / n / 4))
+    T = np.roll(X, -w, axis=0) - np.roll(X, w, axis=0)
+    ang = np.arctan2(T[:, 1], T[:, 0])
+    d = np.abs(np.angle(np.exp(1j * (np.roll(ang, -1) - ang))))
+    tot = d.sum()
+    return d / tot if tot > 0 else np.full(k, 1.0 / k)
+
+
 def _fit_fixed(X: np.ndarray, n: int, iterations: int,
-               corners: tuple[np.ndarray, np.ndarray] | None = None) -> Contour:
-    """Fit n control points to the CCW point list X: least squares at chord-length parameters, then
-    ``iterations`` rounds of foot-point projection + Gauss-Newton step (a round that cannot improve ends
-    the loop). ``corners``: (indices into X, travel directions (c, 2)) of sharp corners to pin."""
-    setup = _Setup(X, n, corners)
-    t = setup.t0
-    c = Contour(setup.solve_linear(t))
+               corners: tuple[np.ndarray, np.ndarray] | None = None, gamma: float = 0.0,
+               boost: np.ndarray | None = None, start: tuple[Contour, np.ndarray] | None = None,
+               ) -> tuple[Contour, np.ndarray]:
+    """Fit n control points to the CCW point list X: least squares at chord-length parameters (blended
+    with turning by ``gamma``), then ``iterations`` rounds of foot-point projection + Gauss-Newton step (a
+    round that cannot improve ends the loop). ``corners``: (indices into X, travel directions (c, 2)) of
+    sharp corners to pin. ``boost`` (n,): fairness weight per control point; ``start``: (contour, foot
+    parameters) to continue from instead of the linear start. Returns the contour and the foot
+    parameters of X."""
+    setup = _Setup(X, n, corners, gamma, boost)
+    if start is None:
+        t = setup.t0
+        c = Contour(setup.solve_linear(t))
+    else:
+        c, t = start
     t = _project(c, X, t)
     cost = setup.objective(c, t)
     for _ in range(iterations):
@@ -252,7 +283,7 @@ def _fit_fixed(X: np.ndarray, n: int, iterations: int,
                 break
         else:
             break
-    return c
+    return c, t
 
 
 def _folded_spans(c: Contour) -> np.ndarray:
@@ -278,31 +309,169 @@ def _problem(c: Contour) -> str | None:
     return None
 
 
+@dataclass(frozen=True, eq=False)
+class FitResult:
+    """A fit and what it achieved. ``contour``: the CCW, validated fit; ``max_error`` / ``rms_error``: max
+    and RMS distance (m) of the cleaned input points to it; ``tol``: the tolerance aimed at (m);
+    ``noise``: the noise level (m) of the points (given, or estimated by :func:`estimate_noise`);
+    ``met``: ``max_error <= tol``; ``repairs``: what was done to get a simple curve (fold-back repairs,
+    hairpins accepted because the data turn there too, a relaxed tolerance)."""
+
+    contour: Contour
+    max_error: float
+    rms_error: float
+    tol: float
+    noise: float
+    met: bool
+    repairs: tuple[str, ...] = ()
+
+    @property
+    def n(self) -> int:
+        return self.contour.n
+
+
+def estimate_noise(points) -> float:
+    """Robust noise level (m) of an ordered closed point list: MAD of the normal components of the
+    second differences ``X_j - (X_{j-1} + X_{j+1}) / 2`` (their spread is sqrt(1.5) sigma for isotropic
+    noise; the curvature term is nearly constant over a few points and drops out with the median)."""
+    X, _ = _clean(points)
+    prev, nxt = np.roll(X, 1, axis=0), np.roll(X, -1, axis=0)
+    T = nxt - prev
+    T = T / np.maximum(np.linalg.norm(T, axis=1, keepdims=True), 1e-300)
+    dn = np.einsum("ij,ij->i", X - 0.5 * (prev + nxt), np.stack([T[:, 1], -T[:, 0]], axis=1))
+    mad = np.median(np.abs(dn - np.median(dn)))
+    return float(1.4826 * mad / np.sqrt(1.5))
+
+
+def polyline_crossings(X: np.ndarray) -> list[tuple[int, int]]:
+    """Pairs (i, j), i < j, of non-adjacent segments ``X_i X_{i+1}`` of the closed polyline X that cross."""
+    k = X.shape[0]
+    A, B = X, np.roll(X, -1, axis=0)
+    L = np.linalg.norm(B - A, axis=1)
+    tree = cKDTree(0.5 * (A + B))
+    pairs = tree.query_pairs(float(L.max()) * 1.0001 + 1e-300, output_type="ndarray")
+    if pairs.size == 0:
+        return []
+    i, j = pairs.min(axis=1), pairs.max(axis=1)
+    adj = (j - i <= 1) | (j - i == k - 1)
+    i, j = i[~adj], j[~adj]
+
+    def cross(u, v):
+        return u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+
+    p1, p2, q1, q2 = A[i], B[i], A[j], B[j]
+    d1, d2 = cross(p2 - p1, q1 - p1), cross(p2 - p1, q2 - p1)
+    d3, d4 = cross(q2 - q1, p1 - q1), cross(q2 - q1, p2 - q1)
+    hit = (d1 * d2 < 0) & (d3 * d4 < 0)
+    return sorted(zip(i[hit].tolist(), j[hit].tolist()))
+
+
+def _check_simple_input(X: np.ndarray) -> None:
+    """ContourError if the closed polyline X crosses itself other than in tiny noise loops (a loop of at
+    most max(8, 1 % of the points) points)."""
+    k = X.shape[0]
+    small = max(8, k // 100)
+    for i, j in polyline_crossings(X):
+        loop = min(j - i, k - (j - i))
+        if loop > small:
+            raise ContourError(f"the points cross themselves (segments {i} and {j}): not a simple closed curve")
+
+
+_UNKNOWN = "?"
+
+
+class _Candidate:
+    """One fit with m control points: contour, foot parameters, max error, problem (None = usable,
+    _UNKNOWN = not checked yet) and notes on repairs."""
+
+    def __init__(self, m, c, t, err, gamma):
+        self.m, self.c, self.t, self.err, self.gamma = m, c, t, err, gamma
+        self.problem: str | None = _UNKNOWN
+        self.notes: list[str] = []
+
+
+def _problem_spans(c: Contour) -> np.ndarray:
+    """Spans of c that fold back or take part in a self-intersection."""
+    spans = set(_folded_spans(c).tolist())
+    for a, b in c.self_intersections():
+        spans.update((a // 24, b // 24))
+    return np.array(sorted(spans), dtype=int)
+
+
+def _fold_justified(c: Contour, X: np.ndarray, t: np.ndarray, span: int) -> bool:
+    """Whether the data turn back where span ``span`` of the fit does (a real hairpin, e.g. the tip of a
+    thin leg): the data tangents at the first and last point projecting into the span (extended by a
+    quarter span each way) differ by more than 110 degrees."""
+    n, k = c.n, X.shape[0]
+    rel = np.mod(t - span + 0.25, n)
+    sel = np.nonzero(rel <= 1.5)[0]
+    if sel.size < 3:
+        return False
+    order = sel[np.argsort(rel[sel])]
+    w = 2
+    def tangent(j):
+        v = X[(j + w) % k] - X[(j - w) % k]
+        return v / max(np.linalg.norm(v), 1e-300)
+    return float(tangent(order[0]) @ tangent(order[-1])) < np.cos(np.radians(110.0))
+
+
 def fit_closed_bspline(points, n_control: int | None = None, tol: float = 2e-4, min_control: int = 8,
-                       max_control: int = 96, iterations: int = 4) -> Contour:
+                       max_control: int = 96, iterations: int = 4, *, noise: float | None = None,
+                       relax: bool = False, full_output: bool = False) -> Contour | FitResult:
     """Least-squares closed uniform periodic quadratic B-spline through an ordered closed point list.
 
     ``points`` (k, 2) in metres, in order along the curve (either direction; no repeated closing point
     needed; consecutive duplicates are removed). The initial parameterisation is chord length scaled to
-    ``[0, n)``, refined by ``iterations`` rounds of projecting the points onto the current curve and
-    re-solving (Gauss-Newton on the orthogonal distances). With ``n_control`` given, that many control
-    points are used (at most the number of distinct points). With ``n_control`` None, the smallest n in
-    ``[min_control, max_control]`` (capped at the number of distinct points) whose max point-to-curve
-    distance is <= ``tol`` (m) is chosen by a doubling search followed by bisection ("smallest" assumes
-    the error falls with n, which holds up to small wiggles). Raises ValueError on bad input, when
-    ``max_control`` cannot meet ``tol``, or when the fit is not a simple curve. The result is
-    counter-clockwise (the input order is reversed if it ran clockwise) and has passed
-    :meth:`Contour.validate`."""
-    return _fit_search(points, n_control, tol, min_control, max_control, iterations)
+    ``[0, n)`` (and, when that misses ``tol`` or is not simple, a blend of chord length and turning that
+    puts more spans where the outline turns), refined by ``iterations`` rounds of projecting the points
+    onto the current curve and re-solving (Gauss-Newton on the orthogonal distances). With ``n_control``
+    given, that many control points are used (at most the number of distinct points). With ``n_control``
+    None, the smallest n in ``[min_control, max_control]`` (capped at the number of distinct points)
+    whose max point-to-curve distance is <= ``tol`` (m) is chosen by a doubling search followed by
+    bisection ("smallest" assumes the error falls with n, which holds up to small wiggles).
+
+    Fold-backs are repaired: a candidate that folds back on itself or crosses itself is refit with a
+    stronger spacing term around the fold; a hairpin the data make too (the tip of a thin feature) is
+    kept. ``noise``: the points' noise level (m); the tolerance used is
+    ``max(tol, 3 noise)`` (None: ``tol``). ``relax``: when ``max_control`` cannot meet the tolerance, return the best
+    simple fit found (logged, ``met`` False in the result) instead of raising.
+
+    Raises :class:`ContourError` (a ValueError) for points that cannot be a simple closed curve (NaN,
+    fewer than 3 distinct points, no area, a self-crossing beyond noise loops) and ValueError for bad
+    parameters or, unless ``relax``, when ``max_control`` cannot meet the tolerance. The result (a
+    Contour, or a :class:`FitResult` with ``full_output``) is counter-clockwise (the input order is
+    reversed if it ran clockwise) and has passed :meth:`Contour.validate`; the achieved max error is
+    logged at INFO."""
+    res = _fit_search(points, n_control, tol, min_control, max_control, iterations, noise=noise,
+                      relax=relax)
+    return res if full_output else res.contour
+
+
+def fit_outline(points, tol: float | None = None, noise: float | None = None, n_control: int | None = None,
+                min_control: int = 8, max_control: int = 96, iterations: int = 4) -> FitResult:
+    """The robust fit of a measured outline: :func:`fit_closed_bspline` with ``relax=True`` and
+    ``full_output=True``, ``noise`` given or estimated (:func:`estimate_noise`), the tolerance
+    ``max(tol, 3 noise)`` (``tol`` None: ``max(1e-4, 3 noise)``). Never
+    fails on points that form a simple closed curve; raises ContourError for those that cannot."""
+    nz = estimate_noise(points) if noise is None else float(noise)
+    if tol is None:
+        tol = max(1e-4, 3.0 * nz)
+    return _fit_search(points, n_control, tol, min_control, max_control, iterations, noise=nz, relax=True)
 
 
 def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_control: int = 8,
                 max_control: int = 96, iterations: int = 4, corners=None,
-                accept: Callable[[Contour], str | None] | None = None) -> Contour:
+                accept: Callable[[Contour], str | None] | None = None, *, noise: float | None = None,
+                relax: bool = False) -> FitResult:
     """fit_closed_bspline, plus: ``corners``, a pair (indices (c,) into ``points``, unit travel directions
     (c, 2) along the input order) of sharp corners the curve must turn exactly (pinned at knots; ignored
     for n < 2c); ``accept``, an extra check returning why a candidate fit is unusable, or None."""
-    X, idx = _clean(points)
+    try:
+        X, idx = _clean(points)
+    except ContourError:
+        raise
+    except ValueError as exc:
+        raise ContourError(str(exc)) from None
     k = X.shape[0]
     cor = None
     if corners is not None and len(corners[0]):
@@ -315,22 +484,81 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
     area = _polygon_signed_area(X)
     scale = float(np.ptp(X, axis=0).max())
     if abs(area) <= 1e-9 * scale * scale:
-        raise ValueError("points enclose no area (collinear or degenerate): cannot fit a closed contour")
+        raise ContourError("points enclose no area (collinear or degenerate): cannot fit a closed contour")
     if area < 0:
         X = X[::-1].copy()
         if cor is not None:
             cor = [k - 1 - cor[0], -cor[1]]
     if int(iterations) != iterations or iterations < 0:
         raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
+    if n_control is None and not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be a positive finite length (m), got {tol!r}")
+    _check_simple_input(X)
+    nz = float(noise) if noise is not None else 0.0
+    tol_eff = max(float(tol), 3.0 * nz) if n_control is None else float(tol)
+    if tol_eff > tol:
+        log.debug("fit: noise %.3g m raises the tolerance from %.3g to %.3g m", nz, tol, tol_eff)
+    iterations = int(iterations)
 
-    def evaluate(m: int) -> tuple[Contour, float, str | None]:
-        c = _fit_fixed(X, m, int(iterations), cor)
-        err = max_point_distance(c, X)
-        problem = _problem(c) if (n_control is not None or err <= tol) else None
-        if problem is None and accept is not None and (n_control is not None or err <= tol):
-            problem = accept(c)
-        log.debug("fit n=%d: max point distance %.3g m%s", m, err, f" ({problem})" if problem else "")
-        return c, err, problem
+    def attempt(m: int, gamma: float) -> _Candidate:
+        c, t = _fit_fixed(X, m, iterations, cor, gamma)
+        _, d = c.closest(X)
+        cand = _Candidate(m, c, t, float(d.max()), gamma)
+        log.debug("fit n=%d gamma=%.1f: max point distance %.3g m", m, gamma, cand.err)
+        return cand
+
+    def check(cand: _Candidate) -> _Candidate:
+        """Set cand.problem, repairing a fold-back or self-crossing first (may replace cand.c)."""
+        if cand.problem is not _UNKNOWN:
+            return cand
+        prob = _problem(cand.c)
+        if prob is not None and ("folds back" in prob or "self-intersecting" in prob):
+            spans = _problem_spans(cand.c)
+            for w in (1e2, 1e3, 1e4):
+                boost = np.ones(cand.m)
+                for sp in spans:
+                    boost[np.arange(sp - 2, sp + 5) % cand.m] = w
+                c2, t2 = _fit_fixed(X, cand.m, max(iterations, 4), cor, cand.gamma, boost, (cand.c, cand.t))
+                p2 = _problem(c2)
+                e2 = float(c2.closest(X)[1].max())
+                log.debug("fit n=%d: fold repair (spacing weight %.0e on spans %s): %.3g m, %s", cand.m, w,
+                          spans.tolist(), e2, p2 or "simple")
+                if p2 is None or ("folds back" in p2 and "folds back" in prob):
+                    cand.c, cand.t, cand.err = c2, t2, e2
+                    cand.notes.append(f"fold-back at span(s) {spans.tolist()} repaired (n={cand.m})")
+                    prob = p2
+                    if p2 is None:
+                        break
+            if prob is not None and "folds back" in prob:
+                folds = _folded_spans(cand.c)
+                rest = _problem_without_folds(cand.c)
+                if rest is None and all(_fold_justified(cand.c, X, cand.t, f) for f in folds):
+                    cand.notes.append(f"hairpin at span(s) {folds.tolist()} kept: the data turn back there too")
+                    prob = None
+        if prob is None and accept is not None:
+            prob = accept(cand.c)
+        cand.problem = prob
+        if prob:
+            log.debug("fit n=%d: unusable (%s)", cand.m, prob)
+        return cand
+
+    def evaluate(m: int, need_tol: bool, gamma: float = 0.0) -> _Candidate:
+        """An attempt at m (checked and repaired when it is within tol or need_tol is False); with
+        gamma 0 and no usable result, also the turning-blended start, keeping the better."""
+        cand = attempt(m, gamma)
+        if not need_tol or cand.err <= tol_eff:
+            check(cand)
+        return cand
+
+    def result(cand: _Candidate, notes=()) -> FitResult:
+        c = cand.c
+        _, d = c.closest(X)
+        err = float(d.max())
+        met = err <= tol_eff
+        res = FitResult(c, err, float(np.sqrt(np.mean(d * d))), tol_eff, nz, met, tuple(cand.notes) + tuple(notes))
+        log.info("fit: n=%d control points, max error %.3g m (tol %.3g m%s)%s", c.n, err, tol_eff,
+                 "" if met else ", NOT met", "".join(f"; {s}" for s in res.repairs))
+        return res
 
     if n_control is not None:
         n = int(n_control)
@@ -338,40 +566,85 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
             raise ValueError(f"n_control must be an integer >= 3, got {n_control!r}")
         if n > k:
             raise ValueError(f"n_control={n} exceeds the number of distinct points ({k})")
-        c, _, problem = evaluate(n)
-        if problem:
-            raise ValueError(f"fitted contour with n={n} control points is unusable: {problem}")
-        return c
+        cand = evaluate(n, need_tol=False)
+        if cand.problem:
+            alt = evaluate(n, need_tol=False, gamma=_GAMMA)
+            if alt.problem is None:
+                cand = alt
+        if cand.problem:
+            raise ValueError(f"fitted contour with n={n} control points is unusable: {cand.problem}")
+        return result(cand)
 
-    if not (np.isfinite(tol) and tol > 0):
-        raise ValueError(f"tol must be a positive finite length (m), got {tol!r}")
     if min_control < 3 or max_control < min_control:
         raise ValueError(f"need 3 <= min_control <= max_control, got {min_control}, {max_control}")
     hi_n = min(max_control, k)
     lo_n = min(min_control, hi_n)
-    fits: dict[int, tuple[Contour, float, str | None]] = {}
+    every: list[_Candidate] = []
 
-    def ok(m: int) -> bool:
-        if m not in fits:
-            fits[m] = evaluate(m)
-        return fits[m][1] <= tol and fits[m][2] is None
+    def search(gamma: float) -> _Candidate | None:
+        """Smallest usable n within tol by doubling + bisection, for one start parameterisation."""
+        fits: dict[int, _Candidate] = {}
 
-    bad, m = lo_n - 1, lo_n
-    while not ok(m):
-        if m >= hi_n:
-            best = min(fits, key=lambda q: fits[q][1])
-            why = f"; at n={best}: {fits[best][2]}" if fits[best][2] else ""
-            raise ValueError(
-                f"cannot fit within tol={tol:.3g} m with at most {hi_n} control points (best max distance "
-                f"{fits[best][1]:.3g} m at n={best}{why}); raise max_control or tol")
-        bad, m = m, min(2 * m, hi_n)
-    good = m
-    while good - bad > 1:
-        mid = (good + bad) // 2
-        if ok(mid):
-            good = mid
-        else:
-            bad = mid
-    c, err, _ = fits[good]
-    log.debug("fit chose n=%d (max point distance %.3g m <= tol %.3g m)", good, err, tol)
-    return c
+        def ok(m: int) -> bool:
+            if m not in fits:
+                fits[m] = evaluate(m, need_tol=True, gamma=gamma)
+                every.append(fits[m])
+            f = fits[m]
+            return f.err <= tol_eff and f.problem is None
+
+        bad, m = lo_n - 1, lo_n
+        while not ok(m):
+            if m >= hi_n:
+                return None
+            bad, m = m, min(2 * m, hi_n)
+        good = m
+        while good - bad > 1:
+            mid = (good + bad) // 2
+            if ok(mid):
+                good = mid
+            else:
+                bad = mid
+        return fits[good]
+
+    # chord-length start first (exact on evenly spaced splines); the turning blend where that cannot
+    # meet the tolerance (sharp corners, thin features: more spans where the outline turns)
+    for gamma in (0.0, _GAMMA):
+        found = search(gamma)
+        if found is not None:
+            if gamma:
+                found.notes.append("spans spread by turning")
+            return result(found)
+
+    best = min(every, key=lambda q: q.err)
+    if not relax:
+        why = f"; at n={best.m}: {best.problem}" if best.problem not in (None, _UNKNOWN) else ""
+        raise ValueError(
+            f"cannot fit within tol={tol_eff:.3g} m with at most {hi_n} control points (best max distance "
+            f"{best.err:.3g} m at n={best.m}{why}); raise max_control or tol")
+    seen = {(q.m, q.gamma) for q in every}
+    for extra in (hi_n - 1, hi_n - 2):
+        if lo_n <= extra < hi_n and (extra, _GAMMA) not in seen:
+            every.append(evaluate(extra, need_tol=False, gamma=_GAMMA))
+    note = f"tolerance {tol_eff:.3g} m not met with at most {hi_n} control points"
+    for cand in sorted(every, key=lambda q: q.err):
+        if check(cand).problem is None:
+            return result(cand, (note,))
+    seen = {(q.m, q.gamma) for q in every}
+    for extra in range(hi_n - 3, lo_n - 1, -1):  # last resort: any simple fit
+        for gamma in (_GAMMA, 0.0):
+            if (extra, gamma) not in seen:
+                cand = evaluate(extra, need_tol=False, gamma=gamma)
+                if cand.problem is None:
+                    return result(cand, (note,))
+    raise ContourError(f"no simple closed B-spline fits these {k} points with {lo_n}..{hi_n} control points")
+
+
+def _problem_without_folds(c: Contour) -> str | None:
+    """_problem minus the fold check (orientation, degeneracy, self-intersection)."""
+    if not c.is_ccw:
+        return "it is not counter-clockwise"
+    try:
+        c.validate()
+    except ContourError as exc:
+        return str(exc)
+    return None

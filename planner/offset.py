@@ -36,7 +36,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from .contour import Contour
-from .fit import _fit_search
+from .fit import FitResult, _fit_search
 
 __all__ = ["offset_contour", "minkowski_boundary", "MinkowskiBoundary"]
 
@@ -80,8 +80,10 @@ def minkowski_boundary(contour: Contour, rho: float, per_span: int | None = None
         raise ValueError(f"finger radius rho must be a positive finite length (m), got {rho!r}")
     c, _ = contour.oriented()
     if per_span is None:
-        per_span = max(24, int(np.ceil(_SAMPLES / c.n)))
-    s, r = c.sample(per_span)
+        s = _offset_samples(c, rho)
+        r = c.eval(s)
+    else:
+        s, r = c.sample(per_span)
     q = r + rho * c.normal(s)
     _, d = c.closest(q)
     keep = d >= rho * (1 - _KEEP_REL)
@@ -145,36 +147,71 @@ def minkowski_boundary(contour: Contour, rho: float, per_span: int | None = None
     return MinkowskiBoundary(*loops[best])
 
 
+def _offset_samples(c: Contour, rho: float) -> np.ndarray:
+    """Curve parameters (m,) whose raw offset points are evenly spaced along the offset (the offset's
+    arc length is ds + rho dtheta: a near-sharp convex corner, where the spline's parameter speed
+    nearly vanishes, becomes an arc of radius rho that needs its own samples); about _SAMPLES points,
+    at least 24 per span."""
+    fine = 64
+    s = np.arange(c.n * fine) / fine
+    q = c.eval(s) + rho * c.normal(s)
+    step = np.linalg.norm(np.roll(q, -1, axis=0) - q, axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(step)])
+    m = max(_SAMPLES, 24 * c.n)
+    u = np.arange(m) * cum[-1] / m
+    return np.interp(u, cum, np.append(s, c.n))
+
+
 def _signed_area(X: np.ndarray) -> float:
     x, y = X[:, 0], X[:, 1]
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
-def offset_contour(contour: Contour, rho: float, tol: float = 1e-4, n_control: int | None = None) -> Contour:
+def offset_contour(contour: Contour, rho: float, tol: float = 1e-4, n_control: int | None = None, *,
+                   input_error: float = 0.0, max_control: int | None = None,
+                   full_output: bool = False) -> Contour | FitResult:
     """The contour grown by a finger of radius ``rho`` (m): the outer boundary of the Minkowski sum of the
-    object with a disc of radius rho, refit as a closed quadratic B-spline (CCW, validated).
+    object with a disc of radius rho, refit as a closed quadratic B-spline (CCW, simple, validated).
 
-    With ``n_control`` None the smallest number of control points (8..96) is chosen for which every
-    raw boundary point is within ``tol`` (m) of the fit and no point of the fit comes closer than
-    rho - tol to the object; sharp concave corners are pinned (see the module docstring). rho == 0
-    returns ``contour`` unchanged; rho < 0 raises ValueError; ValueError also when no fit meets tol."""
+    With ``n_control`` None the smallest number of control points (8..``max_control``, default
+    max(96, 2 n + 4 corners)) is chosen for which every raw boundary point is within the tolerance of
+    the fit, no point of the fit comes closer than rho - tolerance to the object and the object lies
+    inside it; sharp concave corners are pinned (see the module docstring). The tolerance is
+    ``max(tol, input_error / 2)``: ``input_error`` (m) is how well ``contour`` itself is known (e.g. the
+    max error of its own fit to measured points), a bound the offset need not beat. If no fit meets the
+    tolerance, the best simple, non-penetrating fit found is returned and its error logged (WARNING);
+    ``full_output`` returns the :class:`planner.fit.FitResult` (achieved ``max_error``, ``tol``) instead
+    of the Contour. rho == 0 returns ``contour`` unchanged (a FitResult with zero error with
+    ``full_output``); rho < 0 or a non-positive tol raise ValueError."""
     _check_contour(contour)
     if not np.isfinite(rho) or rho < 0:
         raise ValueError(f"finger radius rho must be a finite length >= 0 (m), got {rho!r}")
-    if rho == 0:
-        return contour
     if not (np.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be a positive finite length (m), got {tol!r}")
+    if not (np.isfinite(input_error) and input_error >= 0):
+        raise ValueError(f"input_error must be a finite length >= 0 (m), got {input_error!r}")
+    if rho == 0:
+        return FitResult(contour, 0.0, 0.0, tol, 0.0, True) if full_output else contour
     c, _ = contour.oriented()
     mb = minkowski_boundary(c, rho)
+    tol_eff = max(float(tol), 0.5 * float(input_error))
+    _, inner = c.sample(16)
 
-    def no_penetration(fit: Contour) -> str | None:
+    def grown_ok(fit: Contour) -> str | None:
         _, d = c.closest(fit.sample(32)[1])
-        if d.min() < rho - tol:
+        if d.min() < rho - tol_eff:
             return f"the fit comes {rho - d.min():.3g} m closer to the object than rho"
+        if not fit.contains(inner).all():
+            return "the object is not inside the fit"
         return None
 
-    out = _fit_search(mb.points, n_control=n_control, tol=tol, accept=no_penetration,
-                      corners=(mb.corner_index, mb.corner_direction))
-    log.debug("offset by rho=%.4g m: %d concave corner(s), %d control points", rho, mb.corner_index.size, out.n)
-    return out
+    if max_control is None:
+        max_control = max(96, 2 * c.n + 4 * mb.corner_index.size)
+    res = _fit_search(mb.points, n_control=n_control, tol=tol_eff, max_control=max_control, accept=grown_ok,
+                      corners=(mb.corner_index, mb.corner_direction), relax=True)
+    if not res.met:
+        log.warning("offset by rho=%.4g m: tolerance %.3g m not met, best fit %.3g m with %d control points",
+                    rho, tol_eff, res.max_error, res.n)
+    log.info("offset by rho=%.4g m: %d concave corner(s), %d control points, max error %.3g m", rho,
+             mb.corner_index.size, res.n, res.max_error)
+    return res if full_output else res.contour
