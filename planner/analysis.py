@@ -120,11 +120,12 @@ def analyze(contour: Contour, gripper: Gripper, *, samples_per_span: int = 8,
         _raise_if_too_large(contour, gripper, samples_per_span)
 
     t0 = time.perf_counter()
-    punct, escapes, _records = assign_punctures(contour, gripper, grasp_cps, candidates, chains)
+    topo = assign_punctures(contour, gripper, grasp_cps, candidates, chains)
     timings["topological_check"] = time.perf_counter() - t0
 
     degenerate = any(c.degenerate for c in cps if c.role in ("grasp", "puncture"))
-    grasps = [Grasp(g, p, copies=gripper.copies, escape=e) for g, p, e in zip(grasp_cps, punct, escapes)]
+    grasps = [Grasp(g, p, copies=gripper.copies, escape=e)
+              for g, p, e in zip(topo.grasps, topo.punctures, topo.escapes)]
     if degenerate:
         log.warning("shape is degenerate for this gripper: continuous families of critical points")
         grasps = _collapse_families(grasps, L)

@@ -23,281 +23,23 @@ at once. Symmetric relabelled copies of a grasp are one node (they are the same 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.cluster.hierarchy import DisjointSet
 
 from .contour import Contour
+from .descent import OUTSIDE, UNKNOWN, Descender, DescentResult, descend
 from .grippers import Gripper
-from .types import TWO_FINGER, CriticalPoint, ContactChain
+from .types import TWO_FINGER, THREE_FINGER, CriticalPoint, ContactChain
 
 log = logging.getLogger(__name__)
 
-__all__ = ["DescentResult", "descend", "assign_punctures", "OUTSIDE", "side_starts"]
-
-OUTSIDE = -1
-UNKNOWN = -2
+__all__ = ["DescentResult", "descend", "assign_punctures", "OUTSIDE", "UNKNOWN", "side_starts", "TopologyResult"]
 
 
-@dataclass(frozen=True)
-class DescentResult:
-    """End of a descent: ``label`` is a grasp index, OUTSIDE (-1) or UNKNOWN (-2, stalled at a
-    minimum that matches no known grasp); ``path`` is (m, 4) of (x, y, theta, sigma)."""
 
-    label: int
-    pose: tuple[float, float, float]
-    sigma: float
-    contacts: dict
-    path: np.ndarray
-    steps: int
-
-
-class _Descender:
-    """Active-set projected-gradient descent of sigma in C-space over the contact strata."""
-
-    def __init__(self, contour: Contour, gripper: Gripper, grasps: list[CriticalPoint],
-                 length_scale: float | None = None):
-        self.c = contour
-        self.g = gripper
-        self.L = contour.size if length_scale is None else float(length_scale)
-        self.Minv = np.array([1.0, 1.0, 1.0 / self.L ** 2, 1.0])  # inverse metric (x, y, L theta, sigma)
-        self.grasps = grasps
-        self.grasp_sigma = np.array([gp.sigma for gp in grasps]) if grasps else np.zeros(0)
-        self.grasp_canon = [self._canon(np.r_[gp.pose, gp.sigma]) for gp in grasps]
-        self.sigma_floor = (self.grasp_sigma.min() if grasps else np.inf)
-        self.tol = 1e-6 * self.L
-        a, b, c = contour.coefficients
-        self._abc = [(tuple(a[i]), tuple(b[i]), tuple(c[i])) for i in range(contour.n)]
-        self._fj_cache = (None, None)
-
-    # ---------------------------------------------------------------- helpers
-    def _canon(self, q):
-        pose, _ = self.g.canonical_pose(q[:3])
-        return np.r_[pose, q[3]]
-
-    def _fj(self, q):
-        """Finger positions (n, 2) and Jacobians d f / d(x, y, theta, sigma) (n, 2, 4) at q, with one
-        rotation and the last result cached (the descent asks for the same q several times)."""
-        key = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
-        if self._fj_cache[0] == key:
-            return self._fj_cache[1]
-        c, s = np.cos(key[2]), np.sin(key[2])
-        R = np.array([[c, -s], [s, c]])
-        sig = np.float64(key[3])
-        rel = self.g.local_fingers(sig) @ R.T
-        drel = self.g.local_fingers_dsigma(sig) @ R.T
-        F = rel + np.array(key[:2])
-        J = np.zeros((len(rel), 2, 4))
-        J[:, 0, 0] = 1.0
-        J[:, 1, 1] = 1.0
-        J[:, 0, 2] = -rel[:, 1]
-        J[:, 1, 2] = rel[:, 0]
-        J[:, :, 3] = drel
-        self._fj_cache = (key, (F, J))
-        return F, J
-
-    def _curve(self, s):
-        """Scalar r(s), r'(s), r''(s) and the outward normal, without numpy overhead."""
-        n = self.c.n
-        s = s % n
-        i = min(int(s), n - 1)
-        u = s - i
-        a, b, c = self._abc[i]
-        r = (a[0] + b[0] * u + c[0] * u * u, a[1] + b[1] * u + c[1] * u * u)
-        r1 = (b[0] + 2 * c[0] * u, b[1] + 2 * c[1] * u)
-        r2 = (2 * c[0], 2 * c[1])
-        return r, r1, r2
-
-    def _normal(self, s):
-        _, r1, _ = self._curve(s)
-        m = (r1[0] ** 2 + r1[1] ** 2) ** 0.5
-        return np.array([r1[1] / m, -r1[0] / m])
-
-    def _local_contact(self, x, s):
-        """Track the closest curve parameter near s for point x; return (s, signed distance)."""
-        n = self.c.n
-        x0, x1 = float(x[0]), float(x[1])
-        for _ in range(8):
-            r, r1, r2 = self._curve(s)
-            d0, d1 = r[0] - x0, r[1] - x1
-            gr = d0 * r1[0] + d1 * r1[1]
-            H = r1[0] ** 2 + r1[1] ** 2 + d0 * r2[0] + d1 * r2[1]
-            if H <= 0:
-                break
-            step = max(-0.25, min(0.25, -gr / H))
-            s = (s + step) % n
-            if abs(step) < 1e-14:
-                break
-        r, r1, _ = self._curve(s)
-        m = (r1[0] ** 2 + r1[1] ** 2) ** 0.5
-        d = ((x0 - r[0]) * r1[1] - (x1 - r[1]) * r1[0]) / m
-        return float(s), float(d)
-
-    def _grads(self, q, active):
-        J = self._fj(q)[1]
-        rows = []
-        for f, s in active.items():
-            rows.append(self._normal(s) @ J[f])
-        return np.array(rows).reshape(len(active), 4)
-
-    def _direction(self, q, active):
-        """Projected steepest-descent direction of sigma with the active contacts kept, releasing
-        contacts whose multiplier is negative. Returns (v, mu, active)."""
-        active = dict(active)
-        e = np.array([0.0, 0.0, 0.0, 1.0])
-        while True:
-            if not active:
-                return -self.Minv * e, np.zeros(0), active
-            G = self._grads(q, active)
-            GM = G * self.Minv
-            A = GM @ G.T
-            b = GM @ e
-            mu = np.linalg.lstsq(A, b, rcond=None)[0]
-            keys = list(active)
-            if np.any(mu < -1e-12 * max(1.0, np.abs(mu).max())):
-                k = keys[int(np.argmin(mu))]
-                del active[k]
-                continue
-            v = -self.Minv * (e - G.T @ mu)
-            return v, mu, active
-
-    def _project(self, q, active, iters=8):
-        """Restore the active contacts (signed distance 0) by Gauss-Newton in the metric."""
-        q = q.copy()
-        active = dict(active)
-        for _ in range(iters):
-            F = self._fj(q)[0]
-            d = np.zeros(len(active))
-            for a, (f, s) in enumerate(list(active.items())):
-                s2, dd = self._local_contact(F[f], s)
-                active[f] = s2
-                d[a] = dd
-            if np.all(np.abs(d) < 1e-12 * self.L):
-                break
-            G = self._grads(q, active)
-            GM = G * self.Minv
-            dq = -GM.T @ np.linalg.lstsq(GM @ G.T, d, rcond=None)[0]
-            q = q + dq
-        return q, active
-
-    def _free_distances(self, q, active):
-        F = self._fj(q)[0]
-        free = [k for k in range(self.g.n_fingers) if k not in active]
-        if not free:
-            return free, np.zeros(0), np.zeros(0)
-        d, s = self.c.signed_distance(F[free])
-        return free, d, s
-
-    def _near_grasp(self, q):
-        """A grasp whose small sublevel neighbourhood contains q (sigma within 1e-4 L above sigma_0 and
-        within 0.01 L in the metric): the descent can only end there. None otherwise."""
-        if not len(self.grasp_sigma):
-            return None
-        cand = np.nonzero((q[3] >= self.grasp_sigma - 1e-9 * self.L) & (q[3] < self.grasp_sigma + 1e-4 * self.L))[0]
-        if not len(cand):
-            return None
-        cq = self._canon(q)
-        for k in cand:
-            gq = self.grasp_canon[k]
-            dth = (cq[2] - gq[2] + np.pi) % (2 * np.pi) - np.pi
-            if np.linalg.norm([cq[0] - gq[0], cq[1] - gq[1], self.L * dth]) < 0.01 * self.L:
-                return int(k)
-        return None
-
-    def _match(self, q):
-        """Index of the known grasp at configuration q (canonicalised), or UNKNOWN."""
-        cq = self._canon(q)
-        best, bd = UNKNOWN, np.inf
-        for k, gq in enumerate(self.grasp_canon):
-            dth = (cq[2] - gq[2] + np.pi) % (2 * np.pi) - np.pi
-            dist = np.linalg.norm([cq[0] - gq[0], cq[1] - gq[1], self.L * dth, 4 * (cq[3] - gq[3])])
-            if dist < bd:
-                best, bd = k, dist
-        if best != UNKNOWN and bd < 0.02 * self.L:
-            return best
-        return UNKNOWN
-
-    # ---------------------------------------------------------------- main loop
-    def run(self, q0, active0, max_steps=4000) -> DescentResult:
-        q, active = self._project(np.asarray(q0, float), dict(active0))
-        h = 2e-3 * self.L
-        path = [q.copy()]
-        steps = 0
-        label = None
-        while steps < max_steps:
-            steps += 1
-            if q[3] < self.sigma_floor - 1e-4 * self.L or q[3] <= 1e-6 * self.L:
-                label = OUTSIDE
-                break
-            near = self._near_grasp(q)
-            if near is not None:
-                label = near
-                break
-            before = set(active)
-            v, mu, active = self._direction(q, active)
-            released = before - set(active)
-            vn = np.sqrt(np.sum(v * v / self.Minv))  # metric norm
-            if vn < 1e-9:
-                label = self._match(q)
-                break
-            accepted = False
-            while h > 1e-9 * self.L:
-                qn = q + (h / vn) * v
-                qn, act_n = self._project(qn, active)
-                free, dfree, sfree = self._free_distances(qn, act_n)
-                if len(free) and np.any(dfree < -1e-12 * self.L):
-                    # a free finger entered the object: back up to first contact (secant on its distance)
-                    _, d_old, _ = self._free_distances(q, active)
-                    k = int(np.argmin(dfree))
-                    if free[k] in released:
-                        # a finger that must break contact re-enters at second order (concave surface):
-                        # a shorter step lets the first-order separation win
-                        h *= 0.5
-                        continue
-                    denom = d_old[k] - dfree[k]
-                    t = float(np.clip(d_old[k] / denom, 0.0, 1.0)) if denom > 0 else 0.0
-                    qc = q + (t * h / vn) * v
-                    act_c = dict(active)
-                    Fk = self._fj(qc)[0][free[k]]
-                    sk, _ = self.c.closest(Fk[None])
-                    act_c[free[k]] = float(sk[0])
-                    qc, act_c = self._project(qc, act_c)
-                    if qc[3] < q[3] + 1e-12 * self.L and self._all_free_ok(qc, act_c):
-                        q, active = qc, act_c
-                        accepted = True
-                        break
-                    h *= 0.5
-                    continue
-                if qn[3] < q[3] - 1e-15:  # (no free finger penetrates: checked above)
-                    q, active = qn, act_n
-                    accepted = True
-                    h = min(h * 1.6, 0.05 * self.L)
-                    break
-                h *= 0.5
-            if not accepted:
-                label = self._match(q)
-                break
-            path.append(q.copy())
-            if len(path) > 60 and path[-60][3] - q[3] < 1e-9 * self.L:
-                log.debug("descent stalled at sigma %.6f (no progress in 60 steps)", q[3])
-                label = self._match(q)
-                break
-            if len(path) > 200 and path[-200][3] - q[3] < 1e-6 * self.L:
-                # crawling along a (numerically) flat valley of sigma, e.g. between nearly parallel
-                # straight sides: the opening is constant to 1e-6 L; end here rather than after max_steps
-                log.debug("descent crawling at sigma %.6f (less than 1e-6 L in 200 steps)", q[3])
-                label = self._match(q)
-                break
-        if label is None:
-            log.warning("descent did not converge in %d steps (sigma %.6f)", max_steps, q[3])
-            label = self._match(q)
-        canon_pose, canon_contacts = self.g.canonical_pose(q[:3], active)
-        return DescentResult(label=label, pose=tuple(canon_pose), sigma=float(q[3]),
-                             contacts=canon_contacts, path=np.array(path), steps=steps)
-
-    def _all_free_ok(self, q, active):
-        free, d, _ = self._free_distances(q, active)
-        return not len(free) or np.all(d > -1e-9 * self.L)
+_Descender = Descender  # the historical private name (kept for callers)
 
 
 def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: list[ContactChain] | None,
@@ -326,6 +68,7 @@ def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: l
     base = int(np.floor(pos))
     for direction in (+1, -1):
         k = base + (1 if direction > 0 else 0)
+        low_k, low_sigma = None, np.inf
         for _ in range(m):
             if not ch.closed and (k < 0 or k >= m):
                 k = None
@@ -334,6 +77,13 @@ def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: l
             if ch.sigma[kk] < cp.sigma - 1e-9 * L:
                 k = kk
                 break
+            if ch.sigma[kk] > low_sigma + 1e-12 * L:
+                # sigma rises again before it has dropped 1e-9 L: a local minimum of the chain lies within
+                # that much of the maximum (a micro-cage); this side starts at it
+                k = low_k
+                break
+            if ch.sigma[kk] < low_sigma:
+                low_k, low_sigma = kk, ch.sigma[kk]
             k += direction
         else:
             k = None
@@ -344,72 +94,164 @@ def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: l
     return starts
 
 
-def descend(contour: Contour, gripper: Gripper, q0, contacts: dict, grasps: list[CriticalPoint],
-            max_steps: int = 4000) -> DescentResult:
-    """Descend sigma from configuration q0 = (x, y, theta, sigma) with the given touching fingers
-    {finger: s} until an immobilizing grasp (returns its index into ``grasps``), escape (OUTSIDE) or a
-    stall (UNKNOWN)."""
-    return _Descender(contour, gripper, grasps).run(q0, contacts, max_steps=max_steps)
+@dataclass
+class TopologyResult:
+    """Outcome of the topological check.
+
+    grasps: the immobilizing grasps (the enumerated ones first, then any minimum a descent found that the
+        enumeration had missed, each certified by its positive multipliers).
+    found_by_descent: per grasp, True when it was found by a descent rather than enumerated.
+    punctures / escapes: per grasp, the index-1 critical point where its cage first joins another
+        component, and where its component joins the outside (None: not below sigma_max).
+    uncertain: per grasp, None when every descent its answer depends on ended at a known grasp or outside,
+        else the reason its answer is not certified.
+    records: every candidate examined (sigma, kind, side labels, the descents' results).
+    """
+
+    grasps: list
+    found_by_descent: list
+    punctures: list
+    escapes: list
+    uncertain: list
+    records: list = field(default_factory=list)
 
 
-class _UnionFind:
-    def __init__(self):
-        self.parent = {}
+def _minimum_from(res: DescentResult, L: float) -> CriticalPoint | None:
+    """The immobilizing grasp at the end of a descent that stopped at a stationary point matching no known
+    grasp: at least two touching fingers, every multiplier positive (pushing). None otherwise."""
+    if res.status != "minimum" or len(res.contacts) < 2:
+        return None
+    fingers = tuple(sorted(res.contacts))
+    mu = np.array([res.multipliers.get(f, 0.0) for f in fingers])
+    if not np.all(mu > 1e-9 * max(1.0, float(np.abs(mu).max()))):
+        return None
+    return CriticalPoint(kind=TWO_FINGER if len(fingers) == 2 else THREE_FINGER, fingers=fingers,
+                         contacts=tuple(float(res.contacts[f]) for f in fingers), pose=tuple(res.pose),
+                         sigma=float(res.sigma), index=0, multipliers=tuple(float(m) for m in mu),
+                         is_equilibrium=True)
 
-    def find(self, a):
-        self.parent.setdefault(a, a)
-        while self.parent[a] != a:
-            self.parent[a] = self.parent[self.parent[a]]
-            a = self.parent[a]
-        return a
 
-    def union(self, a, b):
-        ra, rb = self.find(a), self.find(b)
-        if ra != rb:
-            self.parent[ra] = rb
+def family_joins(desc: Descender, grasps: list[CriticalPoint], L: float) -> list[tuple[float, int, int]]:
+    """Pairs of grasps with the same sigma_0 (within 1e-7 L) joined by a path at that constant opening
+    through free space (fingers sliding along parallel flat sides or an arc: a continuous family): the
+    straight path between their canonical configurations, checked every 1e-3 L with the true finger gaps
+    (>= -1e-7 L). Returns (sigma, i, j) events."""
+    out = []
+    period = desc.g.symmetry_period
+    order = sorted(range(len(grasps)), key=lambda k: grasps[k].sigma)
+    for a, i in enumerate(order):
+        for j in order[a + 1:]:
+            si, sj = grasps[i].sigma, grasps[j].sigma
+            if sj - si > 1e-7 * L:
+                break
+            pi = np.asarray(desc.g.canonical_pose(grasps[i].pose)[0])
+            pj = np.asarray(desc.g.canonical_pose(grasps[j].pose)[0])
+            d = pj - pi
+            d[2] = (d[2] + 0.5 * period) % period - 0.5 * period
+            dist = np.sqrt(d[0] ** 2 + d[1] ** 2 + (L * d[2]) ** 2)
+            m = max(2, int(np.ceil(dist / (1e-3 * L))))
+            ok = True
+            for t in np.linspace(0.0, 1.0, m + 1)[1:-1]:
+                gaps, _ = desc.signed_gaps(np.r_[pi + t * d, 0.5 * (si + sj)])
+                if np.min(gaps) < -1e-7 * L:
+                    ok = False
+                    break
+            if ok:
+                out.append((0.5 * (si + sj), i, j))
+    return out
 
 
 def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPoint],
                      candidates: list[CriticalPoint], chains: list[ContactChain] | None = None,
-                     ) -> tuple[list[CriticalPoint | None], list[CriticalPoint | None], list[dict]]:
-    """For each grasp, its puncture among ``candidates`` (index-1 equilibria), by descent on both sides
-    and a union-find merge in increasing sigma; and its ESCAPE: the critical point at which its component
-    (possibly already merged with other grasps' cages) joins the outside component. Below the escape,
-    closing from anywhere in that component ends in one of the grasps merged into it.
-    Returns (punctures, escapes, a log of every candidate examined: sigma, kind, side labels)."""
-    desc = _Descender(contour, gripper, grasps)
-    uf = _UnionFind()
-    punct: list[CriticalPoint | None] = [None] * len(grasps)
-    escape: list[CriticalPoint | None] = [None] * len(grasps)
-    records = []
-    unknown_counter = 0
-    floor = min((gp.sigma for gp in grasps), default=np.inf)
-    for cp in sorted(candidates, key=lambda c: c.sigma):
-        if cp.sigma <= floor:
+                     max_rounds: int = 6) -> TopologyResult:
+    """For each grasp, its puncture among ``candidates`` (index-1 equilibria) and its escape, by descents on
+    both sides of every candidate and a union-find merge in increasing sigma (see the module docstring).
+
+    A side whose descent stops at a minimum that no known grasp matches reveals a grasp the enumeration
+    missed: it is certified (two or more contacts, positive multipliers), added, and the check is run again
+    with it, until no new minimum turns up (at most ``max_rounds``). A side that ends without an answer
+    (stalled) makes every grasp whose answer lies above that candidate's sigma uncertain."""
+    L = contour.size
+    known = list(grasps)
+    found = [False] * len(known)
+    desc = Descender(contour, gripper, known, others=candidates)
+    for round_ in range(max_rounds):
+        desc.set_grasps(known, candidates)
+        result, new = _one_pass(desc, contour, gripper, known, found, candidates, chains, L)
+        if not new:
+            return result
+        added = 0
+        for cp in new:
+            if desc._match(np.r_[cp.pose, cp.sigma], tol=1e-4) == UNKNOWN and not any(
+                    _same_config(gripper, cp, o, L) for o in known[len(grasps):]):
+                known.append(cp)
+                found.append(True)
+                added += 1
+        log.info("topological check round %d: %d minima found by descent (%d new)", round_ + 1, len(new), added)
+        if not added:
+            return result
+    log.warning("topological check: new minima still turning up after %d rounds", max_rounds)
+    return result
+
+
+def _same_config(gripper: Gripper, a: CriticalPoint, b: CriticalPoint, L: float) -> bool:
+    pa = np.asarray(gripper.canonical_pose(a.pose)[0])
+    pb = np.asarray(gripper.canonical_pose(b.pose)[0])
+    period = gripper.symmetry_period
+    dth = (pa[2] - pb[2] + 0.5 * period) % period - 0.5 * period
+    return float(np.linalg.norm([pa[0] - pb[0], pa[1] - pb[1], L * dth, a.sigma - b.sigma])) < 1e-4 * L
+
+
+def _one_pass(desc, contour, gripper, known, found, candidates, chains, L):
+    n = len(known)
+    uf = DisjointSet([OUTSIDE, *range(n)])
+    punct: list = [None] * n
+    escape: list = [None] * n
+    uncertain: list = [None] * n
+    records: list = []
+    new: list[CriticalPoint] = []
+    floor = min((gp.sigma for gp in known), default=np.inf)
+    events = [(s, 0, (i, j)) for s, i, j in family_joins(desc, known, L)]
+    events += [(cp.sigma, 1, cp) for cp in candidates if cp.sigma > floor]
+    events.sort(key=lambda e: (e[0], e[1]))
+    stalls: list[tuple[float, str]] = []
+    for sigma, kind, item in events:
+        if kind == 0:
+            uf.merge(*item)
+            records.append({"sigma": sigma, "kind": "family", "sides": list(item), "puncture_of": []})
             continue
-        if all(p is not None for p in punct) and all(e is not None for e in escape):
+        cp = item
+        if not stalls and all(p is not None for p in punct) and all(e is not None for e in escape):
             break
-        labels = []
-        ends = []
+        labels, ends = [], []
         for q0, act in side_starts(contour, gripper, cp, chains):
             res = desc.run(q0, act)
             lab = res.label
             if lab == UNKNOWN:
-                unknown_counter += 1
-                lab = ("unknown", unknown_counter)
-                log.warning("descent from %s critical point at sigma %.6f stalled at sigma %.6f pose %s "
-                            "(no known grasp there)", cp.kind, cp.sigma, res.sigma, np.round(res.pose, 5))
+                mini = _minimum_from(res, L)
+                if mini is not None:
+                    new.append(mini)
+                    lab = ("new", len(new))
+                else:
+                    lab = ("unknown", len(stalls))
+                    stalls.append((cp.sigma, f"a descent from the {cp.kind} critical point at sigma "
+                                             f"{cp.sigma:.6f} m ended without an answer ({res.status} at sigma "
+                                             f"{res.sigma:.6f} m)"))
+                    log.warning("%s", stalls[-1][1])
             labels.append(lab)
             ends.append(res)
         if len(labels) < 2:
             records.append({"sigma": cp.sigma, "kind": cp.kind, "sides": labels, "puncture_of": [], "ends": ends})
             continue
-        ra, rb = uf.find(labels[0]), uf.find(labels[1])
-        out_root = uf.find(OUTSIDE)
+        for lab in labels:
+            if lab not in uf:
+                uf.add(lab)
+        ra, rb = uf[labels[0]], uf[labels[1]]
+        out_root = uf[OUTSIDE]
         of = []
         if ra != rb:
-            for gi in range(len(grasps)):
-                root = uf.find(gi)
+            for gi in range(n):
+                root = uf[gi]
                 if root not in (ra, rb):
                     continue
                 if punct[gi] is None:
@@ -417,7 +259,14 @@ def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPo
                     of.append(gi)
                 if escape[gi] is None and out_root in (ra, rb) and root != out_root:
                     escape[gi] = cp
-            uf.union(labels[0], labels[1])
+            uf.merge(labels[0], labels[1])
         records.append({"sigma": cp.sigma, "kind": cp.kind, "sides": [str(x) for x in labels], "puncture_of": of,
                         "ends": ends})
-    return punct, escape, records
+    for gi in range(n):
+        top = escape[gi].sigma if escape[gi] is not None else np.inf
+        for s, why in stalls:
+            if s <= top + 1e-12:
+                uncertain[gi] = why
+                break
+    return TopologyResult(grasps=list(known), found_by_descent=list(found), punctures=punct, escapes=escape,
+                          uncertain=uncertain, records=records), new

@@ -14,12 +14,19 @@ def peanut_two():
 
 
 def _check_path(report, res):
-    """A descent path never increases sigma and never puts a finger inside the object."""
+    """A descent path never increases sigma and never puts a finger inside the object, at its vertices
+    (1e-9 L) nor at the midpoints of its straight steps (a chord along a concave stretch: 2e-6 L)."""
     P = res.path
     assert np.all(np.diff(P[:, 3]) <= 1e-12)
+    L = report.contour.size
     F = report.gripper.fingers(P[:, :3], P[:, 3])
     d, _ = report.contour.signed_distance(F.reshape(-1, 2))
-    assert d.min() > -1e-7
+    assert d.min() > -1e-9 * L - 1e-12
+    M = 0.5 * (P[1:] + P[:-1])
+    if len(M):
+        F = report.gripper.fingers(M[:, :3], M[:, 3])
+        d, _ = report.contour.signed_distance(F.reshape(-1, 2))
+        assert d.min() > -2e-6 * L
 
 
 def test_peanut_waist_grasp_and_its_saddle_puncture(peanut_two):
@@ -72,7 +79,9 @@ def test_every_puncture_separates_its_grasp(shape, gripper):
     assert r.grasps
     grasps = [g.grasp for g in r.grasps]
     cands = [c for c in r.critical_points if c.role == "puncture"]
-    punct, escapes, records = assign_punctures(r.contour, r.gripper, grasps, cands, list(r.chains))
+    topo = assign_punctures(r.contour, r.gripper, grasps, cands, list(r.chains))
+    punct, escapes, records = topo.punctures, topo.escapes, topo.records
+    assert not any(topo.found_by_descent) and not any(topo.uncertain)
     for g, p, e in zip(r.grasps, punct, escapes):
         assert (g.puncture is None) == (p is None)
         if p is not None:

@@ -1,0 +1,656 @@
+"""Compiled kernel of the closing descent (numba, cached on disk): exact closest points on a quadratic
+B-spline and a sequential-QP descent of sigma through free space.
+
+Everything here works on plain arrays (metres, radians, object frame):
+
+* ``A, B, C``: (n, 2) power coefficients of the spans, r_i(u) = A_i + B_i u + C_i u^2, u in [0, 1).
+* ``boxes``: (n, 4) bounding boxes (xmin, ymin, xmax, ymax) of each span's Bezier control polygon (the
+  span lies inside it: convex-hull property).
+* ``table``: (m, k, 2) finger positions in the gripper frame at the openings ``sig0 + j * dsig``; the
+  gripper's fingers are interpolated linearly between rows (exact for the shipped grippers, whose
+  fingers are affine in sigma).
+* a configuration ``q = (x, y, theta, sigma)``.
+
+The descent is documented in :mod:`planner.descent`; this module only holds the number crunching.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# result codes of descend_kernel
+CODE_OUTSIDE = -1      # sigma fell to sigma_out: the gripper closed freely (the outside component)
+CODE_CONVERGED = -3    # reached a stationary point (a local minimum of sigma in free space)
+CODE_STALLED = -4      # no acceptable step even at the smallest trust radius (should not happen)
+CODE_MAX_STEPS = -5    # ran out of steps
+CODE_INFEASIBLE = -6   # the start configuration is not in free space
+
+MAX_FEET = 3           # constraint rows kept per finger
+
+
+@njit(cache=True)
+def _cubic_roots01(a3, a2, a1, a0, out):
+    """Real roots of a3 u^3 + a2 u^2 + a1 u + a0 in [0, 1] (monotone pieces + safeguarded Newton).
+    Writes them into ``out``; returns how many."""
+    # split [0, 1] at the roots of the derivative 3 a3 u^2 + 2 a2 u + a1
+    cuts = np.empty(4)
+    nc = 0
+    cuts[nc] = 0.0
+    nc += 1
+    qa, qb, qc = 3.0 * a3, 2.0 * a2, a1
+    scale = abs(qa) + abs(qb) + abs(qc)
+    if abs(qa) > 1e-14 * scale:
+        disc = qb * qb - 4.0 * qa * qc
+        if disc > 0.0:
+            sd = math.sqrt(disc)
+            if qb >= 0:
+                t = -0.5 * (qb + sd)
+            else:
+                t = -0.5 * (qb - sd)
+            r1 = t / qa
+            r2 = qc / t if t != 0.0 else r1
+            if r1 > r2:
+                r1, r2 = r2, r1
+            if 0.0 < r1 < 1.0:
+                cuts[nc] = r1
+                nc += 1
+            if 0.0 < r2 < 1.0 and r2 != r1:
+                cuts[nc] = r2
+                nc += 1
+    elif abs(qb) > 1e-14 * scale:
+        r = -qc / qb
+        if 0.0 < r < 1.0:
+            cuts[nc] = r
+            nc += 1
+    cuts[nc] = 1.0
+    nc += 1
+    nr = 0
+    for k in range(nc - 1):
+        lo = cuts[k]
+        hi = cuts[k + 1]
+        flo = ((a3 * lo + a2) * lo + a1) * lo + a0
+        fhi = ((a3 * hi + a2) * hi + a1) * hi + a0
+        if flo == 0.0:
+            out[nr] = lo
+            nr += 1
+            continue
+        if flo * fhi > 0.0:
+            continue
+        if fhi == 0.0:
+            if k == nc - 2:
+                out[nr] = hi
+                nr += 1
+            continue
+        # safeguarded Newton on the bracket [lo, hi]
+        u = 0.5 * (lo + hi)
+        for _ in range(60):
+            f = ((a3 * u + a2) * u + a1) * u + a0
+            if (f < 0.0) == (flo < 0.0):
+                lo = u
+            else:
+                hi = u
+            df = (3.0 * a3 * u + 2.0 * a2) * u + a1
+            un = u - f / df if df != 0.0 else 0.5 * (lo + hi)
+            if not (lo < un < hi):
+                un = 0.5 * (lo + hi)
+            if abs(un - u) < 1e-16:
+                u = un
+                break
+            u = un
+        out[nr] = u
+        nr += 1
+    return nr
+
+
+@njit(cache=True)
+def _box_dist2(px, py, box):
+    dx = 0.0
+    if px < box[0]:
+        dx = box[0] - px
+    elif px > box[2]:
+        dx = px - box[2]
+    dy = 0.0
+    if py < box[1]:
+        dy = box[1] - py
+    elif py > box[3]:
+        dy = py - box[3]
+    return dx * dx + dy * dy
+
+
+@njit(cache=True)
+def feet(px, py, A, B, C, boxes, window, feet_s, feet_d, feet_n, feet_r):
+    """Local closest points ("feet") of point p on the curve: every local minimum of |p - r(s)| whose
+    distance is within ``window`` (m) of the global minimum. Fills ``feet_s`` (parameters), ``feet_d``
+    (signed distances (p - r) . n_out, positive outside), ``feet_n`` (outward unit normals) and ``feet_r``
+    (foot points), sorted by distance; the global closest point is entry 0. Returns the count (<= the
+    arrays' length)."""
+    n = A.shape[0]
+    cap = feet_s.shape[0]
+    best2 = np.inf
+    # first pass: the global minimum (spans pruned by their boxes)
+    roots = np.empty(3)
+    lbs = np.empty(n)
+    for i in range(n):
+        lbs[i] = _box_dist2(px, py, boxes[i])
+    order = np.argsort(lbs)
+    cand_s = np.empty(3 * n)
+    cand_d2 = np.empty(3 * n)
+    nc = 0
+    for oi in range(n):
+        i = order[oi]
+        lb = lbs[i]
+        lim = math.sqrt(best2) + window if best2 < np.inf else np.inf
+        if lb > lim * lim:
+            break
+        ax = A[i, 0] - px
+        ay = A[i, 1] - py
+        bx, by, cx, cy = B[i, 0], B[i, 1], C[i, 0], C[i, 1]
+        # d/du |r - p|^2 / 2 = (r - p) . r'  (cubic)
+        a3 = 2.0 * (cx * cx + cy * cy)
+        a2 = 3.0 * (bx * cx + by * cy)
+        a1 = bx * bx + by * by + 2.0 * (ax * cx + ay * cy)
+        a0 = ax * bx + ay * by
+        nr = _cubic_roots01(a3, a2, a1, a0, roots)
+        for k in range(nr):
+            u = roots[k]
+            # second derivative of the squared distance / 2: |r'|^2 + (r - p) . r''  (> 0: a minimum)
+            rx = ax + bx * u + cx * u * u
+            ry = ay + by * u + cy * u * u
+            dx1 = bx + 2 * cx * u
+            dy1 = by + 2 * cy * u
+            h2 = dx1 * dx1 + dy1 * dy1 + 2.0 * (rx * cx + ry * cy)
+            if h2 < 0.0:
+                continue
+            d2 = rx * rx + ry * ry
+            cand_s[nc] = i + min(u, 1.0 - 1e-16)
+            cand_d2[nc] = d2
+            nc += 1
+            if d2 < best2:
+                best2 = d2
+    if nc == 0:
+        return 0
+    best = math.sqrt(best2)
+    idx = np.argsort(cand_d2[:nc])
+    m = 0
+    for t in range(nc):
+        k = idx[t]
+        d = math.sqrt(cand_d2[k])
+        if d > best + window:
+            break
+        s = cand_s[k] % n
+        # a root at a span's end shows up in both spans: skip duplicates
+        dup = False
+        for j in range(m):
+            ds = abs(feet_s[j] - s)
+            if ds > 0.5 * n:
+                ds = n - ds
+            if ds < 1e-9:
+                dup = True
+                break
+        if dup:
+            continue
+        i = int(s)
+        if i >= n:
+            i = n - 1
+        u = s - i
+        rx = A[i, 0] + B[i, 0] * u + C[i, 0] * u * u
+        ry = A[i, 1] + B[i, 1] * u + C[i, 1] * u * u
+        tx = B[i, 0] + 2 * C[i, 0] * u
+        ty = B[i, 1] + 2 * C[i, 1] * u
+        tn = math.sqrt(tx * tx + ty * ty)
+        nx, ny = ty / tn, -tx / tn
+        feet_s[m] = s
+        feet_d[m] = (px - rx) * nx + (py - ry) * ny
+        feet_n[m, 0] = nx
+        feet_n[m, 1] = ny
+        feet_r[m, 0] = rx
+        feet_r[m, 1] = ry
+        m += 1
+        if m >= cap:
+            break
+    return m
+
+
+@njit(cache=True)
+def fingers_at(q, table, sig0, dsig, F, Fs):
+    """Object-frame finger positions F (k, 2) at q and their derivative by sigma Fs (k, 2)."""
+    m = table.shape[0]
+    k = table.shape[1]
+    t = (q[3] - sig0) / dsig
+    j = int(math.floor(t))
+    if j < 0:
+        j = 0
+    if j > m - 2:
+        j = m - 2
+    w = t - j
+    c = math.cos(q[2])
+    s = math.sin(q[2])
+    for f in range(k):
+        lx = (1 - w) * table[j, f, 0] + w * table[j + 1, f, 0]
+        ly = (1 - w) * table[j, f, 1] + w * table[j + 1, f, 1]
+        sx = (table[j + 1, f, 0] - table[j, f, 0]) / dsig
+        sy = (table[j + 1, f, 1] - table[j, f, 1]) / dsig
+        F[f, 0] = q[0] + c * lx - s * ly
+        F[f, 1] = q[1] + s * lx + c * ly
+        Fs[f, 0] = c * sx - s * sy
+        Fs[f, 1] = s * sx + c * sy
+
+
+@njit(cache=True)
+def _solve_small(Mt, rhs, k, out):
+    """Solve the k x k system Mt x = rhs (Gaussian elimination with partial pivoting); False if singular."""
+    a = Mt[:k, :k].copy()
+    b = rhs[:k].copy()
+    scale = 0.0
+    for i in range(k):
+        for j in range(k):
+            scale = max(scale, abs(a[i, j]))
+    if scale == 0.0:
+        return False
+    for col in range(k):
+        piv = col
+        for r in range(col + 1, k):
+            if abs(a[r, col]) > abs(a[piv, col]):
+                piv = r
+        if abs(a[piv, col]) < 1e-13 * scale:
+            return False
+        if piv != col:
+            for j in range(k):
+                a[col, j], a[piv, j] = a[piv, j], a[col, j]
+            b[col], b[piv] = b[piv], b[col]
+        for r in range(col + 1, k):
+            f = a[r, col] / a[col, col]
+            for j in range(col, k):
+                a[r, j] -= f * a[col, j]
+            b[r] -= f * b[col]
+    for i in range(k - 1, -1, -1):
+        acc = b[i]
+        for j in range(i + 1, k):
+            acc -= a[i, j] * out[j]
+        out[i] = acc / a[i, i]
+    return True
+
+
+@njit(cache=True)
+def qp_step(G, d, m, lin, Minv, tau, dq, mu):
+    """min_dq  lin . dq + (1 / 2 tau) dq^T M dq  subject to  G[r] . dq >= -d[r] (r < m), by enumerating
+    active sets of at most 4 rows (exact for this small convex QP). Writes dq and the multipliers mu
+    (mu[r] = 0 off the active set); returns False when no active set satisfies the KKT conditions."""
+    best_found = False
+    sel = np.empty(4, np.int64)
+    Mt = np.empty((4, 4))
+    rhs = np.empty(4)
+    x = np.empty(4)
+    for size in range(0, min(4, m) + 1):
+        for mask in range(1 << m):
+            # popcount
+            c = 0
+            mm = mask
+            while mm:
+                c += mm & 1
+                mm >>= 1
+            if c != size:
+                continue
+            ns = 0
+            for r in range(m):
+                if (mask >> r) & 1:
+                    sel[ns] = r
+                    ns += 1
+            # (G_S M^-1 G_S^T) mu_S = G_S M^-1 lin - d_S / tau
+            for a in range(ns):
+                ra = sel[a]
+                acc = 0.0
+                for v in range(4):
+                    acc += G[ra, v] * Minv[v] * lin[v]
+                rhs[a] = acc - d[ra] / tau
+                for b in range(ns):
+                    rb = sel[b]
+                    acc = 0.0
+                    for v in range(4):
+                        acc += G[ra, v] * Minv[v] * G[rb, v]
+                    Mt[a, b] = acc
+            if ns > 0:
+                if not _solve_small(Mt, rhs, ns, x):
+                    continue
+                ok = True
+                for a in range(ns):
+                    if x[a] < -1e-14:
+                        ok = False
+                        break
+                if not ok:
+                    continue
+            for v in range(4):
+                acc = -lin[v]
+                for a in range(ns):
+                    acc += G[sel[a], v] * x[a]
+                dq[v] = tau * Minv[v] * acc
+            ok = True
+            for r in range(m):
+                if (mask >> r) & 1:
+                    continue
+                acc = d[r]
+                for v in range(4):
+                    acc += G[r, v] * dq[v]
+                if acc < -1e-13 * (1.0 + abs(d[r])):
+                    ok = False
+                    break
+            if not ok:
+                continue
+            for r in range(m):
+                mu[r] = 0.0
+            for a in range(ns):
+                mu[sel[a]] = max(x[a], 0.0)
+            best_found = True
+            return best_found
+    return best_found
+
+
+@njit(cache=True)
+def _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
+                 gaps, gap_s, F, Fs):
+    """Linearised non-penetration rows at q: for each finger, its local feet facing it within
+    ``window`` of its distance; row G . dq >= -d with d the distance to the foot's tangent line.
+    Also fills gaps (true signed distance of each finger) and gap_s (its closest parameter).
+
+    ``corners`` (c, 11): sharp concave spots of the curve (radius of curvature below a few 1e-4 L, e.g. where
+    a finger-radius offset meets itself), rows (s_lo, s_hi, s_apex, P1x, P1y, n1x, n1y, P2x, P2y, n2x, n2y)
+    with P1, n1 / P2, n2 the point and outward normal where the spot begins / ends. A foot inside a spot is
+    replaced by the wedge of the two tangent lines there (the spot's own nanometre-scale rounding is an
+    artefact of the spline), and the finger's gap is the smaller of its distances to the two lines.
+    Returns the number of rows."""
+    k = table.shape[1]
+    fingers_at(q, table, sig0, dsig, F, Fs)
+    fs = np.empty(MAX_FEET + 2)
+    fd = np.empty(MAX_FEET + 2)
+    fn = np.empty((MAX_FEET + 2, 2))
+    fr = np.empty((MAX_FEET + 2, 2))
+    m = 0
+    c = math.cos(q[2])
+    s = math.sin(q[2])
+    for f in range(k):
+        nf = feet(F[f, 0], F[f, 1], A, B, C, boxes, window, fs, fd, fn, fr)
+        gaps[f] = fd[0]
+        gap_s[f] = fs[0]
+        relx = F[f, 0] - q[0]
+        rely = F[f, 1] - q[1]
+        kept = 0
+        for t in range(nf):
+            ci = _corner_of(fs[t], corners, A.shape[0])
+            if ci >= 0:
+                # the wedge of a sharp concave spot: two rows, the gap is the nearer line
+                d1 = (F[f, 0] - corners[ci, 3]) * corners[ci, 5] + (F[f, 1] - corners[ci, 4]) * corners[ci, 6]
+                d2 = (F[f, 0] - corners[ci, 7]) * corners[ci, 9] + (F[f, 1] - corners[ci, 8]) * corners[ci, 10]
+                if t == 0:
+                    gaps[f] = min(d1, d2)
+                    gap_s[f] = corners[ci, 2]
+                if min(d1, d2) > window:
+                    break
+                for w in range(2):
+                    if kept >= MAX_FEET + 1:
+                        break
+                    nx = corners[ci, 5 + 4 * w]
+                    ny = corners[ci, 6 + 4 * w]
+                    _row(G, m, nx, ny, relx, rely, Fs[f, 0], Fs[f, 1])
+                    d[m] = d1 if w == 0 else d2
+                    owner[m] = f
+                    foot_s[m] = corners[ci, 2]
+                    m += 1
+                    kept += 1
+                continue
+            if fd[t] > window:        # too far to be reached by a step of the current size
+                break
+            if fd[t] < -active_tol and t > 0:
+                # a foot on the far side of a thin part: its tangent line is not the local boundary
+                # (the closest foot is kept even when the finger is inside, so the QP pushes it out)
+                continue
+            if kept >= MAX_FEET:
+                break
+            _row(G, m, fn[t, 0], fn[t, 1], relx, rely, Fs[f, 0], Fs[f, 1])
+            d[m] = fd[t]
+            owner[m] = f
+            foot_s[m] = fs[t]
+            m += 1
+            kept += 1
+    return m
+
+
+@njit(cache=True)
+def _concave_curvature(s, A, B, C):
+    """-curvature at s where the curve is concave (turns inwards, CCW), else 0 (1/m)."""
+    n = A.shape[0]
+    i = int(s)
+    if i >= n:
+        i = n - 1
+    u = s - i
+    tx = B[i, 0] + 2 * C[i, 0] * u
+    ty = B[i, 1] + 2 * C[i, 1] * u
+    cr = 2.0 * (tx * C[i, 1] - ty * C[i, 0])
+    if cr >= 0.0:
+        return 0.0
+    tn = math.sqrt(tx * tx + ty * ty)
+    return -cr / (tn * tn * tn)
+
+
+@njit(cache=True)
+def _row(G, m, nx, ny, relx, rely, fsx, fsy):
+    """Gradient of n . f(q) by q = (x, y, theta, sigma): d f / dq = [I | perp(rel) | d f / d sigma]."""
+    G[m, 0] = nx
+    G[m, 1] = ny
+    G[m, 2] = -nx * rely + ny * relx
+    G[m, 3] = nx * fsx + ny * fsy
+
+
+@njit(cache=True)
+def _corner_of(s, corners, n):
+    """Index of the sharp concave spot whose parameter interval holds s (periodic in [0, n)), or -1."""
+    for ci in range(corners.shape[0]):
+        lo = corners[ci, 0]
+        hi = corners[ci, 1]
+        if lo <= hi:
+            if lo <= s <= hi:
+                return ci
+        elif s >= lo or s <= hi:
+            return ci
+    return -1
+
+
+@njit(cache=True)
+def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, period, sigma_out,
+                   max_steps, record):
+    """Monotone closing descent of sigma in free space from q0 (see planner.descent).
+
+    grasps: (g, 6) canonical (x, y, theta mod period, sigma) of the known immobilizing grasps, then the radius
+        (metric (x, y, L theta), m) and the sigma above sigma_0 (m) of the neighbourhood in which a descent
+        counts as arrived (small against the distance to any other critical point).
+    Returns (code, q, steps, path, n_path, mu_last, gaps_last, gap_s_last): code >= 0 is the index of
+    the grasp reached; negative codes are the CODE_* constants above."""
+    k = table.shape[1]
+    Minv = np.array([1.0, 1.0, 1.0 / (L * L), 1.0])
+    lin = np.array([0.0, 0.0, 0.0, 1.0])
+    nrow = k * (MAX_FEET + 1) + 1
+    G = np.zeros((nrow, 4))
+    d = np.zeros(nrow)
+    owner = np.zeros(nrow, np.int64)
+    foot_s = np.zeros(nrow)
+    mu = np.zeros(nrow)
+    gaps = np.zeros(k)
+    gap_s = np.zeros(k)
+    F = np.zeros((k, 2))
+    Fs = np.zeros((k, 2))
+    G2 = np.zeros((nrow, 4))
+    d2 = np.zeros(nrow)
+    owner2 = np.zeros(nrow, np.int64)
+    foot2 = np.zeros(nrow)
+    mu2 = np.zeros(nrow)
+    gaps2 = np.zeros(k)
+    gap_s2 = np.zeros(k)
+    dq = np.zeros(4)
+    dq2 = np.zeros(4)
+    zero = np.zeros(4)
+    pen_tol = 1e-9 * L          # a finger this far inside counts as touching (m)
+    seg_tol = 1e-6 * L          # largest sagitta of a finger's chord along a concave stretch (m)
+    qm = np.zeros(4)
+    Gm = np.zeros((nrow, 4))
+    dm = np.zeros(nrow)
+    ownm = np.zeros(nrow, np.int64)
+    footm = np.zeros(nrow)
+    gapsm = np.zeros(k)
+    gap_sm = np.zeros(k)
+    Fm = np.zeros((k, 2))
+    Fsm = np.zeros((k, 2))
+    active_tol = 1e-7 * L
+    active_window = 1e-4 * L    # rows this close count as touching for the step limit
+    hmax = 0.02 * L             # largest finger displacement in one step (m)
+    hmin = 1e-12 * L
+    h = 2e-3 * L
+    tau = 2e-3 * L
+    npath = 1 if record else 0
+    path = np.zeros((max_steps + 1 if record else 1, 4))
+    q = q0.copy()
+    path[0] = q
+    # start: restore contacts the caller placed on the curve (tiny violations)
+    m = _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
+                     gaps, gap_s, F, Fs)
+    for it in range(6):
+        worst = 0.0
+        for f in range(k):
+            worst = min(worst, gaps[f])
+        if worst >= -pen_tol:
+            break
+        if not qp_step(G, d, m, zero, Minv, 1.0, dq, mu):
+            break
+        for v in range(4):
+            q[v] += dq[v]
+        m = _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
+                         gaps, gap_s, F, Fs)
+    worst = 0.0
+    for f in range(k):
+        worst = min(worst, gaps[f])
+    if worst < -1e-6 * L:
+        return CODE_INFEASIBLE, q, 0, path[:npath], npath, mu[:0], gaps, gap_s
+    slow_ref = q[3]
+    slow_count = 0
+    steps = 0
+    code = CODE_MAX_STEPS
+    while steps < max_steps:
+        steps += 1
+        if q[3] <= sigma_out:
+            code = CODE_OUTSIDE
+            break
+        # near a known grasp: inside its tiny sublevel neighbourhood
+        hit = -1
+        for g in range(grasps.shape[0]):
+            ds = q[3] - grasps[g, 3]
+            if ds < -1e-9 * L or ds > grasps[g, 5]:
+                continue
+            th = q[2] % period
+            dth = abs(th - grasps[g, 2])
+            dth = min(dth, period - dth)
+            dist = math.sqrt((q[0] - grasps[g, 0]) ** 2 + (q[1] - grasps[g, 1]) ** 2 + (L * dth) ** 2)
+            if dist < grasps[g, 4]:
+                hit = g
+                break
+        if hit >= 0:
+            code = hit
+            break
+        m = _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol, G, d,
+                         owner, foot_s, gaps, gap_s, F, Fs)
+        if not qp_step(G, d, m, lin, Minv, tau, dq, mu):
+            code = CODE_STALLED
+            break
+        # stationary: the best step barely lowers sigma
+        if -dq[3] < 1e-13 * L and tau >= 1e-3 * L:
+            code = CODE_CONVERGED
+            break
+        # cap the largest finger displacement at h (scaling keeps the linearised rows feasible)
+        fmax = 0.0
+        c = math.cos(q[2])
+        s = math.sin(q[2])
+        for f in range(k):
+            relx = F[f, 0] - q[0]
+            rely = F[f, 1] - q[1]
+            vx = dq[0] - rely * dq[2] + Fs[f, 0] * dq[3]
+            vy = dq[1] + relx * dq[2] + Fs[f, 1] * dq[3]
+            fmax = max(fmax, math.sqrt(vx * vx + vy * vy))
+        # a finger touching a concave stretch moves on a chord of it: keep the chord's sagitta
+        # (kappa c^2 / 8) below seg_tol, so the straight step between accepted configurations stays free
+        hstep = h
+        for r in range(m):
+            if d[r] < active_window and _corner_of(foot_s[r], corners, A.shape[0]) < 0:
+                kap = _concave_curvature(foot_s[r], A, B, C)
+                if kap > 0.0:
+                    hstep = min(hstep, math.sqrt(8.0 * seg_tol / kap))
+        scale = 1.0
+        if fmax > hstep:
+            scale = hstep / fmax
+        accepted = False
+        qt = np.empty(4)
+        for v in range(4):
+            qt[v] = q[v] + scale * dq[v]
+        # second-order correction: project back onto the linearised free space at the trial point,
+        # never above the current sigma
+        for soc in range(4):
+            m2 = _constraints(qt, A, B, C, boxes, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol,
+                              G2, d2, owner2, foot2, gaps2, gap_s2, F, Fs)
+            worst = 0.0
+            for f in range(k):
+                worst = min(worst, gaps2[f])
+            if worst >= -pen_tol and qt[3] < q[3]:
+                # and the straight segment between q and qt: its midpoint must be free too
+                for v in range(4):
+                    qm[v] = 0.5 * (q[v] + qt[v])
+                _constraints(qm, A, B, C, boxes, corners, table, sig0, dsig, active_tol, active_tol,
+                             Gm, dm, ownm, footm, gapsm, gap_sm, Fm, Fsm)
+                mid_ok = True
+                for f in range(k):
+                    if gapsm[f] < -2.0 * seg_tol:
+                        mid_ok = False
+                if mid_ok:
+                    accepted = True
+                break
+            if soc == 3:
+                break
+            # sigma row: -dsigma >= -(q_sigma - qt_sigma) * 0.5 keeps sigma strictly below q's
+            G2[m2, 0] = 0.0
+            G2[m2, 1] = 0.0
+            G2[m2, 2] = 0.0
+            G2[m2, 3] = -1.0
+            d2[m2] = 0.5 * (q[3] - qt[3])
+            if d2[m2] <= 0.0:
+                break
+            if not qp_step(G2, d2, m2 + 1, zero, Minv, 1.0, dq2, mu2):
+                break
+            for v in range(4):
+                qt[v] += dq2[v]
+        if accepted:
+            for v in range(4):
+                q[v] = qt[v]
+            if record:
+                path[npath] = q
+                npath += 1
+            h = min(1.6 * h, hmax)
+            tau = min(1.6 * tau, 10.0 * L)
+            if slow_ref - q[3] > 1e-9 * L:
+                slow_ref = q[3]
+                slow_count = 0
+            else:
+                slow_count += 1
+                if slow_count > 200:
+                    code = CODE_CONVERGED
+                    break
+        else:
+            h *= 0.5
+            tau *= 0.5
+            if h < hmin:
+                code = CODE_STALLED
+                break
+    # final state
+    m = _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, active_tol, active_tol, G, d, owner, foot_s,
+                     gaps, gap_s, F, Fs)
+    qp_step(G, d, m, lin, Minv, 1e-6 * L, dq, mu)
+    mu_f = np.zeros(k)
+    for r in range(m):
+        mu_f[owner[r]] += mu[r]
+    return code, q, steps, path[:npath], npath, mu_f, gaps, gap_s

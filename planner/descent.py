@@ -1,0 +1,271 @@
+"""The closing descent: a path of non-increasing sigma through free space (paper, Section 5, Figure 5).
+
+From a configuration q = (x, y, theta, sigma) (object frame; m, m, rad, m) the gripper closes
+quasi-statically: each step is the solution of a small convex QP,
+
+    min_dq  dsigma + |dq|_M^2 / (2 tau)   subject to   d_r + grad d_r . dq >= 0 for every row r,
+
+with the metric M = diag(1, 1, L^2, 1) (L the contour size) and one row per finger and *foot* (a local
+closest point of the curve facing the finger, found exactly on every span: the foot parameter is a root
+of a cubic). A finger in contact keeps its row active; a finger whose multiplier would be negative (a
+false minimum of the stratum) leaves the curve; a free finger that approaches the curve gains a row
+before it can reach it. So the path follows the strata without any bookkeeping of "the current
+stratum", and it cannot leave the curve:
+
+* every accepted step is checked with the TRUE signed distance of every finger (global closest point,
+  all spans, box-pruned); a step that would put a finger inside by more than 1e-9 L is corrected by a
+  second-order projection back onto the linearised free space (never above the current sigma) or
+  rejected and retried at half the size;
+* no finger moves more than h in one step and every surface within 2 h of a finger is a row, so a finger
+  cannot tunnel through a thin part; h grows by 1.6 after an accepted step (up to 0.02 L) and halves
+  after a rejected one, which also damps the zig-zag of a plain projected gradient;
+* at a sharp concave spot the finger meets two feet: both are rows, so it settles in the corner instead
+  of sliding across it.
+
+The descent ends when the gripper has closed to a tiny opening (min(1e-3 L, sigma_0 / 2 of the smallest
+known grasp): OUTSIDE, the component reaches the outside; it does not stop at the smallest known sigma_0,
+so a minimum the enumeration missed below it is still found), when it enters the tiny sublevel neighbourhood of a known grasp, or at a stationary point (a
+local minimum of sigma in free space; if it matches no known grasp the caller learns where it is, with
+its multipliers, so it can be certified and added as a grasp). The kernel is compiled with numba
+(``cache=True``: compiled once per machine, kept on disk); see :func:`warm_up` for the compile time.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _descent_kernel as K
+from .contour import Contour
+from .grippers import Gripper
+from .types import CriticalPoint
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Descender", "DescentResult", "OUTSIDE", "UNKNOWN", "warm_up", "descend"]
+
+OUTSIDE = -1
+UNKNOWN = -2
+
+_STATUS = {K.CODE_OUTSIDE: "outside", K.CODE_CONVERGED: "minimum", K.CODE_STALLED: "stalled",
+           K.CODE_MAX_STEPS: "max-steps", K.CODE_INFEASIBLE: "infeasible-start"}
+
+
+@dataclass(frozen=True)
+class DescentResult:
+    """End of a descent.
+
+    label: index into the descender's grasps, OUTSIDE (-1) or UNKNOWN (-2).
+    status: ``"grasp"`` (entered a known grasp's neighbourhood), ``"outside"``, ``"minimum"`` (a
+        stationary point: ``label`` is the matching grasp or UNKNOWN when it matches none),
+        ``"stalled"``, ``"max-steps"`` or ``"infeasible-start"`` (the start was inside the object).
+    pose, sigma: end configuration (canonical pose, theta in [0, symmetry period)).
+    contacts: {finger: s} of the fingers touching at the end (canonical labels).
+    multipliers: {finger: mu} at the end (grad sigma = sum mu grad d; positive: pushing).
+    path: (m, 4) configurations along the descent (only the start and end unless recorded).
+    """
+
+    label: int
+    pose: tuple[float, float, float]
+    sigma: float
+    contacts: dict
+    path: np.ndarray
+    steps: int
+    status: str = "grasp"
+    multipliers: dict = field(default_factory=dict)
+    q_end: tuple = ()
+
+    @property
+    def certified(self) -> bool:
+        """True when the descent ended at a known grasp or outside (an answer the check can use)."""
+        return self.label != UNKNOWN
+
+
+# radius of curvature (in units of the contour size L) below which a concave spot is treated as a corner
+_SHARP = 1e-4
+
+
+def sharp_concave_spots(contour: Contour, r_sharp: float) -> np.ndarray:
+    """Sharp concave spots of the curve: maximal parameter intervals where the curve turns inwards with a
+    radius of curvature below ``r_sharp`` (m), e.g. the corners a finger-radius offset makes where the
+    outline's concave curvature exceeds 1 / rho, or where a fit pinned a corner. A quadratic span has
+    constant cross(r', r''), so the interval of each span is the exact solution of
+    |r'(u)|^3 < |cross(r', r'')| r_sharp. Returns (c, 11) rows (s_lo, s_hi, s_apex, P1, n1, P2, n2): the
+    points and outward normals where the spot begins and ends (see planner._descent_kernel)."""
+    a, b, c = contour.coefficients
+    n = contour.n
+    X = 2.0 * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0])   # cross(r', r'') per span (constant)
+    ivals = []
+    for i in range(n):
+        if X[i] >= 0:                          # convex (CCW) or straight
+            continue
+        T = (abs(X[i]) * r_sharp) ** (2.0 / 3.0)
+        # |b + 2 c u|^2 < T:  4 |c|^2 u^2 + 4 (b.c) u + |b|^2 - T < 0
+        qa, qb, qc = 4 * c[i] @ c[i], 4 * b[i] @ c[i], b[i] @ b[i] - T
+        if qa <= 0:
+            continue
+        disc = qb * qb - 4 * qa * qc
+        if disc <= 0:
+            continue
+        sd = np.sqrt(disc)
+        lo, hi = max((-qb - sd) / (2 * qa), 0.0), min((-qb + sd) / (2 * qa), 1.0)
+        if lo < hi:
+            ivals.append([i + lo, i + hi])
+    if not ivals:
+        return np.zeros((0, 11))
+    # merge intervals that touch (across knots and across s = 0)
+    merged = [list(ivals[0])]
+    for lo, hi in ivals[1:]:
+        if lo - merged[-1][1] < 1e-9:
+            merged[-1][1] = hi
+        else:
+            merged.append([lo, hi])
+    if len(merged) > 1 and merged[0][0] < 1e-9 and n - merged[-1][1] < 1e-9:
+        merged[0][0] = merged[-1][0] - n
+        merged.pop()
+    rows = []
+    for lo, hi in merged:
+        ss = np.linspace(lo, hi, 33) % n
+        apex = float(ss[np.argmax(np.abs(contour.curvature(ss)))])
+        lo, hi = lo % n, hi % n
+        P = contour.eval(np.array([lo, hi]))
+        N = contour.normal(np.array([lo, hi]))
+        rows.append([lo, hi, apex, *P[0], *N[0], *P[1], *N[1]])
+    return np.ascontiguousarray(np.array(rows, float))
+
+
+def _finger_table(gripper: Gripper, sigma_hi: float) -> tuple[np.ndarray, float, float]:
+    """Finger positions in the gripper frame tabulated over sigma in [0, sigma_hi]: (m, k, 2), sig0,
+    dsig. Linear interpolation between rows is exact for grippers affine in sigma (checked); others get
+    a fine table."""
+    m = 9
+    sig = np.linspace(0.0, sigma_hi, m)
+    tab = np.asarray(gripper.local_fingers(sig), float)
+    mid = np.asarray(gripper.local_fingers(0.5 * (sig[:-1] + sig[1:])), float)
+    if np.max(np.abs(0.5 * (tab[:-1] + tab[1:]) - mid)) > 1e-12 * max(sigma_hi, 1e-3):
+        m = 4097
+        sig = np.linspace(0.0, sigma_hi, m)
+        tab = np.asarray(gripper.local_fingers(sig), float)
+    return np.ascontiguousarray(tab), 0.0, float(sig[1] - sig[0])
+
+
+class Descender:
+    """Closing descents on one contour for one gripper, ending at the given known grasps.
+
+    ``grasps``: immobilizing grasps (CriticalPoint with pose and sigma) a descent may end at;
+    ``length_scale``: L of the metric (default the contour size, m)."""
+
+    def __init__(self, contour: Contour, gripper: Gripper, grasps: list[CriticalPoint],
+                 length_scale: float | None = None, others: list[CriticalPoint] = ()):
+        self.c = contour
+        self.g = gripper
+        self.L = contour.size if length_scale is None else float(length_scale)
+        a, b, c = contour.coefficients
+        self._A = np.ascontiguousarray(a, float)
+        self._B = np.ascontiguousarray(b, float)
+        self._C = np.ascontiguousarray(c, float)
+        bz = contour.bezier  # (n, 3, 2)
+        self._boxes = np.ascontiguousarray(np.c_[bz.min(axis=1), bz.max(axis=1)])
+        self.corners = sharp_concave_spots(contour, _SHARP * self.L)
+        self._table, self._sig0, self._dsig = _finger_table(gripper, 2.0 * max(gripper.sigma_max, contour.size))
+        self._period = float(gripper.symmetry_period)
+        self.set_grasps(grasps, others)
+
+    def set_grasps(self, grasps: list[CriticalPoint], others: list[CriticalPoint] = ()) -> None:
+        """Replace the known grasps (e.g. after a descent found a new one). ``others``: the other critical
+        points (index-1 candidates): each grasp's arrival neighbourhood stays well clear of them."""
+        self.grasps = list(grasps)
+        rows = [self._canon_row(gp) for gp in self.grasps]
+        self._gq = np.array(rows, float).reshape(-1, 4)
+        every = np.array([self._canon_row(cp) for cp in [*self.grasps, *others]], float).reshape(-1, 4)
+        radius = np.full(len(rows), 3e-3 * self.L)
+        dsig = np.full(len(rows), 1e-5 * self.L)
+        for k, row in enumerate(self._gq):
+            dth = np.abs(every[:, 2] - row[2])
+            dth = np.minimum(dth, self._period - dth)
+            dist = np.sqrt((every[:, 0] - row[0]) ** 2 + (every[:, 1] - row[1]) ** 2 + (self.L * dth) ** 2
+                           + (every[:, 3] - row[3]) ** 2)
+            dist[k] = np.inf
+            near = dist.min() if len(dist) else np.inf
+            radius[k] = min(radius[k], 0.25 * near)
+            close = dist < 4 * 3e-3 * self.L
+            if np.any(close):
+                gap = np.abs(every[close, 3] - row[3])
+                dsig[k] = min(dsig[k], 0.25 * max(gap.min(), 1e-12 * self.L))
+        self._radius = radius
+        self._gq6 = np.ascontiguousarray(np.c_[self._gq, radius, dsig]) if len(rows) else np.zeros((0, 6))
+        self.grasp_sigma = self._gq[:, 3].copy()
+        self.sigma_floor = float(self.grasp_sigma.min()) if len(self.grasps) else np.inf
+        # OUTSIDE is certified by closing all the way: below this opening no cage can exist (it is far
+        # below every known grasp), so the descent has reached the outside component
+        self.sigma_out = min(1e-3 * self.L, 0.5 * self.sigma_floor)
+
+    def _canon_row(self, cp) -> list[float]:
+        pose, _ = self.g.canonical_pose(cp.pose)
+        return [pose[0], pose[1], pose[2] % self._period, cp.sigma]
+
+    # ------------------------------------------------------------------ matching
+    def _match(self, q, tol: float = 0.01) -> int:
+        """Index of the known grasp at configuration q (canonical, within ``tol`` L in the metric
+        (x, y, L theta, 4 sigma)), or UNKNOWN."""
+        if not len(self.grasps):
+            return UNKNOWN
+        pose, _ = self.g.canonical_pose(np.asarray(q[:3], float))
+        dth = np.abs((pose[2] % self._period) - self._gq[:, 2])
+        dth = np.minimum(dth, self._period - dth)
+        dist = np.sqrt((pose[0] - self._gq[:, 0]) ** 2 + (pose[1] - self._gq[:, 1]) ** 2
+                       + (self.L * dth) ** 2 + (4 * (q[3] - self._gq[:, 3])) ** 2)
+        k = int(np.argmin(dist))
+        return k if dist[k] < min(tol * self.L, 4 * self._radius[k]) else UNKNOWN
+
+    # ------------------------------------------------------------------ descent
+    def run(self, q0, active0=None, max_steps: int = 20000, record: bool = True) -> DescentResult:
+        """Descend from q0 = (x, y, theta, sigma). ``active0`` (the fingers the caller believes touch)
+        is accepted for compatibility and not needed: contacts are found on the curve."""
+        q0 = np.asarray(q0, float).copy()
+        code, q, steps, path, npath, mu, gaps, gap_s = K.descend_kernel(
+            q0, self._A, self._B, self._C, self._boxes, self.corners, self._table, self._sig0, self._dsig, self.L,
+            self._gq6, self._period, self.sigma_out, int(max_steps), bool(record))
+        if code >= 0:
+            label, status = int(code), "grasp"
+        elif code == K.CODE_OUTSIDE:
+            label, status = OUTSIDE, "outside"
+        else:
+            status = _STATUS[int(code)]
+            label = self._match(q) if code == K.CODE_CONVERGED else UNKNOWN
+        touching = {f: float(gap_s[f]) for f in range(len(gaps)) if abs(gaps[f]) < 1e-6 * self.L}
+        pose, contacts = self.g.canonical_pose(q[:3], touching)
+        _, mults = self.g.canonical_pose(q[:3], {f: float(mu[f]) for f in touching})
+        p = np.array(path) if record else np.array([q0, q])
+        return DescentResult(label=label, pose=tuple(float(x) for x in pose), sigma=float(q[3]),
+                             contacts=contacts or {}, path=p, steps=int(steps), status=status,
+                             multipliers=mults or {}, q_end=tuple(float(x) for x in q))
+
+    def signed_gaps(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """True signed distance (m, positive outside) of every finger at q and its closest parameter."""
+        q = np.asarray(q, float)
+        k = self._table.shape[1]
+        gaps, gs = np.zeros(k), np.zeros(k)
+        G = np.zeros((k * K.MAX_FEET + 1, 4))
+        d, own, fs = np.zeros(len(G)), np.zeros(len(G), np.int64), np.zeros(len(G))
+        K._constraints(q, self._A, self._B, self._C, self._boxes, self.corners, self._table, self._sig0, self._dsig,
+                       1e-9, 1e-9, G, d, own, fs, gaps, gs, np.zeros((k, 2)), np.zeros((k, 2)))
+        return gaps, gs
+
+
+def descend(contour: Contour, gripper: Gripper, q0, contacts: dict, grasps: list[CriticalPoint],
+            max_steps: int = 20000) -> DescentResult:
+    """One descent from q0 (see :class:`Descender`)."""
+    return Descender(contour, gripper, grasps).run(q0, contacts, max_steps=max_steps)
+
+
+def warm_up() -> float:
+    """Compile (or load from the on-disk cache) the descent kernel; returns the seconds it took."""
+    from .shapes import ellipse  # noqa: PLC0415  (small, only for the warm-up)
+    from .grippers import EquilateralGripper
+    t0 = time.perf_counter()
+    c = ellipse(24, 0.05, 0.04)
+    Descender(c, EquilateralGripper(0.12), []).run(np.array([0.0, 0.0, 0.1, 0.06]))
+    return time.perf_counter() - t0
