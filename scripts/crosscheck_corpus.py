@@ -1,0 +1,428 @@
+#!/usr/bin/env python
+"""Cross-check the analytic planner against the brute-force reference on real outlines (issue 10).
+
+For every outline (point-finger ``*.contour.json``, grown by ``--finger-radius`` first) this runs
+``planner.analyze`` and ``planner.bruteforce.brute_force_cages`` and matches every persistent brute-force
+cage whose depth is clearly above its grid error with an analytic grasp (birth vs sigma_0 and pose) and its
+puncture (death vs sigma_1, or vs a later merge of the grasp's group when the reference absorbed the
+shallow grasps in between: the escape when it says ``merged_with outside``). It also checks the physical
+bound (no escape above D / sqrt 3 for the equilateral gripper, D for the two-finger one, D the grown
+outline's diameter) and lists deep analytic cages the reference does not see.
+
+    python scripts/crosscheck_corpus.py data/corpus --gripper equilateral --json out.json
+    python scripts/crosscheck_corpus.py a.contour.json b.contour.json --finger-radius 0 --grid fine
+
+Tolerance. The brute force's error formula (``CageEvent.birth_error`` / ``death_error``) adds a sub-step
+interpolation term ``rate sigma_step^2 kmax / 8`` with ``kmax`` the largest curvature of the outline; on a
+grown outline with sharp concave corners (kmax ~ 1e8 1/m) that term is meaningless (7-100 mm), and it also
+widens the reference's refinement windows until the death re-sweep exceeds its cell budget and is skipped.
+The interpolated sigma at which a cell becomes free always lies inside the sigma step in which it does, so
+this script runs the brute force with that term capped at one sigma step (:func:`capped_reference_error`;
+the sweep itself is unchanged):
+
+    err(sigma) = G (xy_step / sqrt 2 + R(sigma) theta_step / 2 + pixel / sqrt 2) + min(interp, sigma_step)
+
+(G = 1 / slowest finger opening rate: 1 equilateral, 2 two-finger; R the largest finger distance from the
+palm centre), on the grid each estimate comes from: births on the 4x local refinement, deaths on the
+``--death-factor`` (default 4) re-sweep of the whole cage, else the coarse grid. The tolerance of a match is
+that error plus 0.05 mm for the analysis. A cage is checked when its depth is at least ``--depth-factor``
+(default 3) times (birth error + death error); every tolerance is in the JSON (mm in the table).
+
+Output: a table per outline on stdout, progress (tqdm) on stderr, everything (with every brute-force cage,
+its match and every grasp) in ``--json``. Deterministic (sorted inputs, no randomness).
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import math
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from planner import bruteforce as bfm  # noqa: E402
+from planner.analysis import analyze, prepare_contour  # noqa: E402
+from planner.bruteforce import GridSpec, brute_force_cages  # noqa: E402
+from planner.io import load_contour, load_gripper  # noqa: E402
+
+GRIPPER_FILES = {name: ROOT / "data" / "grippers" / f"{name}.gripper.json"
+                 for name in ("equilateral", "two-finger", "parallel-jaw")}
+ANALYTIC_TOL = 5e-5       # m: allowance for the analytic planner's own numerical error
+GRID_SCALES = {"default": 1.0, "fine": 0.75, "coarse": 1.25}  # xy and sigma steps relative to GridSpec.auto
+REFINE_FACTOR = 4
+BOUND_TOL = 1e-6          # m: slack on the physical bound
+
+
+# ---------------------------------------------------------------------------------------------- inputs
+def outline_files(args_paths) -> list[Path]:
+    out = []
+    for p in map(Path, args_paths):
+        if p.is_dir():
+            out += sorted(p.glob("*.contour.json"))
+        else:
+            out.append(p)
+    return sorted(dict.fromkeys(out), key=lambda q: (q.name, str(q)))
+
+
+def load_gripper_named(name: str):
+    return load_gripper(GRIPPER_FILES[name])
+
+
+def grown_contour(path: Path, finger_radius: float):
+    c = prepare_contour(load_contour(path))
+    if finger_radius > 0:
+        from planner.offset import offset_contour
+        c = prepare_contour(offset_contour(c, finger_radius))
+    return c
+
+
+def diameter(contour) -> float:
+    """Largest distance between two points of the contour (m), from a dense sample's convex hull."""
+    from scipy.spatial import ConvexHull
+    _, p = contour.sample(64)
+    p = np.asarray(p, float)
+    h = p[ConvexHull(p).vertices]
+    d = np.linalg.norm(h[:, None, :] - h[None, :, :], axis=-1)
+    return float(d.max())
+
+
+def physical_bound(gripper, D: float):
+    """Largest escape opening a grasp can have (m), or None when no simple bound is known (parallel jaw)."""
+    if gripper.type_name == "equilateral":
+        return D / math.sqrt(3)   # fingers sqrt(3) sigma apart
+    if gripper.type_name == "two-finger":
+        return D                  # fingers sigma apart
+    return None
+
+
+# ---------------------------------------------------------------------------------------------- tolerance
+def capped_error_function(spec, gain: float, radius, rate_max: float, hr: float, kmax: float):
+    """planner.bruteforce._error_function with its sub-step term capped at one sigma step (see the module
+    docstring): the same signature, so that it can stand in for it during a sweep."""
+    interp = min(rate_max * spec.sigma_step ** 2 * kmax / 8.0, spec.sigma_step)
+
+    def err(sigma: float) -> float:
+        R = radius[0] + radius[1] * sigma
+        move = spec.xy_step / math.sqrt(2) + R * spec.theta_step / 2 + hr / math.sqrt(2)
+        return gain * move + interp
+
+    return err
+
+
+@contextlib.contextmanager
+def capped_reference_error():
+    """Run the brute force with :func:`capped_error_function` (its refinement windows, its match windows and
+    the errors it reports), restoring the module afterwards. The sweep itself is unchanged."""
+    orig = bfm._error_function
+    bfm._error_function = capped_error_function
+    try:
+        yield
+    finally:
+        bfm._error_function = orig
+
+
+# ---------------------------------------------------------------------------------------------- matching
+def _radius(gripper, sigma: float) -> float:
+    return float(np.max(np.linalg.norm(gripper.fingers(np.zeros(3), sigma), axis=-1)))
+
+
+def pose_distance(gripper, p, q, sigma: float) -> float:
+    """|dx, dy| + R(sigma) |dtheta| with theta compared modulo the symmetry period (m)."""
+    P = gripper.symmetry_period
+    dth = (q[2] - p[2] + P / 2) % P - P / 2
+    return math.hypot(q[0] - p[0], q[1] - p[1]) + _radius(gripper, sigma) * abs(dth)
+
+
+def in_component(bf, pose, sigma: float, label: int) -> bool:
+    s = bf.spec
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            for dt in (-1, 0, 1):
+                q = (pose[0] + dx * s.xy_step, pose[1] + dy * s.xy_step, pose[2] + dt * s.theta_step)
+                if bf.component_at(q, sigma) == label:
+                    return True
+    return False
+
+
+def group_of(report, g) -> list:
+    """The grasps whose component joins the outside at the same critical point as ``g``'s."""
+    if g.escape is None:
+        return [h for h in report.grasps if h.escape is None]
+    return [h for h in report.grasps if h.escape is not None and (
+        h.escape is g.escape or abs(h.escape.sigma - g.escape.sigma) < 1e-9)]
+
+
+def merge_chain(report, g, sigma_top: float) -> list[tuple[float, str]]:
+    """The openings at which ``g``'s component merges, as far as the report tells: its puncture, the
+    punctures of the other grasps of its group above it (merges inside the group), its escape."""
+    out = []
+    if g.sigma1 is not None:
+        out.append((g.sigma1, "puncture"))
+    esc = g.escape_sigma
+    lo = g.sigma1 if g.sigma1 is not None else -np.inf
+    hi = esc if esc is not None else np.inf
+    for h in group_of(report, g):
+        if h is not g and h.sigma1 is not None and lo + 1e-12 < h.sigma1 < hi - 1e-12:
+            out.append((h.sigma1, "group-merge"))
+    if esc is not None and (g.sigma1 is None or esc > g.sigma1 + 1e-12):
+        out.append((esc, "escape"))
+    return sorted(set(out))
+
+
+def match_outline(report, bf, gripper, depth_factor: float) -> dict:
+    spec = bf.spec
+    grasps = list(report.grasps)
+    thr = 2 * spec.sigma_step  # the reference's persistence threshold (min_persistence 2 steps)
+    pose_tol = lambda s: 3 * (spec.xy_step + _radius(gripper, s) * spec.theta_step)  # noqa: E731
+    top = spec.sigma_top
+    cages, used = [], set()
+    for e in bf.events:
+        tb, td = e.birth_error, e.death_error
+        end = e.death_sigma if e.death_sigma is not None else top
+        depth = end - e.birth_sigma
+        rec = dict(birth_sigma=e.birth_sigma, birth_pose=list(e.birth_pose), death_sigma=e.death_sigma,
+                   merged_with=e.merged_with, birth_refined=e.refined, death_refined=e.death_refined,
+                   boundary_death=e.boundary_death, birth_tol=tb, death_tol=td, depth=depth,
+                   )
+        rec["checked"] = bool(depth >= depth_factor * (tb + td)) and not e.boundary_death
+        cands = []
+        for k, g in enumerate(grasps):
+            if abs(g.sigma0 - e.birth_sigma) > tb + ANALYTIC_TOL:
+                continue
+            pd = pose_distance(gripper, e.birth_pose, g.grasp.pose, g.sigma0)
+            if pd <= pose_tol(g.sigma0) or in_component(bf, g.grasp.pose, g.sigma0 + 2 * tb, e.label):
+                cands.append((abs(g.sigma0 - e.birth_sigma), pd, k))
+        if not cands:
+            rec.update(status="no-grasp", grasp=None)
+            cages.append(rec)
+            continue
+        _, pd, k = min(cands)
+        g = grasps[k]
+        used.add(k)
+        rec.update(grasp=k, grasp_sigma0=g.sigma0, grasp_pose=list(g.grasp.pose), pose_distance=pd,
+                   sigma1=g.sigma1, escape=g.escape_sigma, birth_diff=g.sigma0 - e.birth_sigma)
+        err = td + ANALYTIC_TOL
+        chain = merge_chain(report, g, top)
+        rec["chain"] = [[s, why] for s, why in chain]
+        status, via = None, None
+        if e.death_sigma is None:
+            if not chain or chain[0][0] >= top - err:
+                status, via = "matched", "none"
+            else:
+                status = "death-missed"  # the reference never sees it die; the analysis says it does
+        else:
+            hits = [(abs(e.death_sigma - s), s, why) for s, why in chain if abs(e.death_sigma - s) <= err]
+            if not chain and e.death_sigma >= top - err:
+                status, via = "matched", "top"
+            elif hits:
+                _, s, why = min(hits)
+                # a later merge than the puncture is the reference's death only when every grasp the
+                # component swallowed before it is too shallow for the reference (absorbed, not persistent)
+                ok = why == "puncture"
+                if not ok:
+                    shallow = [h for h in group_of(report, g) if h is not g and h.sigma1 is not None
+                               and h.sigma0 >= g.sigma0 - tb and (h.sigma1 - h.sigma0) < thr + 2 * err
+                               and h.sigma1 < s - 1e-12]
+                    ok = bool(shallow) or why == "escape" and e.merged_with == "outside"
+                if ok:
+                    status, via = "matched", why
+                    rec["death_diff"] = e.death_sigma - s
+                else:
+                    status = "death-unexplained"
+            else:
+                status = "death-early" if (not chain or e.death_sigma < chain[0][0]) else "death-off"
+            if status != "matched":
+                near = min(chain, key=lambda c: abs(c[0] - e.death_sigma), default=None)
+                rec["death_diff"] = None if near is None else e.death_sigma - near[0]
+        rec.update(status=status, death_via=via)
+        if status != "matched" and e.death_sigma is None and chain:
+            rec["death_diff"] = chain[0][0] - top
+        cages.append(rec)
+    # deep analytic cages the reference does not report
+    missing = []
+    for k, g in enumerate(grasps):
+        if k in used:
+            continue
+        d = (g.sigma1 if g.sigma1 is not None else gripper.sigma_max) - g.sigma0
+        e = bf.error_at(g.sigma0)
+        if d > max(3 * 2 * e, thr + 2 * e) and g.sigma0 < top:
+            missing.append(dict(grasp=k, sigma0=g.sigma0, sigma1=g.sigma1, escape=g.escape_sigma, depth=d,
+                                pose=list(g.grasp.pose)))
+    return dict(cages=cages, analytic_only=missing)
+
+
+def grasp_dict(g) -> dict:
+    return dict(sigma0=g.sigma0, sigma1=g.sigma1, escape=g.escape_sigma, pose=list(g.grasp.pose),
+                fingers=list(g.grasp.fingers), contacts=list(g.grasp.contacts), kind=g.grasp.kind,
+                puncture_kind=None if g.puncture is None else g.puncture.kind,
+                puncture_pose=None if g.puncture is None else list(g.puncture.pose),
+                certified=bool(getattr(g, "certified", True)), family_size=g.family_size)
+
+
+def bound_violations(report, gripper, D: float) -> list[dict]:
+    b = physical_bound(gripper, D)
+    if b is None:
+        return []
+    out = []
+    for k, g in enumerate(report.grasps):
+        esc = g.escape_sigma
+        if esc is not None and esc > b + BOUND_TOL:
+            out.append(dict(grasp=k, sigma0=g.sigma0, escape=esc, bound=b, why="escape above the bound"))
+        elif esc is None and gripper.sigma_max > b + BOUND_TOL and getattr(g, "certified", True):
+            out.append(dict(grasp=k, sigma0=g.sigma0, escape=None, bound=b,
+                            why="no escape below sigma_max but certified"))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- one outline
+def crosscheck(path: Path, gname: str, finger_radius: float, grid: str, depth_factor: float = 3.0,
+               death_factor: int = 4, death_max_cells: float = 2e8, bruteforce: bool = True) -> dict:
+    out = dict(outline=path.name, path=str(path), gripper=gname, finger_radius=finger_radius, grid=grid)
+    gripper = load_gripper_named(gname)
+    try:
+        contour = grown_contour(path, finger_radius)
+    except Exception as exc:  # the offset is being hardened elsewhere: note it and go on
+        out.update(status="offset-error", error=f"{type(exc).__name__}: {exc}")
+        return out
+    out["spans"] = contour.n
+    D = diameter(contour)
+    out["diameter"] = D
+    out["bound"] = physical_bound(gripper, D)
+    t0 = time.perf_counter()
+    try:
+        report = analyze(contour, gripper)
+    except Exception as exc:
+        out.update(status="analysis-error", error=f"{type(exc).__name__}: {exc}",
+                   traceback=traceback.format_exc(limit=4))
+        return out
+    out["t_analysis"] = time.perf_counter() - t0
+    out["analysis_timings"] = report.timings_s
+    out["degenerate"] = report.degenerate
+    out["grasps"] = [grasp_dict(g) for g in report.grasps]
+    out["bound_violations"] = bound_violations(report, gripper, D)
+    if not bruteforce:
+        out["status"] = "ok"
+        return out
+    base = GridSpec.auto(contour, gripper)
+    sc = GRID_SCALES[grid]
+    spec = GridSpec.auto(contour, gripper, xy_step=base.xy_step * sc, sigma_step=base.sigma_step * sc)
+    t0 = time.perf_counter()
+    with capped_reference_error():
+        bf = brute_force_cages(contour, gripper, spec, refine_factor=REFINE_FACTOR, death_factor=death_factor,
+                               death_max_cells=death_max_cells)
+    out["t_bruteforce"] = time.perf_counter() - t0
+    out["bruteforce_timings"] = bf.timings_s
+    out["grid_spec"] = dict(xy_step=spec.xy_step, theta_steps=spec.theta_steps, sigma_step=spec.sigma_step,
+                            cells=spec.n_cells, refine_factor=REFINE_FACTOR, death_factor=death_factor,
+                            persistence=2 * spec.sigma_step)
+    ev = bf.events
+    out["tolerance_mm"] = dict(coarse=1e3 * bf.error_at(spec.sigma_top),
+                               birth=1e3 * max((e.birth_error for e in ev), default=0.0),
+                               death=1e3 * max((e.death_error for e in ev), default=0.0),
+                               analytic=1e3 * ANALYTIC_TOL)
+    out.update(match_outline(report, bf, gripper, depth_factor))
+    out["status"] = "ok"
+    return out
+
+
+def summary_row(r: dict) -> dict:
+    cages = r.get("cages", [])
+    chk = [c for c in cages if c["checked"]]
+    bad = [c for c in chk if c["status"] != "matched"]
+    return dict(outline=r["outline"], gripper=r["gripper"], status=r["status"], spans=r.get("spans"),
+                grasps=len(r.get("grasps", [])), bf=len(cages), checked=len(chk), matched=len(chk) - len(bad),
+                unmatched=bad, analytic_only=r.get("analytic_only", []),
+                violations=r.get("bound_violations", []), t_analysis=r.get("t_analysis"),
+                t_bruteforce=r.get("t_bruteforce"))
+
+
+def _mm(v):
+    return "-" if v is None else f"{v * 1e3:.2f}"
+
+
+def print_table(results: list[dict], file=sys.stdout) -> None:
+    hdr = (f"{'outline':<24} {'gripper':<12} {'spans':>5} {'grasps':>6} {'bf':>3} {'chk':>3} {'match':>5} "
+           f"{'viol':>4} {'an s':>6} {'bf s':>6}  tol mm (birth/death)  unmatched")
+    print(hdr, file=file)
+    for r in results:
+        s = summary_row(r)
+        if r["status"] != "ok":
+            print(f"{s['outline']:<24} {s['gripper']:<12} {r['status']}: {r.get('error', '')[:90]}", file=file)
+            continue
+        tm = r.get("tolerance_mm", {})
+        um = "; ".join(
+            f"[{c['status']}] birth {_mm(c['birth_sigma'])} death {_mm(c['death_sigma'])} "
+            + (f"vs s0 {_mm(c.get('grasp_sigma0'))} s1 {_mm(c.get('sigma1'))} esc {_mm(c.get('escape'))}"
+               if c.get("grasp") is not None else "no grasp")
+            for c in s["unmatched"])
+        if s["analytic_only"]:
+            um += ("; " if um else "") + "analytic-only: " + ", ".join(
+                f"s0 {_mm(a['sigma0'])} s1 {_mm(a['sigma1'])}" for a in s["analytic_only"])
+        if s["violations"]:
+            um += ("; " if um else "") + "bound: " + ", ".join(
+                f"s0 {_mm(v['sigma0'])} esc {_mm(v['escape'])} > {_mm(v['bound'])}" for v in s["violations"])
+        tols = f"{tm.get('birth', 0):.2f}/{tm.get('death', 0):.2f}" if tm else "-"
+        print(f"{s['outline']:<24} {s['gripper']:<12} {s['spans']:>5} {s['grasps']:>6} {s['bf']:>3} "
+              f"{s['checked']:>3} {s['matched']:>5} {len(s['violations']):>4} "
+              f"{(s['t_analysis'] or 0):6.2f} {(s['t_bruteforce'] or 0):6.1f}  {tols:<21} {um}", file=file)
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("paths", nargs="+", help="*.contour.json files or folders of them")
+    ap.add_argument("--finger-radius", type=float, default=0.005, help="finger radius (m), default 0.005")
+    ap.add_argument("--gripper", action="append", choices=sorted(GRIPPER_FILES),
+                    help="gripper (repeatable; default equilateral)")
+    ap.add_argument("--grid", choices=sorted(GRID_SCALES), default="default",
+                    help="brute-force grid: GridSpec.auto steps times 1 (default), 0.75 (fine) or 1.25 (coarse)")
+    ap.add_argument("--death-factor", type=int, default=4, help="brute-force death refinement factor")
+    ap.add_argument("--depth-factor", type=float, default=3.0,
+                    help="check a cage when its depth >= this times (birth tol + death tol)")
+    ap.add_argument("--no-bruteforce", action="store_true", help="only the analysis and the physical bound")
+    ap.add_argument("--json", help="write all results to this file")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.ERROR, stream=sys.stderr,
+                        format="%(levelname)s %(name)s: %(message)s")
+    files = outline_files(args.paths)
+    if not files:
+        print("error: no *.contour.json outlines given", file=sys.stderr)
+        return 2
+    grippers = args.gripper or ["equilateral"]
+    from tqdm import tqdm
+    jobs = [(f, g) for g in grippers for f in files]
+    results = []
+    for f, g in tqdm(jobs, file=sys.stderr, desc="crosscheck", unit="outline"):
+        results.append(crosscheck(f, g, args.finger_radius, args.grid, depth_factor=args.depth_factor,
+                                  death_factor=args.death_factor, bruteforce=not args.no_bruteforce))
+    print(f"finger radius {args.finger_radius * 1e3:.1f} mm, grid {args.grid}; tolerances are per cage "
+          f"(max over the sweep shown), + {ANALYTIC_TOL * 1e3:.2f} mm analytic")
+    print_table(results)
+    if args.json:
+        Path(args.json).write_text(json.dumps(dict(args=vars(args), results=results), indent=1,
+                                              default=_json_default) + "\n")
+    bad = sum(len(summary_row(r)["unmatched"]) + len(r.get("bound_violations", [])) for r in results)
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
