@@ -17,8 +17,9 @@ interpolation term ``rate sigma_step^2 kmax / 8`` with ``kmax`` the largest curv
 grown outline with sharp concave corners (kmax ~ 1e8 1/m) that term is meaningless (7-100 mm), and it also
 widens the reference's refinement windows until the death re-sweep exceeds its cell budget and is skipped.
 The interpolated sigma at which a cell becomes free always lies inside the sigma step in which it does, so
-this script runs the brute force with that term capped at one sigma step (:func:`capped_reference_error`;
-the sweep itself is unchanged):
+this script runs the brute force with that term capped at one sigma step (:func:`capped_reference_error`,
+which also corrects the sign of its raster near sharp corners, see :func:`polygon_signed_distance`; the
+sweep itself is unchanged):
 
     err(sigma) = G (xy_step / sqrt 2 + R(sigma) theta_step / 2 + pixel / sqrt 2) + min(interp, sigma_step)
 
@@ -118,16 +119,32 @@ def capped_error_function(spec, gain: float, radius, rate_max: float, hr: float,
     return err
 
 
+_ORIG_SD = bfm._polyline_signed_distance
+
+
+def polygon_signed_distance(poly: np.ndarray, q: np.ndarray, k: int = 3):
+    """planner.bruteforce._polyline_signed_distance with the sign from a point-in-polygon test. The original
+    takes the sign from the side of the nearest segment, which is wrong when the nearest point is a vertex at
+    a sharp corner (the grown outline's concave corners): r300 + 5 mm, equilateral, finger at
+    (-13.35, -13.57) mm is 2.86 mm INSIDE the object but gets +2.86 mm, so a cell that is not free is
+    labelled free and a false cage is born 1.8 mm below the true grasp."""
+    from matplotlib.path import Path as _MPath
+    d, _ = _ORIG_SD(poly, q, k)
+    inside = _MPath(poly).contains_points(q)
+    return d, np.where(inside, -1.0, 1.0)
+
+
 @contextlib.contextmanager
 def capped_reference_error():
     """Run the brute force with :func:`capped_error_function` (its refinement windows, its match windows and
-    the errors it reports), restoring the module afterwards. The sweep itself is unchanged."""
-    orig = bfm._error_function
-    bfm._error_function = capped_error_function
+    the errors it reports) and :func:`polygon_signed_distance` (its raster's sign near the curve), restoring
+    the module afterwards. The sweep itself is unchanged."""
+    orig = bfm._error_function, bfm._polyline_signed_distance
+    bfm._error_function, bfm._polyline_signed_distance = capped_error_function, polygon_signed_distance
     try:
         yield
     finally:
-        bfm._error_function = orig
+        bfm._error_function, bfm._polyline_signed_distance = orig
 
 
 # ---------------------------------------------------------------------------------------------- matching
@@ -178,7 +195,7 @@ def merge_chain(report, g, sigma_top: float) -> list[tuple[float, str]]:
     return sorted(set(out))
 
 
-def match_outline(report, bf, gripper, depth_factor: float) -> dict:
+def match_outline(report, bf, gripper, depth_factor: float, bound=None) -> dict:
     spec = bf.spec
     grasps = list(report.grasps)
     thr = 2 * spec.sigma_step  # the reference's persistence threshold (min_persistence 2 steps)
@@ -194,6 +211,12 @@ def match_outline(report, bf, gripper, depth_factor: float) -> dict:
                    boundary_death=e.boundary_death, birth_tol=tb, death_tol=td, depth=depth,
                    )
         rec["checked"] = bool(depth >= depth_factor * (tb + td)) and not e.boundary_death
+        if bound is not None and e.birth_sigma > bound + tb:
+            # no cage can exist above the physical bound: a grid artefact of the reference (its theta step is
+            # sized for fingers L/2 from the palm; at large sigma a finger jumps several xy steps per step)
+            rec.update(status="reference-above-bound", checked=False, grasp=None)
+            cages.append(rec)
+            continue
         cands = []
         for k, g in enumerate(grasps):
             if abs(g.sigma0 - e.birth_sigma) > tb + ANALYTIC_TOL:
@@ -329,7 +352,7 @@ def crosscheck(path: Path, gname: str, finger_radius: float, grid: str, depth_fa
                                birth=1e3 * max((e.birth_error for e in ev), default=0.0),
                                death=1e3 * max((e.death_error for e in ev), default=0.0),
                                analytic=1e3 * ANALYTIC_TOL)
-    out.update(match_outline(report, bf, gripper, depth_factor))
+    out.update(match_outline(report, bf, gripper, depth_factor, out["bound"]))
     out["status"] = "ok"
     return out
 
