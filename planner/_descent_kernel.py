@@ -490,7 +490,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
     dq2 = np.zeros(4)
     zero = np.zeros(4)
     pen_tol = 1e-9 * L          # a finger this far inside counts as touching (m)
-    seg_tol = 1e-6 * L          # largest sagitta of a finger's chord along a concave stretch (m)
+    seg_tol = 1e-5 * L          # largest sagitta of a finger's chord along a concave stretch (m)
     qm = np.zeros(4)
     Gm = np.zeros((nrow, 4))
     dm = np.zeros(nrow)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import logging
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -67,23 +68,6 @@ def _close(a: np.ndarray, b: np.ndarray, L: float) -> bool:
     return float(np.linalg.norm([a[0] - b[0], a[1] - b[1], dth, a[3] - b[3]])) < 1e-7 * L
 
 
-def _collapse_families(grasps: list[Grasp], L: float) -> list[Grasp]:
-    """On a degenerate shape, merge grasps of one continuous family (equal sigma_0 and equal sigma_1 within
-    1e-4 L) into one entry with family_size."""
-    out: list[Grasp] = []
-    for g in sorted(grasps, key=lambda g: g.sigma0):
-        for k, o in enumerate(out):
-            same0 = abs(o.sigma0 - g.sigma0) < 1e-4 * L
-            same1 = (o.sigma1 is None and g.sigma1 is None) or (
-                o.sigma1 is not None and g.sigma1 is not None and abs(o.sigma1 - g.sigma1) < 1e-4 * L)
-            if same0 and same1:
-                out[k] = Grasp(o.grasp, o.puncture, o.copies, o.family_size + g.family_size, o.escape)
-                break
-        else:
-            out.append(g)
-    return out
-
-
 def _critical_points(contour: Contour, gripper: Gripper, samples_per_span: int, timings: dict):
     t0 = time.perf_counter()
     two = two_finger_critical_points(contour, gripper)
@@ -123,15 +107,75 @@ def analyze(contour: Contour, gripper: Gripper, *, samples_per_span: int = 8,
     topo = assign_punctures(contour, gripper, grasp_cps, candidates, chains)
     timings["topological_check"] = time.perf_counter() - t0
 
-    degenerate = any(c.degenerate for c in cps if c.role in ("grasp", "puncture"))
-    grasps = [Grasp(g, p, copies=gripper.copies, escape=e)
-              for g, p, e in zip(topo.grasps, topo.punctures, topo.escapes)]
+    bound = gripper.caging_bound(contour.diameter)
+    grasps = []
+    for k, (g, p, e) in enumerate(zip(topo.grasps, topo.punctures, topo.escapes)):
+        why = _uncertified_reason(topo.uncertain[k], e, gripper, bound, contour.diameter, L)
+        if why:
+            log.warning("grasp at sigma %.6f m is not certified: %s", g.sigma, why)
+        grasps.append(Grasp(g, p, copies=gripper.copies, escape=e, death_sigma=topo.deaths[k],
+                            certified=why is None, uncertified_reason=why, found_by_descent=topo.found_by_descent[k]))
+    grasps, merges, _ = _fold_families(grasps, topo, L)
+    degenerate = any(rec["kind"] == "family" for rec in topo.records) or any(
+        c.degenerate for c in cps if c.role in ("grasp", "puncture"))
     if degenerate:
         log.warning("shape is degenerate for this gripper: continuous families of critical points")
-        grasps = _collapse_families(grasps, L)
     timings["total"] = time.perf_counter() - t_start
     return CagingReport(gripper=gripper, contour=contour, grasps=tuple(grasps), critical_points=tuple(cps),
-                        chains=tuple(chains), degenerate=degenerate, timings_s=timings)
+                        chains=tuple(chains), degenerate=degenerate, timings_s=timings, merges=tuple(merges),
+                        caging_bound=bound)
+
+
+def _uncertified_reason(uncertain, escape, gripper: Gripper, bound: float, diameter: float, L: float) -> str | None:
+    """Why a grasp's answer cannot be certified, or None: a descent it rests on ended without an answer, or
+    the answer breaks the physical bound (an escape above the opening at which at most one finger can touch,
+    or none found although sigma_max lies above that opening)."""
+    if uncertain:
+        return uncertain
+    if escape is None and gripper.sigma_max > bound + 1e-9 * L:
+        return (f"no escape found below the physical bound {bound * 1e3:.2f} mm (the outline's diameter is "
+                f"{diameter * 1e3:.2f} mm: above that opening at most one finger touches it), "
+                f"though sigma_max is {gripper.sigma_max * 1e3:.1f} mm")
+    if escape is not None and escape.sigma > bound + 1e-7 * L:
+        return (f"escape at {escape.sigma * 1e3:.3f} mm lies above the physical bound {bound * 1e3:.3f} mm")
+    return None
+
+
+def _fold_families(grasps: list[Grasp], topo, L: float):
+    """Fold the members of a continuous family of grasps into the family's eldest member, which then carries
+    ``family_size``: a grasp whose component joins an older grasp's within 1e-6 L of its own sigma_0 (joined
+    at constant sigma by the topological check, fingers sliding along parallel flat sides or an arc, or
+    separated only by numerical ripples of the spline). The merge events are remapped to the kept indices.
+    Returns (grasps, merges, any_family)."""
+    n = len(grasps)
+    parent = list(range(n))
+    for k in range(n):
+        a = topo.absorbed_by[k] if k < len(topo.absorbed_by) else None
+        if (topo.deaths[k] is not None and isinstance(a, int) and a >= 0
+                and topo.deaths[k] - grasps[k].sigma0 < 1e-6 * L):
+            parent[k] = a
+
+    def root(k):
+        while parent[k] != k:
+            k = parent[k]
+        return k
+
+    roots = sorted({root(k) for k in range(n)})
+    new_index = {r: i for i, r in enumerate(roots)}
+    sizes = {r: 0 for r in roots}
+    for k in range(n):
+        sizes[root(k)] += grasps[k].family_size
+    kept = [replace(grasps[r], family_size=sizes[r]) for r in roots]
+
+    def remap(x):
+        return new_index[root(x)] if isinstance(x, int) and 0 <= x < n else x
+
+    merges = []
+    for s, a, b in topo.merges:
+        a2, b2 = remap(a), remap(b)
+        if a2 != b2:
+            merges.append((s, a2, b2))
+    return kept, merges, len(roots) < n
 
 
 def _raise_if_too_large(contour: Contour, gripper: Gripper, samples_per_span: int) -> None:

@@ -234,7 +234,11 @@ class Descender:
             label, status = OUTSIDE, "outside"
         else:
             status = _STATUS[int(code)]
-            label = self._match(q) if code == K.CODE_CONVERGED else UNKNOWN
+            label = UNKNOWN
+            if code == K.CODE_CONVERGED:
+                label = self._match(q)
+                if label == UNKNOWN:
+                    label = self.family_member(q)
         touching = {f: float(gap_s[f]) for f in range(len(gaps)) if abs(gaps[f]) < 1e-6 * self.L}
         pose, contacts = self.g.canonical_pose(q[:3], touching)
         _, mults = self.g.canonical_pose(q[:3], {f: float(mu[f]) for f in touching})
@@ -242,6 +246,35 @@ class Descender:
         return DescentResult(label=label, pose=tuple(float(x) for x in pose), sigma=float(q[3]),
                              contacts=contacts or {}, path=p, steps=int(steps), status=status,
                              multipliers=mults or {}, q_end=tuple(float(x) for x in q))
+
+    def free_path(self, qa, qb, step: float = 1e-3) -> bool:
+        """True when the straight path between configurations qa and qb (theta difference wrapped to the
+        symmetry period) keeps every finger free: the true gaps at points every ``step`` L are >= -1e-7 L."""
+        qa, qb = np.asarray(qa, float), np.asarray(qb, float)
+        d = qb - qa
+        d[2] = (d[2] + 0.5 * self._period) % self._period - 0.5 * self._period
+        dist = np.sqrt(d[0] ** 2 + d[1] ** 2 + (self.L * d[2]) ** 2 + d[3] ** 2)
+        m = max(2, int(np.ceil(dist / (step * self.L))))
+        for t in np.linspace(0.0, 1.0, m + 1)[1:-1]:
+            if self.signed_gaps(qa + t * d)[0].min() < -1e-7 * self.L:
+                return False
+        return True
+
+    def family_member(self, q, tol: float = 1e-7) -> int:
+        """A known grasp at the same opening as the stationary configuration q (within ``tol`` L) joined to
+        it by a free straight path at that opening (fingers sliding along parallel flat sides or an arc: one
+        continuous family), nearest first; UNKNOWN if none."""
+        if not len(self.grasps):
+            return UNKNOWN
+        same = np.nonzero(np.abs(self._gq[:, 3] - q[3]) < tol * self.L)[0]
+        if not len(same):
+            return UNKNOWN
+        pose, _ = self.g.canonical_pose(np.asarray(q[:3], float))
+        dist = np.hypot(self._gq[same, 0] - pose[0], self._gq[same, 1] - pose[1])
+        for k in same[np.argsort(dist)]:
+            if self.free_path(np.r_[pose, q[3]], self._gq[k]):
+                return int(k)
+        return UNKNOWN
 
     def signed_gaps(self, q) -> tuple[np.ndarray, np.ndarray]:
         """True signed distance (m, positive outside) of every finger at q and its closest parameter."""

@@ -225,6 +225,19 @@ class Gripper(ABC):
             return pose, None
         return pose, {mapping[k]: v for k, v in contacts.items()}
 
+    def caging_bound(self, diameter: float) -> float:
+        """The opening (m) above which every pair of fingers whose distance grows with sigma is farther apart
+        than ``diameter`` (m, the object's): such a pair cannot touch the object together, so at most one
+        finger of it touches, and no cage (hence no puncture or escape) exists above this opening. For a
+        gripper with a fixed pair (parallel jaw) the fixed pair alone, a rigid two-point bar, is assumed
+        not to cage. Equilateral: D / sqrt(3); two-finger: D; parallel jaw: sqrt(D^2 - c^2 / 4)."""
+        bound = 0.0
+        for i, j in self.contact_pairs:
+            sig, _, _, valid = self.pair_sigma(i, j, np.array([float(diameter)]))
+            if bool(valid[0]):
+                bound = max(bound, float(sig[0]))
+        return bound
+
     @property
     def copies(self) -> int:
         """How many relabelled copies of each physical configuration the C-space holds."""

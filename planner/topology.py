@@ -30,6 +30,7 @@ from scipy.cluster.hierarchy import DisjointSet
 
 from .contour import Contour
 from .descent import OUTSIDE, UNKNOWN, Descender, DescentResult, descend
+from .families import is_flat, walk_family
 from .grippers import Gripper
 from .types import TWO_FINGER, THREE_FINGER, CriticalPoint, ContactChain
 
@@ -54,12 +55,19 @@ def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: l
         i, j = cp.fingers
         lam = min(cp.hessian_eigs)
         e = np.asarray(cp.descent_directions[0], float)
-        delta = np.sqrt(2 * eps / abs(lam))
+        # a (near-)degenerate saddle has lam ~ 0: cap the step along the curve at 0.05 span, and halve it
+        # until the start lies below the saddle (a side that cannot get below it is left out)
+        delta0 = min(np.sqrt(2 * eps / max(abs(lam), 1e-300)), 0.05)
         for sign in (+1, -1):
-            si = (cp.contacts[0] + sign * delta * e[0]) % contour.n
-            sj = (cp.contacts[1] + sign * delta * e[1]) % contour.n
-            pose, sigma, valid = gripper.pose_from_pair(i, j, contour.eval(si), contour.eval(sj))
-            starts.append((np.r_[pose, sigma], {i: float(si), j: float(sj)}))
+            delta = delta0
+            for _ in range(30):
+                si = (cp.contacts[0] + sign * delta * e[0]) % contour.n
+                sj = (cp.contacts[1] + sign * delta * e[1]) % contour.n
+                pose, sigma, valid = gripper.pose_from_pair(i, j, contour.eval(si), contour.eval(sj))
+                if bool(valid) and cp.sigma - 1e-6 * L < float(sigma) < cp.sigma:
+                    starts.append((np.r_[pose, sigma], {i: float(si), j: float(sj)}))
+                    break
+                delta *= 0.5
         return starts
     # three-finger maximum: walk along its chain to both sides
     ch = chains[cp.chain]
@@ -105,6 +113,12 @@ class TopologyResult:
         component, and where its component joins the outside (None: not below sigma_max).
     uncertain: per grasp, None when every descent its answer depends on ended at a known grasp or outside,
         else the reason its answer is not certified.
+    deaths / death_points: per grasp, the sigma (and critical point; None for the join of a continuous
+        family at constant sigma) where its component first joins a component holding an older grasp
+        (smaller sigma_0) or the outside (the "elder rule" of persistence: below it the component around the
+        grasp holds only it and younger grasps, e.g. ripples of a perceived outline), or None.
+    merges: every union in increasing sigma, (sigma, a, b) with a, b grasp indices or OUTSIDE: replaying
+        those below sigma gives the components of F_sigma (see :func:`component_at`).
     records: every candidate examined (sigma, kind, side labels, the descents' results).
     """
 
@@ -113,7 +127,26 @@ class TopologyResult:
     punctures: list
     escapes: list
     uncertain: list
+    deaths: list = field(default_factory=list)
+    death_points: list = field(default_factory=list)
+    absorbed_by: list = field(default_factory=list)
+    merges: list = field(default_factory=list)
     records: list = field(default_factory=list)
+
+
+def component_at(merges, n_grasps: int, k: int, sigma: float) -> frozenset:
+    """The grasps (indices) in grasp k's component of the sublevel set F_sigma, from the merge events
+    (sigma_e, a, b) of :class:`TopologyResult` with sigma_e < sigma; OUTSIDE (-1) is in it when the
+    component has opened to the outside."""
+    uf = DisjointSet([OUTSIDE, *range(n_grasps)])
+    for s, a, b in merges:
+        if s >= sigma:
+            break
+        for x in (a, b):
+            if x not in uf:
+                uf.add(x)
+        uf.merge(a, b)
+    return frozenset(x for x in uf.subset(k) if isinstance(x, (int, np.integer)))
 
 
 def _minimum_from(res: DescentResult, L: float) -> CriticalPoint | None:
@@ -121,10 +154,15 @@ def _minimum_from(res: DescentResult, L: float) -> CriticalPoint | None:
     grasp: at least two touching fingers, every multiplier positive (pushing). None otherwise."""
     if res.status != "minimum" or len(res.contacts) < 2:
         return None
-    fingers = tuple(sorted(res.contacts))
-    mu = np.array([res.multipliers.get(f, 0.0) for f in fingers])
-    if not np.all(mu > 1e-9 * max(1.0, float(np.abs(mu).max()))):
+    mu_all = {f: res.multipliers.get(f, 0.0) for f in res.contacts}
+    scale = max(1e-12, max(abs(m) for m in mu_all.values()))
+    if min(mu_all.values()) < -1e-6 * scale:
+        return None          # some finger would have to pull: not an equilibrium
+    # fingers that merely touch with no force (multiplier ~ 0) are not part of the grasp
+    fingers = tuple(sorted(f for f, m in mu_all.items() if m > 1e-6 * scale))
+    if len(fingers) < 2:
         return None
+    mu = np.array([mu_all[f] for f in fingers])
     return CriticalPoint(kind=TWO_FINGER if len(fingers) == 2 else THREE_FINGER, fingers=fingers,
                          contacts=tuple(float(res.contacts[f]) for f in fingers), pose=tuple(res.pose),
                          sigma=float(res.sigma), index=0, multipliers=tuple(float(m) for m in mu),
@@ -132,31 +170,17 @@ def _minimum_from(res: DescentResult, L: float) -> CriticalPoint | None:
 
 
 def family_joins(desc: Descender, grasps: list[CriticalPoint], L: float) -> list[tuple[float, int, int]]:
-    """Pairs of grasps with the same sigma_0 (within 1e-7 L) joined by a path at that constant opening
-    through free space (fingers sliding along parallel flat sides or an arc: a continuous family): the
-    straight path between their canonical configurations, checked every 1e-3 L with the true finger gaps
-    (>= -1e-7 L). Returns (sigma, i, j) events."""
+    """Pairs of grasps with the same sigma_0 (within 1e-7 L) joined by a free straight path at that constant
+    opening (fingers sliding along parallel flat sides or an arc: one continuous family; see
+    :meth:`Descender.free_path`). Returns (sigma, i, j) events."""
     out = []
-    period = desc.g.symmetry_period
     order = sorted(range(len(grasps)), key=lambda k: grasps[k].sigma)
     for a, i in enumerate(order):
         for j in order[a + 1:]:
             si, sj = grasps[i].sigma, grasps[j].sigma
             if sj - si > 1e-7 * L:
                 break
-            pi = np.asarray(desc.g.canonical_pose(grasps[i].pose)[0])
-            pj = np.asarray(desc.g.canonical_pose(grasps[j].pose)[0])
-            d = pj - pi
-            d[2] = (d[2] + 0.5 * period) % period - 0.5 * period
-            dist = np.sqrt(d[0] ** 2 + d[1] ** 2 + (L * d[2]) ** 2)
-            m = max(2, int(np.ceil(dist / (1e-3 * L))))
-            ok = True
-            for t in np.linspace(0.0, 1.0, m + 1)[1:-1]:
-                gaps, _ = desc.signed_gaps(np.r_[pi + t * d, 0.5 * (si + sj)])
-                if np.min(gaps) < -1e-7 * L:
-                    ok = False
-                    break
-            if ok:
+            if desc.free_path(desc._gq[i], desc._gq[j]):
                 out.append((0.5 * (si + sj), i, j))
     return out
 
@@ -202,6 +226,17 @@ def _same_config(gripper: Gripper, a: CriticalPoint, b: CriticalPoint, L: float)
     return float(np.linalg.norm([pa[0] - pb[0], pa[1] - pb[1], L * dth, a.sigma - b.sigma])) < 1e-4 * L
 
 
+FAMILY = "family"   # kind of the pseudo critical point where a continuous family joins another component
+
+
+def _family_point(grasp: CriticalPoint, sigma: float, q=None) -> CriticalPoint:
+    """The event where a continuous family of grasps joins another component, at the family's own opening:
+    it has no critical point of its own, so it is reported as a point of kind "family" (index 1)."""
+    pose = tuple(float(v) for v in (q[:3] if q is not None else grasp.pose))
+    return CriticalPoint(kind=FAMILY, fingers=grasp.fingers, contacts=grasp.contacts, pose=pose, sigma=float(sigma),
+                         index=1, multipliers=grasp.multipliers, is_equilibrium=True, degenerate=True)
+
+
 def _one_pass(desc, contour, gripper, known, found, candidates, chains, L):
     n = len(known)
     uf = DisjointSet([OUTSIDE, *range(n)])
@@ -211,17 +246,64 @@ def _one_pass(desc, contour, gripper, known, found, candidates, chains, L):
     records: list = []
     new: list[CriticalPoint] = []
     floor = min((gp.sigma for gp in known), default=np.inf)
-    events = [(s, 0, (i, j)) for s, i, j in family_joins(desc, known, L)]
+    death: list = [None] * n          # sigma of the elder-rule death
+    death_cp: list = [None] * n       # the critical point there
+    absorbed_by: list = [None] * n    # the elder it joined there (OUTSIDE, a grasp, or UNKNOWN)
+    merges: list = []
+    # elder rule: each root remembers its oldest member's sigma_0 (OUTSIDE and unresolved sides count as oldest)
+    age = {OUTSIDE: -np.inf, **{k: known[k].sigma for k in range(n)}}
+    elder = {OUTSIDE: OUTSIDE, **{k: k for k in range(n)}}
+
+    def union(a, b, cp) -> list[int]:
+        """Merge the components of labels a and b at critical point cp; returns the grasps it punctures."""
+        for lab in (a, b):
+            if lab not in uf:
+                uf.add(lab)
+                elder[lab] = lab
+        ra, rb = uf[a], uf[b]
+        if ra == rb:
+            return []
+        out_root = uf[OUTSIDE]
+        of = []
+        for gi in range(n):
+            root = uf[gi]
+            if root not in (ra, rb):
+                continue
+            if punct[gi] is None:
+                punct[gi] = cp
+                of.append(gi)
+            if escape[gi] is None and out_root in (ra, rb) and root != out_root:
+                escape[gi] = cp
+        ea, eb = elder[ra], elder[rb]
+        older, younger = (ea, eb) if age.get(ea, -np.inf) <= age.get(eb, -np.inf) else (eb, ea)
+        if isinstance(younger, (int, np.integer)) and younger >= 0 and death[younger] is None:
+            death[younger] = cp.sigma
+            death_cp[younger] = cp
+            absorbed_by[younger] = older if isinstance(older, (int, np.integer)) else UNKNOWN
+        uf.merge(a, b)
+        elder[uf[a]] = older
+        merges.append((cp.sigma, a, b))
+        return of
+
+    # continuous families: joined members (a straight path at constant sigma) and where a family leads
+    events = [(s, 0, (i, j, _family_point(known[i], s))) for s, i, j in family_joins(desc, known, L)]
+    for k, gp in enumerate(known):
+        if is_flat(gripper, contour, gp):
+            for link in walk_family(desc, gp):
+                if link.label != k:
+                    events.append((link.sigma, 0, (k, link.label, _family_point(gp, link.sigma, link.q))))
     events += [(cp.sigma, 1, cp) for cp in candidates if cp.sigma > floor]
     events.sort(key=lambda e: (e[0], e[1]))
     stalls: list[tuple[float, str]] = []
     for sigma, kind, item in events:
         if kind == 0:
-            uf.merge(*item)
-            records.append({"sigma": sigma, "kind": "family", "sides": list(item), "puncture_of": []})
+            a, b, fp = item
+            of = union(a, b, fp)
+            records.append({"sigma": sigma, "kind": FAMILY, "sides": [str(a), str(b)], "puncture_of": of})
             continue
         cp = item
-        if not stalls and all(p is not None for p in punct) and all(e is not None for e in escape):
+        if not stalls and all(p is not None for p in punct) and all(e is not None for e in escape) \
+                and all(dd is not None for dd in death):
             break
         labels, ends = [], []
         for q0, act in side_starts(contour, gripper, cp, chains):
@@ -240,33 +322,15 @@ def _one_pass(desc, contour, gripper, known, found, candidates, chains, L):
                     log.warning("%s", stalls[-1][1])
             labels.append(lab)
             ends.append(res)
-        if len(labels) < 2:
-            records.append({"sigma": cp.sigma, "kind": cp.kind, "sides": labels, "puncture_of": [], "ends": ends})
-            continue
-        for lab in labels:
-            if lab not in uf:
-                uf.add(lab)
-        ra, rb = uf[labels[0]], uf[labels[1]]
-        out_root = uf[OUTSIDE]
-        of = []
-        if ra != rb:
-            for gi in range(n):
-                root = uf[gi]
-                if root not in (ra, rb):
-                    continue
-                if punct[gi] is None:
-                    punct[gi] = cp
-                    of.append(gi)
-                if escape[gi] is None and out_root in (ra, rb) and root != out_root:
-                    escape[gi] = cp
-            uf.merge(labels[0], labels[1])
+        of = union(labels[0], labels[1], cp) if len(labels) == 2 else []
         records.append({"sigma": cp.sigma, "kind": cp.kind, "sides": [str(x) for x in labels], "puncture_of": of,
                         "ends": ends})
     for gi in range(n):
         top = escape[gi].sigma if escape[gi] is not None else np.inf
-        for s, why in stalls:
-            if s <= top + 1e-12:
+        for s_, why in stalls:
+            if s_ <= top + 1e-12:
                 uncertain[gi] = why
                 break
     return TopologyResult(grasps=list(known), found_by_descent=list(found), punctures=punct, escapes=escape,
-                          uncertain=uncertain, records=records), new
+                          uncertain=uncertain, deaths=death, death_points=death_cp, absorbed_by=absorbed_by,
+                          merges=merges, records=records), new

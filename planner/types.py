@@ -100,6 +100,15 @@ class Grasp:
     escape: the critical point at which the component holding this grasp (after merging with other
         grasps' cages at their punctures) joins the outside; below it, closing from that component ends in
         one of its grasps (a "group cage"). None when it does not happen below sigma_max.
+    death_sigma: opening (m) at which the component around this grasp first joins a component holding an
+        OLDER grasp (smaller sigma_0) or the outside (the elder rule of persistence); below it the component
+        holds only this grasp and younger ones (ripples of a perceived outline, the rest of a continuous
+        family). None when it does not happen below sigma_max. ``persistence`` = death_sigma - sigma_0.
+    certified: True when every descent the answer rests on ended at a known grasp or outside and the answer
+        respects the physical bound (no escape above the opening at which at most one finger can touch the
+        object). An uncertified grasp is never used for a target; ``uncertified_reason`` says why.
+    found_by_descent: the grasp was found by a descent of the topological check (a minimum the
+        enumeration of critical points missed), certified by its positive multipliers.
     """
 
     grasp: CriticalPoint
@@ -107,6 +116,16 @@ class Grasp:
     copies: int = 1
     family_size: int = 1   # > 1 on degenerate shapes: grasps of one continuous family merged into this one
     escape: Optional[CriticalPoint] = None
+    death_sigma: Optional[float] = None
+    certified: bool = True
+    uncertified_reason: Optional[str] = None
+    found_by_descent: bool = False
+
+    @property
+    def persistence(self) -> float:
+        """death_sigma - sigma_0 (m): how deep this grasp's cage is before it joins an older grasp's component
+        or the outside (inf when that does not happen below sigma_max)."""
+        return float("inf") if self.death_sigma is None else self.death_sigma - self.sigma0
 
     @property
     def escape_sigma(self) -> Optional[float]:
@@ -140,3 +159,17 @@ class CagingReport:
     chains: tuple[ContactChain, ...]
     degenerate: bool
     timings_s: dict = field(default_factory=dict)
+    merges: tuple = ()          # (sigma, a, b): the unions of components in increasing sigma (grasp indices, -1 outside)
+    caging_bound: float = float("inf")  # opening (m) above which at most one finger can touch the object
+
+    def group_at(self, k: int, sigma: float) -> frozenset:
+        """Indices of the grasps in grasp k's component of free space below opening ``sigma`` (m): closing
+        from anywhere in that component ends in one of them (-1 in the set: it has opened to the outside)."""
+        from .topology import component_at
+        return component_at(self.merges, len(self.grasps), k, sigma)
+
+    def ranked(self, min_persistence: float = 0.0) -> list[int]:
+        """Indices of the certified grasps whose persistence is at least ``min_persistence`` (m), deepest
+        first (ties: smaller sigma_0 first)."""
+        ok = [k for k, g in enumerate(self.grasps) if g.certified and g.persistence >= min_persistence]
+        return sorted(ok, key=lambda k: (-min(self.grasps[k].persistence, 1e9), self.grasps[k].sigma0))

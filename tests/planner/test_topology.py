@@ -15,7 +15,7 @@ def peanut_two():
 
 def _check_path(report, res):
     """A descent path never increases sigma and never puts a finger inside the object, at its vertices
-    (1e-9 L) nor at the midpoints of its straight steps (a chord along a concave stretch: 2e-6 L)."""
+    (1e-9 L) nor at the midpoints of its straight steps (a chord along a concave stretch: 2e-5 L)."""
     P = res.path
     assert np.all(np.diff(P[:, 3]) <= 1e-12)
     L = report.contour.size
@@ -26,7 +26,7 @@ def _check_path(report, res):
     if len(M):
         F = report.gripper.fingers(M[:, :3], M[:, 3])
         d, _ = report.contour.signed_distance(F.reshape(-1, 2))
-        assert d.min() > -2e-6 * L
+        assert d.min() > -2e-5 * L
 
 
 def test_peanut_waist_grasp_and_its_saddle_puncture(peanut_two):
