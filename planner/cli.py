@@ -46,15 +46,26 @@ def cmd_cage(args) -> int:
     print(f"{len(report.grasps)} immobilizing grasp(s)"
           + (f" ({gripper.copies} relabelled copies each, one listed)" if gripper.copies > 1 else "")
           + ("; DEGENERATE shape (continuous families of critical points)" if report.degenerate else ""))
-    print(f"{'#':>2} {'sigma0 mm':>9}  {'grasp pose':<36} {'puncture':<12} {'sigma1 mm':>9} {'depth mm':>8}")
+    print(f"{'#':>2} {'sigma0 mm':>9}  {'grasp pose':<36} {'puncture':<12} {'sigma1 mm':>9} {'depth mm':>8} "
+          f"{'escape mm':>9} {'persist mm':>10}")
     for k, g in enumerate(report.grasps):
+        if not g.certified:
+            print(f"{k:>2} {g.sigma0 * 1e3:9.3f}  {_fmt_pose(g.grasp.pose):<36} UNCERTIFIED: {g.uncertified_reason}")
+            continue
         kind = g.puncture.kind if g.puncture else "none"
         s1 = f"{g.sigma1 * 1e3:9.3f}" if g.puncture else f"{'-':>9}"
-        print(f"{k:>2} {g.sigma0 * 1e3:9.3f}  {_fmt_pose(g.grasp.pose):<36} {kind:<12} {s1} {g.cage_depth * 1e3:8.3f}")
+        esc = f"{g.escape_sigma * 1e3:9.3f}" if g.escape is not None else f"{'-':>9}"
+        per = f"{g.persistence * 1e3:10.3f}" if g.death_sigma is not None else f"{'-':>10}"
+        print(f"{k:>2} {g.sigma0 * 1e3:9.3f}  {_fmt_pose(g.grasp.pose):<36} {kind:<12} {s1} {g.cage_depth * 1e3:8.3f} "
+              f"{esc} {per}" + (f"  (family of {g.family_size})" if g.family_size > 1 else ""))
     t = report.timings_s
     print("timings: " + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in t.items()))
-    if any(g.puncture is None for g in report.grasps):
-        print("note: a grasp without a puncture has no escape below sigma_max: any opening up to sigma_max cages it")
+    if any(g.certified and g.puncture is None for g in report.grasps):
+        print(f"note: a grasp without a puncture has no escape below sigma_max = {gripper.sigma_max * 1e3:.1f} mm "
+              f"(no cage exists above {report.caging_bound * 1e3:.1f} mm): any opening up to sigma_max cages it")
+    if any(not g.certified for g in report.grasps):
+        print("note: an UNCERTIFIED grasp's cage could not be established; it is not a result and is never "
+              "used for a target")
     if args.json:
         Path(args.json).write_text(json.dumps(d, indent=2) + "\n")
         print(f"report written to {args.json}")
@@ -76,33 +87,54 @@ def cmd_plot(args) -> int:
 
 def cmd_target(args) -> int:
     from .analysis import analyze
-    from .target import rank_grasps, TargetError
+    from .target import rank_grasps, plan_target, TargetError
     contour, gripper = _prepare(args)
     report = analyze(contour, gripper, samples_per_span=args.samples_per_span)
     if not report.grasps:
         raise TargetError("the object has no immobilizing grasp for this gripper: nothing to target")
     kw = dict(margin=args.margin, puncture_margin=args.puncture_margin, char_length=args.char_length)
-    rows = rank_grasps(report, **kw)
+    if args.min_persistence < 0 or not math.isfinite(args.min_persistence):
+        raise InputError(f"--min-persistence must be a non-negative number of metres, got {args.min_persistence}")
+    if args.max_plans < 1:
+        raise InputError(f"--max-plans must be at least 1, got {args.max_plans}")
     chosen = args.grasp
+    if chosen is not None and not (0 <= chosen < len(report.grasps)):
+        raise TargetError(f"grasp {chosen} does not exist: the report has {len(report.grasps)} grasp(s) "
+                          f"(0..{len(report.grasps) - 1})")
+    rows = rank_grasps(report, min_persistence=args.min_persistence, max_plans=args.max_plans, **kw)
     if chosen is None:
         chosen = next((r["grasp"] for r in rows if r["plan"] is not None), None)
         if chosen is None:
-            raise TargetError("no grasp has a feasible target: " + "; ".join(
-                f"grasp {r['grasp']}: {r['error']}" for r in rows))
-    elif not (0 <= chosen < len(report.grasps)):
-        raise TargetError(f"grasp {chosen} does not exist: the report has {len(report.grasps)} grasp(s) "
-                          f"(0..{len(report.grasps) - 1})")
-    row = next(r for r in rows if r["grasp"] == chosen)
+            why = "; ".join(f"grasp {r['grasp']}: {r['error']}" for r in rows) or (
+                f"no certified grasp has a cage deeper than {args.min_persistence * 1e3:.2f} mm (--min-persistence)")
+            raise TargetError("no grasp has a feasible target: " + why)
+    row = next((r for r in rows if r["grasp"] == chosen), None)
+    if row is None:   # a grasp asked for by --grasp outside the ranking (shallow): plan it anyway
+        g = report.grasps[chosen]
+        try:
+            p = plan_target(report, chosen, **kw)
+            row = {"grasp": chosen, "plan": p, "tolerance": p.tolerance, "persistence": g.persistence,
+                   "cage_depth": g.cage_depth, "error": None}
+        except TargetError as e:
+            raise TargetError(f"grasp {chosen}: {e}") from None
+        rows.append(row)
     if row["plan"] is None:
         raise TargetError(f"grasp {chosen}: {row['error']}")
     plan = row["plan"]
-    print(f"{'rank':>4} {'grasp':>5} {'sigma0 mm':>9} {'sigma1 mm':>9} {'depth mm':>8} {'tolerance mm':>12}  note")
+    print(f"{'rank':>4} {'grasp':>5} {'sigma0 mm':>9} {'cage top':>9} {'persist mm':>10} {'tolerance mm':>12}  note")
     for k, r in enumerate(rows):
         g = report.grasps[r["grasp"]]
-        s1 = f"{g.sigma1 * 1e3:9.3f}" if g.puncture else f"{'-':>9}"
+        top = f"{g.death_sigma * 1e3:9.3f}" if g.death_sigma is not None else f"{'stroke':>9}"
+        per = f"{g.persistence * 1e3:10.3f}" if g.death_sigma is not None else f"{'-':>10}"
         note = "chosen" if r["grasp"] == chosen else (r["error"] or "")
-        print(f"{k:>4} {r['grasp']:>5} {g.sigma0 * 1e3:9.3f} {s1} {g.cage_depth * 1e3:8.3f} "
-              f"{r['tolerance'] * 1e3:12.3f}  {note[:70]}")
+        print(f"{k:>4} {r['grasp']:>5} {g.sigma0 * 1e3:9.3f} {top} {per} {r['tolerance'] * 1e3:12.3f}  {note[:70]}")
+    shallow = len(report.grasps) - len(report.ranked(args.min_persistence))
+    if shallow:
+        print(f"({shallow} grasp(s) uncertified or with cages shallower than {args.min_persistence * 1e3:.2f} mm "
+              "not ranked)")
+    if len(plan.success) > 1:
+        print(f"closing from the target ends in one of grasps {sorted(plan.success)} (grasp {chosen}'s cage has "
+              "absorbed the others' below sigma_t)")
     print(f"target of grasp {chosen}: pose {_fmt_pose(plan.pose)}, sigma_t {plan.sigma_t * 1e3:.3f} mm")
     print(f"tolerance: {plan.tolerance * 1e3:.2f} mm ball (dx, dy, L_c dtheta; L_c = {plan.char_length * 1e3:.1f} mm), "
           f"{plan.tolerance_xy * 1e3:.2f} mm pure translation, {math.degrees(plan.tolerance_theta):.2f} deg pure rotation; "
@@ -113,7 +145,10 @@ def cmd_target(args) -> int:
                "tolerance_m": plan.tolerance, "tolerance_xy_m": plan.tolerance_xy,
                "tolerance_theta_rad": plan.tolerance_theta, "char_length_m": plan.char_length,
                "clearance_m": plan.clearance, "naive_tolerance_m": plan.naive_tolerance,
+               "success_grasps": sorted(int(k) for k in plan.success),
+               "min_persistence_m": args.min_persistence,
                "ranking": [{"grasp": r["grasp"], "tolerance_m": r["tolerance"], "cage_depth_m": r["cage_depth"],
+                            "persistence_m": (None if not math.isfinite(r["persistence"]) else r["persistence"]),
                             "error": r["error"]} for r in rows]}
         Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
         print(f"target written to {args.json}")
@@ -147,6 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--puncture-margin", type=float, default=0.15,
                    help="keep sigma_t below sigma_1 - this fraction of the cage depth (default 0.15)")
     p.add_argument("--char-length", type=float, default=None, help="L_c weighting dtheta, m (default: object radius)")
+    p.add_argument("--min-persistence", type=float, default=1e-3,
+                   help="rank only grasps whose cage is at least this deep before it joins an older grasp's or the "
+                        "outside, m (default 0.001: deeper than the ripples a camera outline carries)")
+    p.add_argument("--max-plans", type=int, default=3, help="plan targets for the N most persistent grasps (default 3)")
     p.add_argument("--json", metavar="OUT", help="write the target and ranking as JSON")
     p.add_argument("--plot", metavar="PNG", help="draw the cage slice at sigma_t")
     p.set_defaults(func=cmd_target)

@@ -96,7 +96,12 @@ def report_to_dict(report: CagingReport, contour_path: str | None = None) -> dic
     (3 for the equilateral gripper: the relabelled copies differ by 2 pi / 3 in theta). Extra fields per
     grasp: ``"degenerate"`` (the grasp belongs to a continuous family: its puncture is not certified) and
     ``"escape"`` (sigma and kind of the critical point where its component, merged with other grasps'
-    cages, joins the outside: the group cage)."""
+    cages, joins the outside: the group cage), ``"persistence"`` (m: how deep its cage is before it joins an
+    older grasp's component or the outside; null when not below sigma_max), ``"certified"`` (false: the
+    topological check could not certify this grasp's puncture and escape, ``"uncertified_reason"`` says why;
+    such a grasp is never used for a target), ``"found_by_descent"`` (a minimum the enumeration missed).
+    Top level: ``"caging_bound"`` (m), the opening above which no cage can exist (fingers farther apart than
+    the outline's diameter)."""
     grasps = []
     for g in report.grasps:
         d = critical_point_to_dict(g.grasp)
@@ -104,9 +109,16 @@ def report_to_dict(report: CagingReport, contour_path: str | None = None) -> dic
         d["copies"] = g.copies
         d["degenerate"] = bool(g.grasp.degenerate)
         d["escape"] = None if g.escape is None else {"sigma": round(float(g.escape.sigma), 9), "kind": g.escape.kind}
+        d["persistence"] = None if g.death_sigma is None else round(float(g.persistence), 9)
+        d["certified"] = bool(g.certified)
+        if not g.certified:
+            d["uncertified_reason"] = g.uncertified_reason
+        if g.found_by_descent:
+            d["found_by_descent"] = True
         if g.family_size > 1:
             d["family_size"] = g.family_size
         grasps.append(d)
     return {"gripper": report.gripper.to_dict(), "contour": contour_path, "grasps": grasps,
             "degenerate": bool(report.degenerate),
+            "caging_bound": round(float(report.caging_bound), 9) if math.isfinite(report.caging_bound) else None,
             "timings_s": {k: round(v, 6) for k, v in report.timings_s.items()}}

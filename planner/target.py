@@ -94,7 +94,10 @@ class CageSlice:
     labels: (nx, ny, nt) component label per cell, 0 where a finger is inside the object.
     drain: component label -> index of the grasp (into report.grasps) the closing descent ends in, or
         OUTSIDE (-1, escapes) or UNKNOWN (-2, too small to examine or the descent stalled).
-    grasp_index: the grasp whose cage this slice is about; ``in_cage`` the cells of its cage slice.
+    grasp_index: the grasp whose cage this slice is about; ``success``: the grasps closing may end in for the
+        outcome to count as that grasp (its component of free space below ``sigma``: the grasp itself and any
+        younger grasps its cage has absorbed, e.g. ripples of a perceived outline; empty once the component has
+        opened to the outside); ``in_cage`` the cells that drain into one of them.
     """
 
     grasp_index: int
@@ -105,10 +108,11 @@ class CageSlice:
     labels: np.ndarray
     drain: dict
     gripper: Gripper = field(repr=False)
+    success: frozenset = frozenset()
 
     @property
     def in_cage(self) -> np.ndarray:
-        good = [lab for lab, d in self.drain.items() if d == self.grasp_index]
+        good = [lab for lab, d in self.drain.items() if d in self.success]
         return np.isin(self.labels, good)
 
     @property
@@ -203,7 +207,14 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
         examined += 1
     log.debug("cage slice sigma=%.5f: %d components, %d examined", sigma, len(comp_ids), examined)
     return CageSlice(grasp_index=grasp_index, sigma=float(sigma), x=x, y=y, theta=th, labels=labels, drain=drain,
-                     gripper=gripper)
+                     gripper=gripper, success=success_set(report, grasp_index, sigma))
+
+
+def success_set(report: CagingReport, grasp_index: int, sigma: float) -> frozenset:
+    """The grasps in grasp ``grasp_index``'s component of free space below opening ``sigma`` (itself and the
+    younger grasps it has absorbed); empty when that component has opened to the outside."""
+    group = report.group_at(grasp_index, sigma)
+    return frozenset() if OUTSIDE in group else frozenset(int(k) for k in group)
 
 
 def _merge_periodic(labels: np.ndarray, n: int) -> np.ndarray:
@@ -239,7 +250,7 @@ def in_cage(report: CagingReport, grasp_index: int, configs, method: str = "desc
     by sigma into bins of 1/200 of the cage depth and labels one slice per bin)."""
     g = _check_grasp(report, grasp_index)
     configs = np.asarray(configs, float).reshape(-1, 4)
-    sigma1 = g.sigma1 if g.sigma1 is not None else report.gripper.sigma_max
+    sigma1 = cage_top(report, grasp_index)
     out = np.zeros(len(configs), bool)
     below = (configs[:, 3] < sigma1) & (configs[:, 3] > 0)
     if method == "descent":
@@ -248,7 +259,7 @@ def in_cage(report: CagingReport, grasp_index: int, configs, method: str = "desc
         d, _ = report.contour.signed_distance(F)
         free = np.all(d > 0, axis=1)
         for k in np.nonzero(below & free)[0]:
-            out[k] = desc.run(configs[k], {}).label == grasp_index
+            out[k] = desc.run(configs[k], {}).label in success_set(report, grasp_index, configs[k, 3])
         return out
     if method != "slice":
         raise ValueError(f"unknown membership method {method!r} (descent or slice)")
@@ -257,8 +268,15 @@ def in_cage(report: CagingReport, grasp_index: int, configs, method: str = "desc
     for b in np.unique(bins[below]):
         sel = below & (bins == b)
         sl = cage_slice(report, grasp_index, float(np.median(configs[sel, 3])))
-        out[sel] = sl.drains(configs[sel, :3]) == grasp_index
+        out[sel] = np.isin(sl.drains(configs[sel, :3]), list(sl.success))
     return out
+
+
+def cage_top(report: CagingReport, grasp_index: int) -> float:
+    """The opening (m) below which grasp ``grasp_index``'s cage (its component, with the younger grasps it has
+    absorbed) holds: its elder-rule death sigma, or sigma_max when that does not happen below it."""
+    g = report.grasps[grasp_index]
+    return g.death_sigma if g.death_sigma is not None else report.gripper.sigma_max
 
 
 # ------------------------------------------------------------------------------------- displacements
@@ -306,11 +324,17 @@ class Plan:
         coarse one (see CageSlice.drains)."""
         return _drains(self.slice, self.fine_slice, poses)
 
+    @property
+    def success(self) -> frozenset:
+        """The grasps that count as this plan's grasp (see CageSlice.success)."""
+        return self.slice.success
 
-def _outcomes_from_drain(drain: np.ndarray, grasp_index: int) -> np.ndarray:
+
+def _outcomes_from_drain(drain: np.ndarray, success) -> np.ndarray:
+    ok = np.isin(drain, list(success))
     out = np.full(drain.shape, ESCAPES, dtype=np.int64)
-    out[drain == grasp_index] = PREDICTED
-    out[(drain >= 0) & (drain != grasp_index)] = OTHER_GRASP
+    out[ok] = PREDICTED
+    out[(drain >= 0) & ~ok] = OTHER_GRASP
     out[drain == UNKNOWN - 1] = FINGER_ON_OBJECT
     return out
 
@@ -330,7 +354,7 @@ def predict(plan: Plan, displacements) -> np.ndarray:
     (dx, dy, dtheta) (m, 3): PREDICTED, OTHER_GRASP, ESCAPES or FINGER_ON_OBJECT (a finger lands on the
     object as it comes down). Vectorised (slice lookups)."""
     poses = displaced_gripper_poses(plan.pose, displacements, plan.centroid)
-    return _outcomes_from_drain(plan.drains(poses), plan.grasp_index)
+    return _outcomes_from_drain(plan.drains(poses), plan.success)
 
 
 def _directions(n_random: int = 200, seed: int = 0) -> np.ndarray:
@@ -351,7 +375,7 @@ def _tolerance(sl: CageSlice, grasp_index: int, pose, centroid, Lc: float, dirs:
     disp = dirs[:, None, :] * radii[None, :, None]
     disp = disp.reshape(-1, 3) * np.array([1.0, 1.0, 1.0 / Lc])
     poses = displaced_gripper_poses(pose, disp, centroid)
-    ok = (_drains(sl, fine, poses) == grasp_index).reshape(len(dirs), len(radii))
+    ok = np.isin(_drains(sl, fine, poses), list(sl.success)).reshape(len(dirs), len(radii))
     first_bad = np.where(~ok.all(axis=1), np.argmin(ok, axis=1), len(radii))
     if np.any(first_bad == 0):
         return 0.0
@@ -364,18 +388,21 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
                 candidates_per_sigma: int = 20) -> Plan:
     """The target (pose, sigma_t) inside grasp ``grasp_index``'s cage that maximises the displacement
     tolerance, subject to: every finger at least ``margin`` (m) from the (point-finger) contour at the
-    target, sigma_t at most sigma_1 - puncture_margin * (sigma_1 - sigma_0), and at most
+    target, sigma_t at most sigma_1 - puncture_margin * (sigma_1 - sigma_0) with sigma_1 the cage's top
+    (:func:`cage_top`: the grasp's component, younger absorbed grasps included; closing into any of them
+    counts, see ``Plan.success``), and at most
     sigma_max - sigma_max_margin. Candidates: ``n_sigma`` openings in (sigma_0, that bound]; at each, the
     ``candidates_per_sigma`` cells of the cage slice deepest in the (x, y, L_c theta) metric that clear the margin; the winner has the largest
     displacement tolerance (smallest first-exit radius over 226 directions)."""
     g = _check_grasp(report, grasp_index)
     contour, gripper = report.contour, report.gripper
-    if g.puncture is None:
-        raise TargetError(
-            f"grasp {grasp_index} has no puncture below sigma_max = {gripper.sigma_max * 1e3:.1f} mm: its cage is "
-            "bounded only by the gripper's stroke; plan with a larger sigma_max or choose another grasp")
+    if not g.certified:
+        raise TargetError(f"grasp {grasp_index} is not certified ({g.uncertified_reason}): no target is planned "
+                          "in a cage that could not be established")
     Lc = characteristic_length(contour) if char_length is None else float(char_length)
-    s0, s1 = g.sigma0, g.sigma1
+    # the cage: the grasp's component below its elder-rule death (its own cage joined with younger grasps',
+    # e.g. ripples of a perceived outline), or the gripper's stroke when it does not die below sigma_max
+    s0, s1 = g.sigma0, cage_top(report, grasp_index)
     top = min(s1 - puncture_margin * (s1 - s0), gripper.sigma_max - sigma_max_margin)
     if top <= s0:
         raise TargetError(f"the margins leave no opening between sigma_0 = {s0 * 1e3:.2f} mm and "
@@ -469,12 +496,12 @@ def _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine):
 def naive_tolerance(report: CagingReport, grasp_index: int, *, char_length: float | None = None,
                     xy_step: float | None = None, refine: int = 4) -> float:
     """Tolerance (m, same metric and refinement) of the naive target: the grasp's own pose opened halfway
-    to sigma_1."""
+    to the top of its cage (:func:`cage_top`); NaN when the cage has no top below sigma_max."""
     g = _check_grasp(report, grasp_index)
-    if g.puncture is None:
+    if not g.certified or g.death_sigma is None:
         return float("nan")
     Lc = characteristic_length(report.contour) if char_length is None else char_length
-    sig = 0.5 * (g.sigma0 + g.sigma1)
+    sig = 0.5 * (g.sigma0 + g.death_sigma)
     sl = cage_slice(report, grasp_index, sig, xy_step=xy_step)
     dirs = _directions()
     tol0 = _tolerance(sl, grasp_index, g.grasp.pose, tuple(report.contour.centroid), Lc, dirs,
@@ -482,16 +509,28 @@ def naive_tolerance(report: CagingReport, grasp_index: int, *, char_length: floa
     return _refined_tolerance(report, grasp_index, sl, g.grasp.pose, tol0, Lc, dirs, refine)[0]
 
 
-def rank_grasps(report: CagingReport, **kwargs) -> list[dict]:
-    """Every grasp with its plan (or the reason there is none), ranked by displacement tolerance, then by
-    cage depth sigma_1 - sigma_0 (the grasp-quality measure: how far the gripper may open before the object
-    can escape)."""
+#: default persistence threshold (m) below which a cage is not worth a target: depth that a perception
+#: error of a few tenths of a millimetre could create or destroy
+DEFAULT_MIN_PERSISTENCE = 1e-3
+
+
+def rank_grasps(report: CagingReport, *, min_persistence: float = DEFAULT_MIN_PERSISTENCE,
+                max_plans: int | None = None, **kwargs) -> list[dict]:
+    """The certified grasps whose persistence (cage depth before joining an older grasp's component or the
+    outside, :attr:`Grasp.persistence`) is at least ``min_persistence`` (m), each with its plan (or the
+    reason there is none), ranked by displacement tolerance, then by persistence. Only the ``max_plans``
+    most persistent are planned (all when None). The other grasps stay in the report (micro-cages of a
+    perceived outline's ripples): they are not targets."""
     rows = []
-    for k, g in enumerate(report.grasps):
+    order = report.ranked(min_persistence)
+    for k in order[:max_plans] if max_plans is not None else order:
+        g = report.grasps[k]
         try:
             p = plan_target(report, k, **kwargs)
-            rows.append({"grasp": k, "plan": p, "tolerance": p.tolerance, "cage_depth": g.cage_depth, "error": None})
+            rows.append({"grasp": k, "plan": p, "tolerance": p.tolerance, "persistence": g.persistence,
+                         "cage_depth": g.cage_depth, "error": None})
         except TargetError as e:
-            rows.append({"grasp": k, "plan": None, "tolerance": 0.0, "cage_depth": g.cage_depth, "error": str(e)})
-    rows.sort(key=lambda r: (-r["tolerance"], -r["cage_depth"]))
+            rows.append({"grasp": k, "plan": None, "tolerance": 0.0, "persistence": g.persistence,
+                         "cage_depth": g.cage_depth, "error": str(e)})
+    rows.sort(key=lambda r: (-r["tolerance"], -min(r["persistence"], 1e9)))
     return rows

@@ -139,13 +139,17 @@ def test_bad_requests():
         plan_target(r, 0, puncture_margin=1.0)
 
 
-def test_ranking_reports_every_grasp():
+def test_ranking_reports_every_persistent_grasp():
     r = analyze(star(), TwoFingerGripper(0.15))
-    rows = rank_grasps(r)
+    rows = rank_grasps(r, min_persistence=0.0)
     assert len(rows) == len(r.grasps) >= 2
     tols = [row["tolerance"] for row in rows]
     assert tols == sorted(tols, reverse=True)
     assert {row["grasp"] for row in rows} == set(range(len(r.grasps)))
+    # the default threshold leaves out the cages shallower than 1 mm (they stay in the report)
+    deep = rank_grasps(r)
+    assert {row["grasp"] for row in deep} == {k for k, g in enumerate(r.grasps) if g.persistence >= 1e-3}
+    assert len(deep) < len(rows)
 
 
 def test_deterministic(pear_eq):
