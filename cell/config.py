@@ -305,6 +305,9 @@ class PickConfig:
         prisms and MESH_MARGIN for meshes (their convex collision parts stand out of the rendered surface).
     sigma_tolerance, position_tolerance (m): 'grasped-predicted' bounds on |sigma - sigma_0| and on the
         gripper position relative to the object.
+    min_persistence: only grasps whose cage is at least this deep (m, elder-rule persistence, see
+        planner.types.Grasp) are targets; None = max(1 mm, 3 x the perceived outline's fit residual), so
+        micro-cages made by perception ripples are never chosen.
     layout: the cell's fixed parts (CellLayout: robot base, table, camera mount, camera calibration).
     extra_objects: more objects on the table (ObjectSpec), obstacles for the run. pick_near: table point
         (x, y) (m) naming the object to pick when the camera sees several (the nearest is taken); None =
@@ -341,6 +344,7 @@ class PickConfig:
     object_margin: float | None = None
     sigma_tolerance: float = 1e-3
     position_tolerance: float = 2e-3
+    min_persistence: float | None = None
     images_dir: str | None = None
     gif_fps: float = 10.0
     gui: bool = False
@@ -407,6 +411,8 @@ class PickConfig:
             _finite("object_margin (m)", self.object_margin, 0.0, 0.01)
         _finite("sigma_tolerance (m)", self.sigma_tolerance, 0.0, 0.05, strict_lo=True)
         _finite("position_tolerance (m)", self.position_tolerance, 0.0, 0.05, strict_lo=True)
+        if self.min_persistence is not None:
+            _finite("min_persistence (m)", self.min_persistence, 0.0, 0.05)
         _finite("gif_fps", self.gif_fps, 0.0, 60.0, strict_lo=True)
         if self.images_dir is not None:
             s(self, "images_dir", str(self.images_dir))

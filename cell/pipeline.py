@@ -101,6 +101,8 @@ class PickPlan:
     planner's displacement tolerance (m, NaN for the midpoint rule). angle_tolerance: rotation (rad) about
     the grasp over which sigma stays within the sigma tolerance (used to judge the final grasp).
     source: 'planner.target' or 'midpoint'. external: planner.target.Plan when used.
+    accept: the report's grasps that count as the planned one (closing from the target may end in any of
+    them: the grasp and the younger grasps its cage absorbed below sigma_t; planner.target.Plan.success).
     """
 
     grasp_index: int
@@ -116,6 +118,12 @@ class PickPlan:
     report: CagingReport = field(repr=False)
     external: Any = field(default=None, repr=False)
     wall_s: float = 0.0
+    accept: frozenset | None = None
+
+    @property
+    def accepted(self) -> frozenset:
+        """The grasp indices that count as the planned grasp (``accept``, default just ``grasp_index``)."""
+        return self.accept if self.accept else frozenset({self.grasp_index})
 
     def predicted_fingers(self) -> np.ndarray:
         """Planner finger centres (n, 2) at (grasp pose, sigma0), perception table frame."""
@@ -131,7 +139,8 @@ class PickPlan:
             "sigma1": self.sigma1, "grasp_pose": self.grasp.grasp.pose, "grasp_kind": self.grasp.grasp.kind,
             "clearance": self.clearance, "tolerance": self.tolerance,
             "angle_tolerance_deg": math.degrees(self.angle_tolerance), "source": self.source,
-            "n_grasps": len(self.report.grasps),
+            "n_grasps": len(self.report.grasps), "accepted_grasps": sorted(int(k) for k in self.accepted),
+            "persistence": self.grasp.persistence if self.grasp.death_sigma is not None else None,
             "grasps": [{"sigma0": g.sigma0, "sigma1": g.sigma1, "pose": g.grasp.pose} for g in self.report.grasps]})
 
 
@@ -155,10 +164,6 @@ def _target_module(mode: str):
             raise _PlanError("target 'planner' requested but planner.target.plan_target is not available")
         return None
     return mod
-
-
-def _effective_sigma1(g: Grasp, gripper: Gripper) -> float:
-    return g.sigma1 if g.sigma1 is not None else gripper.sigma_max
 
 
 def _clearance(contour: Contour, gripper: Gripper, pose, sigma: float) -> float:
@@ -217,10 +222,11 @@ def grasp_angle_tolerance(report: CagingReport, grasp: Grasp, sigma_tol: float,
 def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig) -> PickPlan:
     """Caging analysis of the perceived (finger-radius grown) contour and the target of the best grasp.
 
-    Grasps are tried by cage depth (sigma_1 - sigma_0, sigma_max standing in for a missing puncture);
-    the first that gives a target wins: planner.target.plan_target when available (config.target), else
-    the grasp pose opened to sigma0 + 0.5 (sigma1 - sigma0), below sigma_max - sigma_margin, fingers
-    clear of the object. Raises _PlanError with a one-line reason."""
+    Grasps are tried by persistence (CagingReport.ranked: certified grasps whose cage is at least
+    config.min_persistence deep, default max(1 mm, 3 x the outline's fit residual), deepest first); the
+    first that gives a target wins: planner.target.plan_target when available (config.target), else
+    the grasp pose opened to sigma0 + 0.5 (top - sigma0) with top the cage's top (planner.target.cage_top),
+    below sigma_max - sigma_margin, fingers clear of the object. Raises _PlanError with a one-line reason."""
     t0 = time.perf_counter()
     per = state.perception
     gripper = params.planner_gripper()
@@ -235,8 +241,12 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
     if not report.grasps:
         raise _PlanError(f"the planner found no immobilizing grasp of the perceived object for the {params.kind} "
                          f"gripper (sigma_max {params.sigma_max * 1e3:.0f} mm)")
-    order = sorted(range(len(report.grasps)), key=lambda k: (
-        -(_effective_sigma1(report.grasps[k], gripper) - report.grasps[k].sigma0), report.grasps[k].sigma0))
+    min_pers = config.min_persistence if config.min_persistence is not None else max(1e-3, 3 * per.fit_residual)
+    order = report.ranked(min_pers)
+    if not order:
+        n_unc = sum(not g.certified for g in report.grasps)
+        raise _PlanError(f"no certified grasp of the perceived object has a cage deeper than {min_pers * 1e3:.2f} mm "
+                         f"({len(report.grasps)} grasp(s), {n_unc} uncertified)")
     mod = _target_module(config.target)
     contour = report.contour
     reasons = []
@@ -248,13 +258,13 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
                 ext = mod.plan_target(report, k)
                 return PickPlan(k, g, tuple(float(v) for v in ext.pose), float(ext.sigma_t), g.sigma0, g.sigma1,
                                 float(ext.clearance), float(ext.tolerance), atol, "planner.target", report, ext,
-                                time.perf_counter() - t0)
+                                time.perf_counter() - t0, accept=frozenset(int(i) for i in ext.success))
             except ValueError as exc:   # TargetError: try the next grasp
                 reasons.append(f"grasp {k}: {exc}")
                 log.info("planner.target gave no target for grasp %d: %s", k, exc)
                 if config.target == "planner":
                     continue
-        s1 = _effective_sigma1(g, gripper)
+        s1 = g.death_sigma if g.death_sigma is not None else gripper.sigma_max
         sig_t = min(g.sigma0 + 0.5 * (s1 - g.sigma0), gripper.sigma_max - config.sigma_margin)
         if sig_t <= g.sigma0:
             reasons.append(f"grasp {k}: sigma_0 {g.sigma0 * 1e3:.1f} mm leaves no room below sigma_max")
@@ -438,6 +448,8 @@ class GraspEvaluation:
     expected_contacts: fingers that touch at the predicted grasp. nearest_grasp: index of the report's grasp
     nearest to the final configuration (max finger distance over relabelled copies), nearest_distance_mm.
     position_error_mm, angle_error_deg: gripper pose relative to the object vs the planned grasp.
+    reference_grasp: the accepted grasp (PickPlan.accepted) the errors are measured against: the one nearest
+    to the final configuration.
     object_motion: the object's motion since perception: displacement of its perceived centroid (dx, dy)
     (m) and rotation dtheta (rad), displacement and pushing during closing included."""
 
@@ -456,6 +468,7 @@ class GraspEvaluation:
     object_motion: tuple[float, float, float]
     predicted_world: np.ndarray = field(repr=False, default=None)
     fingers_world: np.ndarray = field(repr=False, default=None)
+    reference_grasp: int = -1
 
     def to_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
@@ -503,13 +516,14 @@ def evaluate_grasp(hw: CellHardware, plan: PickPlan, state: PerceptionState) -> 
             D = float(np.max(np.linalg.norm(Fc - P, axis=1)))
             if D < best[0]:
                 best = (D, i, pk)
-            if i == plan.grasp_index and D < planned[0]:
-                planned = (D, pk, P)
-    _, pk, P = planned
+            if i in plan.accepted and D < planned[0]:
+                planned = (D, pk, P, i)
+    _, pk, P, ref = planned
+    ref_grasp = report.grasps[ref]
     finger_err = np.linalg.norm(Fc - P, axis=1)
     # which fingers touch at the prediction, and where (finger-contour parameter -> object surface point)
     _, mapping = gripper.canonical_relabel(pk)
-    cdict = plan.grasp.grasp.contacts_dict()
+    cdict = ref_grasp.grasp.contacts_dict()
     rho = g.params.finger_radius
     expected = np.array([mapping[k] in cdict for k in range(gripper.n_fingers)])
     pred_contact = P.copy()
@@ -542,14 +556,14 @@ def evaluate_grasp(hw: CellHardware, plan: PickPlan, state: PerceptionState) -> 
     pos_err = float(np.hypot(gc[0] - pk[0], gc[1] - pk[1]))
     ang_err = float(_wrap(gc[2] - pk[2]))
     return GraspEvaluation(
-        sigma_final=float(sigma), sigma_error_mm=(sigma - plan.sigma0) * 1e3,
+        sigma_final=float(sigma), sigma_error_mm=(sigma - ref_grasp.sigma0) * 1e3,
         finger_errors_mm=tuple(float(v) * 1e3 for v in finger_err),
         contact_errors_mm=tuple(float(v) * 1e3 for v in contact_err),
         in_contact=tuple(bool(v) for v in in_contact), contact_forces=tuple(float(v) for v in force),
         expected_contacts=tuple(bool(v) for v in expected), nearest_grasp=int(best[1]),
         nearest_distance_mm=best[0] * 1e3, position_error_mm=pos_err * 1e3, angle_error_deg=math.degrees(ang_err),
         angle_tolerance_deg=math.degrees(plan.angle_tolerance), object_motion=_centroid_motion(M, state),
-        predicted_world=_apply(M, P), fingers_world=Fw)
+        predicted_world=_apply(M, P), fingers_world=Fw, reference_grasp=int(ref))
 
 
 # =========================================================================================== lift
@@ -621,9 +635,11 @@ def classify(plan: PickPlan, ev: GraspEvaluation, lift: LiftCheck, closing: Clos
         if lift.fingers_in_contact < 2:
             why.append(f"{lift.fingers_in_contact} finger(s) in contact")
         return Outcome.LOST, "lift failed: " + ", ".join(why)
-    if ev.nearest_grasp != plan.grasp_index:
+    if ev.nearest_grasp not in plan.accepted:
+        planned = (f"grasp {plan.grasp_index}" if len(plan.accepted) == 1
+                   else f"grasps {sorted(plan.accepted)} of grasp {plan.grasp_index}'s cage")
         return Outcome.GRASPED_OTHER, (f"held in grasp {ev.nearest_grasp} (fingers {ev.nearest_distance_mm:.1f} mm "
-                                       f"from it), not the planned grasp {plan.grasp_index}")
+                                       f"from it), not the planned {planned}")
     tol = config.sigma_tolerance * 1e3
     if abs(ev.sigma_error_mm) > tol:
         return Outcome.GRASPED_OTHER, (f"held near grasp {plan.grasp_index} but sigma is {ev.sigma_error_mm:+.2f} mm "

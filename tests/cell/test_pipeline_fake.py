@@ -108,10 +108,11 @@ def test_a_device_fault_becomes_the_outcome():
 
 
 def test_an_object_too_large_is_a_plan_failure():
-    big = shapes.ellipse(24, 0.09, 0.075)   # wider than the equilateral gripper's 12 cm stroke can cage
+    # grown by the 5 mm fingers: sigma_0 = 4 a b^2 / (3 b^2 + a^2) = 137 mm > sigma_max = 120 mm
+    big = shapes.ellipse(24, 0.15, 0.12)
     _, r = _fake_run(big, object="ellipse")
     assert r.outcome.value == "plan-failure"
-    assert r.plan is None and r.reason
+    assert r.plan is None and "too large" in r.reason
 
 
 def test_cell_hardware_rejects_an_incomplete_device():
