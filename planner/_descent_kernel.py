@@ -622,6 +622,17 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
                 break
             if not qp_step(G2, d2, m2 + 1, zero, Minv, 1.0, dq2, mu2):
                 break
+            # a correction is a small repair of the step: one that moves a finger further than the step itself
+            # (nearly parallel rows, e.g. at a wedge) is no repair: reject the step instead
+            cmax = 0.0
+            for f in range(k):
+                relx = F[f, 0] - qt[0]
+                rely = F[f, 1] - qt[1]
+                vx = dq2[0] - rely * dq2[2] + Fs[f, 0] * dq2[3]
+                vy = dq2[1] + relx * dq2[2] + Fs[f, 1] * dq2[3]
+                cmax = max(cmax, math.sqrt(vx * vx + vy * vy))
+            if cmax > hstep:
+                break
             for v in range(4):
                 qt[v] += dq2[v]
         if accepted:
@@ -654,3 +665,31 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
     for r in range(m):
         mu_f[owner[r]] += mu[r]
     return code, q, steps, path[:npath], npath, mu_f, gaps, gap_s
+
+
+@njit(cache=True)
+def min_gap_along(qa, dq, m, A, B, C, boxes, corners, table, sig0, dsig):
+    """Smallest true finger gap (m) at the m - 1 interior points qa + t dq, t = 1/m .. (m-1)/m, of a straight
+    path in configuration space (the endpoints are not checked)."""
+    k = table.shape[1]
+    nrow = k * (MAX_FEET + 1) + 1
+    G = np.zeros((nrow, 4))
+    d = np.zeros(nrow)
+    owner = np.zeros(nrow, np.int64)
+    foot_s = np.zeros(nrow)
+    gaps = np.zeros(k)
+    gap_s = np.zeros(k)
+    F = np.zeros((k, 2))
+    Fs = np.zeros((k, 2))
+    q = np.zeros(4)
+    worst = np.inf
+    for i in range(1, m):
+        t = i / m
+        for v in range(4):
+            q[v] = qa[v] + t * dq[v]
+        _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, 0.0, 0.0, G, d, owner, foot_s,
+                     gaps, gap_s, F, Fs)
+        for f in range(k):
+            if gaps[f] < worst:
+                worst = gaps[f]
+    return worst

@@ -255,10 +255,9 @@ class Descender:
         d[2] = (d[2] + 0.5 * self._period) % self._period - 0.5 * self._period
         dist = np.sqrt(d[0] ** 2 + d[1] ** 2 + (self.L * d[2]) ** 2 + d[3] ** 2)
         m = max(2, int(np.ceil(dist / (step * self.L))))
-        for t in np.linspace(0.0, 1.0, m + 1)[1:-1]:
-            if self.signed_gaps(qa + t * d)[0].min() < -1e-7 * self.L:
-                return False
-        return True
+        worst = K.min_gap_along(qa, d, m, self._A, self._B, self._C, self._boxes, self.corners, self._table,
+                                self._sig0, self._dsig)
+        return bool(worst >= -1e-7 * self.L)
 
     def family_member(self, q, tol: float = 1e-7) -> int:
         """A known grasp at the same opening as the stationary configuration q (within ``tol`` L) joined to

@@ -174,14 +174,20 @@ def family_joins(desc: Descender, grasps: list[CriticalPoint], L: float) -> list
     opening (fingers sliding along parallel flat sides or an arc: one continuous family; see
     :meth:`Descender.free_path`). Returns (sigma, i, j) events."""
     out = []
+    joined = DisjointSet(range(len(grasps)))
     order = sorted(range(len(grasps)), key=lambda k: grasps[k].sigma)
     for a, i in enumerate(order):
+        pairs = []
         for j in order[a + 1:]:
-            si, sj = grasps[i].sigma, grasps[j].sigma
-            if sj - si > 1e-7 * L:
+            if grasps[j].sigma - grasps[i].sigma > 1e-7 * L:
                 break
+            pairs.append((float(np.linalg.norm(desc._gq[i, :2] - desc._gq[j, :2])), j))
+        for _, j in sorted(pairs):          # nearest first; skip pairs a shorter path already joined
+            if joined.connected(i, j):
+                continue
             if desc.free_path(desc._gq[i], desc._gq[j]):
-                out.append((0.5 * (si + sj), i, j))
+                joined.merge(i, j)
+                out.append((0.5 * (grasps[i].sigma + grasps[j].sigma), i, j))
     return out
 
 
