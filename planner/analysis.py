@@ -18,6 +18,7 @@ from .contour import Contour
 from .grippers import Gripper
 from .strata2 import two_finger_critical_points
 from .stratum3 import three_finger_critical_points, three_finger_stratum
+from .descent import warm_up
 from .topology import assign_punctures
 from .types import CagingReport, CriticalPoint, Grasp
 
@@ -103,6 +104,7 @@ def analyze(contour: Contour, gripper: Gripper, *, samples_per_span: int = 8,
     if not grasp_cps and check_size:
         _raise_if_too_large(contour, gripper, samples_per_span)
 
+    timings["kernel_load"] = warm_up()     # numba: compiled once per machine, loaded once per process
     t0 = time.perf_counter()
     topo = assign_punctures(contour, gripper, grasp_cps, candidates, chains)
     timings["topological_check"] = time.perf_counter() - t0
@@ -120,7 +122,7 @@ def analyze(contour: Contour, gripper: Gripper, *, samples_per_span: int = 8,
         c.degenerate for c in cps if c.role in ("grasp", "puncture"))
     if degenerate:
         log.warning("shape is degenerate for this gripper: continuous families of critical points")
-    timings["total"] = time.perf_counter() - t_start
+    timings["total"] = time.perf_counter() - t_start - timings["kernel_load"]
     return CagingReport(gripper=gripper, contour=contour, grasps=tuple(grasps), critical_points=tuple(cps),
                         chains=tuple(chains), degenerate=degenerate, timings_s=timings, merges=tuple(merges),
                         caging_bound=bound)

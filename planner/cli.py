@@ -61,8 +61,10 @@ def cmd_cage(args) -> int:
     t = report.timings_s
     print("timings: " + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in t.items()))
     if any(g.certified and g.puncture is None for g in report.grasps):
-        print(f"note: a grasp without a puncture has no escape below sigma_max = {gripper.sigma_max * 1e3:.1f} mm "
-              f"(no cage exists above {report.caging_bound * 1e3:.1f} mm): any opening up to sigma_max cages it")
+        bound = (f" (no cage exists above {report.caging_bound * 1e3:.1f} mm)" if math.isfinite(report.caging_bound)
+                 else "")
+        print(f"note: a grasp without a puncture has no escape below sigma_max = {gripper.sigma_max * 1e3:.1f} mm"
+              f"{bound}: any opening up to sigma_max cages it")
     if any(not g.certified for g in report.grasps):
         print("note: an UNCERTIFIED grasp's cage could not be established; it is not a result and is never "
               "used for a target")

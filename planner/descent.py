@@ -293,11 +293,22 @@ def descend(contour: Contour, gripper: Gripper, q0, contacts: dict, grasps: list
     return Descender(contour, gripper, grasps).run(q0, contacts, max_steps=max_steps)
 
 
+_WARM = False
+
+
 def warm_up() -> float:
-    """Compile (or load from the on-disk cache) the descent kernel; returns the seconds it took."""
-    from .shapes import ellipse  # noqa: PLC0415  (small, only for the warm-up)
+    """Compile the descent kernels, or load them from numba's on-disk cache (``__pycache__`` beside this
+    package: a few seconds the first time on a machine, well under a second per process afterwards);
+    returns the seconds it took, 0 once done in this process. :func:`planner.analyze` calls it and reports
+    the time as ``timings_s["kernel_load"]``, apart from the analysis itself."""
+    global _WARM
+    if _WARM:
+        return 0.0
     from .grippers import EquilateralGripper
+    from .shapes import ellipse
     t0 = time.perf_counter()
-    c = ellipse(24, 0.05, 0.04)
-    Descender(c, EquilateralGripper(0.12), []).run(np.array([0.0, 0.0, 0.1, 0.06]))
+    d = Descender(ellipse(24, 0.05, 0.04), EquilateralGripper(0.12), [])
+    d.run(np.array([0.0, 0.0, 0.1, 0.06]))
+    d.free_path(np.array([0.0, 0.0, 0.1, 0.06]), np.array([0.001, 0.0, 0.1, 0.06]))
+    _WARM = True
     return time.perf_counter() - t0

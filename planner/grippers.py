@@ -228,9 +228,14 @@ class Gripper(ABC):
     def caging_bound(self, diameter: float) -> float:
         """The opening (m) above which every pair of fingers whose distance grows with sigma is farther apart
         than ``diameter`` (m, the object's): such a pair cannot touch the object together, so at most one
-        finger of it touches, and no cage (hence no puncture or escape) exists above this opening. For a
-        gripper with a fixed pair (parallel jaw) the fixed pair alone, a rigid two-point bar, is assumed
-        not to cage. Equilateral: D / sqrt(3); two-finger: D; parallel jaw: sqrt(D^2 - c^2 / 4)."""
+        finger of it touches, and no cage (hence no puncture or escape) exists above this opening.
+        Equilateral: D / sqrt(3); two-finger: D. A gripper with a fixed pair (the parallel jaw's two fingers
+        c apart) has no such bound when c < D: the two fingers alone, a rigid bar, can be trapped around a
+        neck of the object narrower than c under a wider head, whatever the opening; so the bound is inf
+        then, and sqrt(D^2 - c^2 / 4) (the thumb out of reach of both fingers) when c >= D."""
+        fixed = self.fixed_pair
+        if fixed is not None and fixed[2] < diameter:
+            return float("inf")
         bound = 0.0
         for i, j in self.contact_pairs:
             sig, _, _, valid = self.pair_sigma(i, j, np.array([float(diameter)]))
