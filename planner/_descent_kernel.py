@@ -557,6 +557,11 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
             break
         m = _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol, G, d,
                          owner, foot_s, gaps, gap_s, F, Fs)
+        # the current configuration is accepted (every finger within pen_tol of free): a contact a hair inside
+        # counts as touching, or the QP would spend the step pushing it out, raising sigma at small steps
+        for r in range(m):
+            if d[r] < 0.0:
+                d[r] = 0.0
         if not qp_step(G, d, m, lin, Minv, tau, dq, mu):
             code = CODE_STALLED
             break
