@@ -219,6 +219,10 @@ def grasp_angle_tolerance(report: CagingReport, grasp: Grasp, sigma_tol: float,
     return hi
 
 
+#: how many of the most persistent grasps plan_pick tries for a target before it gives up
+_MAX_TARGET_TRIES = 12
+
+
 def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig) -> PickPlan:
     """Caging analysis of the perceived (finger-radius grown) contour and the target of the best grasp.
 
@@ -250,20 +254,26 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
     mod = _target_module(config.target)
     contour = report.contour
     reasons = []
-    for k in order[:3]:
-        g = report.grasps[k]
-        atol = grasp_angle_tolerance(report, g, config.sigma_tolerance)
-        if mod is not None:
+    tries = order[:_MAX_TARGET_TRIES]
+    if mod is not None:       # planner.target on every candidate grasp first
+        for k in tries:
+            g = report.grasps[k]
             try:
                 ext = mod.plan_target(report, k)
-                return PickPlan(k, g, tuple(float(v) for v in ext.pose), float(ext.sigma_t), g.sigma0, g.sigma1,
-                                float(ext.clearance), float(ext.tolerance), atol, "planner.target", report, ext,
-                                time.perf_counter() - t0, accept=frozenset(int(i) for i in ext.success))
             except ValueError as exc:   # TargetError: try the next grasp
                 reasons.append(f"grasp {k}: {exc}")
                 log.info("planner.target gave no target for grasp %d: %s", k, exc)
-                if config.target == "planner":
-                    continue
+                continue
+            atol = grasp_angle_tolerance(report, g, config.sigma_tolerance)
+            return PickPlan(k, g, tuple(float(v) for v in ext.pose), float(ext.sigma_t), g.sigma0, g.sigma1,
+                            float(ext.clearance), float(ext.tolerance), atol, "planner.target", report, ext,
+                            time.perf_counter() - t0, accept=frozenset(int(i) for i in ext.success))
+        if config.target == "planner":
+            raise _PlanError("no usable caging target: " + "; ".join(reasons))
+    # the midpoint rule (config.target 'midpoint', or 'auto' when planner.target found no target)
+    for k in tries:
+        g = report.grasps[k]
+        atol = grasp_angle_tolerance(report, g, config.sigma_tolerance)
         s1 = g.death_sigma if g.death_sigma is not None else gripper.sigma_max
         sig_t = min(g.sigma0 + 0.5 * (s1 - g.sigma0), gripper.sigma_max - config.sigma_margin)
         if sig_t <= g.sigma0:

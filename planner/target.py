@@ -41,6 +41,8 @@ __all__ = ["TargetError", "CageSlice", "Plan", "cage_slice", "in_cage", "plan_ta
            "displaced_gripper_poses", "characteristic_length"]
 
 PREDICTED, OTHER_GRASP, ESCAPES, FINGER_ON_OBJECT = 0, 1, 2, 3
+MIXED = -4   # a grid component whose cells close into different components of free space
+
 OUTCOME_NAMES = {PREDICTED: "predicted-grasp", OTHER_GRASP: "other-grasp", ESCAPES: "escapes",
                  FINGER_ON_OBJECT: "finger-on-object"}
 
@@ -93,7 +95,8 @@ class CageSlice:
     x, y: cell centres (m, object frame); theta: cell centres over one symmetry period (rad, periodic).
     labels: (nx, ny, nt) component label per cell, 0 where a finger is inside the object.
     drain: component label -> index of the grasp (into report.grasps) the closing descent ends in, or
-        OUTSIDE (-1, escapes) or UNKNOWN (-2, too small to examine or the descent stalled).
+        OUTSIDE (-1, escapes), UNKNOWN (-2, too small to examine or the descent stalled) or MIXED (-4: exact
+        descents from its cells end in different components of free space: the grid joins them).
     grasp_index: the grasp whose cage this slice is about; ``success``: the grasps closing may end in for the
         outcome to count as that grasp (its component of free space below ``sigma``: the grasp itself and any
         younger grasps its cage has absorbed, e.g. ripples of a perceived outline; empty once the component has
@@ -146,7 +149,7 @@ class CageSlice:
 
 def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step: float | None = None,
                theta_steps: int | None = None, box=None, min_component_cells: int = 6,
-               max_descents: int = 40) -> CageSlice:
+               max_descents: int = 40, checks: int = 2) -> CageSlice:
     """Label the free (x, y, theta) configurations at opening ``sigma`` by where closing from them ends.
 
     The grid covers the contour's bounding box (every pose whose fingers can surround the object) or
@@ -192,18 +195,23 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
         pos = ndimage.maximum_position(dist, labels, lab)
         q0 = np.r_[x[pos[0]], y[pos[1]], th[pos[2]], sigma]
         # the grid cell is free by the raster; start the exact descent where the exact test agrees
-        res = desc.run(q0, {})
-        if res.label == UNKNOWN:
-            # a descent can stall on a numerically flat stretch (nearly straight sides): retry from up to
-            # two more cells of the component, drawn in a seeded order
-            cells = np.argwhere(labels == lab)
-            rng = np.random.default_rng(lab)
-            for c in cells[rng.permutation(len(cells))[:2]]:
-                r2 = desc.run(np.r_[x[c[0]], y[c[1]], th[c[2]], sigma], {})
-                if r2.label != UNKNOWN:
+        res = desc.run(q0, {}, record=False)
+        # two more exact descents from cells of the component drawn in a seeded order: a grid component
+        # whose descents end in grasps of different components of free space (the grid joins them
+        # across a barrier thinner than a cell) is MIXED, never counted as a cage
+        cells = np.argwhere(labels == lab)
+        rng = np.random.default_rng(lab)
+        labs = {int(res.label)} - {UNKNOWN}
+        for c in cells[rng.permutation(len(cells))[:checks]]:
+            r2 = desc.run(np.r_[x[c[0]], y[c[1]], th[c[2]], sigma], {}, record=False)
+            if r2.label != UNKNOWN:
+                labs.add(int(r2.label))
+                if res.label == UNKNOWN:
                     res = r2
-                    break
-        drain[lab] = int(res.label)
+        if len(labs) > 1 and len({_component_key(report, k, sigma) for k in labs}) > 1:
+            drain[lab] = MIXED
+        else:
+            drain[lab] = int(res.label)
         examined += 1
     log.debug("cage slice sigma=%.5f: %d components, %d examined", sigma, len(comp_ids), examined)
     return CageSlice(grasp_index=grasp_index, sigma=float(sigma), x=x, y=y, theta=th, labels=labels, drain=drain,
@@ -235,6 +243,14 @@ def _merge_periodic(labels: np.ndarray, n: int) -> np.ndarray:
             parent[ru] = rv
     roots = np.array([find(k) for k in range(n + 1)])
     return roots[labels]
+
+
+def _component_key(report: CagingReport, k: int, sigma: float):
+    """Identifies the component of free space below ``sigma`` that label k (a grasp index or OUTSIDE) is in."""
+    if k < 0:
+        return ("outside",)
+    group = report.group_at(k, sigma)
+    return ("outside",) if OUTSIDE in group else (min(group),)
 
 
 def _check_grasp(report: CagingReport, k: int) -> Grasp:
@@ -408,7 +424,8 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
         raise TargetError(f"the margins leave no opening between sigma_0 = {s0 * 1e3:.2f} mm and "
                           f"sigma_1 = {s1 * 1e3:.2f} mm (puncture_margin {puncture_margin}, "
                           f"sigma_max margin {sigma_max_margin * 1e3:.1f} mm)")
-    sigmas = s0 + (top - s0) * np.linspace(1.0 / n_sigma, 1.0, n_sigma)
+    # the top opening first: the largest cage slice; if no cell of it clears the margin, none will lower down
+    sigmas = s0 + (top - s0) * np.linspace(1.0 / n_sigma, 1.0, n_sigma)[::-1]
     dirs = _directions()
     centroid = tuple(contour.centroid)
     cands = []
@@ -416,6 +433,8 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
         sl = cage_slice(report, grasp_index, float(sig), xy_step=xy_step)
         cage = sl.in_cage
         if not cage.any():
+            if not cands:
+                break
             continue
         dx, dy, dt = sl.steps
         depth, (i0, j0, k0) = _cage_depth(cage, (dx, dy, Lc * dt))
@@ -439,6 +458,8 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
         for pose, clr, dep in todo:
             tol = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs, r_max=4 * dep + 4 * dx)
             cands.append((tol, float(sig), pose, clr, sl))
+        if not cands:
+            break      # not even the top slice has a cell clearing the margin: the lower ones will not
     if not cands:
         raise TargetError(f"no target of grasp {grasp_index} keeps every finger {margin * 1e3:.1f} mm clear of the "
                           "object inside the cage: reduce the margin or the finger radius")
