@@ -28,8 +28,11 @@ Method (the simulator's segmentation mask is never used):
      high as their neighbourhood (flat top edges) get the half-pixel shift at the top height,
      the others are back-projected at their own height (points on the occluding contour).
 4. Points made CCW in the table frame, smoothed (twicing, removes the pixel staircase), fitted by
-   ``planner.fit.fit_closed_bspline`` and, for a finger radius rho > 0, offset by
-   ``planner.offset.offset_contour``.
+   ``planner.fit.fit_outline`` (the robust fit: a fold-back is repaired, never a reason to reject a fit
+   within tolerance; the tolerance is tied to the pixel footprint and the depth noise and raised to 3x
+   the noise the outline points show; if no fit meets it, the best simple fit is kept and its error
+   logged) and, for a finger radius rho > 0, offset by ``planner.offset.offset_contour`` with a
+   tolerance of at least half the fit's own error.
 Objects with holes are handled by their outer boundary only.
 """
 from __future__ import annotations
@@ -42,7 +45,7 @@ import cv2
 import numpy as np
 
 from planner.contour import Contour
-from planner.fit import fit_closed_bspline
+from planner.fit import fit_outline
 from planner.offset import offset_contour
 
 from .camera import CameraCalibration, Frame
@@ -88,7 +91,9 @@ class Perception:
     point from a top rim pixel next to the table (half-pixel corrected, at the top height) rather
     than from a pixel at its own height (side wall / occluding contour). fit_residual: max distance of
     outline_xy to ``contour`` (m). noise_sigma: depth noise level used (m). timings_s: wall seconds
-    per stage ("segment", "outline", "fit", "offset", "total")."""
+    per stage ("segment", "outline", "fit", "offset", "total"). fit_tol: the tolerance the fit aimed at
+    (m; see :func:`perceive`). offset_error: max error (m) of the finger-radius offset's own fit (0 for
+    radius 0)."""
 
     contour: Contour
     finger_contour: Contour
@@ -101,6 +106,8 @@ class Perception:
     fit_residual: float
     noise_sigma: float
     timings_s: dict = field(default_factory=dict)
+    fit_tol: float = 0.0
+    offset_error: float = 0.0
 
 
 def estimate_depth_noise(heights: np.ndarray, flat: np.ndarray) -> float:
@@ -278,8 +285,9 @@ def perceive(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, finge
     pixel footprint on the top face plus half the (filtered) depth noise. smooth_px: std (in chain
     steps, about pixels) of the Gaussian smoothing of the outline points before the fit, applied by
     twicing (``2 G x - G G x``) so that it removes the pixel staircase without shrinking curved
-    parts (0 = off). If no valid fit meets ``fit_tol`` (sharp corners), the tolerance is relaxed by
-    1.5x up to ``fit_relax_steps`` times (logged; ``fit_residual`` reports what was reached).
+    parts (0 = off). If no fit meets ``fit_tol`` (sharp corners), the best simple fit is kept (logged;
+    ``fit_residual`` reports what was reached); ``fit_relax_steps`` is kept for compatibility and unused.
+    offset_tol: the finger-radius offset's tolerance (m), raised to half the outline fit's max error.
     fit_stride: every fit_stride-th smoothed point goes to the fit (the smoothed points are
     correlated over a few pixels, and the fit's cost grows steeply with the point count).
     mode: outline mode, "auto" (default), "top" or "silhouette" (see the module doc). pick_near: table
@@ -305,37 +313,30 @@ def perceive(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, finge
         pts = pts[::fit_stride]
     if fit_tol is None:
         fit_tol = 0.5 * calib.pixel_footprint(table_z + seg.height) + 0.5 * eff
-    contour = None
-    tol_k = fit_tol
-    for attempt in range(1 if n_control is not None else fit_relax_steps + 1):
-        try:
-            contour = fit_closed_bspline(pts, n_control=n_control, tol=tol_k)
-            break
-        except ValueError as exc:
-            err = exc
-            tol_k *= 1.5
-    if contour is None:
-        raise PerceptionError(f"B-spline fit of the {len(pts)}-point outline failed: {err}")
-    if tol_k > fit_tol:
-        log.warning("outline fit needed tol %.3g m (asked %.3g m): the outline has features (sharp corners) "
-                    "a quadratic B-spline cannot follow", tol_k, fit_tol)
+    try:
+        fit = fit_outline(pts, tol=fit_tol, n_control=n_control)
+    except ValueError as exc:  # only an outline that cannot be a simple closed curve
+        raise PerceptionError(f"B-spline fit of the {len(pts)}-point outline failed: {exc}") from None
+    contour = fit.contour
+    if not fit.met:
+        log.warning("outline fit: %.3g m max error (tol %.3g m) with %d control points: the outline has "
+                    "features (sharp corners) a quadratic B-spline cannot follow", fit.max_error, fit.tol, fit.n)
     _, dist = contour.closest(xy)
     t3 = time.perf_counter()
     if finger_radius > 0:
-        finger = None
-        for k, tol_k in enumerate((offset_tol, 2 * offset_tol, 4 * offset_tol)):
-            try:
-                finger = offset_contour(contour, finger_radius, tol=tol_k)
-                break
-            except ValueError as exc:
-                if k == 2:
-                    raise PerceptionError(f"finger-radius offset by {finger_radius:.4g} m failed: {exc}") from None
-                log.info("finger-radius offset within %.2g m failed (%s); relaxing the tolerance", tol_k, exc)
+        try:
+            off = offset_contour(contour, finger_radius, tol=offset_tol, input_error=fit.max_error,
+                                 full_output=True)
+        except ValueError as exc:
+            raise PerceptionError(f"finger-radius offset by {finger_radius:.4g} m failed: {exc}") from None
+        finger = off.contour
+        offset_error = off.max_error
     else:
         finger = contour
+        offset_error = 0.0
     t4 = time.perf_counter()
     timings = {"segment": t1 - t0, "outline": t2 - t1, "fit": t3 - t2, "offset": t4 - t3, "total": t4 - t0}
     log.debug("perceived object: height %.4f m, %d outline pixels, n=%d, timings %s",
               seg.height, chain.shape[0], contour.n, timings)
     return Perception(contour, finger, float(finger_radius), seg.height, mode, chain, xy, top_edge,
-                      float(dist.max()), seg.noise_sigma, timings)
+                      float(dist.max()), seg.noise_sigma, timings, fit.tol, float(offset_error))

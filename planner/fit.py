@@ -177,6 +177,14 @@ class _Setup:
             idx, g = corners
             order = np.argsort(idx)
             idx, g = np.asarray(idx)[order], np.asarray(g, dtype=float)[order]
+            # corners closer than a span to the next one are not pinned (merged into the next): a piece
+            # shorter than a span would get spans without data, which fold
+            while idx.size > 1:
+                gaps = np.diff(np.append(cum[idx], cum[idx[0]] + total))
+                p = int(np.argmin(gaps))
+                if gaps[p] >= total / n:
+                    break
+                idx, g = np.delete(idx, p), np.delete(g, p, axis=0)
             arc = np.mod(cum - cum[idx[0]], total)  # arc length from the first corner
             bounds = np.append(arc[idx], total)  # piece p: [bounds[p], bounds[p + 1])
             length = np.diff(bounds)
@@ -254,6 +262,9 @@ def _turning(X: np.ndarray, n: int) -> np.ndarray:
     return d / tot if tot > 0 else np.full(k, 1.0 / k)
 
 
+_LAST_PINNED: list = [None]  # pinned control points of the last _fit_fixed call (its fold check skips them)
+
+
 def _fit_fixed(X: np.ndarray, n: int, iterations: int,
                corners: tuple[np.ndarray, np.ndarray] | None = None, gamma: float = 0.0,
                boost: np.ndarray | None = None, start: tuple[Contour, np.ndarray] | None = None,
@@ -283,21 +294,29 @@ def _fit_fixed(X: np.ndarray, n: int, iterations: int,
                 break
         else:
             break
+    _LAST_PINNED[0] = setup.fixed
     return c, t
 
 
-def _folded_spans(c: Contour) -> np.ndarray:
-    """Indices of spans whose tangent turns by more than _FOLD_DEG between their ends."""
+def _folded_spans(c: Contour, pinned: np.ndarray | None = None) -> np.ndarray:
+    """Indices of spans whose tangent turns by more than _FOLD_DEG between their ends; the two spans
+    meeting at a pinned corner (``pinned`` (n,) bool: pinned control points) turn sharply on purpose and
+    are not counted."""
     _, b, cc = c.coefficients
     r0, r1 = b, b + 2 * cc
     cos = np.einsum("ij,ij->i", r0, r1) / np.maximum(
         np.linalg.norm(r0, axis=1) * np.linalg.norm(r1, axis=1), 1e-300)
-    return np.nonzero(cos < np.cos(np.radians(_FOLD_DEG)))[0]
+    folded = cos < np.cos(np.radians(_FOLD_DEG))
+    if pinned is not None and pinned.any():
+        # span i uses P_i, P_{i+1}, P_{i+2}: the corner pair (K, K+1) sits in spans K-1 and K
+        pair = pinned & np.roll(pinned, -1)
+        folded &= ~(pair | np.roll(pair, -1))
+    return np.nonzero(folded)[0]
 
 
-def _problem(c: Contour) -> str | None:
+def _problem(c: Contour, pinned: np.ndarray | None = None) -> str | None:
     """Why a fitted contour is unusable (folded, not CCW, degenerate, self-intersecting), or None."""
-    folds = _folded_spans(c)
+    folds = _folded_spans(c, pinned)
     if folds.size:
         return f"the curve folds back on itself in span(s) {folds.tolist()}"
     if not c.is_ccw:
@@ -387,12 +406,13 @@ class _Candidate:
     def __init__(self, m, c, t, err, gamma):
         self.m, self.c, self.t, self.err, self.gamma = m, c, t, err, gamma
         self.problem: str | None = _UNKNOWN
+        self.pinned = None
         self.notes: list[str] = []
 
 
-def _problem_spans(c: Contour) -> np.ndarray:
+def _problem_spans(c: Contour, pinned=None) -> np.ndarray:
     """Spans of c that fold back or take part in a self-intersection."""
-    spans = set(_folded_spans(c).tolist())
+    spans = set(_folded_spans(c, pinned).tolist())
     for a, b in c.self_intersections():
         spans.update((a // 24, b // 24))
     return np.array(sorted(spans), dtype=int)
@@ -504,39 +524,45 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
         c, t = _fit_fixed(X, m, iterations, cor, gamma)
         _, d = c.closest(X)
         cand = _Candidate(m, c, t, float(d.max()), gamma)
+        cand.pinned = _LAST_PINNED[0]
         log.debug("fit n=%d gamma=%.1f: max point distance %.3g m", m, gamma, cand.err)
         return cand
+
+    def usable(c: Contour, t: np.ndarray, pinned) -> tuple[str | None, str | None]:
+        """(why c is unusable or None, a note when a hairpin the data make too is kept)."""
+        prob = _problem(c, pinned)
+        note = None
+        if prob is not None and "folds back" in prob and _problem_without_folds(c) is None:
+            folds = _folded_spans(c, pinned)
+            if all(_fold_justified(c, X, t, f) for f in folds):
+                prob, note = None, f"hairpin at span(s) {folds.tolist()} kept: the data turn back there too"
+        if prob is None and accept is not None:
+            prob = accept(c)
+        return prob, note
 
     def check(cand: _Candidate) -> _Candidate:
         """Set cand.problem, repairing a fold-back or self-crossing first (may replace cand.c)."""
         if cand.problem is not _UNKNOWN:
             return cand
-        prob = _problem(cand.c)
+        prob, note = usable(cand.c, cand.t, cand.pinned)
         if prob is not None and ("folds back" in prob or "self-intersecting" in prob):
-            spans = _problem_spans(cand.c)
+            spans = _problem_spans(cand.c, cand.pinned)
             for w in (1e2, 1e3, 1e4):
                 boost = np.ones(cand.m)
                 for sp in spans:
                     boost[np.arange(sp - 2, sp + 5) % cand.m] = w
                 c2, t2 = _fit_fixed(X, cand.m, max(iterations, 4), cor, cand.gamma, boost, (cand.c, cand.t))
-                p2 = _problem(c2)
+                p2, note = usable(c2, t2, cand.pinned)
                 e2 = float(c2.closest(X)[1].max())
                 log.debug("fit n=%d: fold repair (spacing weight %.0e on spans %s): %.3g m, %s", cand.m, w,
                           spans.tolist(), e2, p2 or "simple")
-                if p2 is None or ("folds back" in p2 and "folds back" in prob):
+                if p2 is None:
                     cand.c, cand.t, cand.err = c2, t2, e2
-                    cand.notes.append(f"fold-back at span(s) {spans.tolist()} repaired (n={cand.m})")
-                    prob = p2
-                    if p2 is None:
-                        break
-            if prob is not None and "folds back" in prob:
-                folds = _folded_spans(cand.c)
-                rest = _problem_without_folds(cand.c)
-                if rest is None and all(_fold_justified(cand.c, X, cand.t, f) for f in folds):
-                    cand.notes.append(f"hairpin at span(s) {folds.tolist()} kept: the data turn back there too")
+                    cand.notes.append(f"{prob} at n={cand.m}: repaired by a stronger spacing term there")
                     prob = None
-        if prob is None and accept is not None:
-            prob = accept(cand.c)
+                    break
+        if note:
+            cand.notes.append(note)
         cand.problem = prob
         if prob:
             log.debug("fit n=%d: unusable (%s)", cand.m, prob)
@@ -626,11 +652,11 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
         if lo_n <= extra < hi_n and (extra, _GAMMA) not in seen:
             every.append(evaluate(extra, need_tol=False, gamma=_GAMMA))
     note = f"tolerance {tol_eff:.3g} m not met with at most {hi_n} control points"
-    for cand in sorted(every, key=lambda q: q.err):
-        if check(cand).problem is None:
-            return result(cand, (note,))
+    good = [q for q in sorted(every, key=lambda q: q.err)[:6] if check(q).problem is None]
+    if good:
+        return result(min(good, key=lambda q: q.err), (note,))
     seen = {(q.m, q.gamma) for q in every}
-    for extra in range(hi_n - 3, lo_n - 1, -1):  # last resort: any simple fit
+    for extra in sorted({int(round(hi_n * f)) for f in (0.9, 0.8, 0.7, 0.6, 0.5)}, reverse=True):  # last resort
         for gamma in (_GAMMA, 0.0):
             if (extra, gamma) not in seen:
                 cand = evaluate(extra, need_tol=False, gamma=gamma)

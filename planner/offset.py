@@ -44,8 +44,10 @@ log = logging.getLogger(__name__)
 
 # Raw offset points closer than rho * (1 - _KEEP_REL) to the original curve are dropped.
 _KEEP_REL = 1e-6
-# Default sampling of the original contour: about this many samples in all, at least 24 per span.
+# Default sampling of the original contour: about this many samples in all, at least 24 per span, at
+# most _SPACING apart along the offset (up to 4x as many samples).
 _SAMPLES = 1000
+_SPACING = 2e-4
 
 
 @dataclass(frozen=True)
@@ -151,13 +153,13 @@ def _offset_samples(c: Contour, rho: float) -> np.ndarray:
     """Curve parameters (m,) whose raw offset points are evenly spaced along the offset (the offset's
     arc length is ds + rho dtheta: a near-sharp convex corner, where the spline's parameter speed
     nearly vanishes, becomes an arc of radius rho that needs its own samples); about _SAMPLES points,
-    at least 24 per span."""
+    at least 24 per span, at most _SPACING apart (up to four times as many points)."""
     fine = 64
     s = np.arange(c.n * fine) / fine
     q = c.eval(s) + rho * c.normal(s)
     step = np.linalg.norm(np.roll(q, -1, axis=0) - q, axis=1)
     cum = np.concatenate([[0.0], np.cumsum(step)])
-    m = max(_SAMPLES, 24 * c.n)
+    m = int(min(max(_SAMPLES, 24 * c.n, cum[-1] / _SPACING), 4 * max(_SAMPLES, 24 * c.n)))
     u = np.arange(m) * cum[-1] / m
     return np.interp(u, cum, np.append(s, c.n))
 

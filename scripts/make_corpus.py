@@ -283,7 +283,7 @@ def image_outlines() -> list[Raw]:
     tb = text < filters.threshold_otsu(text)
     lab = measure.label(tb)
     props = [r for r in measure.regionprops(lab) if r.area > 150 and r.solidity < 0.75
-             and r.major_axis_length < 2.5 * r.minor_axis_length]
+             and r.axis_major_length < 2.5 * r.axis_minor_length]
     props.sort(key=lambda r: -r.area)
     for j, r in enumerate(props[:2]):
         out.append(_image_raw(f"text-glyph-{j}", "image", f"{v}: skimage/data/text.png", lab == r.label,
