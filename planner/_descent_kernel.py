@@ -581,15 +581,26 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
             fmax = max(fmax, math.sqrt(vx * vx + vy * vy))
         # a finger touching a concave stretch moves on a chord of it: keep the chord's sagitta
         # (kappa c^2 / 8) below seg_tol, so the straight step between accepted configurations stays free
+        # (per finger: a finger resting in a tight notch while the others slide barely moves and does not
+        # limit the step)
         hstep = h
+        scale = 1.0
+        if fmax > h:
+            scale = h / fmax
         for r in range(m):
             if d[r] < active_window and _corner_of(foot_s[r], corners, A.shape[0]) < 0:
                 kap = _concave_curvature(foot_s[r], A, B, C)
                 if kap > 0.0:
-                    hstep = min(hstep, math.sqrt(8.0 * seg_tol / kap))
-        scale = 1.0
-        if fmax > hstep:
-            scale = hstep / fmax
+                    lim = math.sqrt(8.0 * seg_tol / kap)
+                    hstep = min(hstep, lim)
+                    f = owner[r]
+                    relx = F[f, 0] - q[0]
+                    rely = F[f, 1] - q[1]
+                    vx = dq[0] - rely * dq[2] + Fs[f, 0] * dq[3]
+                    vy = dq[1] + relx * dq[2] + Fs[f, 1] * dq[3]
+                    vf = math.sqrt(vx * vx + vy * vy)
+                    if vf * scale > lim:
+                        scale = lim / vf
         accepted = False
         qt = np.empty(4)
         for v in range(4):
@@ -636,7 +647,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
                 vx = dq2[0] - rely * dq2[2] + Fs[f, 0] * dq2[3]
                 vy = dq2[1] + relx * dq2[2] + Fs[f, 1] * dq2[3]
                 cmax = max(cmax, math.sqrt(vx * vx + vy * vy))
-            if cmax > hstep:
+            if cmax > max(hstep, scale * fmax):
                 break
             for v in range(4):
                 qt[v] += dq2[v]

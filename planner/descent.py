@@ -84,7 +84,7 @@ class DescentResult:
 
 
 # radius of curvature (in units of the contour size L) below which a concave spot is treated as a corner
-_SHARP = 1e-4
+_SHARP = 3e-4
 
 
 def sharp_concave_spots(contour: Contour, r_sharp: float) -> np.ndarray:

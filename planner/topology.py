@@ -205,11 +205,22 @@ def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPo
     known = list(grasps)
     found = [False] * len(known)
     desc = Descender(contour, gripper, known, others=candidates)
+    probes: list = []
     for round_ in range(max_rounds):
         desc.set_grasps(known, candidates)
-        result, new = _one_pass(desc, contour, gripper, known, found, candidates, chains, L)
+        result, new = _one_pass(desc, contour, gripper, known, found, candidates, chains, L, probes)
         if not new:
-            return result
+            # a grasp the candidates left without an escape (an index-1 point the enumeration missed, e.g.
+            # the micro-saddle between ripple twins): probe its neighbourhood for where it joins
+            bound = gripper.caging_bound(contour.diameter)
+            lost = [k for k in range(len(known)) if result.escapes[k] is None and gripper.sigma_max > bound
+                    and not any(p[1] == k for p in probes)]
+            extra = probe_joins(desc, known, lost, L) if lost else []
+            if not extra:
+                return result
+            log.info("topological check: %d probe joins for %d grasps without an escape", len(extra), len(lost))
+            probes += extra
+            continue
         added = 0
         for cp in new:
             if desc._match(np.r_[cp.pose, cp.sigma], tol=1e-4) == UNKNOWN and not any(
@@ -222,6 +233,45 @@ def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPo
             return result
     log.warning("topological check: new minima still turning up after %d rounds", max_rounds)
     return result
+
+
+PROBE = "probe"   # kind of the pseudo critical point of a probe join (an upper bound on the join's sigma)
+
+
+def probe_joins(desc: Descender, known: list[CriticalPoint], which: list[int], L: float,
+                deltas=(1e-6, 1e-5, 1e-4, 1e-3), directions: int = 24) -> list[tuple]:
+    """Where grasps ``which`` join another component, by probing: from grasp k's configuration q_k, straight
+    free segments that rise to sigma_0 + delta (delta in ``deltas`` x L, smallest first), each checked free by
+    :meth:`Descender.free_path`, then a closing descent from their end. A descent ending in another grasp j or
+    outside proves that k and j share a component of F at sigma_0 + delta: an upper bound on where k's cage
+    opens (exact to delta). Returns (sigma, k, j, q) events, the first found per grasp."""
+    out = []
+    for k in which:
+        gk = known[k]
+        qk = np.r_[gk.pose, gk.sigma]
+        rng = np.random.default_rng(k)
+        u = rng.normal(size=(directions, 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        found = None
+        for dl in deltas:
+            # raising sigma by delta frees each finger by about delta: moves of that order stay free
+            for scale in (0.5, 1.0, 2.0, 4.0):
+                r = scale * dl * L
+                for v in u:
+                    q = qk + np.r_[r * v[0], r * v[1], r * v[2] / L, dl * L]
+                    if desc.signed_gaps(q)[0].min() < 0 or not desc.free_path(qk, q):
+                        continue
+                    res = desc.run(q, record=False)
+                    if res.label not in (k, UNKNOWN):
+                        found = (gk.sigma + dl * L, k, int(res.label), q)
+                        break
+                if found:
+                    break
+            if found:
+                break
+        if found:
+            out.append(found)
+    return out
 
 
 def _same_config(gripper: Gripper, a: CriticalPoint, b: CriticalPoint, L: float) -> bool:
@@ -243,7 +293,7 @@ def _family_point(grasp: CriticalPoint, sigma: float, q=None) -> CriticalPoint:
                          index=1, multipliers=grasp.multipliers, is_equilibrium=True, degenerate=True)
 
 
-def _one_pass(desc, contour, gripper, known, found, candidates, chains, L):
+def _one_pass(desc, contour, gripper, known, found, candidates, chains, L, probes=()):
     n = len(known)
     uf = DisjointSet([OUTSIDE, *range(n)])
     punct: list = [None] * n
@@ -298,6 +348,11 @@ def _one_pass(desc, contour, gripper, known, found, candidates, chains, L):
             for link in walk_family(desc, gp):
                 if link.label != k:
                     events.append((link.sigma, 0, (k, link.label, _family_point(gp, link.sigma, link.q))))
+    for sig, k, j, q in probes:
+        pp = _family_point(known[k], sig, q)
+        events.append((sig, 0, (k, j, CriticalPoint(kind=PROBE, fingers=pp.fingers, contacts=pp.contacts, pose=pp.pose,
+                                                    sigma=pp.sigma, index=1, multipliers=pp.multipliers,
+                                                    is_equilibrium=True))))
     events += [(cp.sigma, 1, cp) for cp in candidates if cp.sigma > floor]
     events.sort(key=lambda e: (e[0], e[1]))
     stalls: list[tuple[float, str]] = []
@@ -305,7 +360,7 @@ def _one_pass(desc, contour, gripper, known, found, candidates, chains, L):
         if kind == 0:
             a, b, fp = item
             of = union(a, b, fp)
-            records.append({"sigma": sigma, "kind": FAMILY, "sides": [str(a), str(b)], "puncture_of": of})
+            records.append({"sigma": sigma, "kind": fp.kind, "sides": [str(a), str(b)], "puncture_of": of})
             continue
         cp = item
         if not stalls and all(p is not None for p in punct) and all(e is not None for e in escape) \
