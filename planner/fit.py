@@ -321,11 +321,7 @@ def _problem(c: Contour, pinned: np.ndarray | None = None) -> str | None:
         return f"the curve folds back on itself in span(s) {folds.tolist()}"
     if not c.is_ccw:
         return "it is not counter-clockwise"
-    try:
-        c.validate()
-    except ContourError as exc:
-        return str(exc)
-    return None
+    return _invalid(c)
 
 
 @dataclass(frozen=True, eq=False)
@@ -413,9 +409,35 @@ class _Candidate:
 def _problem_spans(c: Contour, pinned=None) -> np.ndarray:
     """Spans of c that fold back or take part in a self-intersection."""
     spans = set(_folded_spans(c, pinned).tolist())
-    for a, b in c.self_intersections():
+    for a, b in polyline_crossings(c.sample(24)[1]):
         spans.update((a // 24, b // 24))
     return np.array(sorted(spans), dtype=int)
+
+
+def _respace(X: np.ndarray, t: np.ndarray, spans: np.ndarray, n: int, half: float = 2.5) -> np.ndarray:
+    """Foot parameters t with those of the data around each problem span (within ``half`` spans of its
+    middle) replaced by chord-length parameters between the window's first and last point: removes the
+    bunching of parameters (and so of control points) that makes a span fold back."""
+    t = t.copy()
+    k = X.shape[0]
+    for sp in spans:
+        rel = np.mod(t - (sp + 0.5) + half, n)
+        inside = rel < 2 * half
+        if inside.sum() < 4 or inside.all():
+            continue
+        start = int(np.nonzero(inside & ~np.roll(inside, 1))[0][0])  # first point of the (first) run
+        run = [start]
+        while inside[(run[-1] + 1) % k] and len(run) < k:
+            run.append((run[-1] + 1) % k)
+        run = np.array(run)
+        ta, tb = t[run[0]], t[run[-1]]
+        tb = ta + np.mod(tb - ta, n)
+        seg = np.linalg.norm(np.diff(X[run], axis=0), axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        if cum[-1] <= 0:
+            continue
+        t[run] = ta + (tb - ta) * cum / cum[-1]
+    return t
 
 
 def _fold_justified(c: Contour, X: np.ndarray, t: np.ndarray, span: int) -> bool:
@@ -482,10 +504,11 @@ def fit_outline(points, tol: float | None = None, noise: float | None = None, n_
 def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_control: int = 8,
                 max_control: int = 96, iterations: int = 4, corners=None,
                 accept: Callable[[Contour], str | None] | None = None, *, noise: float | None = None,
-                relax: bool = False) -> FitResult:
+                relax: bool = False, start_n: int | None = None) -> FitResult:
     """fit_closed_bspline, plus: ``corners``, a pair (indices (c,) into ``points``, unit travel directions
     (c, 2) along the input order) of sharp corners the curve must turn exactly (pinned at knots; ignored
-    for n < 2c); ``accept``, an extra check returning why a candidate fit is unusable, or None."""
+    for n < 2c); ``accept``, an extra check returning why a candidate fit is unusable, or None;
+    ``start_n``: search upward from this n (x1.3 steps) instead of the smallest-n bisection."""
     try:
         X, idx = _clean(points)
     except ContourError:
@@ -547,18 +570,29 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
         prob, note = usable(cand.c, cand.t, cand.pinned)
         if prob is not None and ("folds back" in prob or "self-intersecting" in prob):
             spans = _problem_spans(cand.c, cand.pinned)
-            for w in (1e2, 1e3, 1e4):
-                boost = np.ones(cand.m)
-                for sp in spans:
-                    boost[np.arange(sp - 2, sp + 5) % cand.m] = w
-                c2, t2 = _fit_fixed(X, cand.m, max(iterations, 4), cor, cand.gamma, boost, (cand.c, cand.t))
+            cur_c, cur_t, all_spans = cand.c, cand.t, set(spans.tolist())
+            for w in (None, None, None, 1e2, 1e3):
+                if w is None:  # re-space: even foot parameters over the data around each fold, re-solve
+                    t_new = _respace(X, cur_t, np.array(sorted(all_spans)), cand.m)
+                    setup = _Setup(X, cand.m, cor, cand.gamma)
+                    start = (Contour(setup.solve_linear(t_new)), t_new)
+                    c2, t2 = _fit_fixed(X, cand.m, max(iterations, 4), cor, cand.gamma, None, start)
+                    cur_c, cur_t = c2, t2
+                else:
+                    boost = np.ones(cand.m)
+                    for sp in spans:
+                        boost[np.arange(sp - 2, sp + 5) % cand.m] = w
+                    c2, t2 = _fit_fixed(X, cand.m, max(iterations, 4), cor, cand.gamma, boost, (cand.c, cand.t))
                 p2, note = usable(c2, t2, cand.pinned)
                 e2 = float(c2.closest(X)[1].max())
-                log.debug("fit n=%d: fold repair (spacing weight %.0e on spans %s): %.3g m, %s", cand.m, w,
-                          spans.tolist(), e2, p2 or "simple")
+                log.debug("fit n=%d: fold repair (%s on spans %s): %.3g m, %s", cand.m,
+                          "re-spaced" if w is None else f"spacing weight {w:.0e}", spans.tolist(), e2, p2 or "simple")
+                if p2 is not None and w is None:
+                    all_spans |= set(_problem_spans(c2, cand.pinned).tolist())
                 if p2 is None:
                     cand.c, cand.t, cand.err = c2, t2, e2
-                    cand.notes.append(f"{prob} at n={cand.m}: repaired by a stronger spacing term there")
+                    cand.notes.append(f"{prob} at n={cand.m}: repaired ("
+                                      f"{'control points re-spaced' if w is None else 'stronger spacing term'} there)")
                     prob = None
                     break
         if note:
@@ -578,10 +612,12 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
 
     def result(cand: _Candidate, notes=()) -> FitResult:
         c = cand.c
+        c.validate()
         _, d = c.closest(X)
         err = float(d.max())
         met = err <= tol_eff
-        res = FitResult(c, err, float(np.sqrt(np.mean(d * d))), tol_eff, nz, met, tuple(cand.notes) + tuple(notes))
+        notes = () if met else tuple(notes)
+        res = FitResult(c, err, float(np.sqrt(np.mean(d * d))), tol_eff, nz, met, tuple(cand.notes) + notes)
         log.info("fit: n=%d control points, max error %.3g m (tol %.3g m%s)%s", c.n, err, tol_eff,
                  "" if met else ", NOT met", "".join(f"; {s}" for s in res.repairs))
         return res
@@ -618,6 +654,13 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
             f = fits[m]
             return f.err <= tol_eff and f.problem is None
 
+        if start_n is not None:  # grow from a good guess, no bisection (the offset: speed over the smallest n)
+            m = int(min(max(start_n, lo_n), hi_n))
+            while not ok(m):
+                if m >= hi_n:
+                    return None
+                m = min(hi_n, int(np.ceil(1.3 * m)))
+            return fits[m]
         bad, m = lo_n - 1, lo_n
         while not ok(m):
             if m >= hi_n:
@@ -656,7 +699,7 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
     if good:
         return result(min(good, key=lambda q: q.err), (note,))
     seen = {(q.m, q.gamma) for q in every}
-    for extra in sorted({int(round(hi_n * f)) for f in (0.9, 0.8, 0.7, 0.6, 0.5)}, reverse=True):  # last resort
+    for extra in sorted({max(lo_n, int(round(hi_n * f))) for f in (0.9, 0.8, 0.7, 0.6, 0.5)}, reverse=True):  # last resort
         for gamma in (_GAMMA, 0.0):
             if (extra, gamma) not in seen:
                 cand = evaluate(extra, need_tol=False, gamma=gamma)
@@ -665,12 +708,24 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
     raise ContourError(f"no simple closed B-spline fits these {k} points with {lo_n}..{hi_n} control points")
 
 
+def _invalid(c: Contour) -> str | None:
+    """The checks of :meth:`Contour.validate` (same criteria, same messages), with the crossing test
+    vectorised (:func:`polyline_crossings` on the same 24-per-span sampling)."""
+    scale = c.size
+    if not scale > 0:
+        return "contour is degenerate: all control points coincide"
+    speed = np.linalg.norm(c.d1(np.arange(c.n) + 0.5), axis=-1)
+    if np.any(speed < 1e-9 * scale):
+        return "contour has a degenerate span (repeated control points)"
+    if polyline_crossings(c.sample(24)[1]):
+        return "contour is self-intersecting"
+    if c.area < 1e-6 * scale * scale:
+        return "contour is degenerate: it encloses no area"
+    return None
+
+
 def _problem_without_folds(c: Contour) -> str | None:
     """_problem minus the fold check (orientation, degeneracy, self-intersection)."""
     if not c.is_ccw:
         return "it is not counter-clockwise"
-    try:
-        c.validate()
-    except ContourError as exc:
-        return str(exc)
-    return None
+    return _invalid(c)

@@ -175,8 +175,8 @@ def offset_contour(contour: Contour, rho: float, tol: float = 1e-4, n_control: i
     """The contour grown by a finger of radius ``rho`` (m): the outer boundary of the Minkowski sum of the
     object with a disc of radius rho, refit as a closed quadratic B-spline (CCW, simple, validated).
 
-    With ``n_control`` None the smallest number of control points (8..``max_control``, default
-    max(96, 2 n + 4 corners)) is chosen for which every raw boundary point is within the tolerance of
+    With ``n_control`` None the number of control points is searched upward from the input's n plus two
+    per concave corner (x1.3 steps, at most ``max_control``, default max(96, 2 n + 4 corners)) until every raw boundary point is within the tolerance of
     the fit, no point of the fit comes closer than rho - tolerance to the object and the object lies
     inside it; sharp concave corners are pinned (see the module docstring). The tolerance is
     ``max(tol, input_error / 2)``: ``input_error`` (m) is how well ``contour`` itself is known (e.g. the
@@ -210,7 +210,8 @@ def offset_contour(contour: Contour, rho: float, tol: float = 1e-4, n_control: i
     if max_control is None:
         max_control = max(96, 2 * c.n + 4 * mb.corner_index.size)
     res = _fit_search(mb.points, n_control=n_control, tol=tol_eff, max_control=max_control, accept=grown_ok,
-                      corners=(mb.corner_index, mb.corner_direction), relax=True)
+                      corners=(mb.corner_index, mb.corner_direction), relax=True,
+                      start_n=None if n_control is not None else c.n + 2 * mb.corner_index.size)
     if not res.met:
         log.warning("offset by rho=%.4g m: tolerance %.3g m not met, best fit %.3g m with %d control points",
                     rho, tol_eff, res.max_error, res.n)
