@@ -48,7 +48,15 @@ def _dedupe(gripper: Gripper, cps: list[CriticalPoint], L: float) -> list[Critic
     for cp in sorted(cps, key=lambda c: c.sigma):
         pose, mapping = gripper.canonical_relabel(cp.pose)
         key = np.r_[pose[:2], L * pose[2], cp.sigma]
-        if any(o.kind == cp.kind and _close(key, k, L) for k, o in zip(keys, out)):
+        # candidates: same kind, sigma within the tolerance (out is sorted by sigma: check the tail only)
+        dup = False
+        for k_, o in zip(reversed(keys), reversed(out)):
+            if cp.sigma - o.sigma > 1e-7 * L:
+                break
+            if o.kind == cp.kind and _close(key, k_, L):
+                dup = True
+                break
+        if dup:
             continue
         new_labels = [mapping[f] for f in cp.fingers]
         order = np.argsort(new_labels)

@@ -369,12 +369,20 @@ class Contour:
         seglen = np.linalg.norm(Bp - A, axis=1).max()
         pairs = tree.query_pairs(seglen * 1.01, output_type="ndarray")
         del order, lo, hi
-        for i, j in pairs:
-            if abs(i - j) <= 1 or abs(i - j) == m - 1:
-                continue
-            if _segments_cross(A[i], Bp[i], A[j], Bp[j]):
-                hits.append((int(i), int(j)))
-        return hits
+        if not len(pairs):
+            return hits
+        i, j = pairs[:, 0], pairs[:, 1]
+        gap = np.abs(i - j)
+        keep = (gap > 1) & (gap != m - 1)
+        i, j = i[keep], j[keep]
+        # all candidate pairs at once: proper crossings only (strict signs; touching ends do not count)
+        p1, p2, q1, q2 = A[i], Bp[i], A[j], Bp[j]
+        d1 = _cross(p2 - p1, q1 - p1)
+        d2 = _cross(p2 - p1, q2 - p1)
+        d3 = _cross(q2 - q1, p1 - q1)
+        d4 = _cross(q2 - q1, p2 - q1)
+        cross = (d1 * d2 < 0) & (d3 * d4 < 0)
+        return [(int(a), int(b)) for a, b in zip(i[cross], j[cross])]
 
     def validate(self) -> None:
         """Raise ContourError if the curve is degenerate (zero area, zero-length spans) or self-intersecting."""
@@ -420,11 +428,3 @@ def _quadratic_roots(A, B, C) -> np.ndarray:
     out[..., 0] = np.where(ok, r1, np.nan)
     out[..., 1] = np.where(ok & (disc > 0), r2, np.nan)
     return out
-
-
-def _segments_cross(p1, p2, q1, q2) -> bool:
-    d1 = _cross(p2 - p1, q1 - p1)
-    d2 = _cross(p2 - p1, q2 - p1)
-    d3 = _cross(q2 - q1, p1 - q1)
-    d4 = _cross(q2 - q1, p2 - q1)
-    return bool((d1 * d2 < 0) and (d3 * d4 < 0))
