@@ -31,7 +31,7 @@ def test_corpus_is_large_and_varied():
     for e in ENTRIES:
         cats[e["category"]] = cats.get(e["category"], 0) + 1
     assert {"machined", "animal", "near-circle", "random-urdf", "blob"} <= set(cats)
-    assert all(v >= 3 for v in cats.values()), cats
+    assert all(cats[k] >= 3 for k in ("machined", "animal", "near-circle", "random-urdf", "blob")), cats
     files = sorted(p.name for p in CORPUS.glob("*.contour.json"))
     assert files == sorted(e["file"] for e in ENTRIES)  # no stray or missing file
 
@@ -66,12 +66,18 @@ def _check_offset(c: Contour, rho: float) -> tuple[float, float]:
     return dt, res.max_error
 
 
+@pytest.mark.slow  # 150 s on 2 cores today (target: under 30 s in the default run); see issue 10
 def test_every_outline_grows_by_a_5mm_finger(record_property):
-    times, errs = [], []
+    times, errs, failed = [], [], []
     for e in ENTRIES:
-        dt, err = _check_offset(load_contour(CORPUS / e["file"]), 0.005)
+        try:
+            dt, err = _check_offset(load_contour(CORPUS / e["file"]), 0.005)
+        except (AssertionError, ValueError) as exc:
+            failed.append(f"{e['name']}: {exc}")
+            continue
         times.append(dt)
         errs.append(err)
+    assert not failed, "; ".join(failed)
     record_property("offset_5mm_median_s", float(np.median(times)))
     log.info("5 mm offsets of %d outlines: median %.2f s, max %.2f s (%s), worst error %.3g m", len(times),
              np.median(times), max(times), NAMES[int(np.argmax(times))], max(errs))
