@@ -129,21 +129,24 @@ def feet(px, py, A, B, C, boxes, window, feet_s, feet_d, feet_n, feet_r):
     n = A.shape[0]
     cap = feet_s.shape[0]
     best2 = np.inf
-    # first pass: the global minimum (spans pruned by their boxes)
+    # spans pruned by their boxes: a span whose box is farther than the nearest span start point (a point of
+    # the curve: an upper bound of the distance) plus the window cannot hold a foot that matters
     roots = np.empty(3)
-    lbs = np.empty(n)
+    ub2 = np.inf
     for i in range(n):
-        lbs[i] = _box_dist2(px, py, boxes[i])
-    order = np.argsort(lbs)
+        dx = A[i, 0] - px
+        dy = A[i, 1] - py
+        d2 = dx * dx + dy * dy
+        if d2 < ub2:
+            ub2 = d2
+    lim = math.sqrt(ub2) + window
+    lim2 = lim * lim
     cand_s = np.empty(3 * n)
     cand_d2 = np.empty(3 * n)
     nc = 0
-    for oi in range(n):
-        i = order[oi]
-        lb = lbs[i]
-        lim = math.sqrt(best2) + window if best2 < np.inf else np.inf
-        if lb > lim * lim:
-            break
+    for i in range(n):
+        if _box_dist2(px, py, boxes[i]) > lim2:
+            continue
         ax = A[i, 0] - px
         ay = A[i, 1] - py
         bx, by, cx, cy = B[i, 0], B[i, 1], C[i, 0], C[i, 1]
