@@ -3,7 +3,9 @@
 * :class:`SimGripper`: the gripper part of a loaded body. ONE actuated finger joint (the driver,
   ``GripperParams.driver()``); every other moving finger joint is tied to it by a PyBullet JOINT_GEAR
   constraint (PyBullet ignores ``<mimic>``) and has its default motor disabled, so a blocked finger
-  stops all of them. sigma is driven by POSITION_CONTROL at a capped speed and force.
+  stops all of them. sigma is driven by POSITION_CONTROL at a capped speed and force. The finger
+  contacts are stiff springs with ERP 0.9 (see SimGripper: PyBullet's default rigid contact let the
+  parallel-jaw bar sink up to 1.2 mm into the object).
 * :class:`Robot`: the KUKA LBR iiwa with the gripper on its flange, fixed base at ``ROBOT_BASE``.
 * :class:`Kinematics`: a kinematic copy of the robot in a private DIRECT client (never stepped), for
   FK and IK without disturbing the simulation.
@@ -31,9 +33,13 @@ from .motion_math import pose_xyz_yaw
 from .sim import ROBOT_BASE, Simulator, yaw_quaternion
 
 __all__ = ["SimGripper", "Robot", "Kinematics", "FingerContact", "load_gripper", "HOME_Q", "joint_maps",
-           "pose_xyz_yaw", "TCP_LINK", "PALM_LINK"]
+           "pose_xyz_yaw", "TCP_LINK", "PALM_LINK", "FINGER_CONTACT_STIFFNESS", "FINGER_CONTACT_ERP"]
 
 log = logging.getLogger(__name__)
+
+#: finger contacts (SimGripper): stiffness (N/m) and the fraction of a penetration corrected per step
+FINGER_CONTACT_STIFFNESS = 1e7
+FINGER_CONTACT_ERP = 0.9
 
 #: load flags for gripper bodies: true cylinders (PyBullet otherwise turns URDF cylinders into polyhedra)
 URDF_FLAGS = p.URDF_USE_IMPLICIT_CYLINDER
@@ -73,11 +79,24 @@ class SimGripper:
     (default sigma_max). finger_friction: lateral friction of the fingers (0 = frictionless contact;
     spinning and rolling friction are always 0). collision_margin: finger collision margin (m), None
     leaves PyBullet's default. gear_erp, gear_max_force (N): the JOINT_GEAR constraints.
+    contact_stiffness (N/m), contact_erp: the finger contacts (see :meth:`set_contact_stiffness`);
+    contact_stiffness None leaves PyBullet's rigid contact with the global contact ERP (0.2).
+
+    Finger contact stiffness. PyBullet's iterative (PGS) solver does not converge within the cell's 50
+    iterations when a light object (0.1 kg) is pinched between a heavy actuated finger (0.5 kg slide, 20 N)
+    and a rigid one (the parallel-jaw fingers 1, 2 on fixed joints): what is left unsolved each step turns
+    into penetration that the default contact ERP of 0.2 corrects only a fifth per step, so the fixed
+    fingers sat 0.3-1.2 mm inside the object and the stall sigma was 0.4-1.3 mm below sigma_0 (peanut,
+    pear, ellipse; 200 iterations removed it). A finger contact with ERP 0.9 (stiffness 1e7 N/m: 2 um
+    per 20 N) cuts that residual to about 0.1 mm and the sigma error to +0.1..+0.2 mm (table friction
+    stops the object a hair early), as for the equilateral gripper
+    (tests/cell/test_parallel_jaw.py).
     """
 
     def __init__(self, sim: Simulator, body: int, params: GripperParams, sigma_init: float | None = None,
                  finger_friction: float = 0.0, collision_margin: float | None = None,
-                 gear_erp: float = 0.2, gear_max_force: float = 1000.0):
+                 gear_erp: float = 0.2, gear_max_force: float = 1000.0,
+                 contact_stiffness: float | None = FINGER_CONTACT_STIFFNESS, contact_erp: float = FINGER_CONTACT_ERP):
         self.sim, self.body, self.params = sim, body, params
         self.planner = params.planner_gripper()
         c = sim.client
@@ -108,6 +127,8 @@ class SimGripper:
         if collision_margin is not None:
             for link in self.finger_links:
                 p.changeDynamics(body, link, collisionMargin=float(collision_margin), physicsClientId=c)
+        if contact_stiffness is not None:
+            self.set_contact_stiffness(contact_stiffness, contact_erp)
         self.reset_sigma(params.sigma_max if sigma_init is None else sigma_init)
 
     # ------------------------------------------------------------------ settings
@@ -119,6 +140,24 @@ class SimGripper:
         for link in self.finger_links:
             p.changeDynamics(self.body, link, lateralFriction=float(mu), spinningFriction=0.0,
                              rollingFriction=0.0, physicsClientId=self.sim.client)
+
+    def set_contact_stiffness(self, stiffness: float = FINGER_CONTACT_STIFFNESS, erp: float = FINGER_CONTACT_ERP) -> None:
+        """Make every finger contact a stiff spring (``stiffness`` N/m) whose penetration the solver
+        corrects by the fraction ``erp`` (0 < erp <= 1) per step at the simulator's time step dt.
+
+        PyBullet maps contactStiffness k and contactDamping d of a link to the contact's
+        ERP = k dt / (k dt + d) and CFM = 1 / (k dt + d); d is chosen here to give ``erp``. The other
+        body keeps its own (rigid) contact: the combined stiffness is about k."""
+        if not (math.isfinite(stiffness) and stiffness > 0):
+            raise ValueError(f"finger contact stiffness must be a positive number of N/m, got {stiffness!r}")
+        if not (math.isfinite(erp) and 0 < erp <= 1):
+            raise ValueError(f"finger contact ERP must be in (0, 1], got {erp!r}")
+        kdt = float(stiffness) * self.sim.time_step
+        damping = kdt * (1.0 / erp - 1.0)
+        for link in self.finger_links:
+            # a call of its own: changeDynamics mixes up fields given together with collisionMargin
+            p.changeDynamics(self.body, link, contactStiffness=float(stiffness), contactDamping=float(damping),
+                             physicsClientId=self.sim.client)
 
     def _check_sigma(self, sigma: float) -> float:
         lo, hi = self.params.sigma_lower, self.params.sigma_max
