@@ -27,8 +27,15 @@ cut the periodic space into cubes of side 1/N; a point lies on the face shared b
 curve's orientation (the generalised cross product of the six equation gradients, a smooth tangent field),
 it is the exit of one cube and the entry of the other. A cube with one entry and one exit links them; any
 other cube (the curve passes twice, turns back through one face, or may end at sigma = 0 inside it) is
-resolved by tracing the curve from each entry through the cube (predictor-corrector continuation) to the
-exit it really reaches.
+resolved by tracing the curve from each entry (predictor-corrector continuation, steps rejected when the
+tangent turns by more than _MAX_TURN or the corrector moves far, so a trace cannot jump to a nearby
+branch) until it meets a PLIST point: the next grid-plane crossing is the exit it really reaches, and
+ending on a met point (not on a detected face crossing) keeps the chain whole when the curve pokes out of
+the cube and back between two steps or a root was missed. Arcs are completed to their ends (sigma -> 0):
+the states the last point's trace passed, and a trace backwards from the first point (parallel jaw: an
+arc may move only in the thumb's unsliced parameter inside a square, where no PLIST point lies). Roots
+that Newton pulls onto the trivial solution (sigma = 0, two fingers at one point, e.g. at a kink of a
+perceived outline) are not configurations and are dropped (_TRIVIAL_TOL).
 
 Choice of N = 8 (the default): a component of F_123 is missed only if it fits inside one open cube (for
 the parallel jaw: square), i.e. moves less than 1/N in every sliced parameter. On the test shapes
@@ -84,6 +91,9 @@ _GRID_TOL = 1e-8           # |s N - round(s N)| below this: the parameter is on 
 _TANGENT_TOL = 1e-7        # |tangent component| across a slice plane below this: a touch, not a crossing
 _GENERIC_SAMPLES = 32      # samples per span for the generic root finder
 _STEP_CLIP = 0.25          # max Newton step in curve parameter
+_TRIVIAL_TOL = 1e-7        # x L: contact-pair fingers closer than this are the trivial solution (sigma = 0)
+_ARRIVE_TOL = 1e-8        # curve parameter: a trace's corrector this close to a PLIST point has arrived there
+_MAX_TURN = 0.5            # rad: max turn of the tangent (in (s0, s1, s2)) over one continuation step
 
 
 # ====================================================================== small helpers
@@ -320,39 +330,61 @@ class _Equations:
         err = np.where(bad, np.inf, err)
         return z, err, slope
 
-    def step(self, z: np.ndarray, ds: np.ndarray, direction=1.0) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, z: np.ndarray, ds: np.ndarray, direction=1.0, t: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One predictor-corrector continuation step of length ds (in (s0, s1, s2)) along the oriented
-        tangent times ``direction``; corrector on the hyperplane through the prediction normal to the
-        tangent. Returns (new states, ok = converged and a valid configuration)."""
-        t = self.tangent(z) * np.reshape(direction, (-1, 1))
-        zp = z + np.reshape(ds, (-1, 1)) * t
-        zn = zp.copy()
-        err = np.full(z.shape[0], np.inf)
-        act = np.arange(z.shape[0])
-        for _ in range(7):
+        tangent times ``direction`` (``t``: that oriented tangent at z when already known); corrector on the
+        hyperplane through the prediction normal to the tangent. A step is accepted only when the corrector
+        converged to a valid configuration near the prediction and the tangent turned by less than
+        _MAX_TURN (a longer step could jump to a nearby branch of F_123 or across a fold). Returns (new
+        states, ok, oriented tangents at the new states)."""
+        direction = np.reshape(direction, (-1, 1))
+        if t is None:
+            t = self.tangent(z) * direction
+        dsc = np.reshape(ds, (-1, 1))
+        zp = z + dsc * t
+        zn, err = self.correct(zp, t, zp)
+        good = np.isfinite(err) & (err < _RES_TOL)
+        good &= np.abs(zn[:, 4:7] - zp[:, 4:7]).max(axis=1) <= 0.5 * dsc[:, 0]
+        good[good] = self.valid(zn[good])
+        tn = np.full_like(zn, np.nan)
+        if good.any():
+            tn[good] = self.tangent(zn[good]) * np.broadcast_to(direction, (z.shape[0], 1))[good]
+            good[good] = np.einsum("ij,ij->i", tn[good, 4:7], t[good, 4:7]) > math.cos(_MAX_TURN)
+        return zn, good, tn
+
+    def correct(self, z0: np.ndarray, t: np.ndarray, zref: np.ndarray, iters: int = 7
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Newton from z0 on E(z) = 0 and t . (z - zref) = 0 (the curve's point on the hyperplane through
+        zref normal to t). Returns (z, max |E| in m)."""
+        zn = np.array(z0, dtype=float)
+        err = np.full(zn.shape[0], np.inf)
+        act = np.arange(zn.shape[0])
+        for _ in range(iters):
             E, J = self.evaluate(zn[act])
             err[act] = np.abs(E).max(axis=1)
-            keep = ~(err[act] < 1e-14 * self.L)
-            act, E, J = act[keep], E[keep], J[keep]
+            plane = np.einsum("ij,ij->i", t[act], zn[act] - zref[act])
+            keep = ~((err[act] < 1e-14 * self.L) & (np.abs(plane) < 1e-14 * self.n))
+            act, E, J, plane = act[keep], E[keep], J[keep], plane[keep]
             if act.size == 0:
                 break
             Ma = np.concatenate([J, t[act, None, :]], axis=1)
-            rhs = -np.concatenate([E, np.einsum("ij,ij->i", t[act], zn[act] - zp[act])[:, None]], axis=1)
+            rhs = -np.concatenate([E, plane[:, None]], axis=1)
             zn[act] = zn[act] + self._limit(self._solve(Ma, rhs))
         if act.size:
             err[act] = np.abs(self.evaluate(zn[act], jac=False)).max(axis=1)
-        good = np.isfinite(err) & (err < _RES_TOL)
-        good[good] = self.valid(zn[good])
-        return zn, good
+        err = np.where(np.all(np.isfinite(zn), axis=1), err, np.inf)
+        return zn, err
 
     def valid(self, z: np.ndarray) -> np.ndarray:
-        """Opening strictly positive and every contact pair's pair_sigma valid."""
+        """Opening strictly positive, every contact pair's pair_sigma valid and its fingers apart."""
         ok = z[:, 3] > 0
         F = self.gripper.fingers(z[:, :3], np.where(ok, z[:, 3], 1.0))
         for i, j in self.gripper.contact_pairs:
             d = np.linalg.norm(F[:, i] - F[:, j], axis=1)
             _, _, _, v = self.gripper.pair_sigma(i, j, d)
-            ok &= np.asarray(v, bool)
+            # two fingers at one point: the trivial solution (sigma = 0, fingers together), not F_123
+            ok &= np.asarray(v, bool) & (d > _TRIVIAL_TOL * self.L)
         return ok
 
     def normalise(self, z: np.ndarray) -> np.ndarray:
@@ -701,80 +733,123 @@ def three_finger_points(contour: Contour, gripper: Gripper, samples_per_span: in
 
 # ====================================================================== linking (cube construction)
 class _Tracer:
-    """Predictor-corrector continuation along F_123 inside one cube per start point (vectorised)."""
+    """Predictor-corrector continuation along F_123 from PLIST points to the next PLIST point (vectorised).
 
-    def __init__(self, eq: _Equations, h: float, sliced: tuple[int, ...]):
+    The next PLIST point along the oriented curve is the exit of the start's cube (every crossing of a grid
+    plane is a PLIST point), so a trace ends when it arrives at a PLIST point: before each step, the PLIST
+    points within reach of it (ahead, same orientation) are tried by a corrector onto their hyperplane
+    (normal to their tangent); converging onto one is arriving there. This does not depend on detecting the
+    cube's faces, so a curve that leaves the cube and comes back between two steps (a near-tangent excursion
+    through a face) or a root the PLIST missed does not break the chain: the trace simply goes on to the
+    next PLIST point it meets (at most one cube beyond its own)."""
+
+    def __init__(self, eq: _Equations, h: float, pl: _Plist):
         self.eq = eq
         self.h = h
-        self.sliced = np.array(sliced)
+        self.pl = pl
+        self.sliced = np.array(pl.sliced)
+        self.tree = cKDTree(pl.z[:, 4:7], boxsize=eq.n) if pl.z.shape[0] else None
 
-    def run(self, z0: np.ndarray, lo: np.ndarray, max_steps: int):
-        """Trace from states z0 (m, 7) forward along the oriented tangent until the s-coordinates of the
-        sliced axes leave the cube [lo, lo + h] (unwrapped, (m, len(sliced))). Returns (crossing states
-        (m, 7) with NaN where the trace ended inside (sigma <= 0, invalid, lost), status (m,) 1 = crossed)."""
+    def _arrivals(self, z: np.ndarray, t: np.ndarray, ds: np.ndarray, start: np.ndarray,
+                  direction: np.ndarray) -> np.ndarray:
+        """For traces at z (k, 7) with tangents t (oriented along each trace) and next step ds: the PLIST
+        point each arrives at within that step (the nearest ahead on its curve), else -1."""
+        eq, pl, n = self.eq, self.pl, self.eq.n
+        k = z.shape[0]
+        out = np.full(k, -1, np.int64)
+        if self.tree is None or k == 0:
+            return out
+        kq = min(6, pl.z.shape[0])
+        d, q = self.tree.query(_wrap(z[:, 4:7], n), k=kq, distance_upper_bound=1.3 * float(ds.max()) + 1e-12)
+        d, q = d.reshape(k, kq), q.reshape(k, kq)
+        r, c = np.nonzero(np.isfinite(d) & (d <= 1.3 * ds[:, None] + 1e-12))
+        if r.size == 0:
+            return out
+        qq = q[r, c]
+        keep = qq != start[r]
+        r, qq = r[keep], qq[keep]
+        if r.size == 0:
+            return out
+        zq = pl.z[qq].copy()
+        zq[:, 4:7] = z[r, 4:7] + _unwrap_diff(zq[:, 4:7] - z[r, 4:7], n)
+        zq[:, 2] = z[r, 2] + _unwrap_diff(zq[:, 2] - z[r, 2], 2 * np.pi)
+        tq = pl.tau[qq] * direction[r, None]
+        ahead = np.einsum("ij,ij->i", tq[:, 4:7], zq[:, 4:7] - z[r, 4:7])
+        same = np.einsum("ij,ij->i", tq[:, 4:7], t[r, 4:7]) > 0
+        keep = same & (ahead >= -1e-12)
+        r, qq, zq, tq, ahead = r[keep], qq[keep], zq[keep], tq[keep], ahead[keep]
+        if r.size == 0:
+            return out
+        zc, err = eq.correct(z[r], tq, zq)
+        hit = (err < _RES_TOL) & (np.abs(zc[:, 4:7] - zq[:, 4:7]).max(axis=1) < _ARRIVE_TOL)
+        r, qq, ahead = r[hit], qq[hit], ahead[hit]
+        order = np.lexsort((ahead, r))  # per trace the nearest ahead first
+        r, qq = r[order], qq[order]
+        first = np.r_[True, r[1:] != r[:-1]] if r.size else np.zeros(0, bool)
+        out[r[first]] = qq[first]
+        return out
+
+    def run(self, start: np.ndarray, lo: np.ndarray, max_steps: int, direction: np.ndarray | None = None,
+            record: bool = False):
+        """Trace from PLIST points ``start`` (m,) along the oriented tangent times ``direction`` (default
+        +1) to the next PLIST point. ``lo`` (m, len(sliced)): the start cube's lower corner (unwrapped); a
+        trace that leaves the cube grown by one cube on every side without meeting a PLIST point is
+        abandoned. Returns (next PLIST point or -1, status (m,): 1 arrived, 0 ended (sigma -> 0, invalid)
+        or lost, -1 left the region) and, with ``record``, the states passed on the way (lists of (7,))."""
         eq, h = self.eq, self.h
-        m = z0.shape[0]
-        z = z0.copy()
+        m = start.size
+        direction = np.ones(m) if direction is None else np.asarray(direction, float)
+        z = self.pl.z[start].copy()
+        t = self.pl.tau[start] * direction[:, None]
         ds = np.full(m, h / 8)
-        out = np.full((m, 7), np.nan)
+        nxt = np.full(m, -1, np.int64)
         status = np.zeros(m, int)
         active = np.ones(m, bool)
+        log_i: list[np.ndarray] = []
+        log_z: list[np.ndarray] = []
         sl = 4 + self.sliced
-        eps = 1e-12
         for _ in range(max_steps):
             idx = np.nonzero(active)[0]
             if idx.size == 0:
                 break
-            zn, good = eq.step(z[idx], ds[idx])
-            # failed corrector or no configuration there (sigma <= 0): halve the step; below h/1e5 the
-            # curve ends here (an arc reaching sigma = 0) or is lost
+            arr = self._arrivals(z[idx], t[idx], ds[idx], start[idx], direction[idx])
+            got = arr >= 0
+            nxt[idx[got]] = arr[got]
+            status[idx[got]] = 1
+            active[idx[got]] = False
+            idx = idx[~got]
+            if idx.size == 0:
+                break
+            zn, good, tn = eq.step(z[idx], ds[idx], direction[idx], t[idx])
+            # failed corrector, too sharp a turn, or no configuration there (sigma <= 0): halve the step;
+            # below h/1e5 the curve ends here (an arc reaching sigma = 0) or is lost
             fail = idx[~good]
             ds[fail] *= 0.5
             active[fail[ds[fail] < h * 1e-5]] = False
             gi = idx[good]
             if gi.size == 0:
                 continue
-            zn = zn[good]
-            zprev = z[gi]
+            z[gi] = zn[good]
+            t[gi] = tn[good]
+            if record:
+                log_i.append(gi)
+                log_z.append(z[gi])
             ds[gi] = np.minimum(ds[gi] * 1.5, h / 8)
-            rel_new = zn[:, sl] - lo[gi]
-            rel_old = zprev[:, sl] - lo[gi]
-            outside = (rel_new < -eps) | (rel_new > h + eps)
-            crossed = outside.any(axis=1)
-            z[gi[~crossed]] = zn[~crossed]
-            ci = np.nonzero(crossed)[0]
-            if ci.size == 0:
-                continue
-            # the boundary crossed first: try the crossed axes in order of their interpolated fraction and
-            # keep the first whose exact crossing lies on the cube's face (matters near cube edges)
-            gc = gi[ci]
-            bound = np.where(rel_new[ci] < 0, 0.0, h)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                frac = (bound - rel_old[ci]) / (rel_new[ci] - rel_old[ci])
-            frac = np.where(outside[ci], frac, np.inf)
-            order = np.argsort(frac, axis=1, kind="stable")
-            pending = np.ones(ci.size, bool)
-            rows = np.arange(ci.size)
-            for rank in range(len(self.sliced)):
-                ax = order[:, rank]
-                try_ = pending & np.isfinite(frac[rows, ax])
-                if not try_.any():
-                    break
-                r = rows[try_]
-                axr = ax[try_]
-                fr = np.clip(frac[r, axr], 0.0, 1.0)
-                zc0 = zprev[ci[r]] + fr[:, None] * (zn[ci[r]] - zprev[ci[r]])
-                col = sl[axr]
-                zc0[np.arange(r.size), col] = lo[gc[r], axr] + bound[r, axr]
-                zx, errx = eq.solve_fixed(zc0, col)
-                relx = zx[:, sl] - lo[gc[r]]
-                inside = np.all((relx >= -1e-9) & (relx <= h + 1e-9), axis=1)
-                okx = (errx < _RES_TOL) & eq.valid(zx) & (inside | (rank == len(self.sliced) - 1))
-                out[gc[r[okx]]] = zx[okx]
-                status[gc[r[okx]]] = 1
-                pending[r[okx]] = False
-            active[gc] = False
-        return out, status
+            rel = z[gi][:, sl] - lo[gi]
+            away = ((rel < -h) | (rel > 2 * h)).any(axis=1)
+            status[gi[away]] = -1
+            active[gi[away]] = False
+        if not record:
+            return nxt, status
+        paths: list[list[np.ndarray]] = [[] for _ in range(m)]
+        if log_i:
+            ii = np.concatenate(log_i)
+            zz = np.concatenate(log_z)
+            order = np.argsort(ii, kind="stable")
+            ii, zz = ii[order], zz[order]
+            cuts = np.searchsorted(ii, np.arange(m + 1))
+            paths = [list(zz[cuts[k]:cuts[k + 1]]) for k in range(m)]
+        return nxt, status, paths
 
 
 def _cube_keys(pl: _Plist, n: int):
@@ -812,13 +887,15 @@ def _decode(key: np.ndarray, pl: _Plist, n: int) -> np.ndarray:
     return out
 
 
-def _link(eq: _Equations, pl: _Plist) -> np.ndarray:
-    """next[p] = the PLIST point that follows p along the oriented curve, -1 where the curve ends."""
+def _link(eq: _Equations, pl: _Plist) -> tuple[np.ndarray, dict[int, list]]:
+    """next[p] = the PLIST point that follows p along the oriented curve, -1 where the curve ends; and for
+    the points whose trace ended without meeting a PLIST point, the states it passed."""
     n = eq.n
     m = pl.z.shape[0]
     nxt = np.full(m, -1, np.int64)
+    ends: dict[int, list] = {}
     if m == 0:
-        return nxt
+        return nxt, ends
     h = 1.0 / pl.N
     k_in, k_out = _cube_keys(pl, n)
     keys, inv = np.unique(np.concatenate([k_in, k_out]), return_inverse=True)
@@ -839,7 +916,7 @@ def _link(eq: _Equations, pl: _Plist) -> np.ndarray:
     nxt[entry_of[regular]] = exit_of[regular]
     irregular = ~regular & (cin > 0)
     if not np.any(irregular):
-        return nxt
+        return nxt, ends
     starts = np.nonzero(irregular[inv_in])[0]
     cube = inv_in[starts]
     log.debug("tracing %d entries through %d irregular cubes", starts.size, int(irregular.sum()))
@@ -848,39 +925,23 @@ def _link(eq: _Equations, pl: _Plist) -> np.ndarray:
     s0 = pl.z[starts][:, sl]
     rel = _unwrap_diff(s0 - corner, n)
     lo = s0 - rel
-    tracer = _Tracer(eq, h, pl.sliced)
+    tracer = _Tracer(eq, h, pl)
     max_steps = 96 if len(pl.sliced) == 3 else 800
-    zx, status = tracer.run(pl.z[starts], lo, max_steps)
-    # exits of each irregular cube
-    exits_by_cube: dict[int, list[int]] = {}
-    for p in np.nonzero(irregular[inv_out])[0]:
-        exits_by_cube.setdefault(int(inv_out[p]), []).append(int(p))
-    tree = cKDTree(pl.z[:, 4:7], boxsize=n)
+    found, status, paths = tracer.run(starts, lo, max_steps, record=True)
     taken = set(int(x) for x in nxt[nxt >= 0])
-    for e, cb, st, zz in zip(starts, cube, status, zx):
+    for e, st, q, path in zip(starts, status, found, paths):
+        if st == -1:
+            log.warning("F_123 trace from PLIST point %d left the cubes around its own without meeting a PLIST "
+                        "point", int(e))
         if st != 1:
+            ends[int(e)] = path
             continue
-        sx = _wrap(zz[4:7], n)
-        cands = exits_by_cube.get(int(cb), [])
-        best, bestd = -1, np.inf
-        for p in cands:
-            d = np.abs(_unwrap_diff(pl.z[p, 4:7] - sx, n)).max()
-            if d < bestd:
-                best, bestd = p, d
-        if bestd > 0.25 * h:  # no exit of this cube near the crossing: any PLIST point exactly there
-            d, p = tree.query(sx, p=np.inf)
-            if d <= 1e-6:
-                best, bestd = int(p), d
-        if bestd > 0.25 * h:
-            log.warning("F_123 trace from PLIST point %d left its cube at s=%s where no PLIST point was found",
-                        int(e), np.round(sx, 6))
+        if int(q) in taken:
+            log.warning("F_123 linking conflict at PLIST point %d: kept the first link", int(q))
             continue
-        if best in taken:
-            log.warning("F_123 linking conflict at PLIST point %d: kept the first link", best)
-            continue
-        nxt[e] = best
-        taken.add(best)
-    return nxt
+        nxt[e] = q
+        taken.add(int(q))
+    return nxt, ends
 
 
 def _subdivide(eq: _Equations, zs: list[np.ndarray], closed: list[bool], h: float) -> list[np.ndarray]:
@@ -949,6 +1010,80 @@ def _chains_from_links(nxt: np.ndarray) -> list[tuple[np.ndarray, bool]]:
     return out
 
 
+def _thin(path: list[np.ndarray], h: float, n: int) -> list[np.ndarray]:
+    """Every state of a trace at least h/2 (in the contact parameters) after the last kept one, and the last."""
+    if not path:
+        return []
+    out = [path[0]]
+    for z in path[1:-1]:
+        if np.abs(_unwrap_diff(z[4:7] - out[-1][4:7], n)).max() >= 0.5 * h:
+            out.append(z)
+    if len(path) > 1:
+        out.append(path[-1])
+    return out
+
+
+def _extend_arcs(eq: _Equations, pl: _Plist, nxt: np.ndarray, ends: dict[int, list]):
+    """Complete the arcs of the linked PLIST along the curve: after the last point of every open chain the
+    states its trace passed in the linking (``ends``), and before the first point a trace backwards. A
+    backward trace that arrives at the last point of another open chain joins them (a link the cubes
+    missed); otherwise the states passed on the way to the end of the arc (sigma -> 0, where no PLIST point
+    lies: e.g. a parallel-jaw arc moving only in the thumb's parameter inside one square) extend the
+    chain, so that its extrema there are not lost. Returns (links as (PLIST path, closed), chain states)."""
+    n = eq.n
+    h = 1.0 / pl.N
+    links = _chains_from_links(nxt)
+    arcs = [path for path, closed in links if not closed and path.size]
+    if not arcs:
+        return links, [pl.z[path] for path, _ in links]
+    nxt = nxt.copy()
+    _, k_out = _cube_keys(pl, n)
+    sl = 4 + np.array(pl.sliced)
+    max_steps = 96 if len(pl.sliced) == 3 else 800
+    tracer = _Tracer(eq, h, pl)
+
+    def corner_lo(pts, keys):
+        corner = _decode(keys, pl, n) / pl.N
+        s0 = pl.z[pts][:, sl]
+        return s0 - _unwrap_diff(s0 - corner, n)
+
+    heads = np.array([a[0] for a in arcs])
+    tails = np.array([a[-1] for a in arcs])
+    is_tail = {int(p): i for i, p in enumerate(tails)}
+    link_path: dict[int, list] = {}   # extra states on the link p -> nxt[p]
+    tail_ext = {int(p): _thin(ends[int(p)], h, n) for p in tails if int(p) in ends}
+    head_ext: dict[int, list] = {}
+    joined_head: set = set()
+    rest = np.array([p for p in heads if int(p) not in joined_head], dtype=np.int64)
+    if rest.size:
+        bq, bst, bpaths = tracer.run(rest, corner_lo(rest, k_out[rest]), max_steps, -np.ones(rest.size), record=True)
+        for p, q, st, path in zip(rest, bq, bst, bpaths):
+            p, q = int(p), int(q)
+            if st == 1 and q in is_tail and nxt[q] < 0:
+                nxt[q] = p
+                link_path[q] = path[::-1]
+                tail_ext.pop(q, None)
+            elif st != 1:
+                head_ext[p] = _thin(path, h, n)[::-1]
+    if link_path:
+        log.debug("%d F_123 arcs joined by tracing on from their ends", len(link_path))
+        links = _chains_from_links(nxt)
+    zs = []
+    for path, closed in links:
+        parts = []
+        if not closed and int(path[0]) in head_ext and head_ext[int(path[0])]:
+            parts.append(np.stack(head_ext[int(path[0])]))
+        for a, p in enumerate(path):
+            parts.append(pl.z[p:p + 1])
+            lp = link_path.get(int(p))
+            if lp and (closed or a + 1 < path.size):
+                parts.append(np.stack(_thin(lp, h, n)))
+        if not closed and int(path[-1]) in tail_ext and tail_ext[int(path[-1])]:
+            parts.append(np.stack(tail_ext[int(path[-1])]))
+        zs.append(eq.normalise(np.concatenate(parts)))
+    return links, zs
+
+
 def three_finger_stratum(contour: Contour, gripper: Gripper, samples_per_span: int = DEFAULT_SAMPLES_PER_SPAN
                          ) -> list[ContactChain]:
     """F_123 as chains (one per connected component: closed loops and arcs), linked by the cube construction
@@ -960,9 +1095,9 @@ def three_finger_stratum(contour: Contour, gripper: Gripper, samples_per_span: i
     Relabelled copies of one physical configuration (equilateral gripper) are all present."""
     _check_inputs(contour, gripper, samples_per_span)
     eq, pl = _compute_plist(contour, gripper, int(samples_per_span))
-    nxt = _link(eq, pl)
-    links = _chains_from_links(nxt)
-    zs = _subdivide(eq, [pl.z[path] for path, _ in links], [bool(c) for _, c in links], 1.0 / pl.N)
+    nxt, ends = _link(eq, pl)
+    links, zs = _extend_arcs(eq, pl, nxt, ends)
+    zs = _subdivide(eq, zs, [bool(c) for _, c in links], 1.0 / pl.N)
     chains = [ContactChain(s=z[:, 4:7].copy(), sigma=z[:, 3].copy(), poses=z[:, :3].copy(), closed=bool(closed))
               for z, (_, closed) in zip(zs, links)]
     log.info("F_123: %d PLIST points, %d chains (%d closed)", pl.z.shape[0], len(chains),
@@ -1030,6 +1165,7 @@ def _walk(eq: _Equations, za: np.ndarray, zb: np.ndarray, direction: np.ndarray,
     paths: list[list[np.ndarray]] = [[] for _ in range(K)]
     active = np.ones(K, bool)
     reached = np.zeros(K, bool)
+    t = eq.tangent(z) * direction[:, None]
     for _ in range(max_steps):
         idx = np.nonzero(active)[0]
         if idx.size == 0:
@@ -1040,13 +1176,14 @@ def _walk(eq: _Equations, za: np.ndarray, zb: np.ndarray, direction: np.ndarray,
         idx = idx[~near]
         if idx.size == 0:
             break
-        zn, good = eq.step(z[idx], ds[idx], direction[idx])
+        zn, good, tn = eq.step(z[idx], ds[idx], direction[idx], t[idx])
         fail = idx[~good]
         ds[fail] *= 0.5
         active[fail[ds[fail] < step * 1e-4]] = False
         for r, k in enumerate(idx):
             if good[r]:
                 z[k] = zn[r]
+                t[k] = tn[r]
                 paths[k].append(zn[r].copy())
         ds[idx[good]] = np.minimum(ds[idx[good]] * 1.5, step)
     return paths, reached

@@ -1,6 +1,9 @@
 """Tests of planner.stratum3: the three-finger contact stratum F_123 and its critical points."""
 from __future__ import annotations
 
+import logging
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy import ndimage
@@ -10,6 +13,7 @@ from scipy.spatial import cKDTree
 from planner import shapes
 from planner.contour import Contour
 from planner.equilibrium import contact_multipliers
+from planner.io import load_contour
 from planner.grippers import (EquilateralGripper, Gripper, ParallelJawGripper, ScaledTriangleGripper,
                               TwoFingerGripper)
 from planner.stratum3 import (MULTIPLIER_TOL, three_finger_critical_points, three_finger_points,
@@ -449,3 +453,148 @@ def test_bad_input():
         three_finger_stratum(np.zeros((5, 2)), EQ)
     with pytest.raises(TypeError, match="Gripper"):
         three_finger_critical_points(c, "equilateral", [])
+
+
+# ----------------------------------------------------------------------------- real (perceived) outlines
+DATA = Path(__file__).resolve().parent / "data"
+PJ7 = ParallelJawGripper(c=0.07, sigma_max=0.15)   # data/grippers/parallel-jaw.gripper.json
+EQ12 = EquilateralGripper(sigma_max=0.12)          # data/grippers/equilateral.gripper.json
+
+
+def real(name: str):
+    c = load_contour(DATA / name)
+    oriented, _ = c.oriented()
+    return oriented
+
+
+def dense_f123(c: Contour, gripper, pair, per_span: int = 2, K: int = 48, offset: float = 0.3719):
+    """Independent sampling of F_123: s_i fixed on an offset grid (not the construction's planes), s_j scanned
+    at K samples per span, sign changes of the signed distance of the third finger, bisection; returns the
+    contact parameters (m, 3) of the points found with all three fingers apart (sigma not ~0)."""
+    i, j = pair
+    k = gripper.third_index(i, j)
+    n = c.n
+    tree = cKDTree(c.sample(48)[1])
+    ts = (np.arange(n * per_span) + offset) / per_span
+    u = np.arange(n * K) / K
+    T, U = np.meshgrid(ts, u, indexing="ij")
+    X, v = gripper.third_finger(i, j, c.eval(T), c.eval(U))
+    d0, _ = tree.query(X, distance_upper_bound=0.05 * c.size)
+    D = np.ones(X.shape[:-1])
+    near = np.isfinite(d0)
+    _, dd = c.closest(X[near])
+    D[near] = np.where(c.contains(X[near]), -dd, dd)
+    nb = np.roll(np.arange(u.size), -1)
+    r, q = np.nonzero(((D > 0) != (D[:, nb] > 0)) & v & v[:, nb])
+    t = ts[r]
+    lo, hi, flo = u[q].copy(), u[q] + 1.0 / K, D[r, q]
+    for _ in range(45):
+        mid = 0.5 * (lo + hi)
+        Xm, _ = gripper.third_finger(i, j, c.eval(t), c.eval(np.mod(mid, n)))
+        Dm, _ = c.signed_distance(Xm)
+        same = np.sign(Dm) == np.sign(flo)
+        lo, flo, hi = np.where(same, mid, lo), np.where(same, Dm, flo), np.where(same, hi, mid)
+    sj = np.mod(0.5 * (lo + hi), n)
+    Xr, vr = gripper.third_finger(i, j, c.eval(t), c.eval(sj))
+    sk, dist = c.closest(Xr)
+    apart = np.linalg.norm(c.eval(t) - c.eval(sj), axis=-1) > 1e-3 * c.size
+    ok = vr & (dist < 1e-8) & apart
+    S = np.zeros((int(ok.sum()), 3))
+    S[:, i], S[:, j], S[:, k] = t[ok], sj[ok], sk[ok]
+    return S
+
+
+def chain_distance(chains, P: np.ndarray, n: int, sub: int = 16) -> np.ndarray:
+    """Distance (max norm, curve parameters) of points P to the polylines of the chains."""
+    cloud = []
+    for ch in chains:
+        s, m = ch.s, len(ch.s)
+        A = np.arange(m if ch.closed else m - 1)
+        B = (A + 1) % m
+        d = np.mod(s[B] - s[A] + n / 2, n) - n / 2
+        f = np.arange(sub) / sub
+        cloud.append((s[A][:, None, :] + f[None, :, None] * d[:, None, :]).reshape(-1, 3))
+        cloud.append(s[-1:])
+    cloud = np.mod(np.concatenate(cloud), n)
+    tree = cKDTree(np.where(cloud >= n, 0.0, cloud), boxsize=n)
+    d, _ = tree.query(np.mod(P, n) % n, p=np.inf)
+    return d
+
+
+def extrema_per_chain(chains, cps):
+    return [(sum(p.chain == ci and p.index == 0 for p in cps), sum(p.chain == ci and p.index == 1 for p in cps))
+            for ci in range(len(chains))]
+
+
+def test_perceived_mug_no_trivial_points_and_complete_chains(caplog):
+    """A camera-perceived mug (60 spans, a near-circular body, a kink where its first two control points
+    nearly coincide): Newton polishing must not put sigma = 0 solutions (all three fingers at one point)
+    into the PLIST (they made one-point 'chains' and traces along the diagonal s0 = s1 = s2); every component
+    is a closed loop with as many maxima as minima, and dense independent sampling lies on the chains."""
+    c = real("perceived-mug.contour.json")
+    with caplog.at_level(logging.WARNING, logger="planner.stratum3"):
+        P = three_finger_points(c, EQ12)
+        chains = three_finger_stratum(c, EQ12)
+        cps = three_finger_critical_points(c, EQ12, chains)
+    assert not [r for r in caplog.records if r.name == "planner.stratum3"]
+    a, b = EQ12.contact_pairs[0]
+    pose, sigma, _ = EQ12.pose_from_pair(a, b, c.eval(P[:, a]), c.eval(P[:, b]))
+    assert sigma.min() > 1e-3
+    assert len(chains) == 4 and all(ch.closed for ch in chains)
+    assert min(len(ch.s) for ch in chains) > 100
+    assert min(ch.sigma.min() for ch in chains) > 1e-3
+    for ch in chains:  # consecutive points within one cube
+        assert periodic_maxdist(ch.s, np.roll(ch.s, 1, axis=0), c.n).max() <= 1 / 8 + 1e-9
+    for mins, maxs in extrema_per_chain(chains, cps):
+        assert mins == maxs >= 1
+    # the near-circular body: the tiny three-finger maximum between the grasps at 38.561 and 38.545 mm
+    sig = sorted(round(p.sigma * 1e3, 4) for p in cps if p.index == 1)
+    assert sig.count(38.5623) == 3  # three relabelled copies
+    D = dense_f123(c, EQ12, (0, 1))
+    assert len(D) > 200
+    assert chain_distance(chains, D, c.n).max() < 0.02
+
+
+def test_parallel_jaw_arcs_end_at_sigma_zero_and_are_complete(caplog):
+    """The parallel jaw on a grown c-clamp: arcs of F_123 end where the thumb reaches the line of the pair
+    (sigma -> 0), often moving only in the thumb's (unsliced) parameter inside one square, where no PLIST
+    point lies; the chains were cut at their last PLIST point (up to 3.4 mm above sigma = 0) and dense
+    sampling found F_123 points 0.26 away from every chain. Every arc is now traced to its end."""
+    c = real("c-clamp-r5.contour.json")
+    with caplog.at_level(logging.WARNING, logger="planner.stratum3"):
+        chains = three_finger_stratum(c, PJ7)
+        cps = three_finger_critical_points(c, PJ7, chains)
+    assert not [r for r in caplog.records if r.name == "planner.stratum3"]
+    arcs = [ch for ch in chains if not ch.closed]
+    assert arcs
+    for ch in arcs:
+        assert max(ch.sigma[0], ch.sigma[-1]) < 1e-6
+    for ch in chains:
+        F = PJ7.fingers(ch.poses, ch.sigma)
+        assert np.linalg.norm(F - c.eval(ch.s), axis=-1).max() < 1e-9
+        # (Contour.closest is only ~1e-7 m accurate at the outline's near-zero-speed point s ~ 0)
+        assert c.closest(F)[1].max() < 1e-6
+        step = periodic_maxdist(ch.s, np.roll(ch.s, 1, axis=0), c.n)
+        assert step[0 if ch.closed else 1:].max() <= 1 / 8 + 1e-9
+    for ch, (mins, maxs) in zip(chains, extrema_per_chain(chains, cps)):
+        # along a loop extrema alternate; an arc rises from sigma = 0 and falls back to it
+        assert maxs == mins + (0 if ch.closed else 1)
+    D = np.concatenate([dense_f123(c, PJ7, p) for p in PJ7.contact_pairs])
+    assert len(D) > 500
+    assert chain_distance(chains, D, c.n).max() < 0.02
+
+
+def test_near_tangent_excursion_through_a_face_is_linked(caplog):
+    """An outline where F_123 (parallel jaw) pokes out of a square through its face and back between two
+    continuation steps: the trace stepped over the excursion and two entries claimed the same exit
+    ('linking conflict'), breaking an arc. Traces now end where they meet a PLIST point."""
+    c = real("dev-r17.contour.json")
+    with caplog.at_level(logging.WARNING, logger="planner.stratum3"):
+        chains = three_finger_stratum(c, PJ7)
+        cps = three_finger_critical_points(c, PJ7, chains)
+    assert not [r for r in caplog.records if r.name == "planner.stratum3"]
+    for ch in chains:
+        if not ch.closed:
+            assert max(ch.sigma[0], ch.sigma[-1]) < 1e-6
+    for ch, (mins, maxs) in zip(chains, extrema_per_chain(chains, cps)):
+        assert maxs == mins + (0 if ch.closed else 1)
