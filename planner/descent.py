@@ -61,7 +61,8 @@ class DescentResult:
     status: ``"grasp"`` (entered a known grasp's neighbourhood), ``"outside"``, ``"minimum"`` (a
         stationary point: ``label`` is the matching grasp or UNKNOWN when it matches none),
         ``"stalled"``, ``"max-steps"`` or ``"infeasible-start"`` (the start was inside the object).
-    pose, sigma: end configuration (canonical pose, theta in [0, symmetry period)).
+    pose, sigma: end configuration (canonical pose, theta in [0, symmetry period)); for status "grasp" the
+        grasp's own configuration (closing converges to it from where the descent stopped, ``q_end``).
     contacts: {finger: s} of the fingers touching at the end (canonical labels).
     multipliers: {finger: mu} at the end (grad sigma = sum mu grad d; positive: pushing).
     path: (m, 4) configurations along the descent (only the start and end unless recorded).
@@ -242,8 +243,15 @@ class Descender:
         touching = {f: float(gap_s[f]) for f in range(len(gaps)) if abs(gaps[f]) < 1e-6 * self.L}
         pose, contacts = self.g.canonical_pose(q[:3], touching)
         _, mults = self.g.canonical_pose(q[:3], {f: float(mu[f]) for f in touching})
+        sigma_end = float(q[3])
+        if status == "grasp":
+            # arrived in the grasp's small neighbourhood, where closing converges to it: report the grasp
+            gp = self.grasps[label]
+            pose, contacts = self.g.canonical_pose(gp.pose, dict(zip(gp.fingers, gp.contacts)))
+            _, mults = self.g.canonical_pose(gp.pose, dict(zip(gp.fingers, gp.multipliers)))
+            sigma_end = float(gp.sigma)
         p = np.array(path) if record else np.array([q0, q])
-        return DescentResult(label=label, pose=tuple(float(x) for x in pose), sigma=float(q[3]),
+        return DescentResult(label=label, pose=tuple(float(x) for x in pose), sigma=sigma_end,
                              contacts=contacts or {}, path=p, steps=int(steps), status=status,
                              multipliers=mults or {}, q_end=tuple(float(x) for x in q))
 
