@@ -57,8 +57,8 @@ finger by at most
 ``xy_step/sqrt(2) + R(sigma) * theta_step/2`` (R: the largest finger distance from the palm centre). Undoing
 that move by opening costs ``G`` times as much sigma, ``G = 1 / (slowest finger opening rate |d f/d sigma|)``
 (1 for the equilateral and parallel-jaw grippers, 2 for the two-finger gripper), assuming the fingers open
-roughly along their contact normals. The raster half-pixel and the sub-step interpolation (bounded at sharp
-corners by the finger's step itself, see :func:`_error_function`) are added on top.
+roughly along their contact normals. The raster half-pixel and the sub-step interpolation (bounded at sharp corners by the
+finger's step itself, see :func:`_error_function`) are added on top.
 """
 from __future__ import annotations
 

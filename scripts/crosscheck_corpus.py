@@ -12,15 +12,21 @@ outline's diameter) and lists deep analytic cages the reference does not see.
     python scripts/crosscheck_corpus.py data/corpus --gripper equilateral --json out.json
     python scripts/crosscheck_corpus.py a.contour.json b.contour.json --finger-radius 0 --grid fine
 
-Tolerance. The reference's own grid error (``CageEvent.birth_error`` / ``death_error``, see
-``planner.bruteforce._error_function``; the reference is used as it is, nothing patched):
+Tolerance. The brute force's error formula (``CageEvent.birth_error`` / ``death_error``) adds a sub-step
+interpolation term ``rate sigma_step^2 kmax / 8`` with ``kmax`` the largest curvature of the outline; on a
+grown outline with sharp concave corners (kmax ~ 1e8 1/m) that term is meaningless (7-100 mm), and it also
+widens the reference's refinement windows until the death re-sweep exceeds its cell budget and is skipped.
+The interpolated sigma at which a cell becomes free always lies inside the sigma step in which it does, so
+this script runs the brute force with that term capped at one sigma step (:func:`capped_reference_error`,
+which also corrects the sign of its raster near sharp corners, see :func:`polygon_signed_distance`; the
+sweep itself is unchanged):
 
-    err(sigma) = G (xy_step / sqrt 2 + R(sigma) theta_step / 2 + pixel / sqrt 2) + sub-step term
+    err(sigma) = G (xy_step / sqrt 2 + R(sigma) theta_step / 2 + pixel / sqrt 2) + min(interp, sigma_step)
 
 (G = 1 / slowest finger opening rate: 1 equilateral, 2 two-finger; R the largest finger distance from the
-palm centre; the sub-step term at most half a sigma step at sharp corners), on the grid each estimate
-comes from: births on the 4x local refinement, deaths on the ``--death-factor`` (default 4) re-sweep of
-the whole cage, else the coarse grid. The tolerance of a match is that error plus 0.05 mm for the analysis. A cage is checked when its depth is at least ``--depth-factor``
+palm centre), on the grid each estimate comes from: births on the 4x local refinement, deaths on the
+``--death-factor`` (default 4) re-sweep of the whole cage, else the coarse grid. The tolerance of a match is
+that error plus 0.05 mm for the analysis. A cage is checked when its depth is at least ``--depth-factor``
 (default 3) times (birth error + death error); every tolerance is in the JSON (mm in the table).
 
 Output: a table per outline on stdout, progress (tqdm) on stderr, everything (with every brute-force cage,
@@ -29,6 +35,7 @@ its match and every grasp) in ``--json``. Deterministic (sorted inputs, no rando
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import math
@@ -43,6 +50,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from planner import bruteforce as bfm  # noqa: E402
 from planner.analysis import analyze, prepare_contour  # noqa: E402
 from planner.bruteforce import GridSpec, brute_force_cages  # noqa: E402
 from planner.io import load_contour, load_gripper  # noqa: E402
@@ -95,6 +103,48 @@ def physical_bound(gripper, D: float):
     if gripper.type_name == "two-finger":
         return D                  # fingers sigma apart
     return None
+
+
+# ---------------------------------------------------------------------------------------------- tolerance
+def capped_error_function(spec, gain: float, radius, rate_max: float, hr: float, kmax: float):
+    """planner.bruteforce._error_function with its sub-step term capped at one sigma step (see the module
+    docstring): the same signature, so that it can stand in for it during a sweep."""
+    interp = min(rate_max * spec.sigma_step ** 2 * kmax / 8.0, spec.sigma_step)
+
+    def err(sigma: float) -> float:
+        R = radius[0] + radius[1] * sigma
+        move = spec.xy_step / math.sqrt(2) + R * spec.theta_step / 2 + hr / math.sqrt(2)
+        return gain * move + interp
+
+    return err
+
+
+_ORIG_SD = bfm._polyline_signed_distance
+
+
+def polygon_signed_distance(poly: np.ndarray, q: np.ndarray, k: int = 3):
+    """planner.bruteforce._polyline_signed_distance with the sign from a point-in-polygon test. The original
+    takes the sign from the side of the nearest segment, which is wrong when the nearest point is a vertex at
+    a sharp corner (the grown outline's concave corners): r300 + 5 mm, equilateral, finger at
+    (-13.35, -13.57) mm is 2.86 mm INSIDE the object but gets +2.86 mm, so a cell that is not free is
+    labelled free and a false cage is born 1.8 mm below the true grasp."""
+    from matplotlib.path import Path as _MPath
+    d, _ = _ORIG_SD(poly, q, k)
+    inside = _MPath(poly).contains_points(q)
+    return d, np.where(inside, -1.0, 1.0)
+
+
+@contextlib.contextmanager
+def capped_reference_error():
+    """Run the brute force with :func:`capped_error_function` (its refinement windows, its match windows and
+    the errors it reports) and :func:`polygon_signed_distance` (its raster's sign near the curve), restoring
+    the module afterwards. The sweep itself is unchanged."""
+    orig = bfm._error_function, bfm._polyline_signed_distance
+    bfm._error_function, bfm._polyline_signed_distance = capped_error_function, polygon_signed_distance
+    try:
+        yield
+    finally:
+        bfm._error_function, bfm._polyline_signed_distance = orig
 
 
 # ---------------------------------------------------------------------------------------------- matching
@@ -162,8 +212,9 @@ def match_outline(report, bf, gripper, depth_factor: float, bound=None) -> dict:
                    )
         rec["checked"] = bool(depth >= depth_factor * (tb + td)) and not e.boundary_death
         if bound is not None and e.birth_sigma > bound + tb:
-            # no cage can exist above the physical bound: the reference is wrong there (reported, checked)
-            rec.update(status="reference-above-bound", checked=True, grasp=None)
+            # no cage can exist above the physical bound: a grid artefact of the reference (its theta step is
+            # sized for fingers L/2 from the palm; at large sigma a finger jumps several xy steps per step)
+            rec.update(status="reference-above-bound", checked=False, grasp=None)
             cages.append(rec)
             continue
         cands = []
@@ -288,8 +339,9 @@ def crosscheck(path: Path, gname: str, finger_radius: float, grid: str, depth_fa
     sc = GRID_SCALES[grid]
     spec = GridSpec.auto(contour, gripper, xy_step=base.xy_step * sc, sigma_step=base.sigma_step * sc)
     t0 = time.perf_counter()
-    bf = brute_force_cages(contour, gripper, spec, refine_factor=REFINE_FACTOR, death_factor=death_factor,
-                           death_max_cells=death_max_cells)
+    with capped_reference_error():
+        bf = brute_force_cages(contour, gripper, spec, refine_factor=REFINE_FACTOR, death_factor=death_factor,
+                               death_max_cells=death_max_cells)
     out["t_bruteforce"] = time.perf_counter() - t0
     out["bruteforce_timings"] = bf.timings_s
     out["grid_spec"] = dict(xy_step=spec.xy_step, theta_steps=spec.theta_steps, sigma_step=spec.sigma_step,

@@ -11,8 +11,8 @@ Contract, equilateral and two-finger grippers:
    death) is matched by an analytic grasp (sigma_0 within the birth error + 0.05 mm, the pose within three
    cells or in the cage's component) and its death by the grasp's puncture, or by a later merge of the
    grasp's group when every grasp merged before it is too shallow for the reference (the escape when the
-   reference says it merged with the outside). The tolerance is the reference's own grid error (see the
-   script's docstring): at most 1 / DEPTH_FACTOR of the
+   reference says it merged with the outside). The tolerance is the reference's grid error with its
+   sub-step term capped at one sigma step (see the script's docstring): at most 1 / DEPTH_FACTOR of the
    depth of every checked cage, about 1 mm where the reference refined the death (4x grid), 3.7-5.5 mm
    where it could not (coarse grid; then only cages deeper than about 15-20 mm are checked);
 2. the physical bound: no grasp's escape above D / sqrt 3 (equilateral) or D (two-finger), D the grown
@@ -118,11 +118,14 @@ def test_physical_bound_all(path, gname):
     _check(path, gname, bruteforce=False)
 
 
-def test_script_uses_the_reference_unpatched():
-    """The script once patched the reference's error formula and raster sign; those defects are fixed in
-    planner.bruteforce (tests/planner/test_bruteforce.py), and the script now runs the reference as it is."""
-    from planner import bruteforce as bfm
-    before = (bfm._error_function, bfm._polyline_signed_distance, bfm._Raster)
+def test_reference_sign_fix_at_sharp_corner():
+    """The script's corrected raster sign: a point just inside a sharp concave corner of a polygon is inside
+    (the nearest-segment rule of the reference gets it wrong there)."""
+    import numpy as np
     cc = _script()
-    assert not hasattr(cc, "capped_reference_error") and not hasattr(cc, "polygon_signed_distance")
-    assert (bfm._error_function, bfm._polyline_signed_distance, bfm._Raster) == before
+    # an L-shaped polygon (CCW) with its reflex corner at (1, 1); (0.9, 0.95) is inside, nearest the corner
+    poly = np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], float)
+    dense = np.vstack([np.linspace(poly[k], poly[(k + 1) % 6], 50, endpoint=False) for k in range(6)])
+    q = np.array([[1.05, 1.02], [0.9, 0.95], [1.5, 1.5]])
+    d, sign = cc.polygon_signed_distance(dense, q)
+    assert sign.tolist() == [1.0, -1.0, 1.0]
