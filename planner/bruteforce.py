@@ -19,9 +19,7 @@ Method
   physical configuration and the seam ``theta = period ~ 0`` is glued), and sigma layers
   ``sigma_min + j * sigma_step``.
 * Inside test: a fine signed-distance raster of the dense polygon (``raster_factor`` pixels per xy step; sign
-  from ``cv2.fillPoly`` and, within two pixels of the curve, from a point-in-polygon test (never from the side
-  of the nearest segment, wrong at sharp corners); exact point-to-polyline distance in a band around the
-  curve). A finger is looked up at
+  from ``cv2.fillPoly``, exact point-to-polyline distance in a band around the curve). A finger is looked up at
   its nearest pixel, so the test is off by at most half a pixel diagonal (0.06 mm for a 1.4 mm xy step), far
   below the grid step. A cell is free when every finger at the cell centre is outside.
 * Sweep: sigma upward, layer by layer. Each layer is labelled with ``scipy.ndimage.label`` (26 neighbours in
@@ -39,17 +37,12 @@ Method
 * Persistence: a cage that dies within ``min_persistence`` sigma steps of its birth is noise.
 * Local refinement of births (``refine_factor``): the birth of every persistent cage is swept again on a grid
   ``refine_factor`` times finer in x, y, theta and sigma, in a box of +-4 coarse cells around its birth cell
-  (in theta: as many steps as move the farthest finger by 4 xy steps; the box edges count as outside) and a
-  sigma window around the coarse birth. The lowest birth of that sweep within the combined error window gives
-  the birth sigma and pose.
+  (the box edges count as outside) and a sigma window around the coarse birth. The lowest birth of that sweep
+  within the combined error window gives the birth sigma and pose.
 * Local refinement of deaths (``death_factor``): the whole cage (its extent just before it dies, plus four
   coarse cells; the box edges count as outside) is swept again on a grid ``death_factor`` times finer over a
   sigma window around its life; the refined death replaces the coarse one unless the cage is too large for
-  ``death_max_cells`` or is not found there. A cage that dies by reaching the edge of that box is swept again
-  in boxes with twice and four times the pad (within the budget); an escape that still leaves the largest
-  box that fits is taken there. The same sweep refines a birth that the small birth box could not hold.
-* Sweep top: by default a few steps above ``gripper.caging_bound(D)`` (D the contour's diameter): no cage
-  exists above it, and theta steps are sized for the farthest finger at that top.
+  ``death_max_cells``, is not found there, or dies by reaching the edge of that box.
 
 Grid error (:attr:`CageEvent.birth_error`, :attr:`CageEvent.death_error`, :meth:`BruteForceResult.error_at`):
 a cell centre is at most half a cell diagonal away from the true grasp or puncture configuration, which moves a
@@ -57,8 +50,7 @@ finger by at most
 ``xy_step/sqrt(2) + R(sigma) * theta_step/2`` (R: the largest finger distance from the palm centre). Undoing
 that move by opening costs ``G`` times as much sigma, ``G = 1 / (slowest finger opening rate |d f/d sigma|)``
 (1 for the equilateral and parallel-jaw grippers, 2 for the two-finger gripper), assuming the fingers open
-roughly along their contact normals. The raster half-pixel and the sub-step interpolation (bounded at sharp corners by the
-finger's step itself, see :func:`_error_function`) are added on top.
+roughly along their contact normals. The raster half-pixel and the sub-step interpolation are added on top.
 """
 from __future__ import annotations
 
@@ -190,11 +182,9 @@ class GridSpec:
         contour's bounding box (about 0.1 m for the test shapes):
 
         * ``xy_step = L / 64``; ``sigma_step = L / 64`` (sub-step interpolation resolves sigma within a step).
-        * ``theta_steps``: one rotation step moves the farthest finger from the palm centre by at most one xy
-          step anywhere in the sweep (its distance at ``sigma_top``, at least L/2).
-        * ``sigma_top``: :meth:`default_sigma_top` (the physical caging bound plus a few steps, at most
-          ``gripper.sigma_max``); ``sigma_bottom = 0.1 L``: a gripper that small cannot surround any part of
-          the ~10 cm test shapes, so that layer is all "outside".
+        * ``theta_steps``: one rotation step moves a finger at distance L/2 from the palm centre by one xy step.
+        * ``sigma_top = gripper.sigma_max``; ``sigma_bottom = 0.1 L``: a gripper that small cannot surround any
+          part of the ~10 cm test shapes, so that layer is all "outside".
         * ``margin = 0.15 L`` around the bounding box. A cage needs the object between the fingers, which keeps
           the palm centre near the object; a cage that nevertheless reaches the box edge is flagged
           (:attr:`CageEvent.boundary_death`) and logged.
@@ -209,18 +199,13 @@ class GridSpec:
         if not (xy_step > 0 and sigma_step > 0):
             raise ValueError(f"steps must be positive, got xy_step={xy_step!r}, sigma_step={sigma_step!r}")
         period = float(gripper.symmetry_period)
-        if sigma_top is None:
-            sigma_top = cls.default_sigma_top(contour, gripper, xy_step, sigma_step, pts=pts)
-        sigma_top = float(sigma_top)
+        if theta_steps is None:
+            theta_steps = max(12, int(math.ceil(period * (L / 2) / xy_step)))
+        theta_steps = int(theta_steps)
+        sigma_top = float(gripper.sigma_max) if sigma_top is None else float(sigma_top)
         if sigma_top > gripper.sigma_max * (1 + 1e-9):
             raise ValueError(f"sigma_top {sigma_top!r} exceeds the gripper's sigma_max {gripper.sigma_max!r}")
         sigma_bottom = 0.1 * L if sigma_bottom is None else float(sigma_bottom)
-        if theta_steps is None:
-            # one rotation step moves the farthest finger by at most one xy step, over the whole sweep (the
-            # finger distance grows with sigma: at the top it is far more than L/2 for a wide opening)
-            R = max(L / 2, _finger_radius(gripper, np.linspace(min(sigma_bottom, sigma_top), sigma_top, 5)))
-            theta_steps = max(12, int(math.ceil(period * R / xy_step)))
-        theta_steps = int(theta_steps)
         if not 0 < sigma_bottom < sigma_top:
             raise ValueError(f"need 0 < sigma_bottom < sigma_top, got {sigma_bottom!r} and {sigma_top!r}")
         margin = 0.15 * L if margin is None else float(margin)
@@ -234,30 +219,6 @@ class GridSpec:
                    nx=nx, ny=ny, xy_step=xy_step, theta_period=period, theta_steps=theta_steps,
                    sigma_min=sigma_bottom, sigma_step=sigma_step, sigma_layers=layers,
                    raster_factor=int(raster_factor))
-
-
-    @staticmethod
-    def default_sigma_top(contour, gripper, xy_step: float, sigma_step: float, *, pts=None) -> float:
-        """Top of the default sweep (m): ``gripper.caging_bound(D)`` (D the contour's diameter, from the dense
-        polygon) plus ``2 err + 2 sigma_step`` (err: the coarse grid error there, so that a cage dying right
-        at the bound, e.g. a disc's, is still seen to die), at most ``gripper.sigma_max``. Above the bound every
-        pair of fingers that opens is farther apart than the object is wide, so no cage exists there (nothing
-        to sweep). Grippers without a finite bound sweep to sigma_max."""
-        top = float(gripper.sigma_max)
-        bound_fn = getattr(gripper, "caging_bound", None)
-        if bound_fn is None:
-            return top
-        if pts is None:
-            pts = _dense_polygon(contour)
-        bound = float(bound_fn(_diameter(pts)))
-        if not (math.isfinite(bound) and bound > 0):
-            return top
-        sg = np.array([bound, min(top, 2 * bound)])
-        gain, _, _ = _gripper_rates(gripper, sg)
-        R = _finger_radius(gripper, sg)
-        theta_step = float(gripper.symmetry_period) / max(12, math.ceil(gripper.symmetry_period * R / xy_step))
-        err = gain * (xy_step / math.sqrt(2) + R * theta_step / 2) + sigma_step
-        return min(top, bound + 2 * err + 2 * sigma_step)
 
 
 # ---------------------------------------------------------------------------------------------- results
@@ -371,59 +332,31 @@ def _dense_polygon(contour, spacing: Optional[float] = None) -> np.ndarray:
     return p[::-1].copy() if area < 0 else p
 
 
-def _diameter(pts: np.ndarray) -> float:
-    """Largest distance between two points of ``pts`` (m): the farthest pair of their convex hull."""
-    from scipy.spatial import ConvexHull
-    from scipy.spatial.distance import pdist
-    return float(pdist(pts[ConvexHull(pts).vertices]).max())
-
-
-def _finger_radius(gripper, sigmas) -> float:
-    """Largest finger distance (m) from the palm centre over the openings ``sigmas``."""
-    return float(max(np.max(np.linalg.norm(np.asarray(gripper.fingers(np.zeros(3), float(sg))), axis=-1))
-                     for sg in np.atleast_1d(sigmas)))
-
-
-def _polyline_distance(poly: np.ndarray, q: np.ndarray, k: int = 3) -> np.ndarray:
-    """Distance (m) from points q (m, 2) to the closed polyline ``poly`` (the segments at its ``k`` vertices
-    nearest to each point; the vertices are much closer together than the distances asked for)."""
+def _polyline_signed_distance(poly: np.ndarray, q: np.ndarray, k: int = 3):
+    """Distance (m) from points q (m, 2) to the closed CCW polyline ``poly`` and its sign (+1 outside)."""
     n = poly.shape[0]
     _, near = cKDTree(poly).query(q, k=k)
     best = np.full(q.shape[0], np.inf)
+    sign = np.ones(q.shape[0])
     for c in range(k):
         for off in (-1, 0):
             s0 = (near[:, c] + off) % n
             a = poly[s0]
             ab = poly[(s0 + 1) % n] - a
-            t = np.clip(np.einsum("ij,ij->i", q - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300),
-                        0.0, 1.0)
-            np.minimum(best, np.linalg.norm(q - a - t[:, None] * ab, axis=1), out=best)
-    return best
-
-
-def _inside_polygon(poly: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Point-in-polygon test (bool per point of q) for the closed polygon ``poly``. The sign of a distance
-    must come from a test like this, not from the side of the nearest segment: when the nearest point of the
-    curve is a vertex at a sharp corner, the two segments that meet there are equally near and the side of
-    (at least) one of them is wrong (r300 grown by 5 mm: a point 2.86 mm inside a concave corner got +2.86)."""
-    from matplotlib.path import Path
-    return Path(poly).contains_points(q)
-
-
-def _polyline_signed_distance(poly: np.ndarray, q: np.ndarray, k: int = 3):
-    """Distance (m) from points q (m, 2) to the closed CCW polyline ``poly`` and its sign (+1 outside, from
-    a point-in-polygon test)."""
-    return _polyline_distance(poly, q, k), np.where(_inside_polygon(poly, q), -1.0, 1.0)
+            t = np.clip(np.einsum("ij,ij->i", q - a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0)
+            dist = np.linalg.norm(q - a - t[:, None] * ab, axis=1)
+            cr = ab[:, 0] * (q[:, 1] - a[:, 1]) - ab[:, 1] * (q[:, 0] - a[:, 0])  # > 0: left = inside (CCW)
+            better = dist < best
+            best = np.where(better, dist, best)
+            sign = np.where(better, np.where(cr > 0, -1.0, 1.0), sign)
+    return best, sign
 
 
 class _Raster:
     """Signed distance (m, positive outside) of the dense polygon on pixel centres ``(X0 + i h, Y0 + j h)``.
 
-    Exact point-to-polyline distance within ``band`` of the curve and +-band beyond (only the sign matters
-    there). Sign from ``cv2.fillPoly``, except within two pixels of the curve, where the fill's boundary
-    pixels are ambiguous: there it comes from a point-in-polygon test (:func:`_inside_polygon`). The fill
-    rounds vertices to 1/256 pixel, so farther than two pixels from the curve its sign is exact. Outside the
-    raster everything is outside the object."""
+    Sign from ``cv2.fillPoly``; exact point-to-polyline distance within ``band`` of the curve and +-band beyond
+    (only the sign matters there). Outside the raster everything is outside the object."""
 
     def __init__(self, poly: np.ndarray, origin, h: float, band: float):
         lo = poly.min(axis=0) - band - 3 * h
@@ -444,11 +377,7 @@ class _Raster:
         cv2.polylines(bandmask, [pix], True, 1, thickness=max(3, int(math.ceil(2 * band / h)) + 3),
                       lineType=cv2.LINE_8, shift=shift)
         bi, bj = np.nonzero(bandmask)
-        q = np.c_[self.X0 + bi * h, self.Y0 + bj * h]
-        d = _polyline_distance(poly, q)
-        sgn = np.where(img[bi, bj].astype(bool), -1.0, 1.0)
-        near = d <= 2 * h
-        sgn[near] = np.where(_inside_polygon(poly, q[near]), -1.0, 1.0)
+        d, sgn = _polyline_signed_distance(poly, np.c_[self.X0 + bi * h, self.Y0 + bj * h])
         keep = d < band
         sd[bi[keep], bj[keep]] = (sgn * d)[keep].astype(np.float32)
         self.sd = sd
@@ -483,50 +412,9 @@ def _gripper_rates(gripper, sigmas: np.ndarray):
     return gain, (r0, float(r1)), float(rate.max())
 
 
-class _Turning:
-    """Largest total turning (rad) of the closed polyline over any arc of a given length: the curvature of
-    the outline at a scale, robust to tiny sharp spots (a corner of turning alpha counts as alpha, not as
-    alpha / (its tiny spacing), the way the largest curvature of a polyline would)."""
-
-    def __init__(self, poly: np.ndarray):
-        seg = np.diff(np.vstack([poly, poly[:1]]), axis=0)
-        lens = np.linalg.norm(seg, axis=1)
-        keep = lens > 1e-12 * max(float(lens.max()), 1e-300)  # repeated vertices have no direction
-        seg, lens = seg[keep], lens[keep]
-        ang = np.arctan2(seg[:, 1], seg[:, 0])
-        turn = np.abs(np.angle(np.exp(1j * (np.roll(ang, -1) - ang))))  # at the vertex after segment k
-        self.s = np.concatenate([[0.0], np.cumsum(np.r_[lens, lens])])  # arc length at vertex k (twice round)
-        self.T = np.concatenate([[0.0], np.cumsum(np.r_[turn, turn])])  # turning before vertex k
-        self.n = lens.size
-        self.total = float(self.s[self.n])
-
-    def __call__(self, ell: float) -> float:
-        ell = min(float(ell), self.total)
-        k = np.arange(self.n)
-        end = np.searchsorted(self.s, self.s[k] + ell, side="right")  # vertices within [s_k, s_k + ell]
-        return float(np.max(self.T[end] - self.T[k]))
-
-
-def _error_function(spec: GridSpec, gain: float, radius, rate_max: float, hr: float, turning: _Turning):
-    """sigma -> grid error (m), see the module docstring.
-
-    Sub-step term. A finger that becomes free between two layers moves by at most ``ell = rate_max *
-    sigma_step`` over that step; its signed distance is interpolated linearly, and the error of that is the
-    largest deviation ``delta`` of the distance along the finger's path from its chord. Near a smooth arc of
-    curvature k (a pass at grazing incidence, the worst) that is the sagitta ``k ell^2 / 8``; past a sharp
-    corner of turning alpha it is at most ``(ell / 4)(sin phi1 + sin phi2) <= ell alpha / 4`` (the distance
-    is piecewise linear with a kink at the corner, phi1 + phi2 = alpha); both are at most ``ell Theta / 4``
-    with Theta the total turning of the outline over an arc of length ell (:class:`_Turning`, the arc the
-    path's nearest points can cover). The distance is 1-Lipschitz in the finger position, so also ``delta
-    <= ell / 2``. Opening along the contact normal turns a distance error into ``gain`` times as much sigma,
-    and whatever the geometry the interpolated sigma and the true one both lie inside the step, so the term
-    is ``min(sigma_step, gain * min(ell / 2, ell Theta / 4))``. The largest curvature (about 1e8 1/m at an
-    offset's pinned corners, i.e. a sagitta of metres) is NOT a bound: the step across a sharp corner bounds
-    its own sagitta.
-    """
-    ell = rate_max * spec.sigma_step
-    delta = min(ell / 2, ell * turning(ell) / 4)
-    interp = min(spec.sigma_step, gain * delta)
+def _error_function(spec: GridSpec, gain: float, radius, rate_max: float, hr: float, kmax: float):
+    """sigma -> grid error (m), see the module docstring."""
+    interp = rate_max * spec.sigma_step ** 2 * kmax / 8.0
 
     def err(sigma: float) -> float:
         R = radius[0] + radius[1] * sigma
@@ -790,37 +678,32 @@ def _sweep(S: GridSpec, gripper, rast: _Raster, min_persistence: float, refine_i
                 t_sweep=time.perf_counter() - t0 - t_refine, t_refine=t_refine, thr=thr)
 
 
-def _birth_spec(S: GridSpec, rec: dict, err: float, f: int, pad: int, radius=None) -> Optional[GridSpec]:
+def _birth_spec(S: GridSpec, rec: dict, err: float, f: int, pad: int) -> Optional[GridSpec]:
     """A grid ``f`` times finer in x, y, theta and sigma around the birth cell of ``rec`` (``pad`` coarse
-    cells each way in x and y, and in theta as many steps as move the farthest finger by ``pad`` xy steps
-    (``radius``: its distance coefficients), at least ``pad``; its edges count as outside) over sigma in
-    [birth - 2 err - step, birth + err + 2 steps]: it holds the young cage, whose smallest opening it
-    resolves better."""
+    cells each way; its edges count as outside) over sigma in [birth - 2 err - step, birth + err + 2 steps]:
+    it holds the young cage, whose smallest opening it resolves better."""
     i, a, b = rec["birth_cell"]
-    pad_t = pad if radius is None else min(_theta_pad(S, radius, rec["birth_sigma"], pad), (S.n_theta - 2) // 2)
     a_lo, a_hi = max(0, a - pad), min(S.nx - 1, a + pad)
     b_lo, b_hi = max(0, b - pad), min(S.ny - 1, b + pad)
     lo = max(S.sigma_min, rec["birth_sigma"] - 2 * err - S.sigma_step)
     hi = min(S.sigma_top, rec["birth_sigma"] + err + 2 * S.sigma_step)
     step = S.sigma_step / f
     layers = int(math.floor((hi - lo) / step + 1e-9)) + 1
-    if layers < 3 or min(a_hi - a_lo, b_hi - b_lo) < 2 or 2 * pad_t >= S.n_theta - 1:
+    if layers < 3 or min(a_hi - a_lo, b_hi - b_lo) < 2 or 2 * pad >= S.n_theta - 1:
         return None
     return GridSpec(x_min=S.x_min + a_lo * S.xy_step, y_min=S.y_min + b_lo * S.xy_step,
                     nx=(a_hi - a_lo) * f + 1, ny=(b_hi - b_lo) * f + 1, xy_step=S.xy_step / f,
                     theta_period=S.theta_period, theta_steps=S.theta_steps * f, sigma_min=lo, sigma_step=step,
                     sigma_layers=layers, raster_factor=S.raster_factor // f,
-                    theta_min=S.theta_min + (i - pad_t) * S.theta_step, theta_count=2 * pad_t * f + 1)
+                    theta_min=S.theta_min + (i - pad) * S.theta_step, theta_count=2 * pad * f + 1)
 
 
-def _death_spec(S: GridSpec, rec: dict, err: float, f: int, max_cells: float, pad: int = _DEATH_PAD,
-                pad_t: Optional[int] = None) -> Optional[GridSpec]:
+def _death_spec(S: GridSpec, rec: dict, err: float, f: int, max_cells: float) -> Optional[GridSpec]:
     """A grid ``f`` times finer around the whole cage of ``rec`` (its extent just before it dies, plus
-    ``pad`` coarse cells in x and y and ``pad_t`` (default ``pad``) in theta; the edges count as outside)
-    over sigma in [birth - 2 err - step, death + 2 err + step]; None when that holds more than ``max_cells``
-    cells."""
+    ``_DEATH_PAD`` coarse cells; the edges count as outside) over sigma in [birth - 2 err - step,
+    death + 2 err + step]; None when that holds more than ``max_cells`` cells."""
     a_lo, a_hi, b_lo, b_hi, ths = rec["extent"]
-    pad_t = pad if pad_t is None else int(pad_t)
+    pad = _DEATH_PAD
     a_lo, b_lo = max(0, a_lo - pad), max(0, b_lo - pad)
     a_hi, b_hi = min(S.nx - 1, a_hi + pad), min(S.ny - 1, b_hi + pad)
     N = S.n_theta
@@ -836,9 +719,9 @@ def _death_spec(S: GridSpec, rec: dict, err: float, f: int, max_cells: float, pa
             if run > best_len:
                 best_len, best_end = run, k
         span = N - min(best_len, N)
-        if span + 2 * pad_t < N - 1:
-            theta_min = ((start + best_end + 1) % N - pad_t) * S.theta_step
-            count = (span - 1 + 2 * pad_t) * f + 1
+        if span + 2 * pad < N - 1:
+            theta_min = ((start + best_end + 1) % N - pad) * S.theta_step
+            count = (span - 1 + 2 * pad) * f + 1
     lo = max(S.sigma_min, rec["birth_sigma"] - 2 * err - S.sigma_step)
     hi = min(S.sigma_top, rec["death_sigma"] + 2 * err + S.sigma_step)
     step = S.sigma_step / f
@@ -854,60 +737,29 @@ def _death_spec(S: GridSpec, rec: dict, err: float, f: int, max_cells: float, pa
                     theta_count=count)
 
 
-def _theta_pad(S: GridSpec, radius, sigma: float, pad: int) -> int:
-    """Theta steps (at least ``pad``) that move the farthest finger at opening ``sigma`` by ``pad`` xy steps:
-    a box padded by ``pad`` cells is as wide in theta as in x and y, whatever the theta step."""
-    R = radius[0] + radius[1] * sigma
-    return max(pad, int(math.ceil(pad * S.xy_step / (R * S.theta_step) - 1e-9)))
-
-
 def _refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_persistence, refine_iterations,
-                  err_c, f, max_cells, gain, radius, rate_max, hr, turning) -> CageEvent:
+                  err_c, f, max_cells, gain, radius, rate_max, hr, kmax) -> CageEvent:
     """Re-sweep a whole cage on a finer grid around it; return the event with the refined death (or ``ev``
-    when the cage is too large for ``max_cells`` or is not found). A cage that dies by reaching the edge of
-    that box (its extent on the fine grid exceeds the coarse one: a merge with a big neighbour whose saddle
-    lies beyond the pad, or a flat valley) is swept again in a box with twice the pad, and again, while the
-    box fits ``max_cells``; only then is the coarse death kept. The same sweep refines the birth when the
-    local birth refinement could not (a young cage elongated beyond its small box)."""
-    err0 = max(err_c(rec["birth_sigma"]), ev.death_error)
-    base_t = _theta_pad(spec, radius, ev.death_sigma, _DEATH_PAD)
-    edge = None  # (grow, record, err_f) of the largest box in which the cage reached the edge
-    for grow in (1, 2, 4):
-        sub = _death_spec(spec, rec, err0, f, max_cells, pad=_DEATH_PAD * grow, pad_t=base_t * grow)
-        if sub is None:
-            # Out of budget. An escape (a merge with the outside on the coarse grid) leads out of any box:
-            # there, reaching the edge of a box grown beyond the cage's coarse extent by twice the pad is the
-            # escape itself (pear: 42.652 mm at pad 8 vs 42.695 mm at pad 16, where it no longer touches it).
-            if edge is not None and edge[0] >= 2 and ev.merged_with == "outside":
-                best, err_f = edge[1], edge[2]
-                break
-            return ev
-        out = _sweep(sub, gripper, rast, min_persistence, refine_iterations, keep_bounded=False)
-        err_f = _error_function(sub, gain, radius, rate_max, hr, turning)
-        cands = [r for r in out["records"] if not r["vanished"] and r["death_sigma"] is not None
-                 and abs(r["birth_sigma"] - ev.birth_sigma) <= ev.birth_error + err_f(r["birth_sigma"])
-                 and abs(r["death_sigma"] - ev.death_sigma) <= ev.death_error + err_f(r["death_sigma"])
-                 and r["death_sigma"] - r["birth_sigma"] >= out["thr"]]
-        if not cands:
-            log.info("death refinement did not find the cage born at sigma=%.5f", ev.birth_sigma)
-            return ev
-        best = min(cands, key=lambda r: abs(r["birth_sigma"] - ev.birth_sigma))
-        if not best["boundary_death"]:
-            break
-        edge = (grow, best, err_f)
-        log.info("cage born at sigma=%.5f reached the edge of its death box (pad %d): growing it",
-                 ev.birth_sigma, _DEATH_PAD * grow)
-    else:
-        if not (edge[0] >= 2 and ev.merged_with == "outside"):
-            return ev
-        best, err_f = edge[1], edge[2]
-    birth = dict(birth_sigma=ev.birth_sigma, birth_pose=ev.birth_pose, birth_error=ev.birth_error,
-                 refined=ev.refined)
-    eb = err_f(best["birth_sigma"])
-    if not ev.refined and eb < ev.birth_error:
-        birth = dict(birth_sigma=best["birth_sigma"], birth_pose=best["birth_pose"], birth_error=eb, refined=True)
-    return CageEvent(death_sigma=best["death_sigma"], merged_with=ev.merged_with, label=ev.label,
-                     boundary_death=False, death_error=err_f(best["death_sigma"]), death_refined=True, **birth)
+    when the cage is too large for ``max_cells``, is not found, or dies by reaching the edge of that box)."""
+    sub = _death_spec(spec, rec, max(err_c(rec["birth_sigma"]), ev.death_error), f, max_cells)
+    if sub is None:
+        return ev
+    out = _sweep(sub, gripper, rast, min_persistence, refine_iterations, keep_bounded=False)
+    err_f = _error_function(sub, gain, radius, rate_max, hr, kmax)
+    cands = [r for r in out["records"] if not r["vanished"] and r["death_sigma"] is not None
+             and abs(r["birth_sigma"] - ev.birth_sigma) <= ev.birth_error + err_f(r["birth_sigma"])
+             and abs(r["death_sigma"] - ev.death_sigma) <= ev.death_error + err_f(r["death_sigma"])
+             and r["death_sigma"] - r["birth_sigma"] >= out["thr"]]
+    if not cands:
+        log.info("death refinement did not find the cage born at sigma=%.5f", ev.birth_sigma)
+        return ev
+    best = min(cands, key=lambda r: abs(r["birth_sigma"] - ev.birth_sigma))
+    if best["boundary_death"]:
+        return ev
+    return CageEvent(birth_sigma=ev.birth_sigma, birth_pose=ev.birth_pose, death_sigma=best["death_sigma"],
+                     merged_with=ev.merged_with, label=ev.label, boundary_death=False,
+                     birth_error=ev.birth_error, death_error=err_f(best["death_sigma"]), refined=ev.refined,
+                     death_refined=True)
 
 
 def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_persistence: float = 2.0,
@@ -953,11 +805,13 @@ def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_
     gain, radius, rate_max = _gripper_rates(gripper, spec.sigmas)
     poly = _dense_polygon(contour, spacing=min(4 * hr, spec.xy_step / 2))
     rast = _Raster(poly, (spec.x_min, spec.y_min), hr, band=1.5 * rate_max * spec.sigma_step + 4 * hr)
-    turning = _Turning(poly)  # the outline's curvature at the scale of a finger's sigma step (error model)
+    seg = np.diff(np.vstack([poly, poly[:1]]), axis=0)
+    turn = np.abs(np.angle(np.exp(1j * np.diff(np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))))))
+    kmax = float(np.max(turn / np.maximum(np.linalg.norm(seg, axis=1)[1:], 1e-12)))
     t_raster = time.perf_counter() - t0
 
     coarse = _sweep(spec, gripper, rast, min_persistence, refine_iterations, keep_bounded=True)
-    err_c = _error_function(spec, gain, radius, rate_max, hr, turning)
+    err_c = _error_function(spec, gain, radius, rate_max, hr, kmax)
     events: list[CageEvent] = []
     n_noise = 0
     t_local = 0.0
@@ -978,10 +832,10 @@ def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_
         tl = time.perf_counter()
         if f > 1:
             ev = _refine(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, rate_max, err_c,
-                         f, gain, radius, hr, turning)
+                         f, gain, radius, hr, kmax)
         if death_factor > 1 and rec["extent"] is not None and ev.death_sigma is not None and not ev.boundary_death:
             ev = _refine_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, err_c,
-                               death_factor, death_max_cells, gain, radius, rate_max, hr, turning)
+                               death_factor, death_max_cells, gain, radius, rate_max, hr, kmax)
         t_local += time.perf_counter() - tl
         events.append(ev)
     events.sort(key=lambda e: e.birth_sigma)
@@ -995,7 +849,7 @@ def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_
 
 
 def _refine(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_persistence, refine_iterations,
-            rate_max, err_c, f, gain, radius, hr, turning) -> CageEvent:
+            rate_max, err_c, f, gain, radius, hr, kmax) -> CageEvent:
     """Re-sweep the birth of one cage on a finer local grid; return the event with the refined birth (or
     ``ev`` unchanged if the local sweep does not find it)."""
     eb = err_c(ev.birth_sigma)
@@ -1004,11 +858,11 @@ def _refine(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_persist
     for ff, pad in ((f, _BIRTH_PAD), (f // 2, 2 * _BIRTH_PAD)):
         if ff < 2:
             break
-        sub = _birth_spec(spec, rec, eb, ff, pad, radius)
+        sub = _birth_spec(spec, rec, eb, ff, pad)
         if sub is None:
             continue
         out = _sweep(sub, gripper, rast, min_persistence, refine_iterations, keep_bounded=False)
-        err_f = _error_function(sub, gain, radius, rate_max, hr, turning)
+        err_f = _error_function(sub, gain, radius, rate_max, hr, kmax)
         # The young cage soon reaches the edge of the small box, so lifetimes mean nothing here: take the
         # lowest birth within the error window (fragments of one basin are born at nearly the same sigma).
         for r in out["records"]:

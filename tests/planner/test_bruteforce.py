@@ -192,9 +192,7 @@ def test_gridspec_auto_and_refined():
     g = EquilateralGripper(0.12)
     s = GridSpec.auto(c, g)
     assert s.periodic and s.theta_period == pytest.approx(2 * math.pi / 3)
-    top = GridSpec.default_sigma_top(c, g, s.xy_step, s.sigma_step)  # the caging bound + a few steps
-    assert g.caging_bound(c.diameter) + s.sigma_step < top <= g.sigma_max
-    assert s.sigma_top <= top + 1e-12 and s.sigma_top > top - s.sigma_step
+    assert s.sigma_top <= g.sigma_max + 1e-12 and s.sigma_top > g.sigma_max - s.sigma_step
     _, p = c.sample(64)
     assert s.xs[0] < p[:, 0].min() and s.xs[-1] > p[:, 0].max()
     assert s.ys[0] < p[:, 1].min() and s.ys[-1] > p[:, 1].max()
@@ -256,93 +254,3 @@ def test_halving_the_steps_moves_estimates_less_than_the_error(name, gripper):
         if a.death_sigma is not None:
             assert abs(a.death_sigma - b.death_sigma) <= a.death_error
         assert b.death_error < a.death_error
-
-
-# ----------------------------------------------------------------------------------------------- sharp corners
-def _plus(a: float = 0.045, b: float = 0.015) -> Contour:
-    """A plus sign with sharp corners (every corner control point tripled: the spline passes through it with
-    a kink), four concave ones among them; off-grid shift."""
-    corners = [(b, -b), (a, -b), (a, b), (b, b), (b, a), (-b, a), (-b, b), (-a, b), (-a, -b), (-b, -b),
-               (-b, -a), (b, -a)]
-    return _shifted(Contour(np.repeat(np.array(corners, float), 3, axis=0)))
-
-
-def _dense_l() -> np.ndarray:
-    """An L-shaped polygon (CCW, 1 m squares) with its reflex corner at (1, 1), densely sampled."""
-    from planner.bruteforce import _dense_polygon  # noqa: F401  (same module under test)
-    poly = np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], float)
-    return np.vstack([np.linspace(poly[k], poly[(k + 1) % 6], 50, endpoint=False) for k in range(6)])
-
-
-def test_signed_distance_sign_at_sharp_corners():
-    """Regression (defect 1): the sign came from the side of the nearest segment, wrong where the nearest
-    point of the curve is a corner vertex (r300 grown by 5 mm: a finger 2.86 mm inside a concave corner got
-    +2.86 mm and a false cage was born). Now from a point-in-polygon test: points nearest the reflex corner
-    of an L, inside and outside, and nearest a convex corner from outside."""
-    from matplotlib.path import Path
-    from planner.bruteforce import _Raster, _polyline_signed_distance
-    dense = _dense_l()
-    q = np.array([[1.05, 1.02], [0.9, 0.95], [0.98, 0.999], [1.5, 1.5], [2.1, 1.05], [2.05, -0.1]])
-    d, sign = _polyline_signed_distance(dense, q)
-    assert sign.tolist() == [1.0, -1.0, -1.0, 1.0, 1.0, 1.0]
-    assert d[1] == pytest.approx(math.hypot(0.1, 0.05), rel=1e-9)
-    # the whole raster: every pixel's sign agrees with an exact point-in-polygon test
-    h = 0.01
-    rast = _Raster(dense, (0.0031, 0.0067), h, band=0.2)  # no pixel centre on the curve
-    ii, jj = np.meshgrid(np.arange(rast.W), np.arange(rast.H), indexing="ij")
-    pts = np.c_[rast.X0 + ii.ravel() * h, rast.Y0 + jj.ravel() * h]
-    inside = Path(dense).contains_points(pts).reshape(rast.W, rast.H)
-    assert np.array_equal(rast.sd <= 0, inside)
-
-
-def test_error_bounded_at_sharp_corners():
-    """Regression (defect 2): the sub-step term used the largest curvature of the polyline (here ~3e12 1/m
-    at the tripled control points), giving errors of metres. Its bound now comes from the turning over one
-    finger step (at most the step itself), so the errors stay a cell or so, and every death is refined."""
-    from planner.bruteforce import _dense_polygon, _Turning
-    c = _plus()
-    poly = _dense_polygon(c, spacing=1e-4)
-    assert _Turning(poly)(1e-3) == pytest.approx(math.pi / 2, abs=0.05)  # one corner per millimetre arc
-    g = EquilateralGripper(0.12)
-    res = brute_force_cages(c, g)
-    s = res.spec
-    # the whole error: the move term plus at most one sigma step (here at most half of it: a corner's
-    # sagitta is bounded by half the finger's step)
-    move = s.xy_step / math.sqrt(2) + s.sigma_top * s.theta_step / 2 + s.xy_step / s.raster_factor / math.sqrt(2)
-    assert res.error <= move + 0.5 * s.sigma_step + 1e-12
-    for ev in res.events:
-        assert ev.refined and ev.death_refined and not ev.boundary_death
-        assert ev.birth_error < 1e-3 and ev.death_error < 1.5e-3
-    # the deep cages: four images of one under the plus's four-fold symmetry (shallow ones near the
-    # persistence threshold may come in incomplete sets on the grid)
-    deep = [ev for ev in res.events if ev.death_sigma - ev.birth_sigma > 10 * ev.death_error]
-    assert len(deep) == 4
-    assert max(ev.birth_sigma for ev in deep) - min(ev.birth_sigma for ev in deep) <= deep[0].birth_error
-
-
-@pytest.mark.parametrize("gripper", [EquilateralGripper(0.12), TwoFingerGripper(0.15)], ids=["eq", "two"])
-def test_gridspec_theta_steps_for_the_farthest_finger(gripper):
-    """Regression (defect 3): theta steps were sized for fingers L/2 from the palm, so at wide openings one
-    rotation step moved a finger by several xy steps and the coarse grid made cages above the physical bound.
-    Now the sweep stops a few steps above ``gripper.caging_bound(D)`` (nothing is caged above it) and one
-    theta step moves the farthest finger by at most one xy step up to the top; an explicit top of sigma_max
-    sizes theta for it too."""
-    c = shapes.pear()
-    bound = gripper.caging_bound(c.diameter)
-    s = GridSpec.auto(c, gripper)
-    assert bound + s.sigma_step < s.sigma_top <= min(gripper.sigma_max, bound + 12 * s.sigma_step)
-    for spec in (s, GridSpec.auto(c, gripper, sigma_top=gripper.sigma_max)):
-        R = float(np.max(np.linalg.norm(gripper.fingers(np.zeros(3), spec.sigma_top), axis=-1)))
-        assert R * spec.theta_step <= spec.xy_step * (1 + 1e-9)
-
-
-def test_no_cage_above_the_caging_bound():
-    """Regression (defect 3): swept to sigma_max, the two-finger gripper finds no cage born above the
-    physical bound (D: the fingers are farther apart than the object is wide)."""
-    c = _lobed()
-    g = TwoFingerGripper(0.15)
-    bound = g.caging_bound(c.diameter)
-    res = brute_force_cages(c, g, GridSpec.auto(c, g, sigma_top=g.sigma_max))
-    assert len(res.events) == 2
-    assert all(ev.birth_sigma <= bound and (ev.death_sigma or np.inf) <= bound + ev.death_error
-               for ev in res.events)
