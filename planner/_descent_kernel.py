@@ -460,6 +460,14 @@ def _corner_of(s, corners, n):
 
 
 @njit(cache=True)
+def _workspace(k):
+    """Arrays _constraints fills for k fingers: rows G, d, owner, foot_s; per finger gaps, gap_s, F, Fs."""
+    nrow = k * (MAX_FEET + 1) + 1
+    return (np.zeros((nrow, 4)), np.zeros(nrow), np.zeros(nrow, np.int64), np.zeros(nrow), np.zeros(k), np.zeros(k),
+            np.zeros((k, 2)), np.zeros((k, 2)))
+
+
+@njit(cache=True)
 def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, period, sigma_out,
                    max_steps, record):
     """Monotone closing descent of sigma in free space from q0 (see planner.descent).
@@ -473,36 +481,17 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
     Minv = np.array([1.0, 1.0, 1.0 / (L * L), 1.0])
     lin = np.array([0.0, 0.0, 0.0, 1.0])
     nrow = k * (MAX_FEET + 1) + 1
-    G = np.zeros((nrow, 4))
-    d = np.zeros(nrow)
-    owner = np.zeros(nrow, np.int64)
-    foot_s = np.zeros(nrow)
+    G, d, owner, foot_s, gaps, gap_s, F, Fs = _workspace(k)
+    G2, d2, owner2, foot2, gaps2, gap_s2, _, _ = _workspace(k)
+    Gm, dm, ownm, footm, gapsm, gap_sm, Fm, Fsm = _workspace(k)
     mu = np.zeros(nrow)
-    gaps = np.zeros(k)
-    gap_s = np.zeros(k)
-    F = np.zeros((k, 2))
-    Fs = np.zeros((k, 2))
-    G2 = np.zeros((nrow, 4))
-    d2 = np.zeros(nrow)
-    owner2 = np.zeros(nrow, np.int64)
-    foot2 = np.zeros(nrow)
     mu2 = np.zeros(nrow)
-    gaps2 = np.zeros(k)
-    gap_s2 = np.zeros(k)
     dq = np.zeros(4)
     dq2 = np.zeros(4)
     zero = np.zeros(4)
     pen_tol = 1e-9 * L          # a finger this far inside counts as touching (m)
     seg_tol = 1e-5 * L          # largest sagitta of a finger's chord along a concave stretch (m)
     qm = np.zeros(4)
-    Gm = np.zeros((nrow, 4))
-    dm = np.zeros(nrow)
-    ownm = np.zeros(nrow, np.int64)
-    footm = np.zeros(nrow)
-    gapsm = np.zeros(k)
-    gap_sm = np.zeros(k)
-    Fm = np.zeros((k, 2))
-    Fsm = np.zeros((k, 2))
     active_tol = 1e-7 * L
     active_window = 1e-4 * L    # rows this close count as touching for the step limit
     hmax = 0.02 * L             # largest finger displacement in one step (m)
@@ -691,15 +680,7 @@ def min_gap_along(qa, dq, m, A, B, C, boxes, corners, table, sig0, dsig):
     """Smallest true finger gap (m) at the m - 1 interior points qa + t dq, t = 1/m .. (m-1)/m, of a straight
     path in configuration space (the endpoints are not checked)."""
     k = table.shape[1]
-    nrow = k * (MAX_FEET + 1) + 1
-    G = np.zeros((nrow, 4))
-    d = np.zeros(nrow)
-    owner = np.zeros(nrow, np.int64)
-    foot_s = np.zeros(nrow)
-    gaps = np.zeros(k)
-    gap_s = np.zeros(k)
-    F = np.zeros((k, 2))
-    Fs = np.zeros((k, 2))
+    G, d, owner, foot_s, gaps, gap_s, F, Fs = _workspace(k)
     q = np.zeros(4)
     worst = np.inf
     for i in range(1, m):
