@@ -580,10 +580,11 @@ def evaluate_grasp(hw: CellHardware, plan: PickPlan, state: PerceptionState) -> 
 @dataclass(frozen=True)
 class LiftCheck:
     """The lift: tcp and object rise (m, the object's centre of mass), its slip relative to the tcp during the
-    lift (mm, of the centre of mass), its tilt from upright after the lift (deg), whether the object is
-    still between the fingers (the mean of the finger centres lies inside
-    the object's outline, carried by its measured motion), how many fingers touch it, and ``held``
-    (rose with the gripper (>= 80 % of the tcp's rise), between the fingers, >= 2 fingers in contact)."""
+    lift (mm, of the centre of mass), its tilt from upright after the lift (deg), whether the mean of the
+    finger centres lies inside the object's outline (carried by its measured motion; reported only: a grasp in
+    a concavity holds the part with the mean outside it), how many fingers touch it, and ``held``: the part is
+    judged from the contacts and its motion with the gripper: >= 2 fingers touch it and it rose with the
+    gripper (>= 80 % of the tcp's rise)."""
 
     tcp_rise: float
     object_rise: float
@@ -626,7 +627,7 @@ def lift_object(hw: CellHardware, motion: MotionPlan, state: PerceptionState, co
     M = motion_since_perception(hw, state)
     mid = _apply(_inverse(M), np.asarray(g.finger_positions())[:, :2].mean(axis=0)[None])   # perception frame
     between = bool(state.perception.contour.contains(mid)[0])
-    held = obj_rise >= 0.8 * tcp_rise and between and n_touch >= 2
+    held = obj_rise >= 0.8 * tcp_rise and n_touch >= 2
     return LiftCheck(tcp_rise, obj_rise, slip * 1e3, tilt, bool(between), int(n_touch), bool(held))
 
 
@@ -640,8 +641,6 @@ def classify(plan: PickPlan, ev: GraspEvaluation, lift: LiftCheck, closing: Clos
         why = []
         if lift.object_rise < 0.8 * lift.tcp_rise:
             why.append(f"object rose {lift.object_rise * 1e3:.1f} of {lift.tcp_rise * 1e3:.1f} mm")
-        if not lift.between_fingers:
-            why.append("object no longer between the fingers")
         if lift.fingers_in_contact < 2:
             why.append(f"{lift.fingers_in_contact} finger(s) in contact")
         return Outcome.LOST, "lift failed: " + ", ".join(why)
