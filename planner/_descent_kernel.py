@@ -460,6 +460,17 @@ def _corner_of(s, corners, n):
 
 
 @njit(cache=True)
+def _finger_move(F, Fs, q, dq, f):
+    """Length (m) of finger f's first-order displacement for the configuration step dq at q (F, Fs: finger
+    positions and their sigma derivatives at q)."""
+    relx = F[f, 0] - q[0]
+    rely = F[f, 1] - q[1]
+    vx = dq[0] - rely * dq[2] + Fs[f, 0] * dq[3]
+    vy = dq[1] + relx * dq[2] + Fs[f, 1] * dq[3]
+    return math.sqrt(vx * vx + vy * vy)
+
+
+@njit(cache=True)
 def _workspace(k):
     """Arrays _constraints fills for k fingers: rows G, d, owner, foot_s; per finger gaps, gap_s, F, Fs."""
     nrow = k * (MAX_FEET + 1) + 1
@@ -563,14 +574,8 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
             break
         # cap the largest finger displacement at h (scaling keeps the linearised rows feasible)
         fmax = 0.0
-        c = math.cos(q[2])
-        s = math.sin(q[2])
         for f in range(k):
-            relx = F[f, 0] - q[0]
-            rely = F[f, 1] - q[1]
-            vx = dq[0] - rely * dq[2] + Fs[f, 0] * dq[3]
-            vy = dq[1] + relx * dq[2] + Fs[f, 1] * dq[3]
-            fmax = max(fmax, math.sqrt(vx * vx + vy * vy))
+            fmax = max(fmax, _finger_move(F, Fs, q, dq, f))
         # a finger touching a concave stretch moves on a chord of it: keep the chord's sagitta
         # (kappa c^2 / 8) below seg_tol, so the straight step between accepted configurations stays free
         # (per finger: a finger resting in a tight notch while the others slide barely moves and does not
@@ -585,12 +590,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
                 if kap > 0.0:
                     lim = math.sqrt(8.0 * seg_tol / kap)
                     hstep = min(hstep, lim)
-                    f = owner[r]
-                    relx = F[f, 0] - q[0]
-                    rely = F[f, 1] - q[1]
-                    vx = dq[0] - rely * dq[2] + Fs[f, 0] * dq[3]
-                    vy = dq[1] + relx * dq[2] + Fs[f, 1] * dq[3]
-                    vf = math.sqrt(vx * vx + vy * vy)
+                    vf = _finger_move(F, Fs, q, dq, owner[r])
                     if vf * scale > lim:
                         scale = lim / vf
         accepted = False
@@ -634,11 +634,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
             # (nearly parallel rows, e.g. at a wedge) is no repair: reject the step instead
             cmax = 0.0
             for f in range(k):
-                relx = F[f, 0] - qt[0]
-                rely = F[f, 1] - qt[1]
-                vx = dq2[0] - rely * dq2[2] + Fs[f, 0] * dq2[3]
-                vy = dq2[1] + relx * dq2[2] + Fs[f, 1] * dq2[3]
-                cmax = max(cmax, math.sqrt(vx * vx + vy * vy))
+                cmax = max(cmax, _finger_move(F, Fs, qt, dq2, f))
             if cmax > max(hstep, scale * fmax):
                 break
             for v in range(4):
