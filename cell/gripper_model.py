@@ -147,7 +147,7 @@ class FingerSpec:
 class GripperParams:
     """A one-parameter gripper of vertical cylindrical fingers below a palm (SI units).
 
-    kind, sigma_max, c: the planner gripper (conventions.md); c only for ``parallel-jaw``.
+    kind, sigma_max, c: the planner gripper (docs/formats.md); c only for ``parallel-jaw``.
     sigma_min: lower stroke limit; None gives the smallest opening at which no two fingers are
         closer than ``finger_gap`` (surface to surface). sigma_min = sigma_max is rejected.
     finger_radius, finger_length: finger cylinder (m).
@@ -206,7 +206,7 @@ class GripperParams:
     # ------------------------------------------------------------------ constructors
     @classmethod
     def from_planner(cls, gripper: Gripper | Mapping[str, Any], **kwargs) -> "GripperParams":
-        """From a planner gripper or its conventions dict (``{"type": ..., "sigma_max": ..., "c": ...}``);
+        """From a planner gripper or its gripper-file dict (docs/formats.md: ``{"type": ..., "sigma_max": ..., "c": ...}``);
         keyword arguments set the physical fields (finger_radius, ...)."""
         g = gripper_from_dict(gripper) if isinstance(gripper, Mapping) else gripper
         if not isinstance(g, Gripper):

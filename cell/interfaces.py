@@ -120,7 +120,7 @@ class Arm(Protocol):
 
 @runtime_checkable
 class Gripper(Protocol):
-    """The one-parameter gripper (sigma = the opening, conventions.md). ``move(sigma, speed, force)``
+    """The one-parameter gripper (sigma = the opening, docs/formats.md). ``move(sigma, speed, force)``
     starts a move (returns at once); the drive stops where the fingers are blocked at ``force`` (N, at
     most ``max_force``; speed at most ``max_speed`` m/s). Stroke: [sigma_lower, params.sigma_max].
     ``finger_positions()``: finger centres (n, 3), table frame, from the gripper's state estimate.
