@@ -186,20 +186,23 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
     grasps = [g.grasp for g in report.grasps]
     desc = _Descender(contour, gripper, grasps)
     drain = {}
-    examined = 0
+    # the components that get descents (largest first), their deepest cells and their cells, each in one
+    # pass over the grid (per-component scans cost O(cells) each)
+    chosen = [int(comp_ids[k]) for k in order if sizes[k] >= min_component_cells][:max_descents]
     for k in order:
-        lab = int(comp_ids[k])
-        if sizes[k] < min_component_cells or examined >= max_descents:
-            drain[lab] = UNKNOWN
-            continue
-        pos = ndimage.maximum_position(dist, labels, lab)
+        drain[int(comp_ids[k])] = UNKNOWN
+    members = ndimage.value_indices(labels, ignore_value=0) if chosen else {}
+    examined = 0
+    for lab in chosen:
+        idx = members[lab]  # the component's cells in C order: the first deepest one, as maximum_position
+        pos = [int(i[int(np.argmax(dist[idx]))]) for i in idx]
         q0 = np.r_[x[pos[0]], y[pos[1]], th[pos[2]], sigma]
         # the grid cell is free by the raster; start the exact descent where the exact test agrees
         res = desc.run(q0, {}, record=False)
         # two more exact descents from cells of the component drawn in a seeded order: a grid component
         # whose descents end in grasps of different components of free space (the grid joins them
         # across a barrier thinner than a cell) is MIXED, never counted as a cage
-        cells = np.argwhere(labels == lab)
+        cells = np.stack(members[lab], axis=1)
         rng = np.random.default_rng(lab)
         labs = {int(res.label)} - {UNKNOWN}
         for c in cells[rng.permutation(len(cells))[:checks]]:

@@ -32,10 +32,22 @@ ROOT = Path(__file__).resolve().parents[1]
 GRIPPERS = ROOT / "data" / "grippers"
 
 
-def bench_one(path: Path, gripper, rho: float, repeats: int, bruteforce: bool) -> dict:
+def outline_errors(corpus: Path) -> dict[str, float]:
+    """Each outline's own error (m): the max distance of its B-spline from the object's sampled outline, as
+    the corpus MANIFEST.json records it (``fit_max_error_m``); empty without a manifest."""
+    man = corpus / "MANIFEST.json"
+    if not man.is_file():
+        return {}
+    return {o["file"]: float(o["fit_max_error_m"]) for o in json.loads(man.read_text())["outlines"]}
+
+
+def bench_one(path: Path, gripper, rho: float, repeats: int, bruteforce: bool, input_error: float = 0.0) -> dict:
     contour = prepare_contour(load_contour(path))
+    offset_s = 0.0
     if rho > 0:
-        contour = offset_contour(contour, rho)
+        t0 = time.perf_counter()
+        contour = offset_contour(contour, rho, input_error=input_error)
+        offset_s = time.perf_counter() - t0
     analyze(contour, gripper)                        # warm (kernel load, caches)
     runs = []
     for _ in range(repeats):
@@ -45,7 +57,7 @@ def bench_one(path: Path, gripper, rho: float, repeats: int, bruteforce: bool) -
     ranked = report.ranked(DEFAULT_MIN_PERSISTENCE)
     row = {"outline": path.name.replace(".contour.json", ""), "spans": contour.n, "grasps": len(report.grasps),
            "certified": sum(g.certified for g in report.grasps), "persistent": len(ranked),
-           "analysis_s": statistics.median(runs), "stages_s": report.timings_s,
+           "analysis_s": statistics.median(runs), "offset_s": offset_s, "input_error_m": input_error, "stages_s": report.timings_s,
            "bound_m": report.caging_bound, "violations": []}
     for k, g in enumerate(report.grasps):
         if g.certified and g.escape is not None and g.escape.sigma > report.caging_bound + 1e-7 * contour.size:
@@ -72,15 +84,15 @@ def bench_one(path: Path, gripper, rho: float, repeats: int, bruteforce: bool) -
 
 
 def markdown(rows: list[dict], gripper_name: str) -> str:
-    head = ("| outline | spans | grasps | certified | persistent | analysis ms | target ms | brute force s | ratio |\n"
-            "|---|---|---|---|---|---|---|---|---|\n")
+    head = ("| outline | spans | grasps | certified | persistent | offset ms | analysis ms | target ms | brute force s "
+            "| ratio |\n|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for r in rows:
         t = f"{r['target_s'] * 1e3:.0f}" if r.get("target_s") is not None else "-"
         bf = f"{r['bruteforce_s']:.1f}" if "bruteforce_s" in r else "-"
         ra = f"{r['ratio']:.0f}x" if "ratio" in r else "-"
         lines.append(f"| {r['outline']} | {r['spans']} | {r['grasps']} | {r['certified']} | {r['persistent']} | "
-                     f"{r['analysis_s'] * 1e3:.0f} | {t} | {bf} | {ra} |")
+                     f"{r.get('offset_s', 0.0) * 1e3:.0f} | {r['analysis_s'] * 1e3:.0f} | {t} | {bf} | {ra} |")
     a = [r["analysis_s"] for r in rows]
     t = [r["target_s"] for r in rows if r.get("target_s") is not None]
     summ = (f"\n{gripper_name}: {len(rows)} outlines; analysis median {statistics.median(a) * 1e3:.0f} ms, "
@@ -98,6 +110,10 @@ def main(argv=None) -> int:
     ap.add_argument("--gripper", nargs="+", default=["equilateral", "two-finger"])
     ap.add_argument("--finger-radius", type=float, default=0.005, help="m (default 0.005)")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--outline-error", choices=("manifest", "zero"), default="manifest",
+                    help="how well each outline is known, which sets the finger-radius offset's tolerance to "
+                         "max(0.1 mm, half of it): 'manifest' (each outline's fit error recorded in the corpus "
+                         "MANIFEST.json, default) or 'zero' (the file is exact: 0.1 mm)")
     ap.add_argument("--bruteforce", action="store_true", help="also time planner.bruteforce at its default grid")
     ap.add_argument("--limit", type=int, default=None, help="only the first N outlines")
     ap.add_argument("--json", help="write every row to this file")
@@ -112,9 +128,11 @@ def main(argv=None) -> int:
     for name in args.gripper:
         gripper = load_gripper(GRIPPERS / f"{name}.gripper.json")
         rows = []
+        errors = outline_errors(Path(args.corpus)) if args.outline_error == "manifest" else {}
         for f in tqdm(files, desc=name, file=sys.stderr):
             try:
-                rows.append(bench_one(f, gripper, args.finger_radius, args.repeats, args.bruteforce))
+                rows.append(bench_one(f, gripper, args.finger_radius, args.repeats, args.bruteforce,
+                                      errors.get(f.name, 0.0)))
             except Exception as exc:          # a benchmark reports every outline, failures included
                 rows.append({"outline": f.name, "error": f"{type(exc).__name__}: {exc}", "spans": 0, "grasps": 0,
                              "certified": 0, "persistent": 0, "analysis_s": float("nan"), "violations": [str(exc)]})
