@@ -1,6 +1,7 @@
-"""Command line: ``python -m planner cage CONTOUR GRIPPER`` and ``python -m planner plot CONTOUR GRIPPER``.
+"""Command line: ``python -m planner cage|target|plot CONTOUR GRIPPER`` (file formats: docs/formats.md).
 
-Errors in the input (files, fields, shapes) end with one line on stderr and exit status 2.
+Errors in the input (files, fields, shapes, option values, output paths) end with one line ``error: ...`` on
+stderr and exit status 2, before any analysis is run where they can be known beforehand.
 """
 from __future__ import annotations
 
@@ -8,27 +9,96 @@ import argparse
 import json
 import logging
 import math
+import os
 import sys
 from pathlib import Path
 
 from .contour import ContourError
 from .grippers import GripperError
-from .io import InputError, load_contour, load_gripper, report_to_dict
+from .io import InputError, check_scale, load_contour, load_gripper, report_to_dict
 
 log = logging.getLogger("planner")
 
 EXIT_INPUT = 2
 
+#: most samples per span of the three-finger stratum (--samples-per-span); the default is 8
+MAX_SAMPLES_PER_SPAN = 64
+#: budget of the three-finger stratum: samples per span x n^3 (n control points) at most this (the default 8
+#: samples on the largest accepted outline, 300 control points: about 0.6 GB and 10 s)
+STRATUM_BUDGET = 8 * 300 ** 3
+#: figure suffixes the plots can be written as
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg", ".eps", ".ps", ".tif", ".tiff", ".webp")
 
-def _prepare(args):
-    contour = load_contour(args.contour)
-    gripper = load_gripper(args.gripper)
+EPILOG = "File formats (contour, gripper, caging report, target JSON): see docs/formats.md."
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the CLI's error form: one line ``error: ...`` on stderr, exit status 2."""
+
+    def error(self, message: str):
+        sys.stderr.write(f"error: {message} (see {self.prog} --help)\n")
+        raise SystemExit(EXIT_INPUT)
+
+
+def _check_output(path, option: str, figure: bool = False) -> None:
+    """An output path must name a file in an existing, writable folder (checked before any work)."""
+    if path is None:
+        return
+    p = Path(path)
+    if str(path).endswith(os.sep) or p.is_dir():
+        raise InputError(f"{option} {path}: is a folder, give a file name")
+    folder = p.parent
+    if not folder.is_dir():
+        raise InputError(f"{option} {path}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise InputError(f"{option} {path}: cannot write into folder {folder} (permission denied)")
+    if figure and p.suffix.lower() not in FIGURE_SUFFIXES:
+        raise InputError(f"{option} {path}: the figure's type comes from the suffix: use one of "
+                         f"{', '.join(FIGURE_SUFFIXES)}")
+
+
+def _check_options(args) -> None:
+    """Option values that can be checked before the files are read."""
+    spp = args.samples_per_span
+    if not 1 <= spp <= MAX_SAMPLES_PER_SPAN:
+        raise InputError(f"--samples-per-span must be between 1 and {MAX_SAMPLES_PER_SPAN}, got {spp}")
     if args.finger_radius < 0 or not math.isfinite(args.finger_radius):
         raise InputError(f"--finger-radius must be a non-negative number of metres, got {args.finger_radius}")
+    if args.command == "target":
+        if not (math.isfinite(args.margin) and args.margin >= 0):
+            raise InputError(f"--margin must be a non-negative number of metres (finger clearance), got {args.margin}")
+        if not (math.isfinite(args.puncture_margin) and 0 < args.puncture_margin < 1):
+            raise InputError(f"--puncture-margin must lie strictly between 0 and 1 (the fraction of the cage depth "
+                             f"kept below the puncture), got {args.puncture_margin}")
+        if args.char_length is not None and not (math.isfinite(args.char_length) and args.char_length > 0):
+            raise InputError(f"--char-length must be a positive number of metres, got {args.char_length}")
+        if args.min_persistence < 0 or not math.isfinite(args.min_persistence):
+            raise InputError(f"--min-persistence must be a non-negative number of metres, got {args.min_persistence}")
+        if args.max_plans < 1:
+            raise InputError(f"--max-plans must be at least 1, got {args.max_plans}")
+        if args.grasp is not None and args.grasp < 0:
+            raise InputError(f"--grasp must be a grasp number (0, 1, ...), got {args.grasp}")
+    if args.command == "plot" and args.grasp < 0:
+        raise InputError(f"--grasp must be a grasp number (0, 1, ...), got {args.grasp}")
+    _check_output(getattr(args, "json", None), "--json")
+    _check_output(getattr(args, "plot", None), "--plot", figure=True)
+    _check_output(getattr(args, "out", None), "--out", figure=True)
+
+
+def _prepare(args):
+    _check_options(args)
+    contour = load_contour(args.contour)
+    gripper = load_gripper(args.gripper)
+    check_scale(contour, gripper, where=str(args.contour))
     if args.finger_radius > 0:
         from .offset import offset_contour
         from .analysis import prepare_contour
         contour = offset_contour(prepare_contour(contour), args.finger_radius)
+    work = args.samples_per_span * contour.n ** 3
+    if work > STRATUM_BUDGET:
+        most = max(1, STRATUM_BUDGET // contour.n ** 3)
+        raise InputError(f"--samples-per-span {args.samples_per_span} with {contour.n} control points is beyond the "
+                         f"planner's budget (samples per span x n^3 <= {STRATUM_BUDGET:.3g}): use at most {most}")
     return contour, gripper
 
 
@@ -95,10 +165,6 @@ def cmd_target(args) -> int:
     if not report.grasps:
         raise TargetError("the object has no immobilizing grasp for this gripper: nothing to target")
     kw = dict(margin=args.margin, puncture_margin=args.puncture_margin, char_length=args.char_length)
-    if args.min_persistence < 0 or not math.isfinite(args.min_persistence):
-        raise InputError(f"--min-persistence must be a non-negative number of metres, got {args.min_persistence}")
-    if args.max_plans < 1:
-        raise InputError(f"--max-plans must be at least 1, got {args.max_plans}")
     chosen = args.grasp
     if chosen is not None and not (0 <= chosen < len(report.grasps)):
         raise TargetError(f"grasp {chosen} does not exist: the report has {len(report.grasps)} grasp(s) "
@@ -161,29 +227,33 @@ def cmd_target(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m planner", description="Three-finger caging planner")
+    ap = _Parser(prog="python -m planner", description="Three-finger caging planner", epilog=EPILOG)
     ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = ap.add_subparsers(dest="command", required=True)
 
     def common(p):
-        p.add_argument("contour", help="*.contour.json (closed quadratic B-spline, metres)")
-        p.add_argument("gripper", help="*.gripper.json (conventions' gripper table)")
+        p.add_argument("contour", help="*.contour.json (closed quadratic B-spline, metres; at most 300 control "
+                                       "points, size 1 mm to 10 m, within 100 m of the origin)")
+        p.add_argument("gripper", help="*.gripper.json (type and fields, metres)")
         p.add_argument("--finger-radius", type=float, default=0.0, metavar="R",
                        help="finger radius in metres: the outline is grown by R first (default 0: point fingers)")
         p.add_argument("--samples-per-span", type=int, default=8, metavar="N",
-                       help="samples per span for the three-finger stratum (default 8)")
+                       help=f"samples per span for the three-finger stratum, 1..{MAX_SAMPLES_PER_SPAN} (default 8)")
 
-    p = sub.add_parser("cage", help="immobilizing grasps and their punctures")
+    p = sub.add_parser("cage", help="immobilizing grasps and their punctures", epilog=EPILOG)
     common(p)
-    p.add_argument("--json", metavar="OUT", help="write the caging report (conventions.md) to OUT")
+    p.add_argument("--json", metavar="OUT", help="write the caging report (JSON) to OUT")
     p.set_defaults(func=cmd_cage)
-    p = sub.add_parser("target", help="caging target with maximal displacement tolerance, and the grasp ranking")
+    p = sub.add_parser("target", help="caging target with maximal displacement tolerance, and the grasp ranking",
+                       epilog=EPILOG)
     common(p)
     p.add_argument("--grasp", type=int, default=None, help="grasp to target (default: the most tolerant)")
-    p.add_argument("--margin", type=float, default=0.0005, help="finger clearance at the target, m (default 0.0005)")
+    p.add_argument("--margin", type=float, default=0.0005, help="finger clearance at the target, m, >= 0 (default 0.0005)")
     p.add_argument("--puncture-margin", type=float, default=0.15,
-                   help="keep sigma_t below sigma_1 - this fraction of the cage depth (default 0.15)")
-    p.add_argument("--char-length", type=float, default=None, help="L_c weighting dtheta, m (default: object radius)")
+                   help="keep sigma_t below sigma_1 - this fraction of the cage depth, strictly between 0 and 1 "
+                        "(default 0.15)")
+    p.add_argument("--char-length", type=float, default=None,
+                   help="L_c weighting dtheta, m, > 0 (default: the object's mean radius)")
     p.add_argument("--min-persistence", type=float, default=1e-3,
                    help="rank only grasps whose cage is at least this deep before it joins an older grasp's or the "
                         "outside, m (default 0.001: deeper than the ripples a camera outline carries)")
@@ -191,10 +261,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="OUT", help="write the target and ranking as JSON")
     p.add_argument("--plot", metavar="PNG", help="draw the cage slice at sigma_t")
     p.set_defaults(func=cmd_target)
-    p = sub.add_parser("plot", help="contact space, cage and grasp figure")
+    p = sub.add_parser("plot", help="contact space, cage and grasp figure", epilog=EPILOG)
     common(p)
     p.add_argument("--grasp", type=int, default=0, help="which grasp's cage to shade (default 0)")
-    p.add_argument("--out", default="cage.png", help="output image (default cage.png)")
+    p.add_argument("--out", default="cage.png", help="output image, type by suffix (.png, .pdf, .svg; default cage.png)")
     p.set_defaults(func=cmd_plot)
     return ap
 

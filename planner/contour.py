@@ -390,6 +390,14 @@ class Contour:
         scale = self.size
         if not scale > 0:
             raise ContourError("contour is degenerate: all control points coincide")
+        # a control point repeated next to itself stops the curve (zero velocity at the span joint): its
+        # tangent and normal are undefined there and the equations become singular
+        step = np.linalg.norm(np.roll(self.control_points, -1, axis=0) - self.control_points, axis=1)
+        rep = np.nonzero(step <= 1e-12 * scale)[0]
+        if rep.size:
+            k = int(rep[0])
+            raise ContourError(f"control points {k} and {(k + 1) % self.n} (counting from 0) coincide at "
+                               f"{self.control_points[k].tolist()}: remove the repeated point")
         speed = np.linalg.norm(self.d1(np.arange(self.n) + 0.5), axis=-1)
         if np.any(speed < 1e-9 * scale):
             raise ContourError("contour has a degenerate span (repeated control points)")
