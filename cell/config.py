@@ -28,7 +28,7 @@ from .objects import MESHES
 
 __all__ = [
     "Outcome", "SETUP_FAILURES", "Fault", "ConfigError", "Vibration", "PickConfig", "ObjectSpec", "CellLayout",
-    "GRIPPER_DEFAULTS", "PARK_Q", "IIWA_VELOCITY_LIMITS", "MESH_MARGIN", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
+    "GRIPPER_DEFAULTS", "PARK_Q", "IIWA_VELOCITY_LIMITS", "MESH_MARGIN", "PART_MARGIN", "PART_OUTLINE_FRACTION", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
     "make_gripper_params", "object_contour", "gui_available", "jsonable",
 ]
 
@@ -73,9 +73,17 @@ PARK_Q = (-math.pi / 2,) + tuple(HOME_Q[1:])
 #: LBR iiwa 7 R800 maximum joint speeds (rad/s) from KUKA's data sheet (98, 98, 100, 130, 140, 180, 180 deg/s)
 IIWA_VELOCITY_LIMITS = tuple(round(math.radians(v), 4) for v in (98, 98, 100, 130, 140, 180, 180))
 
-#: default growth (m) of a mesh object's perceived outline: its convex (V-HACD) collision parts stand
-#: out of the rendered surface the camera sees, and mesh bodies behave ~1 mm larger (field notes)
+#: default growth (m) of the duck's perceived outline: its convex (V-HACD) collision parts stand out of
+#: the rendered surface the camera sees
 MESH_MARGIN = 0.002
+#: default growth (m) of a mesh part's perceived outline (cell.parts: the camera sees its convex pieces,
+#: the collision shape itself; this covers the 0.1 mm collision margin and the fit)
+PART_MARGIN = 0.0005
+#: the fingertip height chosen for a 3-D part: this fraction of its perceived height (at least
+#: PickConfig.fingertip_height); the slab above it is the outline planned on
+PART_OUTLINE_FRACTION = 0.3
+#: the slab planned on is at least this thick (m): the outline height stays this far below the part's top
+MIN_SLAB = 0.004
 
 
 
@@ -160,13 +168,20 @@ class Vibration:
 
 
 def _object_spec(spec) -> str:
-    """A validated object spec (shape name, contour file or mesh name) as a string; ConfigError now
-    rather than mid-run."""
+    """A validated object spec (shape name, contour file, or a mesh part: a library name or an OBJ / STL /
+    URDF file with optional ``?scale=...&density=...``, see cell.parts) as a string; ConfigError now rather
+    than mid-run (a mesh part's file is checked to exist here, read when the cell is built)."""
     if not isinstance(spec, (str, os.PathLike)) or not str(spec):
         raise ConfigError(f"object must be a shape name, a contour file or a mesh name, got {spec!r}")
     spec = str(spec)
-    if spec not in MESHES:
-        object_contour(spec)
+    if spec in MESHES:
+        from .parts import PartError, check_spec
+
+        try:
+            return check_spec(spec)
+        except PartError as exc:
+            raise ConfigError(str(exc)) from None
+    object_contour(spec)
     return spec
 
 
@@ -283,8 +298,11 @@ class PickConfig:
     """One pick run (SI units; poses in the table frame).
 
     object: a shape name of planner.shapes (``pear``, ``peanut``, ...), a ``*.contour.json`` file (object
-        frame, m) or a mesh of cell.objects.MESHES (``duck``). object_pose: (x, y, theta) of the object
-        frame on the table. object_height, object_mass: prism height (m) and mass (kg).
+        frame, m) or a mesh part (cell.parts: ``duck``, ``teddy``, ``mug``, ``random_urdfs/NNN``, ... or an
+        ``.obj`` / ``.stl`` / ``.urdf`` file; ``PATH?scale=S&density=D``: file units x S = metres, density
+        in kg/m^3). object_pose: (x, y, theta) of the object frame on the table (a mesh part: its rest
+        frame, origin over its centre of mass). object_height: prism height (m); object_mass (kg; a mesh
+        part's density replaces it).
     gripper: a gripper kind ('equilateral', 'parallel-jaw', 'two-finger') or a GripperParams; sigma_max, c
         override the kind's defaults (GRIPPER_DEFAULTS).
     finger_friction: finger contact friction while approaching and closing (0 = frictionless, the theory's
@@ -299,10 +317,18 @@ class PickConfig:
     target: 'auto' (planner.target.plan_target when that module exists, else the midpoint rule),
         'planner' (require it) or 'midpoint' (the grasp pose opened to sigma0 + 0.5 (sigma1 - sigma0)).
     sigma_margin: the midpoint opening stays this far below sigma_max (m).
-    fingertip_height: fingertip height above the table at the grasp (m). hover_height: fingertips above the
-        object's top before the descent (m). lift_height (m).
+    fingertip_height: fingertip height above the table at the grasp (m; for a mesh part the lowest one,
+        see outline_height). hover_height: fingertips above the object's top before the descent (m).
+        lift_height (m).
+    outline_height: the height above the table (m) of the fingertips at the grasp and of the bottom of the
+        slab whose outline is planned on (the fingers touch the part between their tips and the palm).
+        None = chosen per part: a prism (vertical walls) is planned on its top-face outline with the
+        fingertips at fingertip_height; a mesh part on the slab above max(fingertip_height,
+        PART_OUTLINE_FRACTION x its perceived height), at most MIN_SLAB below its top
+        (:meth:`outline_height_for`). The run report states it (perception.outline_height).
     object_margin: the perceived outline is grown by finger radius + this (m) for planning; None = 0 for
-        prisms and MESH_MARGIN for meshes (their convex collision parts stand out of the rendered surface).
+        prisms, MESH_MARGIN for the duck (its convex collision parts stand out of the rendered surface)
+        and PART_MARGIN for the other mesh parts (the camera sees their collision pieces).
     sigma_tolerance, position_tolerance (m): 'grasped-predicted' bounds on |sigma - sigma_0| and on the
         gripper position relative to the object.
     min_persistence: only grasps whose cage is at least this deep (m, elder-rule persistence, see
@@ -341,6 +367,7 @@ class PickConfig:
     fingertip_height: float = 0.005
     hover_height: float = 0.05
     lift_height: float = 0.10
+    outline_height: float | None = None
     object_margin: float | None = None
     sigma_tolerance: float = 1e-3
     position_tolerance: float = 2e-3
@@ -407,6 +434,8 @@ class PickConfig:
         _finite("fingertip_height (m)", self.fingertip_height, 0.0, 0.05, strict_lo=True)
         _finite("hover_height (m)", self.hover_height, 0.005, 0.2)
         _finite("lift_height (m)", self.lift_height, 0.0, 0.3, strict_lo=True)
+        if self.outline_height is not None:
+            _finite("outline_height (m)", self.outline_height, 0.0, 0.1, strict_lo=True)
         if self.object_margin is not None:
             _finite("object_margin (m)", self.object_margin, 0.0, 0.01)
         _finite("sigma_tolerance (m)", self.sigma_tolerance, 0.0, 0.05, strict_lo=True)
@@ -463,7 +492,24 @@ class PickConfig:
         """The object margin actually used (m)."""
         if self.object_margin is not None:
             return float(self.object_margin)
-        return MESH_MARGIN if self.object in MESHES else 0.0
+        if self.object in MESHES:
+            return MESH_MARGIN if self.object.partition("?")[0] == "duck" else PART_MARGIN
+        return 0.0
+
+    @property
+    def is_mesh_part(self) -> bool:
+        """Whether the object to pick is a mesh part (cell.parts) rather than a prism."""
+        return self.object in MESHES
+
+    def outline_height_for(self, top_height: float) -> float | None:
+        """The outline height (m above the table, see the class doc) for a part perceived ``top_height``
+        (m) tall; None = a prism's top-face outline (fingertips at fingertip_height)."""
+        if self.outline_height is not None:
+            return float(self.outline_height)
+        if not self.is_mesh_part:
+            return None
+        h = max(self.fingertip_height, PART_OUTLINE_FRACTION * float(top_height))
+        return float(max(min(h, float(top_height) - MIN_SLAB), 0.5 * self.fingertip_height))
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -510,5 +556,5 @@ def object_contour(spec: str) -> Contour:
             msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise ConfigError(f"bad contour file {spec}: {msg}") from None
     known = ", ".join(list(shapes.SHAPES) + list(MESHES))
-    raise ConfigError(f"unknown object {spec!r} (a contour file or one of: {known})")
+    raise ConfigError(f"unknown object {spec!r} (a contour file, an .obj, .stl or .urdf file, or one of: {known})")
 

@@ -1,4 +1,5 @@
-"""Objects of the pick cell in PyBullet: extruded prisms from planner contours, and shipped meshes.
+"""Objects of the pick cell in PyBullet: extruded prisms from planner contours, and mesh parts (the duck,
+the part library of pybullet_data meshes and a user's OBJ / STL / URDF files, made by :mod:`cell.parts`).
 
 Frames: the world is the table frame (metres, z up, table surface at ``z = table_z``). A prism's
 body (link) frame is the contour's object frame with z = 0 on the prism's BOTTOM face, so an upright
@@ -23,6 +24,7 @@ import logging
 import os
 import tempfile
 from dataclasses import dataclass
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -365,12 +367,46 @@ def spawn_prism(client: int, contour: Contour, height: float, pose_xy_theta=(0.0
 
 
 # ---------------------------------------------------------------------------------------- meshes
-MESHES = {
-    # name: collision OBJ made of convex parts (one ``o`` group each), visual OBJ, scale, and the
-    # rotation (x, y, z, w) that makes the mesh upright (z up); all files in pybullet_data
-    "duck": {"collision_obj": "duck_vhacd.obj", "visual_obj": "duck.obj", "scale": 0.05,
-             "upright": (float(np.sin(np.pi / 4)), 0.0, 0.0, float(np.cos(np.pi / 4)))},
-}
+#: the duck: the mesh shipped with its V-HACD parts in pybullet_data, spawned in its own mesh frame (the
+#: collision OBJ of convex parts, one ``o`` group each, the visual OBJ, the scale and the rotation
+#: (x, y, z, w) that makes the mesh upright)
+_DUCK = {"collision_obj": "duck_vhacd.obj", "visual_obj": "duck.obj", "scale": 0.05,
+         "upright": (float(np.sin(np.pi / 4)), 0.0, 0.0, float(np.cos(np.pi / 4)))}
+
+
+class _Meshes(Mapping):
+    """The mesh objects the cell knows, as a read-only mapping keyed by object spec.
+
+    ``spec in MESHES`` is true for every part spec of :mod:`cell.parts` (the duck, the library names of
+    pybullet_data meshes such as ``teddy``, ``mug``, ``random_urdfs/000``, and paths of ``.obj``, ``.stl``
+    and ``.urdf`` files, optionally with ``?scale=...&density=...``), by the spec's form; iterating
+    lists the library names (with ``random_urdfs/NNN`` standing for the thousand random URDFs)."""
+
+    def __contains__(self, spec) -> bool:
+        from .parts import is_part_spec
+
+        return is_part_spec(spec)
+
+    def __getitem__(self, spec):
+        if spec == "duck":
+            return _DUCK
+        if spec in self:
+            return {"spec": str(spec)}
+        raise KeyError(spec)
+
+    def __iter__(self):
+        from .parts import library_names
+
+        return iter(library_names())
+
+    def __len__(self) -> int:
+        from .parts import library_names
+
+        return len(library_names())
+
+
+#: object specs that are meshes (see :class:`_Meshes`)
+MESHES = _Meshes()
 
 
 def _obj_parts(path: str) -> list[np.ndarray]:
@@ -427,29 +463,93 @@ def _quat_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
 
 def spawn_mesh(client: int, name: str = "duck", pose_xy_theta=(0.0, 0.0, 0.0), table_z: float = 0.0,
                mass: float = 0.1, friction: float = 0.5, *, drop: float = 0.0,
-               collision_margin: float = 1e-4, rgba=None) -> int:
-    """Spawn a mesh object shipped in pybullet_data (see :data:`MESHES`) upright on the table.
+               collision_margin: float = 1e-4, rgba=None, mesh_dir: str | os.PathLike | None = None) -> int:
+    """Spawn a mesh object (a part spec of :data:`MESHES`) resting on the table; returns the body id.
 
-    The link frame is the mesh frame turned upright and yawed by ``theta`` (rad) about z, its origin
-    over (x, y) (m), its lowest collision vertex at ``table_z + drop`` (m). The collision shape is
-    the compound of the mesh's convex (V-HACD) parts; mass properties (centre of mass, principal
-    inertia) are computed from those parts for ``mass`` (kg). Returns the body id."""
+    ``name``: ``duck`` or any part spec of :mod:`cell.parts` (a library name such as ``teddy``, ``mug``,
+    ``random_urdfs/000``, or an ``.obj`` / ``.stl`` / ``.urdf`` file, ``?scale=...&density=...``).
+    pose_xy_theta: (x, y, theta) (m, m, rad). mass (kg; a spec's density replaces it: density x volume).
+
+    A part of cell.parts: the link frame is its rest frame (z up, z = 0 at its lowest point, the origin over
+    its centre of mass) yawed by theta, its origin at (x, y, table_z + drop); collision and visual shape are
+    its convex pieces; mass properties from its mesh (cell.parts.Part.mass_properties).
+    The duck: the link frame is the mesh frame turned upright and yawed by theta about z, its origin over
+    (x, y), its lowest collision vertex at ``table_z + drop`` (m); the collision shape is the compound of the
+    mesh's V-HACD parts, mass properties from those parts."""
     import pybullet as p
-    import pybullet_data
+
+    from .parts import PartError, load_part, parse_spec
 
     if name not in MESHES:
-        raise ObjectError(f"unknown mesh {name!r} (known: {', '.join(MESHES)})")
+        raise ObjectError(f"unknown mesh {name!r} (known: {', '.join(MESHES)}; or an .obj, .stl or .urdf file)")
     if not (mass > 0 and np.isfinite(mass)):
         raise ObjectError(f"mass must be positive, got {mass}")
-    spec = MESHES[name]
     pose = np.asarray(pose_xy_theta, dtype=float)
     if pose.shape != (3,) or not np.all(np.isfinite(pose)):
         raise ObjectError(f"pose_xy_theta must be finite (x, y, theta), got {pose_xy_theta!r}")
+    try:
+        src, params = parse_spec(name)
+    except PartError as exc:
+        raise ObjectError(str(exc)) from None
+    if src == "duck":
+        return _spawn_duck(client, pose, table_z, mass, friction, drop, collision_margin, rgba, params.get("density"))
+    try:
+        part = load_part(name, mesh_dir=mesh_dir)
+        m, com, I = part.mass_properties(mass)
+    except PartError as exc:
+        raise ObjectError(str(exc)) from None
+    moments, axes = principal_axes_near(I)
+    cs = p.createCollisionShape(p.GEOM_MESH, fileName=str(part.collision_obj), physicsClientId=client)
+    vs = p.createVisualShape(p.GEOM_MESH, fileName=str(part.collision_obj),
+                             rgbaColor=list(rgba) if rgba is not None else [0.85, 0.35, 0.2, 1.0],
+                             physicsClientId=client)
+    if cs < 0 or vs < 0:
+        raise ObjectError(f"PyBullet could not load the convex pieces of {name!r} ({part.collision_obj})")
+    body = p.createMultiBody(
+        baseMass=float(m), baseCollisionShapeIndex=cs, baseVisualShapeIndex=vs,
+        basePosition=[pose[0], pose[1], table_z + drop], baseOrientation=_quat_z(pose[2]),
+        baseInertialFramePosition=com.tolist(), baseInertialFrameOrientation=_quat_from_matrix(axes),
+        physicsClientId=client)
+    if body < 0:
+        raise ObjectError(f"PyBullet createMultiBody failed for {name!r}")
+    p.changeDynamics(body, -1, lateralFriction=float(friction), restitution=0.0,
+                     localInertiaDiagonal=moments.tolist(), collisionMargin=float(collision_margin),
+                     physicsClientId=client)
+    log.debug("spawned part %s as body %d: %d convex pieces, %.4g kg", name, body, len(part.pieces), m)
+    return int(body)
+
+
+def principal_axes_near(I: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Principal moments (3,) and axes (3, 3) (columns, a proper rotation) of the inertia tensor I, the
+    axes ordered and signed to lie nearest to the frame's own x, y, z (so that the body's inertial frame,
+    which PyBullet reports as its orientation, is about as upright as the part)."""
+    moments, axes = np.linalg.eigh(I)
+    order, free = [None] * 3, [0, 1, 2]
+    for ax in (2, 0, 1):                       # z first: the axis nearest the vertical
+        j = max(free, key=lambda k: abs(axes[ax, k]))
+        order[ax] = j
+        free.remove(j)
+    axes, moments = axes[:, order], moments[order]
+    axes = axes * np.where(np.diag(axes) < 0, -1.0, 1.0)[None, :]
+    if np.linalg.det(axes) < 0:
+        axes[:, 0] = -axes[:, 0]
+    return moments, axes
+
+
+def _spawn_duck(client, pose, table_z, mass, friction, drop, collision_margin, rgba, density=None) -> int:
+    """The duck of pybullet_data in its own mesh frame (see :func:`spawn_mesh`)."""
+    import pybullet as p
+    import pybullet_data
+    from scipy.spatial import ConvexHull
+
+    spec = _DUCK
     data = pybullet_data.getDataPath()
     col_path = os.path.join(data, spec["collision_obj"])
     vis_path = os.path.join(data, spec["visual_obj"])
     scale = float(spec["scale"])
     parts = [V * scale for V in _obj_parts(col_path)]
+    if density is not None:
+        mass = float(density) * float(sum(ConvexHull(V).volume for V in parts))
     com, I = convex_parts_mass_properties(parts, mass)
     moments, axes = np.linalg.eigh(I)
     if np.linalg.det(axes) < 0:
@@ -461,14 +561,14 @@ def spawn_mesh(client: int, name: str = "duck", pose_xy_theta=(0.0, 0.0, 0.0), t
     vkw = {} if rgba is None else {"rgbaColor": list(rgba)}
     vs = p.createVisualShape(p.GEOM_MESH, fileName=vis_path, meshScale=[scale] * 3, physicsClientId=client, **vkw)
     if cs < 0 or vs < 0:
-        raise ObjectError(f"PyBullet could not load the meshes of {name!r}")
+        raise ObjectError("PyBullet could not load the meshes of 'duck'")
     body = p.createMultiBody(
         baseMass=float(mass), baseCollisionShapeIndex=cs, baseVisualShapeIndex=vs,
         basePosition=[pose[0], pose[1], table_z + drop - zmin], baseOrientation=q,
         baseInertialFramePosition=com.tolist(), baseInertialFrameOrientation=_quat_from_matrix(axes),
         physicsClientId=client)
     if body < 0:
-        raise ObjectError(f"PyBullet createMultiBody failed for {name!r}")
+        raise ObjectError("PyBullet createMultiBody failed for 'duck'")
     p.changeDynamics(body, -1, lateralFriction=float(friction), localInertiaDiagonal=moments.tolist(),
                      collisionMargin=float(collision_margin), physicsClientId=client)
     return int(body)

@@ -27,6 +27,14 @@ Method (the simulator's segmentation mask is never used):
    * ``"silhouette"`` (other objects, e.g. the duck): trace the whole object region; pixels as
      high as their neighbourhood (flat top edges) get the half-pixel shift at the top height,
      the others are back-projected at their own height (points on the occluding contour).
+   * ``"slab"`` (3-D parts, selected by giving ``outline_height`` h): the outline the fingers touch.
+     Fingers standing with their tips at height h meet the part wherever it has material above h, so
+     the planner's obstacle is the projection onto the table of the part's slab above h: the pixels of
+     the object whose measured height exceeds h (an overhead camera sees the highest surface at each
+     point, so a point has material above h exactly when its top surface is above h). Its largest
+     8-connected region is traced; every boundary pixel is moved outward by the half-pixel shift and
+     back-projected at its own measured height (a rim, a handle, an arm at its height; a wall where it
+     crosses h). A mug's handle above h is part of the outline, a teddy's feet below h are not.
 4. Points made CCW in the table frame, smoothed (twicing, removes the pixel staircase), fitted by
    ``planner.fit.fit_outline`` (the robust fit: a fold-back is repaired, never a reason to reject a fit
    within tolerance; the tolerance is tied to the pixel footprint and the depth noise and raised to 3x
@@ -50,7 +58,7 @@ from planner.offset import offset_contour
 
 from .camera import CameraCalibration, Frame
 
-__all__ = ["Perception", "PerceptionError", "perceive", "segment", "outline_points", "Segmentation",
+__all__ = ["Perception", "PerceptionError", "perceive", "segment", "outline_points", "slab_mask", "Segmentation",
            "estimate_depth_noise"]
 
 log = logging.getLogger(__name__)
@@ -93,7 +101,8 @@ class Perception:
     outline_xy to ``contour`` (m). noise_sigma: depth noise level used (m). timings_s: wall seconds
     per stage ("segment", "outline", "fit", "offset", "total"). fit_tol: the tolerance the fit aimed at
     (m; see :func:`perceive`). offset_error: max error (m) of the finger-radius offset's own fit (0 for
-    radius 0)."""
+    radius 0). outline_height: in mode "slab", the height above the table (m) of the slab's bottom (the
+    fingertips' height the outline is meant for); None for the "top" and "silhouette" outlines."""
 
     contour: Contour
     finger_contour: Contour
@@ -108,6 +117,7 @@ class Perception:
     timings_s: dict = field(default_factory=dict)
     fit_tol: float = 0.0
     offset_error: float = 0.0
+    outline_height: float | None = None
 
 
 def estimate_depth_noise(heights: np.ndarray, flat: np.ndarray) -> float:
@@ -207,15 +217,48 @@ def _trace(mask: np.ndarray) -> np.ndarray:
     return chain
 
 
+def slab_mask(seg: Segmentation, outline_height: float) -> np.ndarray:
+    """(H, W) bool: the largest 8-connected region of the object's pixels higher than ``outline_height``
+    (m above the table): the projection of the part's slab above that height (mode "slab" of the module
+    doc). PerceptionError if no pixel of the object is that high."""
+    raw = (seg.mask & (seg.heights > outline_height)).astype(np.uint8)
+    n, lab, st, _ = cv2.connectedComponentsWithStats(raw, connectivity=8)
+    if n <= 1:
+        raise PerceptionError(f"no part of the object is higher than the outline height "
+                              f"{outline_height * 1e3:.1f} mm (its top is at {seg.height * 1e3:.1f} mm)")
+    areas = st[1:, cv2.CC_STAT_AREA]
+    best = 1 + int(np.argmax(areas))
+    if n > 2:
+        small = sorted((int(a) for k, a in enumerate(areas) if k + 1 != best), reverse=True)
+        log.warning("the slab above %.1f mm is in %d pieces: planning on the largest (%d px; others %s px)",
+                    outline_height * 1e3, n - 1, int(areas.max()), small[:5])
+    return lab == best
+
+
 def outline_points(seg: Segmentation, calib: CameraCalibration, table_z: float = 0.0,
-                   mode: str = "auto") -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
+                   mode: str = "auto", outline_height: float | None = None
+                   ) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
     """Outline points of a segmented object in the table frame (step 3 of the module doc).
 
+    ``outline_height`` (m above the table) selects mode "slab" (``mode`` must then be "auto" or "slab").
     Returns (mode used, pixels (k, 2) int (u, v), table-frame points (k, 2) m in chain order (not yet
     oriented), top_edge (k,) bool: half-pixel-corrected rim points at the top height)."""
-    if mode not in ("auto", "top", "silhouette"):
-        raise ValueError(f"mode must be 'auto', 'top' or 'silhouette', got {mode!r}")
+    if mode not in ("auto", "top", "silhouette", "slab"):
+        raise ValueError(f"mode must be 'auto', 'top', 'silhouette' or 'slab', got {mode!r}")
+    if outline_height is None and mode == "slab":
+        raise ValueError("mode 'slab' needs an outline_height (m above the table)")
+    if outline_height is not None and mode not in ("auto", "slab"):
+        raise ValueError(f"an outline_height selects mode 'slab', not {mode!r}")
     Hm, band, eff = seg.heights, seg.band, seg.filtered_sigma
+    if outline_height is not None:
+        region = slab_mask(seg, outline_height)
+        chain = _trace(region)
+        n = _chain_normals(chain)
+        px = chain.copy()
+        top_edge = Hm[chain[:, 1], chain[:, 0]] >= seg.height - band
+        uv = px.astype(float) + (0.5 * np.max(np.abs(n), axis=1))[:, None] * n
+        z = table_z + Hm[px[:, 1], px[:, 0]]
+        return "slab", px, calib.pixel_to_table(uv[:, 0], uv[:, 1], z), top_edge
     if mode == "auto":
         mode = "top" if seg.top_mask.sum() >= 0.5 * seg.mask.sum() else "silhouette"
     H, W = Hm.shape
@@ -276,7 +319,7 @@ def perceive(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, finge
              fit_tol: float | None = None, n_control: int | None = None, offset_tol: float = 1e-4,
              min_height: float = 0.004, min_area_px: int = 30, multiple: str = "error",
              noise_sigma: float | None = None, smooth_px: float = 1.5, fit_relax_steps: int = 4,
-             fit_stride: int = 2, mode: str = "auto", pick_near=None) -> Perception:
+             fit_stride: int = 2, mode: str = "auto", pick_near=None, outline_height=None) -> Perception:
     """Perceive the single object in ``frame`` (see the module doc for the method).
 
     calib: the calibration believed true (may differ from the rendering one). table_z: table height
@@ -292,6 +335,9 @@ def perceive(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, finge
     correlated over a few pixels, and the fit's cost grows steeply with the point count).
     mode: outline mode, "auto" (default), "top" or "silhouette" (see the module doc). pick_near: table
     point (x, y) (m) choosing the object when several are in view (see :func:`segment`).
+    outline_height: the slab outline (mode "slab") from this height above the table (m), or a function
+    of the perceived top height (m) giving it (e.g. a fraction of the part's height); None = the top
+    face or silhouette as chosen by ``mode``.
     Raises PerceptionError (no object, several objects, object at the image border, failed fit or
     offset)."""
     if not (finger_radius >= 0 and np.isfinite(finger_radius)):
@@ -301,7 +347,12 @@ def perceive(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, finge
                   multiple=multiple, noise_sigma=noise_sigma, pick_near=pick_near)
     t1 = time.perf_counter()
 
-    mode, chain, xy, top_edge = outline_points(seg, calib, table_z, mode)
+    slab_h = outline_height(seg.height) if callable(outline_height) else outline_height
+    if slab_h is not None:
+        slab_h = float(slab_h)
+        if not (np.isfinite(slab_h) and slab_h > 0):
+            raise ValueError(f"outline_height must be a positive height (m), got {slab_h}")
+    mode, chain, xy, top_edge = outline_points(seg, calib, table_z, mode, slab_h)
     x, y = xy[:, 0], xy[:, 1]
     if np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) < 0:  # image v runs down: enforce CCW in the table frame
         xy, chain, top_edge = xy[::-1].copy(), chain[::-1].copy(), top_edge[::-1].copy()
@@ -336,7 +387,8 @@ def perceive(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, finge
         offset_error = 0.0
     t4 = time.perf_counter()
     timings = {"segment": t1 - t0, "outline": t2 - t1, "fit": t3 - t2, "offset": t4 - t3, "total": t4 - t0}
-    log.debug("perceived object: height %.4f m, %d outline pixels, n=%d, timings %s",
-              seg.height, chain.shape[0], contour.n, timings)
+    log.debug("perceived object: height %.4f m, %s outline%s, %d outline pixels, n=%d, timings %s",
+              seg.height, mode, "" if slab_h is None else f" above {slab_h * 1e3:.1f} mm", chain.shape[0],
+              contour.n, timings)
     return Perception(contour, finger, float(finger_radius), seg.height, mode, chain, xy, top_edge,
-                      float(dist.max()), seg.noise_sigma, timings, fit.tol, float(offset_error))
+                      float(dist.max()), seg.noise_sigma, timings, fit.tol, float(offset_error), slab_h)

@@ -81,7 +81,9 @@ def perceive_object(hw: CellHardware, config: PickConfig, calibration=None) -> P
     frame = hw.camera.capture()
     cal = hw.camera.calibration if calibration is None else calibration
     radius = hw.gripper.params.finger_radius + config.margin
-    per = perceive(frame, cal, TABLE_TOP_Z, finger_radius=radius, pick_near=config.pick_near)
+    # a 3-D part is planned on the outline of its slab above the fingertips (config.outline_height_for)
+    slab = config.outline_height_for if (config.outline_height is not None or config.is_mesh_part) else None
+    per = perceive(frame, cal, TABLE_TOP_Z, finger_radius=radius, pick_near=config.pick_near, outline_height=slab)
     true = None
     if hw.truth is not None:
         x, y, th, _ = hw.truth.object_pose()
@@ -234,7 +236,8 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
     t0 = time.perf_counter()
     per = state.perception
     gripper = params.planner_gripper()
-    height_room = params.finger_length + config.fingertip_height - 0.005
+    tip = per.outline_height if per.outline_height is not None else config.fingertip_height
+    height_room = params.finger_length + tip - 0.005
     if per.height > height_room:
         raise _PlanError(f"object {per.height * 1e3:.1f} mm tall: the palm would hit it (fingers reach "
                          f"{height_room * 1e3:.1f} mm above the fingertips' grasp height)")
@@ -348,8 +351,10 @@ def motion_limits(arm) -> dict[str, JointLimits]:
 
 
 def plan_motion(hw: CellHardware, plan: PickPlan, config: PickConfig, height: float,
-                max_deviation: float = 2e-4) -> MotionPlan:
+                max_deviation: float = 2e-4, grasp_height: float | None = None) -> MotionPlan:
     """IK and trajectories for the pick at the plan's target, from the arm's commanded hold position.
+    height: the object's top (m above the table). grasp_height: the fingertips' height at the grasp (m;
+    the perceived outline height of a 3-D part), None = config.fingertip_height.
     The tcp yaw is chosen among the target's symmetric copies (theta + k period), wrist-friendliest
     (smallest |yaw|) first. Raises IKError / TrajectoryError when no copy is reachable."""
     arm = hw.arm
@@ -361,7 +366,7 @@ def plan_motion(hw: CellHardware, plan: PickPlan, config: PickConfig, height: fl
     q_start = np.asarray(arm.joint_state().q_cmd, dtype=float)
     gripper = plan.report.gripper
     x, y, th = plan.pose
-    z_g = config.fingertip_height
+    z_g = config.fingertip_height if grasp_height is None else float(grasp_height)
     z_h = height + config.hover_height
     z_l = z_g + config.lift_height
     period = gripper.symmetry_period
@@ -852,7 +857,8 @@ def run_pipeline(hw: CellHardware, config: PickConfig,
         t0 = time.perf_counter()
         plan = run.plan
         try:
-            run.motion = plan_motion(hw, plan, config, run.state.perception.height)
+            run.motion = plan_motion(hw, plan, config, run.state.perception.height,
+                                     grasp_height=run.state.perception.outline_height)
         except (IKError, TrajectoryError) as exc:
             raise _Fault(Outcome.IK_FAILURE, f"target ({plan.pose[0]:.3f}, {plan.pose[1]:.3f}) m not reachable: "
                                              f"{exc}") from None
@@ -889,7 +895,9 @@ def run_pipeline(hw: CellHardware, config: PickConfig,
     if run.state is not None:
         pr = run.state.perception
         per = {"height": pr.height, "fit_residual": pr.fit_residual, "n_control": pr.contour.n,
-               "mode": pr.mode, "noise_sigma": pr.noise_sigma, "timings_s": dict(pr.timings_s)}
+               "mode": pr.mode, "noise_sigma": pr.noise_sigma, "timings_s": dict(pr.timings_s),
+               # the planned outline: the slab above this height (m above the table; the fingertips' height)
+               "outline_height": pr.outline_height if pr.outline_height is not None else config.fingertip_height}
     log.info("pick %s: %s", outcome.value, reason)
     return PickResult(outcome, reason, config, per, run.plan, run.closing, run.evaluation, run.lift, run.predicted,
                       time.perf_counter() - t_start, hw.clock.now(), timings, {}, dict(run.poses), run.motion, run=run)

@@ -2,7 +2,9 @@
 """Run one pick of the simulated caging cell (headless by default) and print a short summary.
 
     python scripts/run_cell.py                       # pear prism, equilateral gripper, seed 0
-    python scripts/run_cell.py --object peanut --gripper parallel-jaw --displace 0.002 0 0.05
+    python scripts/run_cell.py --object peanut --gripper parallel-jaw --displace 0.002 0 3
+    python scripts/run_cell.py --object teddy        # a part of the pybullet_data library
+    python scripts/run_cell.py --object bracket.stl --object-scale 0.001   # your part, file in millimetres
     python scripts/run_cell.py --vibration 0.002 8 --images out/ --json out/result.json
     python scripts/run_cell.py --scenario scenarios/pear_centred.toml --record out/run.npz
 
@@ -22,6 +24,7 @@ import argparse
 import contextlib
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -57,8 +60,14 @@ from cell.pick import ConfigError, PickConfig, Vibration, gui_available, run_pic
 from cell.scenario import ScenarioError, load_scenario, run_scenario  # noqa: E402
 
 #: options that set PickConfig fields (not allowed with --scenario); their defaults are applied below
-_FIELD_OPTIONS = ("object", "pose", "height", "gripper", "sigma_max", "c", "seed", "displace", "vibration", "push",
+_FIELD_OPTIONS = ("object", "object_scale", "object_density", "object_mass", "outline_height", "pose", "height",
+                  "gripper", "sigma_max", "c", "finger_radius", "seed", "displace", "vibration", "push",
                   "finger_friction", "lift_friction", "table_friction", "speed", "force", "target", "time_step")
+
+#: the planner's advice when no target clears the fingers, and what this command offers instead
+_PLANNER_ADVICE = ": reduce the margin or the finger radius"
+_OUR_ADVICE = ("no target keeps the fingers clear of the part inside its cage: try a smaller --finger-radius "
+               "(or a part with a deeper cage)")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -74,17 +83,34 @@ def _parser() -> argparse.ArgumentParser:
                     help="run a scenario file (TOML: cell layout, parts, disturbances, job, expectations); "
                          "excludes the per-field options below")
     ap.add_argument("--object", default=None,
-                    help="shape name of planner.shapes (pear, peanut, rounded-l, star, ellipse, ...), "
-                         "a *.contour.json file, or 'duck' (default: pear)")
-    ap.add_argument("--pose", nargs=3, type=float, metavar=("X", "Y", "THETA"), default=None,
-                    help="object pose on the table (m, m, rad); default 0.55 0 0.4")
+                    help="what to pick: a shape name of planner.shapes (pear, peanut, rounded-l, star, ellipse, ...), "
+                         "a *.contour.json file (an extruded prism), a part of the pybullet_data library (duck, "
+                         "teddy, mug, lego, domino, random_urdfs/000 .. random_urdfs/999), or your own part "
+                         "as an .obj, .stl or .urdf file (default: pear)")
+    ap.add_argument("--object-scale", type=float, default=None, metavar="S",
+                    help="for a mesh or URDF part: the file's units times S are metres (default 1 for files, e.g. "
+                         "0.001 for a file in millimetres; a URDF's own mesh scale applies first; library parts "
+                         "have their own default)")
+    ap.add_argument("--object-density", type=float, default=None, metavar="KG_M3",
+                    help="for a mesh or URDF part: density (kg/m^3); its mass is then density x its volume")
+    ap.add_argument("--object-mass", type=float, default=None, metavar="KG",
+                    help="the object's mass (kg), default 0.1 (a given --object-density replaces it)")
+    ap.add_argument("--outline-height", type=float, default=None, metavar="M",
+                    help="fingertip height at the grasp (m above the table): the planner plans on the outline of "
+                         "the part above it (default: chosen per part, 30%% of a 3-D part's height, at least 5 mm; "
+                         "5 mm and the top-face outline for a prism); the run report states it")
+    ap.add_argument("--pose", nargs=3, type=float, metavar=("X", "Y", "THETA_DEG"), default=None,
+                    help="object pose on the table: x, y (m) and theta (degrees); default 0.55 0 22.9")
     ap.add_argument("--height", type=float, default=None, help="prism height (m), default 0.03")
     ap.add_argument("--gripper", default=None, help="equilateral, parallel-jaw or two-finger (default: equilateral)")
     ap.add_argument("--sigma-max", type=float, default=None, help="gripper stroke (m)")
     ap.add_argument("--c", type=float, default=None, help="parallel-jaw finger spacing (m), default 0.07")
+    ap.add_argument("--finger-radius", type=float, default=None, metavar="M",
+                    help="radius of the gripper's cylindrical fingers (m), default 0.005")
     ap.add_argument("--seed", type=int, default=None, help="seeds every random draw of the run (default 0)")
-    ap.add_argument("--displace", nargs=3, type=float, metavar=("DX", "DY", "DTHETA"), default=None,
-                    help="move the object after perception: turn DTHETA (rad) about its centroid, shift DX, DY (m)")
+    ap.add_argument("--displace", nargs=3, type=float, metavar=("DX", "DY", "DTHETA_DEG"), default=None,
+                    help="move the object after perception: turn it by DTHETA (degrees) about its centroid, then "
+                         "shift it by DX, DY (m)")
     ap.add_argument("--vibration", nargs=2, type=float, metavar=("AMP", "FREQ"), default=None,
                     help="shake the table during approach and closing: amplitude (m), frequency (Hz)")
     ap.add_argument("--push", nargs=2, type=float, metavar=("FORCE", "RATE"), default=None,
@@ -101,9 +127,10 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--gui", action="store_true", help="show the PyBullet GUI (needs a display)")
     ap.add_argument("--json", metavar="OUT", default=None, help="write the full result as JSON")
     ap.add_argument("--record", metavar="PATH", default=None,
-                    help="write the run log (cell.recording.RunLog, .npz: telemetry, camera frame, checks) there")
+                    help="write the run log (.npz: telemetry, camera frames, checks) there; its folder must exist")
     ap.add_argument("--images", metavar="DIR", default=None,
-                    help="write camera.png (contour and planned fingers), grasp.png, final.png and run.gif")
+                    help="write camera.png (contour and planned fingers), grasp.png, final.png and run.gif into "
+                         "the folder DIR (created if missing)")
     ap.add_argument("-v", "--verbose", action="count", default=0, help="log warnings (-v) or progress (-vv)")
     return ap
 
@@ -116,16 +143,31 @@ def main(argv=None) -> int:
     if args.gui and not gui_available():
         sys.stderr.write("error: --gui needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set)\n")
         return 2
+    bad = _check_outputs(args)
+    if bad:
+        sys.stderr.write(f"error: {bad}\n")
+        return 2
     if args.scenario is not None:
         given = [f"--{k.replace('_', '-')}" for k in _FIELD_OPTIONS if getattr(args, k) is not None]
         if given:
             sys.stderr.write(f"error: --scenario excludes {', '.join(given)} (set them in the scenario file)\n")
             return 2
         return _run_scenario(args)
-    kw = {"object": args.object or "pear", "gripper": args.gripper or "equilateral", "sigma_max": args.sigma_max,
+    try:
+        obj = _object_spec(args)
+    except ValueError as exc:
+        sys.stderr.write(f"error: {exc}\n")
+        return 2
+    gripper = args.gripper or "equilateral"
+    if args.finger_radius is not None:
+        gripper = {"kind": gripper, "finger_radius": args.finger_radius}
+    kw = {"object": obj, "gripper": gripper, "sigma_max": args.sigma_max,
           "c": args.c, "seed": 0 if args.seed is None else args.seed, "target": args.target or "auto",
           "gui": args.gui, "images_dir": args.images, "record": args.record}
-    optional = {"object_pose": args.pose, "object_height": args.height, "displacement": args.displace,
+    pose = None if args.pose is None else (args.pose[0], args.pose[1], math.radians(args.pose[2]))
+    displace = None if args.displace is None else (args.displace[0], args.displace[1], math.radians(args.displace[2]))
+    optional = {"object_pose": pose, "object_height": args.height, "object_mass": args.object_mass,
+                "outline_height": args.outline_height, "displacement": displace,
                 "finger_friction": args.finger_friction, "lift_friction": args.lift_friction,
                 "table_friction": args.table_friction, "closing_speed": args.speed, "force_limit": args.force,
                 "time_step": args.time_step}
@@ -140,8 +182,18 @@ def main(argv=None) -> int:
     except ConfigError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return 2
+    if config.is_mesh_part and config.object.partition("?")[0] != "duck":
+        from cell.parts import PartError, load_part
+
+        try:                          # import (or load from the cache) now: a bad part is one error line
+            part = load_part(config.object)
+        except PartError as exc:
+            sys.stderr.write(f"error: {exc}\n")
+            return 2
+        for r in part.repairs:
+            print(f"part: {r}")
     result = run_pick(config)
-    print(result.summary())
+    _print_summary(result)
     if args.record is not None:
         _print_checks(result)
     if args.json and not _write_json(args.json, result.to_dict()):
@@ -149,8 +201,63 @@ def main(argv=None) -> int:
     for name, path in result.images.items():
         print(f"image {name}: {path}")
     if result.exit_code == 2:
-        sys.stderr.write(f"error: {result.outcome.value}: {result.reason}\n")
+        sys.stderr.write(f"error: {result.outcome.value}: {_reason(result.reason)}\n")
     return result.exit_code
+
+
+def _object_spec(args) -> str:
+    """The object spec of --object with --object-scale / --object-density folded in (ValueError if they are
+    given for an object that is not a mesh part)."""
+    from cell.objects import MESHES
+    from cell.parts import PartError, part_spec
+
+    obj = args.object or "pear"
+    if args.object_scale is None and args.object_density is None:
+        return obj
+    if obj not in MESHES:
+        raise ValueError(f"--object-scale and --object-density apply to mesh parts (.obj, .stl, .urdf files and the "
+                         f"library), not {obj!r}")
+    try:
+        return part_spec(obj, args.object_scale, args.object_density)
+    except PartError as exc:
+        raise ValueError(f"--object-scale / --object-density: {exc}") from None
+
+
+def _check_outputs(args) -> str | None:
+    """Why an output path cannot be written (checked before any work), or None."""
+    if args.record is not None:
+        rec = Path(args.record)
+        if rec.is_dir():
+            return f"--record {args.record}: is a folder (give a file path, e.g. run.npz)"
+        if not rec.parent.is_dir():
+            return f"--record {args.record}: the folder {rec.parent} does not exist"
+        if not os.access(rec.parent, os.W_OK):
+            return f"--record {args.record}: the folder {rec.parent} is not writable"
+    if args.images is not None:
+        img = Path(args.images)
+        if img.exists() and not img.is_dir():
+            return f"--images {args.images}: is a file, not a folder"
+        anc = next((a for a in (img, *img.parents) if a.exists()), None)
+        if anc is not None and not anc.is_dir():
+            return f"--images {args.images}: {anc} is a file, not a folder"
+    if args.json is not None and Path(args.json).is_dir():
+        return f"--json {args.json}: is a folder (give a file path)"
+    return None
+
+
+def _reason(reason: str) -> str:
+    """The run's reason with the planner's per-grasp advice said once, naming this command's options."""
+    if _PLANNER_ADVICE not in reason:
+        return reason
+    return reason.replace(_PLANNER_ADVICE, "") + f" ({_OUR_ADVICE})"
+
+
+def _print_summary(result) -> None:
+    """The result's summary; a run that could not be set up (exit 2) gives its reason once, on stderr."""
+    lines = result.summary().splitlines()
+    if result.exit_code == 2:
+        lines[0] = f"outcome: {result.outcome.value}"
+    print("\n".join(lines))
 
 
 def _write_json(path: str, data) -> bool:
@@ -188,7 +295,9 @@ def _run_scenario(args) -> int:
         sys.stderr.write(f"error: cannot write the run log {args.record}: {exc}\n")
         return 2
     print(f"scenario {scenario.name}: {scenario.description}" if scenario.description else f"scenario {scenario.name}")
-    print(sr.result.summary())
+    lines = sr.result.summary().splitlines()
+    lines[0] = f"outcome: {sr.result.outcome.value} ({_reason(sr.result.reason)})"
+    print("\n".join(lines))
     _print_checks(sr.result)
     if args.json and not _write_json(args.json, sr.to_dict()):
         return 2
