@@ -67,7 +67,7 @@ log = logging.getLogger(__name__)
 __all__ = [
     "STRATEGIES", "OBSERVED_CLASSES", "PREDICTED_CLASSES", "ExperimentError", "TrialSpec", "Experiment",
     "trial_id", "run_trial", "load_experiment", "parse_experiment", "run_experiment",
-    "RunResult", "read_results", "summarize", "write_summary", "headline", "observed_class",
+    "RunResult", "read_results", "summarize", "write_summary", "headline", "observed_class", "is_error",
     "calibration_bias", "effective_displacement", "RESULTS_FILE", "SUMMARY_FILE", "METRICS_FILE", "PLANS_DIR",
 ]
 
@@ -1460,12 +1460,20 @@ _SUMMARY_COLUMNS = ["strategy", "object", "gripper", "finger_friction", "vibrati
                     "agreement_rate"] + [f"observed_{c}" for c in OBSERVED_CLASSES] + ["mean_wall_s"]
 
 
+def is_error(rec: Mapping) -> bool:
+    """Whether a trial record is a crashed trial (its ``error`` set): counted apart as an error, never as a
+    pick failure, and left out of every success and agreement rate."""
+    return bool(rec.get("error"))
+
+
 def summarize(records: Sequence[dict], bins: Sequence[float] = (), unit: str = "tolerance") -> list[dict]:
     """Rows per strategy, condition (object, gripper, friction, vibration, noise, calibration) and bin of
     the effective displacement magnitude (in tolerances or metres per ``unit``; bins (lo, hi], the first
-    [lo, hi], values beyond the last edge in an overflow bin (last, inf]). success = observed
-    grasped-predicted; success_ci_*: 95 % Wilson interval; agree = observed class equals the predicted one;
-    magnitude_mean: the mean magnitude of the bin's trials."""
+    [lo, hi], values beyond the last edge in an overflow bin (last, inf]). n = trials that ran to an outcome;
+    errors = crashed trials of the row, counted apart (not in n, not in any rate or observed_* count).
+    success = observed grasped-predicted; success_rate = success / n and agreement_rate = agree / n (None
+    when n = 0); success_ci_*: 95 % Wilson interval; agree = observed class equals the predicted one;
+    magnitude_mean: the mean magnitude of the bin's trials with an outcome."""
     bins = list(bins)
     vals = [_bin_value(r, unit) for r in records]
     if len(bins) < 2:
@@ -1482,10 +1490,12 @@ def summarize(records: Sequence[dict], bins: Sequence[float] = (), unit: str = "
             b = next(i for i in range(len(bins) - 1) if v <= bins[i + 1] + _EPS)
         groups.setdefault((_condition(r), b), []).append(r)
     rows = []
-    for (cond, b), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], -1 if kv[0][1] is None else kv[0][1])):
+    for (cond, b), group in sorted(groups.items(), key=lambda kv: (kv[0][0], -1 if kv[0][1] is None else kv[0][1])):
+        rs = [r for r in group if not is_error(r)]
+        n_err = len(group) - len(rs)
         n = len(rs)
         succ = sum(r.get("observed") == "grasped-predicted" for r in rs)
-        lo, hi = _wilson(succ, n)
+        lo, hi = _wilson(succ, n) if n else (None, None)
         agree = sum(bool(r.get("agree")) for r in rs)
         walls = [r.get("timing", {}).get("wall_s") for r in rs]
         walls = [w for w in walls if w is not None]
@@ -1495,10 +1505,10 @@ def summarize(records: Sequence[dict], bins: Sequence[float] = (), unit: str = "
                "depth_noise": cond[7], "calibration_error": cond[8], "unit": unit,
                "bin_lo": None if b is None else bins[b], "bin_hi": None if b is None else bins[b + 1],
                "magnitude_mean": float(np.mean(mags)) if mags else None, "n": n,
-               "errors": sum(bool(r.get("error")) for r in rs), "success": succ, "success_rate": succ / n,
+               "errors": n_err, "success": succ, "success_rate": succ / n if n else None,
                "success_ci_lo": lo, "success_ci_hi": hi,
                "predicted_success": sum((r.get("prediction") or {}).get("predicted") == "predicted-grasp" for r in rs),
-               "agree": agree, "agreement_rate": agree / n,
+               "agree": agree, "agreement_rate": agree / n if n else None,
                "mean_wall_s": float(np.mean(walls)) if walls else None}
         for c in OBSERVED_CLASSES:
             row[f"observed_{c}"] = sum(r.get("observed_class") == c for r in rs)
@@ -1527,8 +1537,16 @@ def headline(records: Sequence[dict]) -> dict:
     (effective displacement within the caging plan's tolerance), inside the predicted region (the caging
     prediction is 'predicted-grasp' for that displacement) and the agreement rate; overall agreement, and
     agreement per prediction basis ('cage-slice': the caging guarantee, 'descent': the closing model
-    outside any cage, 'none': no prediction (the run failed before planning))."""
-    out: dict = {"n": len(records), "errors": sum(bool(r.get("error")) for r in records), "strategies": {}}
+    outside any cage, 'none': no prediction (the run failed before planning)). Crashed trials (see
+    :func:`is_error`) are counted apart: ``errors`` (overall and per strategy); ``n`` counts the trials that
+    ran to an outcome, the denominators of every rate (None when there is none)."""
+    n_errors = sum(is_error(r) for r in records)
+    errors_by_strategy: dict = {}
+    for r in records:
+        if is_error(r):
+            errors_by_strategy[r.get("strategy")] = errors_by_strategy.get(r.get("strategy"), 0) + 1
+    records = [r for r in records if not is_error(r)]
+    out: dict = {"n": len(records), "errors": n_errors, "strategies": {}}
     # the caging prediction per (scene, displacement): the predicted region, also for the baselines' trials
     region = {}
     for r in records:
@@ -1536,15 +1554,16 @@ def headline(records: Sequence[dict]) -> dict:
             region[_scene_disp(r)] = r["prediction"]["predicted"] == "predicted-grasp"
     for s in STRATEGIES:
         rs = [r for r in records if r.get("strategy") == s]
-        if not rs:
+        if not rs and not errors_by_strategy.get(s):
             continue
         ball = [r for r in rs if ((r.get("disturbance") or {}).get("magnitude_rel") is not None
                                   and r["disturbance"]["magnitude_rel"] <= 1 + 1e-6)]
         reg = [r for r in rs if region.get(_scene_disp(r))]
         out["strategies"][s] = {
-            "n": len(rs), "success_rate": _rate(rs), "n_in_ball": len(ball), "success_in_ball": _rate(ball),
+            "n": len(rs), "errors": errors_by_strategy.get(s, 0), "success_rate": _rate(rs),
+            "n_in_ball": len(ball), "success_in_ball": _rate(ball),
             "n_in_region": len(reg), "success_in_region": _rate(reg),
-            "agreement": sum(bool(r.get("agree")) for r in rs) / len(rs)}
+            "agreement": sum(bool(r.get("agree")) for r in rs) / len(rs) if rs else None}
     out["agreement"] = sum(bool(r.get("agree")) for r in records) / len(records) if records else None
     by_basis = {}
     for r in records:

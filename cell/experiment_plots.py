@@ -8,6 +8,9 @@
   coloured by its observed outcome (a black ring: prediction and physics disagree);
 * ``confusion.png``: predicted against observed outcome per strategy and over all trials.
 
+Crashed trials (records with an ``error``) are no pick outcome: they are left out of every rate, count and
+marker, and the number left out is written in the legend or title.
+
 Units on the axes: millimetres and multiples of the caging plan's tolerance.
 """
 from __future__ import annotations
@@ -24,7 +27,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .experiment import OBSERVED_CLASSES, PLANS_DIR, PREDICTED_CLASSES, STRATEGIES, summarize  # noqa: E402
+from .experiment import OBSERVED_CLASSES, PLANS_DIR, PREDICTED_CLASSES, STRATEGIES, is_error, summarize  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -79,7 +82,8 @@ def plot_success(records: Sequence[dict], out: str | Path, unit: str = "toleranc
     """Success rate against the effective displacement magnitude (x: the mean magnitude of each bin's
     trials), per strategy, one panel per condition; dotted: the fraction predicted to succeed."""
     out = Path(out)
-    rows = [r for r in summarize(records, bins, unit) if r["bin_lo"] is not None]
+    all_rows = [r for r in summarize(records, bins, unit) if r["bin_lo"] is not None]
+    rows = [r for r in all_rows if r["n"] > 0]           # a bin of crashed trials only has no rate
     conds = sorted({tuple(_row_cond(r)) for r in rows})
     n = max(1, len(conds))
     cols = min(n, 2)
@@ -97,7 +101,9 @@ def plot_success(records: Sequence[dict], out: str | Path, unit: str = "toleranc
             lo = np.array([r["success_ci_lo"] for r in rs])
             hi = np.array([r["success_ci_hi"] for r in rs])
             col, mk = STRATEGY_STYLE[s]
-            ax.plot(x, y, marker=mk, color=col, label=f"{s} (n = {sum(r['n'] for r in rs)})")
+            n_err = sum(r["errors"] for r in all_rows if r["strategy"] == s and tuple(_row_cond(r)) == cond)
+            ax.plot(x, y, marker=mk, color=col, label=f"{s} (n = {sum(r['n'] for r in rs)}"
+                                                      + (f"; {n_err} crashed, left out)" if n_err else ")"))
             ax.fill_between(x, lo, hi, color=col, alpha=0.15, lw=0)
             pred = np.array([r["predicted_success"] / r["n"] for r in rs])
             ax.plot(x, pred, ls=":", color=col, lw=1.2)
@@ -138,7 +144,7 @@ def plot_tolerance_region(records: Sequence[dict], maps: dict, out: str | Path, 
             keys.append(k)
     cmap = matplotlib.colors.ListedColormap([CLASS_COLORS[c] for c in PREDICTED_CLASSES])
     for ax, s in zip(axes.ravel(), strategies):
-        rs = [r for r in records if r.get("strategy") == s]
+        rs = [r for r in records if r.get("strategy") == s and not is_error(r)]
         pts = []
         for r in rs:
             d = (r.get("disturbance") or {}).get("effective_displacement")
@@ -211,6 +217,9 @@ def plot_tolerance_region(records: Sequence[dict], maps: dict, out: str | Path, 
 def plot_confusion(records: Sequence[dict], out: str | Path, name: str = "") -> Path:
     """Predicted (rows) against observed (columns) outcome counts per strategy and over all trials."""
     out = Path(out)
+    crashed = {s: sum(1 for r in records if is_error(r) and r.get("strategy") == s) for s in STRATEGIES}
+    crashed["all"] = sum(1 for r in records if is_error(r))
+    records = [r for r in records if not is_error(r)]
     groups = [(s, [r for r in records if r.get("strategy") == s]) for s in STRATEGIES]
     groups = [g for g in groups if g[1]] + [("all", list(records))]
     fig, axes = plt.subplots(1, len(groups), figsize=(4.1 * len(groups), 4.0), squeeze=False)
@@ -233,7 +242,8 @@ def plot_confusion(records: Sequence[dict], out: str | Path, name: str = "") -> 
         ax.set_xlabel("observed (physics)", fontsize=8)
         ax.set_ylabel("predicted (planner)", fontsize=8)
         agree = sum(bool(r.get("agree")) for r in rs)
-        ax.set_title(f"{label}: agreement {agree}/{len(rs)} = {agree / max(1, len(rs)):.1%}", fontsize=9)
+        ax.set_title(f"{label}: agreement {agree}/{len(rs)} = {agree / max(1, len(rs)):.1%}"
+                     + (f"\n({crashed[label]} crashed trial(s) left out)" if crashed.get(label) else ""), fontsize=9)
     fig.suptitle(f"{name}: predicted against observed outcome", fontsize=10)
     fig.tight_layout()
     fig.savefig(out, dpi=110)

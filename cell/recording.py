@@ -43,6 +43,7 @@ import numpy as np
 __all__ = [
     "FORMAT_VERSION", "PHASES", "CHANNELS", "REQUIRED_CHANNELS", "DEFAULT_CONTACTS", "RunLogError",
     "TelemetryBuffer", "RunLog", "Tolerances", "Departure", "Comparison", "compare_runs", "plot_timeline",
+    "CALIBRATION_FIELDS",
 ]
 
 log = logging.getLogger(__name__)
@@ -188,6 +189,92 @@ class TelemetryBuffer:
         return {k: a[:self._n].copy() for k, a in self._data.items()}
 
 
+# =========================================================================================== meta checks
+#: the fields of a frame's calibration (cell.camera.CameraCalibration, as dataclasses.asdict writes it)
+CALIBRATION_FIELDS = ("width", "height", "fx", "fy", "cx", "cy", "near", "far", "position", "rotation")
+#: plan fields the comparison and the replay read (PickPlan.to_dict), all required in a recorded plan
+_PLAN_REQUIRED = ("grasp_index", "pose", "sigma_t", "sigma0")
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _numbers(v, n: int) -> bool:
+    return isinstance(v, (list, tuple)) and len(v) == n and all(_is_number(x) for x in v)
+
+
+def _calibration_problem(cal, image_shape) -> str | None:
+    """What is wrong with a recorded frame's calibration dict (None: nothing): the CameraCalibration fields,
+    each a finite number of the right kind, a camera the calibration class accepts, and the frame's size."""
+    if not isinstance(cal, Mapping):
+        return f"must be an object with {', '.join(CALIBRATION_FIELDS)}, got {type(cal).__name__}"
+    unknown = [k for k in cal if k not in CALIBRATION_FIELDS]
+    if unknown:
+        return f"unknown field(s) {', '.join(map(repr, unknown))} (fields: {', '.join(CALIBRATION_FIELDS)})"
+    missing = [k for k in CALIBRATION_FIELDS if k not in cal]
+    if missing:
+        return f"missing field(s) {', '.join(missing)}"
+    for k in ("width", "height"):
+        if not (isinstance(cal[k], int) and not isinstance(cal[k], bool)) or cal[k] < 2:
+            return f"{k} must be an integer number of pixels >= 2, got {cal[k]!r}"
+    for k in ("fx", "fy", "cx", "cy", "near", "far"):
+        if not _is_number(cal[k]):
+            return f"{k} must be a finite number, got {cal[k]!r}"
+    if not _numbers(cal["position"], 3):
+        return f"position must be 3 finite numbers (m), got {cal['position']!r}"
+    rot = cal["rotation"]
+    rot = rot.tolist() if isinstance(rot, np.ndarray) else rot
+    if not (isinstance(rot, (list, tuple)) and len(rot) == 3 and all(_numbers(r, 3) for r in rot)):
+        return f"rotation must be 3 rows of 3 finite numbers, got {cal['rotation']!r}"
+    if (cal["height"], cal["width"]) != tuple(image_shape):
+        return (f"is for a {cal['width']} x {cal['height']} image but the frame is {image_shape[1]} x "
+                f"{image_shape[0]} pixels")
+    from .camera import CameraCalibration   # pure numpy
+
+    try:
+        CameraCalibration(**{**cal, "position": tuple(cal["position"]), "rotation": tuple(map(tuple, rot))})
+    except (TypeError, ValueError) as exc:
+        return " ".join(str(exc).split())
+    return None
+
+
+def _meta_problem(meta: Mapping) -> str | None:
+    """What is wrong with the meta items the comparison and the replay read (None: nothing): the outcome (a
+    string or null) and the plan (null, or an object with grasp_index, pose [x, y, theta], sigma_t, sigma0)."""
+    outcome = meta.get("outcome")
+    if outcome is not None and not isinstance(outcome, str):
+        return f"meta 'outcome' must be a string or null, got {outcome!r}"
+    plan = meta.get("plan")
+    if plan is None:
+        return None
+    if not isinstance(plan, Mapping):
+        return f"meta 'plan' must be an object or null, got {_short(plan)}"
+    missing = [k for k in _PLAN_REQUIRED if k not in plan]
+    if missing:
+        return f"meta 'plan' lacks {', '.join(missing)}"
+    gi = plan["grasp_index"]
+    if not isinstance(gi, int) or isinstance(gi, bool) or gi < 0:
+        return f"meta 'plan' grasp_index must be an integer >= 0, got {_short(gi)}"
+    if not _numbers(plan["pose"], 3):
+        return f"meta 'plan' pose must be 3 finite numbers [x, y, theta], got {_short(plan['pose'])}"
+    for k in ("sigma_t", "sigma0"):
+        if not (_is_number(plan[k]) and plan[k] > 0):
+            return f"meta 'plan' {k} must be a positive number (m), got {_short(plan[k])}"
+    for k in ("sigma1", "clearance", "tolerance", "angle_tolerance_deg", "persistence"):
+        if plan.get(k) is not None and not _is_number(plan[k]):
+            return f"meta 'plan' {k} must be a finite number or null, got {_short(plan[k])}"
+    if "n_grasps" in plan and (not isinstance(plan["n_grasps"], int) or isinstance(plan["n_grasps"], bool)
+                               or plan["n_grasps"] < 0):
+        return f"meta 'plan' n_grasps must be an integer >= 0, got {_short(plan['n_grasps'])}"
+    return None
+
+
+def _short(v, n: int = 60) -> str:
+    r = repr(v)
+    return r if len(r) <= n else r[:n - 3] + "..."
+
+
 # =========================================================================================== run log
 def _member_json(obj) -> np.ndarray:
     return np.frombuffer(json.dumps(_jsonable(obj)).encode("utf-8"), dtype=np.uint8)
@@ -275,6 +362,13 @@ class RunLog:
             rgb, depth = np.asarray(fr.get("rgb")), np.asarray(fr.get("depth"))
             if rgb.ndim != 3 or rgb.shape[2] != 3 or depth.shape != rgb.shape[:2]:
                 self._fail(f"frame {name!r} needs rgb (H, W, 3) and depth (H, W), got {rgb.shape} and {depth.shape}")
+            if "calibration" in fr:
+                problem = _calibration_problem(fr["calibration"], rgb.shape[:2])
+                if problem:
+                    self._fail(f"frame {name!r} calibration: {problem}")
+        problem = _meta_problem(self.meta)
+        if problem:
+            self._fail(problem)
 
     # ------------------------------------------------------------------ properties
     def __len__(self) -> int:

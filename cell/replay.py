@@ -64,10 +64,27 @@ def replan(run_log: RunLog, frame: str = "perception"):
     if frame not in run_log.frames:
         raise RunLogError(f"{run_log.source}: no camera frame {frame!r} recorded "
                           f"(frames: {', '.join(run_log.frames) or 'none'})")
-    config = PickConfig.from_dict(run_log.meta["config"])
-    hw = SimpleNamespace(camera=ReplayCamera(run_log.frames[frame]), gripper=_Params(config.params), truth=None)
+    config = _recorded_config(run_log)
+    try:
+        camera = ReplayCamera(run_log.frames[frame])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RunLogError(f"{run_log.source}: frame {frame!r} calibration: {' '.join(str(exc).split())}") from None
+    hw = SimpleNamespace(camera=camera, gripper=_Params(config.params), truth=None)
     state = perceive_object(hw, config)
     return state, plan_pick(state, config.params, config)
+
+
+def _recorded_config(run_log: RunLog) -> PickConfig:
+    """The run's PickConfig from meta['config']; RunLogError (a broken file) when it is missing or invalid."""
+    data = run_log.meta.get("config")
+    if not isinstance(data, dict):
+        raise RunLogError(f"{run_log.source}: meta 'config' must be the run's pick configuration (an object), got "
+                          f"{type(data).__name__}")
+    try:
+        return PickConfig.from_dict(data)
+    except (KeyError, TypeError, ValueError) as exc:   # ConfigError is a ValueError
+        raise RunLogError(f"{run_log.source}: meta 'config' is not a valid pick configuration: "
+                          f"{' '.join(str(exc).split())}") from None
 
 
 def plan_departures(recorded: dict | None, plan, position_tol: float = 5e-4, angle_tol: float = math.radians(0.5),
@@ -79,7 +96,7 @@ def plan_departures(recorded: dict | None, plan, position_tol: float = 5e-4, ang
     out = []
     if int(recorded["grasp_index"]) != plan.grasp_index:
         out.append(f"grasp index {plan.grasp_index} (recorded {recorded['grasp_index']})")
-    if int(recorded["n_grasps"]) != len(plan.report.grasps):
+    if recorded.get("n_grasps") is not None and int(recorded["n_grasps"]) != len(plan.report.grasps):
         out.append(f"{len(plan.report.grasps)} grasps (recorded {recorded['n_grasps']})")
     dp = math.hypot(plan.pose[0] - recorded["pose"][0], plan.pose[1] - recorded["pose"][1])
     if dp > position_tol:
@@ -105,7 +122,7 @@ def playback_gif(run_log: RunLog, path, fps: float = 10.0, width: int = 320, hei
     from .robot import Robot
     from .sim import Simulator
 
-    config = PickConfig.from_dict(run_log.meta["config"])
+    config = _recorded_config(run_log)
     ch = run_log.channels
     t, q, sig, obj = ch["t"], ch["q_meas"], ch["sigma_meas"], ch["object_pose"]
     lay = config.layout

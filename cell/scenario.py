@@ -97,6 +97,7 @@ from .commissioning import CHECK_NAMES
 from .config import (CAMERA_MOUNT_BASE, GRIPPER_DEFAULTS, CellLayout, ConfigError, ObjectSpec, Outcome,
                      PickConfig, Vibration, make_gripper_params, object_contour)
 from .gripper_model import GripperParams
+from .layout_checks import check_layout
 from .objects import MESHES
 
 __all__ = ["ScenarioError", "Expectation", "Scenario", "ScenarioResult", "SECTIONS", "GRASP_OUTCOMES",
@@ -516,6 +517,7 @@ def parse_scenario(data: Mapping, path: str | os.PathLike | None = None, *,
                                                 for o in others), **pick)
     except ConfigError as exc:
         raise ScenarioError(f"{where}{_first_line(exc)}") from None
+    check_layout(where, data, config, objects, error=ScenarioError)   # cell geometry (cell.layout_checks)
     return Scenario(name=name, description=description, path=path, config=config, expect=expect,
                     object_names=tuple(o["name"] for o in objects), pick_index=pick_index)
 
@@ -558,22 +560,56 @@ def _calibration(cam: _Table) -> CameraCalibration:
 
 
 def _object(where: str, i: int, data: Any, base: Path, layout: CellLayout) -> dict:
-    """One [[objects]] entry as a dict (spec, pose (rad), height, mass, name, pick, centroid, outline)."""
-    ob = _Table(where, f"[[objects]][{i + 1}]", data, SECTIONS["objects"])
-    kinds = ob.given(("shape", "contour", "mesh"))
+    """One [[objects]] entry as a dict (spec, pose (rad), height, mass, name, pick, centroid, outline).
+
+    Exactly one of ``shape``, ``contour``, ``mesh`` (a part library name such as ``duck``, ``teddy``,
+    ``mug``, ``random_urdfs/000``, or an ``.obj`` / ``.stl`` file) or ``urdf`` (a one-link URDF file); files
+    are relative to the scenario file's folder. For ``mesh`` and ``urdf``: ``scale`` (the file's units times
+    scale = metres; a URDF's own mesh scale applies first) and ``density`` (kg/m^3: mass = density x
+    volume, instead of ``mass``); the part is imported here (convex pieces, stable pose; cached), so a
+    part that cannot be made is an error of this key."""
+    from .parts import PartError, check_spec, is_part_spec, load_part, part_spec
+
+    ob = _Table(where, f"[[objects]][{i + 1}]", data, SECTIONS["objects"] + ("urdf", "scale", "density"))
+    kinds = ob.given(("shape", "contour", "mesh", "urdf"))
     if len(kinds) != 1:
-        raise ob.error(None, "needs exactly one of shape, contour or mesh"
+        raise ob.error(None, "needs exactly one of shape, contour, mesh or urdf"
                              + (f" (got {', '.join(kinds)})" if kinds else ""))
     kind = kinds[0]
     value = ob.string(kind)
+    for key in ("scale", "density"):
+        if key in ob and kind not in ("mesh", "urdf"):
+            raise ob.error(key, f"applies only to a mesh or urdf part, not to a {kind}")
     if kind == "shape":
         if value not in shapes.SHAPES:
             raise ob.error("shape", f"unknown shape {value!r} (known: {', '.join(shapes.SHAPES)})")
         spec, default_name = value, value
-    elif kind == "mesh":
-        if value not in MESHES:
-            raise ob.error("mesh", f"unknown mesh {value!r} (known: {', '.join(MESHES)})")
-        spec, default_name = value, value
+    elif kind in ("mesh", "urdf"):
+        scale, density = ob.number("scale", None), ob.number("density", None)
+        for key, v in (("scale", scale), ("density", density)):
+            if v is not None and not v > 0:
+                raise ob.error(key, f"must be > 0, got {v:g}")
+        src = value
+        if kind == "urdf" and not value.lower().endswith(".urdf"):
+            raise ob.error("urdf", f"must be a .urdf file, got {value!r}")
+        if kind == "mesh" and value.lower().endswith(".urdf"):
+            raise ob.error("mesh", f"{value!r} is a URDF: give it as urdf = \"...\"")
+        if value.lower().endswith((".obj", ".stl", ".urdf")):
+            pth = Path(value).expanduser()
+            pth = (pth if pth.is_absolute() else base / pth).resolve()
+            if not pth.is_file():
+                raise ob.error(kind, f"file not found: {pth}")
+            src, default_name = str(pth), pth.stem
+        elif not is_part_spec(value) or "?" in value:
+            raise ob.error("mesh", f"unknown mesh {value!r} (known: {', '.join(MESHES)}; or an .obj or .stl file)")
+        else:
+            default_name = value
+        try:
+            spec = check_spec(part_spec(src, scale, density))
+            if spec.partition("?")[0] != "duck":
+                load_part(spec)
+        except PartError as exc:
+            raise ob.cause(kind, exc) from None
     else:
         p = Path(value).expanduser()
         p = (p if p.is_absolute() else base / p).resolve()
@@ -581,7 +617,7 @@ def _object(where: str, i: int, data: Any, base: Path, layout: CellLayout) -> di
             raise ob.error("contour", f"file not found: {p}")
         spec, default_name = str(p), p.name.removesuffix(".json").removesuffix(".contour")
     outline = None
-    if kind != "mesh":
+    if kind not in ("mesh", "urdf"):
         try:
             outline = object_contour(spec)
         except ConfigError as exc:

@@ -1,4 +1,4 @@
-"""Closed uniform periodic quadratic B-spline contours (the conventions' ``closed-bspline``).
+"""Closed uniform periodic quadratic B-spline contours (``closed-bspline`` in the contour file format).
 
 All lengths are metres in the object frame. ``n`` control points give ``n`` spans; the curve
 parameter ``s`` lies in ``[0, n)`` and is periodic. Span ``i`` with local ``u = s - i`` is::

@@ -39,6 +39,10 @@ def main(argv=None) -> int:
     if out.suffix.lower() != ".png":
         sys.stderr.write(f"error: output {out} must be a .png file\n")
         return 2
+    if out.is_dir() or not out.parent.is_dir():
+        sys.stderr.write(f"error: output {out}: " + ("is a folder, give a file name\n" if out.is_dir()
+                                                      else f"folder {out.parent} does not exist\n"))
+        return 2
     try:
         run = RunLog.load(args.log)
         plot_timeline(run, out, title=args.title)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from pathlib import Path
 
@@ -37,6 +38,13 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print the result as JSON")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    for opt, v in (("--position-tol", args.position_tol), ("--sigma-tol", args.sigma_tol)):
+        if not (math.isfinite(v) and v >= 0):
+            ap.error(f"{opt} must be a finite number >= 0 (m), got {v}")
+    for opt, out in (("--timeline", args.timeline), ("--gif", args.gif)):
+        if out is not None and (Path(out).is_dir() or not Path(out).parent.is_dir()):
+            ap.error(f"{opt} {out}: " + ("is a folder, give a file name" if Path(out).is_dir()
+                                         else f"folder {Path(out).parent} does not exist"))
 
     from cell.recording import RunLog, RunLogError, plot_timeline
     from cell.replay import plan_departures, playback_gif, replan
@@ -50,6 +58,9 @@ def main(argv=None) -> int:
     try:
         _, plan = replan(run_log)
         departures = plan_departures(meta.get("plan"), plan, position_tol=args.position_tol, sigma_tol=args.sigma_tol)
+    except RunLogError as exc:  # the log itself is broken (its config or frame): not a departure
+        sys.stderr.write(f"error: {' '.join(str(exc).split())}\n")
+        return 2
     except Exception as exc:   # perception / plan failure of the replay: that is a departure too
         plan = None
         departures = [f"re-planning failed: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"]

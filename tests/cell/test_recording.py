@@ -100,7 +100,7 @@ def make_run(seed: int = 0, transfer_scale: float = 1.0, outcome: str = "grasped
         depth = np.where(inside, 0.885, 0.90).astype(np.float32) + rng.normal(0, 2e-4, (h, w)).astype(np.float32)
         frames["perception"] = {"rgb": rgb.astype(np.uint8), "depth": depth,
                                 "calibration": {"width": w, "height": h, "fx": 500.0, "fy": 500.0,
-                                                "cx": w / 2 - 0.5, "cy": h / 2 - 0.5,
+                                                "cx": w / 2 - 0.5, "cy": h / 2 - 0.5, "near": 0.1, "far": 2.0,
                                                 "position": [0.55, 0.0, 0.9], "rotation": np.eye(3)}}
     meta = {"scenario": "synthetic-pear", "config": {"object": "pear", "gripper": "equilateral", "seed": seed},
             "seed": seed, "outcome": outcome, "reason": "synthetic run", "dt": DT,
