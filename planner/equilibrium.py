@@ -16,7 +16,7 @@ import numpy as np
 from .contour import Contour
 from .grippers import Gripper
 
-__all__ = ["contact_multipliers", "constraint_gradients"]
+__all__ = ["contact_multipliers", "contact_multipliers_batch", "constraint_gradients"]
 
 
 def constraint_gradients(contour: Contour, gripper: Gripper, pose, sigma, fingers, contacts) -> np.ndarray:
@@ -38,4 +38,28 @@ def contact_multipliers(contour: Contour, gripper: Gripper, pose, sigma, fingers
     e = W @ np.array([0.0, 0.0, 0.0, 1.0])
     mu, *_ = np.linalg.lstsq(A, e, rcond=None)
     res = float(np.linalg.norm(A @ mu - e) / np.linalg.norm(e))
+    return mu, res
+
+
+def contact_multipliers_batch(contour: Contour, gripper: Gripper, poses, sigmas, fingers, contacts,
+                              length_scale: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`contact_multipliers` for m configurations at once with the same touching ``fingers`` (k,):
+    poses (m, 3), sigmas (m,), contacts (m, k) curve parameters. Returns mu (m, k) and the relative
+    residuals (m,); the least-squares solve is a batched pseudo-inverse (same answer as the single call
+    for full-rank systems)."""
+    poses = np.asarray(poses, float).reshape(-1, 3)
+    sigmas = np.asarray(sigmas, float).reshape(-1)
+    contacts = np.asarray(contacts, float).reshape(poses.shape[0], len(fingers))
+    m, k = contacts.shape
+    if m == 0:
+        return np.zeros((0, k)), np.zeros(0)
+    J = gripper.finger_jacobian(poses, sigmas)  # (m, n, 2, 4)
+    nrm = contour.normal(contacts.ravel()).reshape(m, k, 2)
+    G = np.einsum("mkc,mkcq->mkq", nrm, J[:, list(fingers)])  # (m, k, 4)
+    L = contour.size if length_scale is None else float(length_scale)
+    w = np.array([1.0, 1.0, 1.0 / L, 1.0])
+    A = np.transpose(G * w, (0, 2, 1))  # (m, 4, k)
+    e = w * np.array([0.0, 0.0, 0.0, 1.0])
+    mu = np.einsum("mkq,q->mk", np.linalg.pinv(A), e)
+    res = np.linalg.norm(np.einsum("mqk,mk->mq", A, mu) - e, axis=1) / np.linalg.norm(e)
     return mu, res

@@ -26,10 +26,12 @@ original's control points are evenly spaced along the curve the refit recovers i
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+from numba import njit
 from scipy import sparse
 from scipy.sparse import linalg as splinalg
 from scipy.spatial import cKDTree
@@ -131,18 +133,41 @@ def _normal_solve(M: sparse.spmatrix, rhs: np.ndarray) -> np.ndarray:
 
 def _project(c: Contour, X: np.ndarray, s: np.ndarray, steps: int = 6) -> np.ndarray:
     """Local Newton foot-point projection of X onto c starting from parameters s (unwrapped, same order)."""
-    s = s.copy()
-    for _ in range(steps):
-        r = c.eval(s) - X
-        r1 = c.d1(s)
-        g = np.einsum("ij,ij->i", r, r1)
-        gg = np.einsum("ij,ij->i", r1, r1)
-        H = gg + np.einsum("ij,ij->i", r, c.d2(s))
-        H = np.where(H > 0.1 * gg, H, gg)  # Gauss-Newton where the Hessian is not safely positive
-        step = np.clip(-g / H, -0.5, 0.5)
-        s += step
-        if np.all(np.abs(step) < 1e-12):
-            break
+    a, b, cc = c.coefficients
+    return _project_kernel(np.ascontiguousarray(a), np.ascontiguousarray(b), np.ascontiguousarray(cc),
+                           np.ascontiguousarray(X, dtype=float), np.array(s, dtype=float), int(steps))
+
+
+@njit(cache=True)
+def _project_kernel(a, b, c, X, s, steps):
+    """Compiled loop of :func:`_project` (the fit's hot spot: thousands of points, dozens of fits), each point
+    on its own: Newton on |r(s) - X|^2 / 2 (Gauss-Newton where the Hessian is not safely positive), steps
+    clipped to half a span, stopping once a step is below 1e-12. ``s`` is updated in place and returned."""
+    n = a.shape[0]
+    for p in range(X.shape[0]):
+        for _ in range(steps):
+            sm = s[p] % n
+            i = int(math.floor(sm))
+            if i > n - 1:
+                i = n - 1
+            u = sm - i
+            rx = a[i, 0] + b[i, 0] * u + c[i, 0] * u * u - X[p, 0]
+            ry = a[i, 1] + b[i, 1] * u + c[i, 1] * u * u - X[p, 1]
+            tx = b[i, 0] + 2.0 * c[i, 0] * u
+            ty = b[i, 1] + 2.0 * c[i, 1] * u
+            g = rx * tx + ry * ty
+            gg = tx * tx + ty * ty
+            H = gg + 2.0 * (rx * c[i, 0] + ry * c[i, 1])
+            if not H > 0.1 * gg:
+                H = gg
+            step = -g / H
+            if step > 0.5:
+                step = 0.5
+            elif step < -0.5:
+                step = -0.5
+            s[p] += step
+            if abs(step) < 1e-12:
+                break
     return s
 
 
@@ -643,8 +668,8 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
     lo_n = min(min_control, hi_n)
     every: list[_Candidate] = []
 
-    def search(gamma: float) -> _Candidate | None:
-        """Smallest usable n within tol by doubling + bisection, for one start parameterisation."""
+    def search(gamma: float, hi_n: int = hi_n) -> _Candidate | None:
+        """Smallest usable n <= hi_n within tol by doubling + bisection, for one start parameterisation."""
         fits: dict[int, _Candidate] = {}
 
         def ok(m: int) -> bool:
@@ -687,12 +712,18 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
 
     # chord-length start first (exact on evenly spaced splines); the turning blend where that cannot
     # meet the tolerance (sharp corners, thin features: more spans where the outline turns)
+    # (offset, start_n given: both starts, the smaller n wins, since neither start is the better one everywhere)
+    found_any = []
     for gamma in (0.0, _GAMMA):
-        found = search(gamma)
+        found = search(gamma, min([hi_n] + [q.m - 1 for q in found_any]))
         if found is not None:
             if gamma:
                 found.notes.append("spans spread by turning")
-            return result(found)
+            found_any.append(found)
+            if start_n is None:
+                break
+    if found_any:
+        return result(min(found_any, key=lambda q: q.m))
 
     best = min(every, key=lambda q: q.err)
     if not relax:

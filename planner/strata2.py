@@ -38,7 +38,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .contour import Contour, ContourError
-from .equilibrium import contact_multipliers
+from .equilibrium import contact_multipliers_batch
 from .grippers import Gripper
 from .types import TWO_FINGER, CriticalPoint
 
@@ -532,7 +532,8 @@ def two_finger_critical_points(contour, gripper) -> list[CriticalPoint]:
         sig0 = sig[rows][:, None]
         flat = np.all(pval, axis=1) & (np.max(np.abs(np.where(pval, psig, np.inf) - sig0), axis=1)
                                        < FAMILY_RTOL * sig0[:, 0])
-        for a, m, is_flat in zip(rows, sel, flat):
+        mus, ress = contact_multipliers_batch(contour, gripper, pose[sel], sigma[sel], (i, j), S[rows])
+        for a, m, is_flat, mu, res in zip(rows, sel, flat, mus, ress):
             si, sj = float(S[a, 0]), float(S[a, 1])
             eigs = dsig[a] * eig_d[a]           # Hessian of sigma(s_i, s_j), m per parameter^2
             index = int(np.sum(eigs < 0))
@@ -546,7 +547,6 @@ def two_finger_critical_points(contour, gripper) -> list[CriticalPoint]:
                     e = -e
                 descent = ((float(e[0]), float(e[1])),)
             p = pose[m]
-            mu, res = contact_multipliers(contour, gripper, p, float(sigma[m]), (i, j), (si, sj))
             if res > 1e-6:
                 log.warning("two-finger critical point (s_%d, s_%d) = (%.6f, %.6f): multiplier residual %.2e",
                             i + 1, j + 1, si, sj, res)

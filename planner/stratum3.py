@@ -424,8 +424,7 @@ def _slice_linear(eq: _Equations, f: int, g: int, AB, svals: np.ndarray):
     AP = P @ A.T
     hull = AP[:, None, None, :] + (contour.bezier @ B.T)[None]  # (S, n, 3, 2)
     lo, hi = hull.min(axis=2), hull.max(axis=2)
-    ov = _boxes_overlap(lo, hi, contour.span_boxes)  # (S, n, n)
-    si, jj, kk = np.nonzero(ov)
+    si, jj, kk = _overlapping_spans(lo, hi, contour.span_boxes)
     al = AP[si] + a[jj] @ B.T
     be = b[jj] @ B.T
     ga = c[jj] @ B.T
@@ -454,8 +453,27 @@ def _slice_linear(eq: _Equations, f: int, g: int, AB, svals: np.ndarray):
     s[:, f] = svals[si[ok]]
     s[:, g] = jj[ok] + np.clip(u[ok], 0.0, 1.0)
     s[:, k] = kk[ok] + np.clip(v[ok], 0.0, 1.0)
-    log.debug("slice %d (quartic): %d span pairs, %d quartics kept, %d roots", f, ov.size, int(ov.sum()), s.shape[0])
+    log.debug("slice %d (quartic): %d span pairs, %d quartics kept, %d roots", f, lo.shape[0] * n * n, rows.size,
+              s.shape[0])
     return _wrap(s, n)
+
+
+def _overlapping_spans(lo: np.ndarray, hi: np.ndarray, bx: np.ndarray, block: int = 8):
+    """Indices (a, b, k) of every box [lo, hi][a, b] (A, B, 2) overlapping span box bx[k] (n, 2, 2), in
+    lexicographic order (as ``np.nonzero`` of the full (A, B, n) overlap): first against the union boxes of
+    ``block`` consecutive spans, then span by span inside the blocks that overlap."""
+    n = bx.shape[0]
+    nb = -(-n // block)
+    pad = np.concatenate([bx, np.repeat(bx[-1:], nb * block - n, axis=0)]).reshape(nb, block, 2, 2)
+    bb = np.stack([pad[:, :, 0].min(axis=1), pad[:, :, 1].max(axis=1)], axis=1)  # (nb, 2, 2)
+    a, b, blk = np.nonzero(_boxes_overlap(lo, hi, bb))
+    k = (blk[:, None] * block + np.arange(block)[None, :]).ravel()
+    a, b = np.repeat(a, block), np.repeat(b, block)
+    ok = k < n
+    a, b, k = a[ok], b[ok], k[ok]
+    l, h = lo[a, b], hi[a, b]
+    hit = ((l[:, 0] <= bx[k, 1, 0]) & (h[:, 0] >= bx[k, 0, 0]) & (l[:, 1] <= bx[k, 1, 1]) & (h[:, 1] >= bx[k, 0, 1]))
+    return a[hit], b[hit], k[hit]
 
 
 def _boxes_overlap(lo: np.ndarray, hi: np.ndarray, bx: np.ndarray) -> np.ndarray:
