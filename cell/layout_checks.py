@@ -120,7 +120,7 @@ def mount_problems(mount: Sequence[float] | None, objects: Sequence[Mapping], ke
     corners = np.array([[mx + c * a - s * b, my + s * a + c * b] for a, b in ((-h, -h), (h, -h), (h, h), (-h, h),
                                                                               (0.0, 0.0))])
     for o in objects:
-        label = o.get("label", "a part")
+        label = o.get("label", "a part") + (f" ({o['name']})" if o.get("name") else "")
         pts = _footprint(o, 32)
         if pts is None:
             hit = math.hypot(o["pose"][0] - mx, o["pose"][1] - my) < MESH_FOOTPRINT_RADIUS + h * math.sqrt(2)
