@@ -204,9 +204,10 @@ def _numbers(v, n: int) -> bool:
     return isinstance(v, (list, tuple)) and len(v) == n and all(_is_number(x) for x in v)
 
 
-def _calibration_problem(cal, image_shape) -> str | None:
-    """What is wrong with a recorded frame's calibration dict (None: nothing): the CameraCalibration fields,
-    each a finite number of the right kind, a camera the calibration class accepts, and the frame's size."""
+def _calibration_problem(cal, image_shape=None) -> str | None:
+    """What is wrong with a recorded calibration dict (None: nothing): the CameraCalibration fields, each a
+    finite number of the right kind, a camera the calibration class accepts, and the frame's size (rows,
+    columns) when ``image_shape`` is given."""
     if not isinstance(cal, Mapping):
         return f"must be an object with {', '.join(CALIBRATION_FIELDS)}, got {type(cal).__name__}"
     unknown = [k for k in cal if k not in CALIBRATION_FIELDS]
@@ -227,7 +228,7 @@ def _calibration_problem(cal, image_shape) -> str | None:
     rot = rot.tolist() if isinstance(rot, np.ndarray) else rot
     if not (isinstance(rot, (list, tuple)) and len(rot) == 3 and all(_numbers(r, 3) for r in rot)):
         return f"rotation must be 3 rows of 3 finite numbers, got {cal['rotation']!r}"
-    if (cal["height"], cal["width"]) != tuple(image_shape):
+    if image_shape is not None and (cal["height"], cal["width"]) != tuple(image_shape):
         return (f"is for a {cal['width']} x {cal['height']} image but the frame is {image_shape[1]} x "
                 f"{image_shape[0]} pixels")
     from .camera import CameraCalibration   # pure numpy
@@ -245,6 +246,13 @@ def _meta_problem(meta: Mapping) -> str | None:
     outcome = meta.get("outcome")
     if outcome is not None and not isinstance(outcome, str):
         return f"meta 'outcome' must be a string or null, got {outcome!r}"
+    config = meta.get("config")
+    layout = config.get("layout") if isinstance(config, Mapping) else None
+    camera = layout.get("camera") if isinstance(layout, Mapping) else None
+    if camera is not None:
+        problem = _calibration_problem(camera)
+        if problem:
+            return f"meta 'config' layout camera calibration: {problem}"
     plan = meta.get("plan")
     if plan is None:
         return None

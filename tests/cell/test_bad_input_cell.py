@@ -92,6 +92,8 @@ BROKEN_PLANS = [
     ("plan-grasp-index", _set_plan("grasp_index", "first"), "grasp_index must be an integer"),
     ("plan-sigma-t", _set_plan("sigma_t", -0.05), "sigma_t must be a positive number"),
     ("outcome-number", _set("outcome", 7), "meta 'outcome' must be a string"),
+    ("config-camera", lambda m: m["config"].update(layout={"camera": {"width": 640, "fx": "x"}}),
+     "meta 'config' layout camera calibration: missing field(s) height"),
 ]
 BROKEN_CALIBRATIONS = [
     ("cal-fx-text", _set("fx", "abc"), "fx must be a finite number"),
