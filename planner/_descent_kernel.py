@@ -568,8 +568,9 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
         if not qp_step(G, d, m, lin, Minv, tau, dq, mu):
             code = CODE_STALLED
             break
-        # stationary: the best step barely lowers sigma
-        if -dq[3] < 1e-13 * L and tau >= 1e-3 * L:
+        # stationary: the best step within the trust radius barely lowers sigma (slope below 1e-10; at a
+        # small trust radius too: a minimum in a wedge is reached after rejected steps have shrunk tau)
+        if -dq[3] < 1e-10 * min(tau, 1e-3 * L):
             code = CODE_CONVERGED
             break
         # cap the largest finger displacement at h (scaling keeps the linearised rows feasible)
@@ -660,6 +661,16 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
             tau *= 0.5
             if h < hmin:
                 code = CODE_STALLED
+                # no step is accepted: a point where the best step within 1e-3 L would lower sigma by less than
+                # 1e-11 L (slope 1e-8, e.g. a finger in a wedge while another sits on the penetration
+                # tolerance, so that every step, however small, is rejected) is a minimum, not a stall
+                m = _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, 2e-3 * L, active_tol, G, d, owner,
+                                 foot_s, gaps, gap_s, F, Fs)
+                for r in range(m):
+                    if d[r] < 0.0:
+                        d[r] = 0.0
+                if qp_step(G, d, m, lin, Minv, 1e-3 * L, dq, mu) and -dq[3] < 1e-11 * L:
+                    code = CODE_CONVERGED
                 break
     # final state
     m = _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, active_tol, active_tol, G, d, owner, foot_s,

@@ -164,3 +164,17 @@ def test_parallel_jaw_has_no_finger_distance_bound_when_the_bar_is_shorter():
     c = load_contour(DATA / "teddy-top.contour.json")
     assert ParallelJawGripper(0.05, 0.15).caging_bound(c.diameter) == np.inf
     assert ParallelJawGripper(0.12, 0.15).caging_bound(0.1) == pytest.approx(np.sqrt(0.1 ** 2 - 0.06 ** 2))
+
+
+def test_a_finger_in_an_offset_wedge_ends_its_descent_as_a_minimum():
+    """Regression (teddy slab grown by 5 mm, parallel jaw): the descents from a saddle at 5.42 mm end where a
+    bar finger sits in a sharp concave corner of the offset (a wedge) while the thumb rests on the penetration
+    tolerance, so every step is rejected. That point is the known grasp at 5.318 mm (3 rows, positive
+    multipliers); it was reported as a stall, which left 22 grasps uncertified and the part without a plan."""
+    c = load_contour(DATA / "teddy-slab-grown5.contour.json")
+    r = analyze(c, ParallelJawGripper(c=0.07, sigma_max=0.15))
+    assert len(r.grasps) >= 10
+    assert all(g.certified for g in r.grasps), [g.uncertified_reason for g in r.grasps if not g.certified]
+    wedge = [g for g in r.grasps if abs(g.sigma0 - 0.005318) < 2e-6]
+    assert wedge and all(g.puncture is not None and g.puncture.sigma == pytest.approx(0.005419, abs=2e-6)
+                         for g in wedge)
