@@ -15,7 +15,7 @@ cell.recording.RunLog) and the commissioning checks computed from it (``result.c
 
 Frames and units: metres, radians, seconds; the world is the table frame (z up, table top z = 0).
 
-Physics set-up (see ../shared/notes/field-notes.md): collision margin 1e-4 m on the object, fingers
+Physics set-up (measured on this stack): collision margin 1e-4 m on the object, fingers
 and table; finger contacts frictionless by default (lateral, spinning and rolling friction 0). PyBullet
 multiplies the two bodies' friction coefficients, so the object's own coefficient is 1 and
 ``finger_friction`` / ``table_friction`` are the contact coefficients. The caging theory is planar:

@@ -36,7 +36,7 @@ def prepare_contour(contour: Contour) -> Contour:
     contour.validate()
     oriented, flipped = contour.oriented()
     if flipped:
-        log.warning("contour is clockwise: reversed to counter-clockwise (conventions.md)")
+        log.warning("contour is clockwise: reversed to counter-clockwise (the planner expects counter-clockwise control points)")
     return oriented
 
 

@@ -2,7 +2,7 @@
 
 A gripper pose is ``(x, y, theta)`` in the object frame (metres, radians) plus the opening
 ``sigma > 0`` (metres). Fingers are numbered 1..3 in files and reports and 0..2 in code.
-Finger layouts follow ``conventions.md``:
+Finger layouts (docs/formats.md, "Gripper file"):
 
 * ``equilateral``: f_k = p + sigma (cos(theta + 2 pi (k-1)/3), sin(...)); sigma is the circumradius.
 * ``parallel-jaw``: f_1 = p + R(-c/2, 0), f_2 = p + R(c/2, 0), thumb f_3 = p + R(0, sigma).

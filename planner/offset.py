@@ -1,7 +1,7 @@
 """Offsetting a contour by a finger radius: the boundary of the Minkowski sum with a disc.
 
 A finger of radius rho touching the object has its centre on the contour grown by rho; the planner
-works with point fingers on that grown contour (see conventions.md). All lengths are metres in the
+works with point fingers on that grown contour (see docs/formats.md). All lengths are metres in the
 object frame.
 
 Method: sample the contour densely, move every sample by rho along the outward normal, and drop every

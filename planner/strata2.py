@@ -476,7 +476,7 @@ def two_finger_critical_points(contour, gripper) -> list[CriticalPoint]:
     Hessians (the curve is only C1 there) disagree in index or one is singular (the end of a
     straight family), or sigma flat along the soft eigen-direction (near families: the spline
     disc), see FAMILY_RTOL; the index of a degenerate point is not meaningful.
-    The contour must be counter-clockwise (outward normals, conventions.md): a clockwise one raises
+    The contour must be counter-clockwise (outward normals, docs/formats.md): a clockwise one raises
     ContourError, because it would silently swap the signs of the multipliers. Sorted by sigma."""
     _check_inputs(contour, gripper)
     if not contour.is_ccw:
