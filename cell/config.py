@@ -77,8 +77,9 @@ IIWA_VELOCITY_LIMITS = tuple(round(math.radians(v), 4) for v in (98, 98, 100, 13
 #: the rendered surface the camera sees
 MESH_MARGIN = 0.002
 #: default growth (m) of a mesh part's perceived outline (cell.parts: the camera sees its convex pieces,
-#: the collision shape itself; this covers the 0.1 mm collision margin and the fit)
-PART_MARGIN = 0.0005
+#: the collision shape itself; this covers their 0.1 mm collision margin). Measured on 19 library parts:
+#: 0.5 mm left the final sigma 0.3-1.4 mm below sigma_0, 0.1 mm within +-0.45 mm.
+PART_MARGIN = 0.0001
 #: the fingertip height chosen for a 3-D part: this fraction of its perceived height (at least
 #: PickConfig.fingertip_height); the slab above it is the outline planned on
 PART_OUTLINE_FRACTION = 0.3

@@ -19,8 +19,9 @@ What :func:`load_part` makes of a file (every step logged; the result is cached 
    its convex decomposition (logged as the stated repair). A part that encloses no volume, or is smaller
    than 5 mm or larger than 0.5 m after the scale, is an error (:class:`PartError`, one line).
 2. The collision shape: convex pieces. A mesh made of convex bodies (the V-HACD hulls shipped with
-   pybullet_data, the random URDFs' blocks) keeps them; otherwise an approximate convex decomposition by
-   PyBullet's V-HACD (``p.vhacd``, deterministic, offline). The pieces are written as one OBJ with one
+   pybullet_data, the random URDFs' blocks) keeps them; its other bodies get an approximate convex
+   decomposition by CoACD (``coacd``, seeded: deterministic, offline; concavity threshold
+   :data:`COACD_PARAMS`), or by PyBullet's V-HACD (``p.vhacd``) where coacd is not installed. The pieces are written as one OBJ with one
    ``o partK`` group per piece (a dynamic concave GEOM_MESH would have no inertia and pass through other
    bodies); the same OBJ is the part's visual shape, so the overhead camera sees what the fingers touch.
 3. Mass properties (volume, centre of mass, inertia per unit density) from the watertight mesh
@@ -37,7 +38,7 @@ its rest frame turned by theta about z with the origin at (x, y, table top).
 
 Cache: ``<mesh dir>/part_<key>.obj`` (the convex pieces in the rest frame, metres) and
 ``part_<key>.json`` (everything else), key = SHA-256 of the file contents (a URDF's meshes included),
-the scale, the decomposition parameters and :data:`CACHE_VERSION`; the mesh dir is
+the scale, the decomposer and its parameters and :data:`CACHE_VERSION`; the mesh dir is
 :func:`cell.objects.default_mesh_dir` (``$CELL_MESH_DIR`` or ``<tmp>/cell_meshes``).
 """
 from __future__ import annotations
@@ -58,7 +59,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["PartError", "Part", "LIBRARY", "MESH_SUFFIXES", "load_part", "parse_spec", "part_spec",
-           "is_part_spec", "check_spec", "library_names", "library_path", "VHACD_PARAMS", "CACHE_VERSION"]
+           "is_part_spec", "check_spec", "library_names", "library_path", "COACD_PARAMS", "VHACD_PARAMS", "CACHE_VERSION",
+           "slab_mask", "slab_outline_points", "slab_contour"]
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +68,9 @@ log = logging.getLogger(__name__)
 CACHE_VERSION = "parts-1"
 #: file suffixes accepted as parts
 MESH_SUFFIXES = (".obj", ".stl", ".urdf")
-#: V-HACD parameters of the decomposition (part of the cache key)
+#: CoACD parameters of the decomposition (part of the cache key): concavity threshold (relative), seed
+COACD_PARAMS = {"threshold": 0.05, "seed": 0, "max_ch_vertex": 64}
+#: V-HACD parameters of the fallback decomposition when coacd is not installed (part of the cache key)
 VHACD_PARAMS = {"resolution": 100000, "concavity": 0.0025, "maxNumVerticesPerCH": 64, "minVolumePerCH": 1e-4}
 #: size bounds (m) of a part after its scale
 MIN_SIZE, MAX_SIZE = 0.005, 0.5
@@ -86,7 +90,7 @@ def _pybullet_data() -> Path:
 _S45 = math.sin(math.pi / 4)
 #: name -> file in pybullet_data, scale (file units -> m; URDFs: on top of their own mesh scale), intended
 #: orientation (x, y, z, w quaternion applied to the file frame before the nearest stable pose is taken;
-#: None = the most probable stable pose) and a short description
+#: None = the most probable stable pose, "flat" = the lowest-profile one) and a short description
 LIBRARY: dict[str, dict[str, Any]] = {
     "teddy": {"file": "teddy2_VHACD_CHs.obj", "scale": 0.1, "orient": None,
               "about": "teddy bear in its most probable stable pose (its 15 V-HACD hulls)"},
@@ -96,6 +100,8 @@ LIBRARY: dict[str, dict[str, Any]] = {
     "domino": {"file": "domino/domino.urdf", "scale": 1.5, "orient": None, "about": "a domino lying flat (URDF box)"},
 }
 _RANDOM = re.compile(r"random_urdfs/(\d{3})")
+#: the random URDFs' scale on top of their own (0.015): 70-120 mm parts, laid in their flattest stable pose
+RANDOM_SCALE = 0.8
 
 
 def library_names() -> list[str]:
@@ -113,7 +119,7 @@ def library_path(name: str) -> tuple[Path, float, Any]:
         path = _pybullet_data() / "random_urdfs" / m.group(1) / f"{m.group(1)}.urdf"
         if not path.is_file():
             raise PartError(f"unknown library part {name!r}: {path} does not exist")
-        return path, 1.0, None
+        return path, RANDOM_SCALE, "flat"
     raise PartError(f"unknown part {name!r} (library: {', '.join(library_names())}; or an .obj, .stl or "
                     f".urdf file)")
 
@@ -191,7 +197,8 @@ class Part:
     ``o partK`` group each; also the visual shape). volume (m^3), com (3,) rest frame (m, x = y = 0),
     inertia_unit: (3, 3) inertia tensor about the COM per unit density (m^5). height: the resting part's
     height (m). size: (3,) extents in the rest frame (m). watertight: the mesh enclosed a volume (else
-    the mass properties come from the pieces). method: 'convex bodies' or 'vhacd'. repairs: what was
+    the mass properties come from the pieces). method: 'convex bodies', 'coacd' or 'vhacd' (+ the convex
+    bodies kept). repairs: what was
     repaired (logged). rest_rotation: (3, 3) rotation file frame -> rest frame. stable_probability: the
     chosen stable pose's probability (trimesh). settle_tilt_deg: how far the simulator settled it from
     the computed pose. density: the spec's density (kg/m^3) or None. cache_hit: loaded from the cache.
@@ -323,7 +330,8 @@ def _content_key(path: Path, extra_files: list[Path], scale: float, orient) -> s
     h.update(CACHE_VERSION.encode())
     for f in [path, *extra_files]:
         h.update(f.read_bytes())
-    h.update(json.dumps({"scale": scale, "orient": orient, "vhacd": VHACD_PARAMS}, sort_keys=True).encode())
+    h.update(json.dumps({"scale": scale, "orient": orient, "decomposer": _decomposer(),
+                         "coacd": COACD_PARAMS, "vhacd": VHACD_PARAMS}, sort_keys=True).encode())
     return h.hexdigest()[:24]
 
 
@@ -332,6 +340,33 @@ def _is_convex(m, tol: float = 0.01) -> bool:
         return bool(m.is_watertight and m.volume > 0 and m.volume >= (1 - tol) * m.convex_hull.volume)
     except Exception:
         return False
+
+
+def _decomposer() -> str:
+    """'coacd' when the coacd package is installed (preferred: tight, seeded), else PyBullet's 'vhacd'."""
+    try:
+        import coacd  # noqa: F401
+    except ImportError:
+        return "vhacd"
+    return "coacd"
+
+
+def _coacd(m) -> list[np.ndarray]:
+    """Convex pieces (vertex arrays, the mesh's frame) of a trimesh by CoACD (deterministic for its seed)."""
+    import coacd
+
+    coacd.set_log_level("error")
+    with _quiet_fds():
+        out = coacd.run_coacd(coacd.Mesh(np.asarray(m.vertices, dtype=float), np.asarray(m.faces, dtype=int)),
+                              **COACD_PARAMS)
+    pieces = [np.asarray(v, dtype=float) for v, _ in out if len(v) >= 4]
+    if not pieces:
+        raise PartError("CoACD found no convex piece")
+    return pieces
+
+
+def _decompose(m, workdir: Path) -> list[np.ndarray]:
+    return _coacd(m) if _decomposer() == "coacd" else _vhacd(m, workdir)
 
 
 def _vhacd(m, workdir: Path) -> list[np.ndarray]:
@@ -407,6 +442,9 @@ def _stable_rotation(hull, com: np.ndarray, orient, name: str) -> tuple[np.ndarr
     Rs = [np.asarray(T)[:3, :3] for T in Ts]
     if orient is None:
         k = int(np.argmax(probs))
+    elif orient == "flat":                 # the lowest-profile stable pose (ties: the more probable)
+        hz = [float(np.ptp(hull.vertices @ R.T, axis=0)[2]) for R in Rs]
+        k = int(min(range(len(Rs)), key=lambda i: (round(hz[i], 4), -probs[i])))
     else:
         down = _quat_matrix(orient).T @ np.array([0.0, 0.0, -1.0])     # file-frame direction meant to point down
         k = int(np.argmax([(R.T @ np.array([0.0, 0.0, -1.0])) @ down for R in Rs]))
@@ -534,6 +572,10 @@ def load_part(spec: str, mesh_dir: str | os.PathLike | None = None) -> Part:
         raise PartError(f"{name}: the part is {ext:.4g} m across after scale {scale:g} (allowed "
                         f"{MIN_SIZE:g}..{MAX_SIZE:g} m): the file's units x scale must be metres (e.g. scale 0.001 "
                         f"for a file in millimetres)")
+    thin = float(np.min(mesh.extents))
+    if thin < 1e-4:
+        raise PartError(f"{name}: the part is flat ({thin * 1e3:.3g} mm thick after scale {scale:g}): it encloses no "
+                        f"volume and cannot be a solid part")
     repairs: list[str] = []
     if not mesh.is_watertight:
         mesh.merge_vertices()
@@ -546,16 +588,27 @@ def load_part(spec: str, mesh_dir: str | os.PathLike | None = None) -> Part:
     # convex pieces: the mesh's own convex bodies, else V-HACD
     bodies = mesh.split(only_watertight=False) if len(mesh.faces) < 200000 else [mesh]
     cache.mkdir(parents=True, exist_ok=True)
-    if bodies and all(_is_convex(b) for b in bodies):
+    convex = [_is_convex(b) for b in bodies]
+    if bodies and all(convex):
         pieces = [np.asarray(b.vertices, dtype=float) for b in bodies]
         method = "convex bodies"
     else:
+        # convex bodies are kept, the others decomposed (each watertight one alone, the rest together)
+        keep = [np.asarray(b.vertices, dtype=float) for b, c in zip(bodies, convex) if c]
+        todo = [b for b, c in zip(bodies, convex) if not c and b.is_watertight]
+        rest = [b for b, c in zip(bodies, convex) if not c and not b.is_watertight]
+        if rest:
+            todo.append(trimesh.util.concatenate(rest) if len(rest) > 1 else rest[0])
+        if not watertight and not keep:
+            todo = [mesh]
+        pieces = list(keep)
         with tempfile.TemporaryDirectory(dir=cache) as wd:
-            try:
-                pieces = _vhacd(mesh, Path(wd))
-            except PartError as exc:
-                raise PartError(f"{name}: convex decomposition failed: {exc}") from None
-        method = "vhacd"
+            for b in todo:
+                try:
+                    pieces += _decompose(b, Path(wd))
+                except PartError as exc:
+                    raise PartError(f"{name}: convex decomposition failed: {exc}") from None
+        method = _decomposer() + (f" + {len(keep)} convex bodies" if keep else "")
     if watertight and len(bodies) == 1:
         vol = float(mesh.volume)
         com = np.asarray(mesh.center_mass, dtype=float)
@@ -610,3 +663,85 @@ def load_part(spec: str, mesh_dir: str | os.PathLike | None = None) -> Part:
 def _unit_inertia(mesh) -> np.ndarray:
     """Inertia tensor about the centre of mass per unit density (m^5) of a watertight trimesh."""
     return np.asarray(mesh.moment_inertia, dtype=float) / float(getattr(mesh, "density", 1.0) or 1.0)
+
+
+# ------------------------------------------------------------------------------------------ slab outline
+def _clip_above(V: np.ndarray, z0: float) -> np.ndarray:
+    """Vertices (k, 3) of the convex hull of V cut by the half-space z >= z0 (empty (0, 3) if none):
+    the points of V above z0 and the hull edges' crossings of the plane (all vertex pairs: the convex
+    hull of the result is the cut hull)."""
+    above = V[V[:, 2] >= z0]
+    below = V[V[:, 2] < z0]
+    if len(above) == 0:
+        return np.zeros((0, 3))
+    if len(below) == 0:
+        return above
+    A, B = above[:, None, :], below[None, :, :]
+    t = (A[..., 2] - z0) / (A[..., 2] - B[..., 2])
+    X = A + t[..., None] * (B - A)
+    return np.vstack([above, X.reshape(-1, 3)])
+
+
+def slab_mask(part: Part, outline_height: float, pixel: float = 1.5e-4) -> tuple[np.ndarray, np.ndarray]:
+    """Raster (H, W) uint8 of the projection onto the table of the part's slab above ``outline_height``
+    (m above its lowest point, rest frame) at ``pixel`` m per pixel, and the table (x, y) of pixel (0, 0)'s
+    centre; rows run along +y, columns along +x. PartError if nothing of the part is that high."""
+    import cv2
+    from scipy.spatial import ConvexHull, QhullError
+
+    polys = []
+    for V in part.pieces:
+        C = _clip_above(np.asarray(V, dtype=float), outline_height)
+        if len(C) < 3:
+            continue
+        try:
+            hull = ConvexHull(C[:, :2])
+        except (QhullError, ValueError):
+            continue
+        polys.append(C[hull.vertices, :2])
+    if not polys:
+        raise PartError(f"{part.spec}: no part of it is higher than {outline_height * 1e3:.1f} mm "
+                        f"(it is {part.height * 1e3:.1f} mm tall)")
+    allp = np.vstack(polys)
+    lo = allp.min(axis=0) - 6 * pixel
+    W, H = (np.ptp(allp, axis=0) / pixel).astype(int) + 13
+    img = np.zeros((H, W), np.uint8)
+    for P in polys:
+        q = np.round((P - lo) / pixel * 16).astype(np.int32)      # cv2 fixed point, 4 fractional bits
+        cv2.fillConvexPoly(img, q, 1, lineType=cv2.LINE_8, shift=4)
+    return img, lo
+
+
+def slab_outline_points(part: Part, outline_height: float, pixel: float = 1.5e-4) -> np.ndarray:
+    """Outline (k, 2) (m, rest frame, CCW) of the slab silhouette above ``outline_height`` (see
+    :func:`slab_mask`): the outer boundary of its largest region (holes, e.g. inside a mug's handle, are
+    filled: the planner treats the outline's inside as solid)."""
+    import cv2
+
+    img, lo = slab_mask(part, outline_height, pixel)
+    cs, _ = cv2.findContours(img, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    c = max(cs, key=cv2.contourArea).reshape(-1, 2).astype(float)
+    X = lo + c * pixel
+    x, y = X[:, 0], X[:, 1]
+    if np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) < 0:
+        X = X[::-1]
+    return X
+
+
+def slab_contour(part: Part, outline_height: float, pixel: float = 1.5e-4, tol: float = 2.5e-4):
+    """The point-finger contour (planner.contour.Contour, rest frame, m) of the slab silhouette above
+    ``outline_height`` (m above the part's lowest point): the outline a cell's planner sees for this part
+    (without perspective or depth noise), fitted by planner.fit.fit_outline after a light smoothing."""
+    from planner.fit import fit_outline
+
+    X = slab_outline_points(part, outline_height, pixel)
+    k = X.shape[0]
+    F = np.fft.rfft(X, axis=0)
+    g = np.exp(-0.5 * (2.0 * np.pi * np.fft.rfftfreq(k) * 1.5) ** 2)
+    Xs = np.fft.irfft(F * (1.0 - (1.0 - g) ** 2)[:, None], n=k, axis=0)
+    step = max(1, k // 1200)
+    try:
+        return fit_outline(Xs[::step], tol=tol).contour
+    except ValueError as exc:
+        raise PartError(f"{part.spec}: the slab outline above {outline_height * 1e3:.1f} mm cannot be fitted: "
+                        f"{str(exc).splitlines()[0]}") from None

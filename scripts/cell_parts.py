@@ -32,14 +32,19 @@ sys.path.insert(0, str(ROOT))  # run from a checkout without installing
 DEFAULT_PARTS = ["teddy", "mug", "duck"] + [f"random_urdfs/{i:03d}" for i in range(16)]
 
 
-def run_one(spec: str, gripper: str, seed: int, mesh_dir: str) -> dict:
+def run_one(spec: str, gripper: str, seed: int, mesh_dir: str, fraction: float | None = None,
+            margin: float | None = None) -> dict:
     """Import (first and cached) and pick one part (in a worker process)."""
     import logging
 
     logging.basicConfig(level=logging.ERROR)
     os.environ["CELL_MESH_DIR"] = mesh_dir
+    import cell.config
     from cell.parts import PartError, load_part, parse_spec
     from cell.pick import PickConfig, run_pick
+
+    if fraction is not None:      # a measurement knob: the default rule's fraction of the part's height
+        cell.config.PART_OUTLINE_FRACTION = fraction
 
     row = {"part": spec, "gripper": gripper, "seed": seed}
     if parse_spec(spec)[0] != "duck":
@@ -57,7 +62,7 @@ def run_one(spec: str, gripper: str, seed: int, mesh_dir: str) -> dict:
             row.update(outcome="import-error", reason=str(exc))
             return row
     try:
-        res = run_pick(PickConfig(object=spec, gripper=gripper, seed=seed))
+        res = run_pick(PickConfig(object=spec, gripper=gripper, seed=seed, object_margin=margin))
     except Exception as exc:     # recorded, never lost
         row.update(outcome="error", reason=f"{type(exc).__name__}: {exc}")
         return row
@@ -76,6 +81,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(ROOT / "out" / "cell_parts"))
     ap.add_argument("--fresh", action="store_true", help="empty the mesh cache OUT/meshes first")
+    ap.add_argument("--fraction", type=float, default=None,
+                    help="fingertip height as this fraction of the part's height (default: the cell's rule)")
+    ap.add_argument("--margin", type=float, default=None, help="object margin (m), default the cell's")
     args = ap.parse_args(argv)
     if args.workers < 1:
         print("error: --workers must be at least 1", file=sys.stderr)
@@ -97,7 +105,8 @@ def main(argv=None) -> int:
                 continue
     todo = [p for p in parts if (p, args.gripper) not in done]
     with open(runs_path, "a") as fh, ProcessPoolExecutor(args.workers) as pool:
-        futs = [pool.submit(run_one, p, args.gripper, args.seed, str(mesh_dir)) for p in todo]
+        futs = [pool.submit(run_one, p, args.gripper, args.seed, str(mesh_dir), args.fraction, args.margin)
+                for p in todo]
         for fut in as_completed(futs):
             r = fut.result()
             done[(r["part"], r["gripper"])] = r
