@@ -264,6 +264,16 @@ def _quiet_fds():
             os.close(s)
 
 
+def _pybullet():
+    """The pybullet module, imported with its build banner (printed on stderr) silenced."""
+    import sys
+
+    if "pybullet" not in sys.modules:
+        with _quiet_fds():
+            import pybullet  # noqa: F401
+    return sys.modules["pybullet"]
+
+
 def _load_trimesh(path: Path):
     import trimesh
 
@@ -371,7 +381,7 @@ def _decompose(m, workdir: Path) -> list[np.ndarray]:
 
 def _vhacd(m, workdir: Path) -> list[np.ndarray]:
     """Convex pieces (vertex arrays, the mesh's frame) of a trimesh by PyBullet's V-HACD."""
-    import pybullet as p
+    p = _pybullet()
 
     src = workdir / "vhacd_in.obj"
     out = workdir / "vhacd_out.obj"
@@ -462,7 +472,7 @@ def _settle(collision_obj: Path, com: np.ndarray, inertia: np.ndarray, seconds: 
     """Drop the part (rest frame, 0.5 mm above a plane) in a private PyBullet client and let it settle.
     ``inertia``: the inertia tensor about the COM (kg m^2) for a mass of 0.1 kg. Returns (R, speed, spin):
     the settled rotation of the rest frame (3, 3) and the final linear (m/s) and angular (rad/s) speeds."""
-    import pybullet as p
+    p = _pybullet()
 
     from .objects import _quat_from_matrix
 
