@@ -58,45 +58,45 @@ def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: l
         # a (near-)degenerate saddle has lam ~ 0: cap the step along the curve at 0.05 span, and halve it
         # until the start lies below the saddle (a side that cannot get below it is left out)
         delta0 = min(np.sqrt(2 * eps / max(abs(lam), 1e-300)), 0.05)
+        deltas = delta0 * 0.5 ** np.arange(30)      # every halving at once; the first that works is used
         for sign in (+1, -1):
-            delta = delta0
-            for _ in range(30):
-                si = (cp.contacts[0] + sign * delta * e[0]) % contour.n
-                sj = (cp.contacts[1] + sign * delta * e[1]) % contour.n
-                pose, sigma, valid = gripper.pose_from_pair(i, j, contour.eval(si), contour.eval(sj))
-                if bool(valid) and cp.sigma - 1e-6 * L < float(sigma) < cp.sigma:
-                    starts.append((np.r_[pose, sigma], {i: float(si), j: float(sj)}))
-                    break
-                delta *= 0.5
+            si = (cp.contacts[0] + sign * deltas * e[0]) % contour.n
+            sj = (cp.contacts[1] + sign * deltas * e[1]) % contour.n
+            pose, sigma, valid = gripper.pose_from_pair(i, j, contour.eval(si), contour.eval(sj))
+            ok = np.asarray(valid, bool) & (cp.sigma - 1e-6 * L < sigma) & (sigma < cp.sigma)
+            if ok.any():
+                t = int(np.argmax(ok))
+                starts.append((np.r_[pose[t], sigma[t]], {i: float(si[t]), j: float(sj[t])}))
         return starts
     # three-finger maximum: walk along its chain to both sides
     ch = chains[cp.chain]
     m = len(ch.sigma)
     pos = cp.chain_position
     base = int(np.floor(pos))
+    sig = np.asarray(ch.sigma, float)
     for direction in (+1, -1):
-        k = base + (1 if direction > 0 else 0)
-        low_k, low_sigma = None, np.inf
-        for _ in range(m):
-            if not ch.closed and (k < 0 or k >= m):
-                k = None
-                break
-            kk = k % m
-            if ch.sigma[kk] < cp.sigma - 1e-9 * L:
-                k = kk
-                break
-            if ch.sigma[kk] > low_sigma + 1e-12 * L:
-                # sigma rises again before it has dropped 1e-9 L: a local minimum of the chain lies within
-                # that much of the maximum (a micro-cage); this side starts at it
-                k = low_k
-                break
-            if ch.sigma[kk] < low_sigma:
-                low_k, low_sigma = kk, ch.sigma[kk]
-            k += direction
-        else:
-            k = None
-        if k is None:
+        # the chain's points from the maximum outwards (vectorised walk): the first one 1e-9 L below it; or,
+        # where sigma rises again before it has dropped that much, the lowest point passed (a local minimum
+        # of the chain within 1e-9 L of the maximum: a micro-cage, this side starts at it)
+        idx = base + (1 if direction > 0 else 0) + direction * np.arange(m)
+        if not ch.closed:
+            inside = (idx >= 0) & (idx < m)
+            idx = idx[: int(np.argmin(inside)) if not inside.all() else m]
+        idx = idx % m
+        if idx.size == 0:
             continue
+        seq = sig[idx]
+        below = seq < cp.sigma - 1e-9 * L
+        prefix = np.minimum.accumulate(np.r_[np.inf, seq[:-1]])     # lowest sigma passed before each point
+        rise = seq > prefix + 1e-12 * L
+        stop = below | rise
+        if not stop.any():
+            continue
+        t = int(np.argmax(stop))
+        if below[t]:
+            k = int(idx[t])
+        else:
+            k = int(idx[int(np.argmin(seq[:t]))])    # first point of the lowest sigma before t (t >= 1 here)
         q = np.r_[ch.poses[k], ch.sigma[k]]
         starts.append((q, {0: float(ch.s[k, 0]), 1: float(ch.s[k, 1]), 2: float(ch.s[k, 2])}))
     return starts
