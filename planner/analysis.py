@@ -122,10 +122,15 @@ def analyze(contour: Contour, gripper: Gripper, *, samples_per_span: int = 8,
     for k, (g, p, e) in enumerate(zip(topo.grasps, topo.punctures, topo.escapes)):
         why = _uncertified_reason(topo.uncertain[k], e, gripper, bound, contour.diameter, L)
         if why:
-            log.warning("grasp at sigma %.6f m is not certified: %s", g.sigma, why)
+            log.debug("grasp at sigma %.6f m is not certified: %s", g.sigma, why)
         grasps.append(Grasp(g, p, copies=gripper.copies, escape=e, death_sigma=topo.deaths[k],
                             certified=why is None, uncertified_reason=why, found_by_descent=topo.found_by_descent[k]))
     grasps, merges, _ = _fold_families(grasps, topo, L)
+    n_unc = sum(not g.certified for g in grasps)
+    if n_unc:   # one line per analysis; the reasons are in the report (and at DEBUG above)
+        log.warning("%d of %d grasp(s) are uncertified (a closing descent they rest on ended without an answer, "
+                    "or the answer breaks the physical bound): see the report's uncertified_reason", n_unc,
+                    len(grasps))
     degenerate = any(rec["kind"] == "family" for rec in topo.records) or any(
         c.degenerate for c in cps if c.role in ("grasp", "puncture"))
     if degenerate:

@@ -6,11 +6,15 @@ stderr and exit status 2, before any analysis is run where they can be known bef
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import math
 import os
+import shutil
 import sys
+import textwrap
+import time
 from pathlib import Path
 
 from .contour import ContourError
@@ -18,6 +22,9 @@ from .grippers import GripperError
 from .io import InputError, check_scale, load_contour, load_gripper, report_to_dict
 
 log = logging.getLogger("planner")
+#: progress of the long steps (offset, analysis, each grasp's target search, figures): a status line on a
+#: terminal, INFO lines on stderr with --progress or -v (see _setup_progress)
+progress = logging.getLogger("planner.progress")
 
 EXIT_INPUT = 2
 
@@ -38,6 +45,70 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str):
         sys.stderr.write(f"error: {message} (see {self.prog} --help)\n")
         raise SystemExit(EXIT_INPUT)
+
+
+class _StatusLine(logging.Handler):
+    """Progress on a terminal: one status line on stderr, rewritten by each message and wiped at the end (so
+    an error still ends the output with its single line)."""
+
+    def emit(self, record):
+        if getattr(record, "done", False):     # a step ended: wipe its status (stdout may print next)
+            self.clear()
+            return
+        try:
+            width = max(20, shutil.get_terminal_size((100, 20)).columns - 1)
+            sys.stderr.write("\r\033[K" + self.format(record)[:width])
+            sys.stderr.flush()
+        except Exception:  # pragma: no cover - a closed terminal
+            self.handleError(record)
+
+    def clear(self):
+        sys.stderr.write("\r\033[K")
+        sys.stderr.flush()
+
+
+def _setup_progress(mode: bool | None, verbose: bool):
+    """Where progress goes: ``mode`` True (--progress) or -v: INFO lines on stderr; None (default): a status
+    line when stderr is a terminal, nothing otherwise (a pipe or a test keeps the one-line error form);
+    False (--no-progress): nothing. Returns the handler (or None)."""
+    for h in list(progress.handlers):
+        progress.removeHandler(h)
+    progress.propagate = False
+    if mode is False:
+        progress.setLevel(logging.WARNING)
+        return None
+    if mode or verbose:
+        h = logging.StreamHandler(sys.stderr)
+        h.setFormatter(logging.Formatter("%(levelname)s planner: %(message)s"))
+    elif sys.stderr.isatty():
+        h = _StatusLine()
+        h.setFormatter(logging.Formatter("planner: %(message)s"))
+        for other in logging.getLogger().handlers:      # a warning wipes the status line before it prints
+            other.addFilter(lambda record: (h.clear(), True)[1])
+    else:
+        progress.setLevel(logging.WARNING)
+        return None
+    progress.setLevel(logging.INFO)
+    progress.addHandler(h)
+    return h
+
+
+@contextlib.contextmanager
+def _step(what: str):
+    """Log ``what ...`` before a long step and ``what: done in T s`` after it."""
+    t0 = time.perf_counter()
+    progress.info("%s ...", what)
+    yield
+    progress.info("%s: done in %.1f s", what, time.perf_counter() - t0, extra={"done": True})
+
+
+def _analyze(contour, gripper, args):
+    from .analysis import analyze
+    with _step(f"caging analysis of {contour.n} spans ({gripper.type_name} gripper)"):
+        report = analyze(contour, gripper, samples_per_span=args.samples_per_span)
+    progress.info("%d immobilizing grasp(s), %d uncertified", len(report.grasps),
+                  sum(not g.certified for g in report.grasps), extra={"done": True})
+    return report
 
 
 def _check_output(path, option: str, figure: bool = False) -> None:
@@ -93,7 +164,8 @@ def _prepare(args):
     if args.finger_radius > 0:
         from .offset import offset_contour
         from .analysis import prepare_contour
-        contour = offset_contour(prepare_contour(contour), args.finger_radius)
+        with _step(f"growing the outline by the finger radius {args.finger_radius * 1e3:.1f} mm"):
+            contour = offset_contour(prepare_contour(contour), args.finger_radius)
     work = args.samples_per_span * contour.n ** 3
     if work > STRATUM_BUDGET:
         most = max(1, STRATUM_BUDGET // contour.n ** 3)
@@ -107,9 +179,8 @@ def _fmt_pose(p):
 
 
 def cmd_cage(args) -> int:
-    from .analysis import analyze
     contour, gripper = _prepare(args)
-    report = analyze(contour, gripper, samples_per_span=args.samples_per_span)
+    report = _analyze(contour, gripper, args)
     d = report_to_dict(report, str(args.contour))
     print(f"contour {args.contour}: {report.contour.n} spans; gripper {gripper.to_dict()}; "
           f"finger radius {args.finger_radius * 1e3:.1f} mm")
@@ -145,23 +216,44 @@ def cmd_cage(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from .analysis import analyze
     from .plot import plot_report
     contour, gripper = _prepare(args)
-    report = analyze(contour, gripper, samples_per_span=args.samples_per_span)
+    report = _analyze(contour, gripper, args)
     if report.grasps and not (0 <= args.grasp < len(report.grasps)):
         raise InputError(f"--grasp {args.grasp} does not exist: the object has {len(report.grasps)} grasp(s) "
                          f"(0..{len(report.grasps) - 1})")
-    out = plot_report(report, args.out, grasp=args.grasp)
+    with _step(f"drawing {args.out}"):
+        out = plot_report(report, args.out, grasp=args.grasp)
     print(f"figure written to {out}")
     return 0
 
 
+#: width of the ranking table's note column before it wraps onto continuation lines
+NOTE_WIDTH = 60
+
+
+def ranking_lines(report, rows, chosen, note_width: int = NOTE_WIDTH) -> list[str]:
+    """The ranking table of ``target``: one line per ranked grasp; a note longer than ``note_width`` wraps at
+    word boundaries onto continuation lines under the note column (no word is ever cut)."""
+    head = f"{'rank':>4} {'grasp':>5} {'sigma0 mm':>9} {'cage top':>9} {'persist mm':>10} {'tolerance mm':>12}  "
+    lines = [head + "note"]
+    indent = " " * len(head)
+    for k, r in enumerate(rows):
+        g = report.grasps[r["grasp"]]
+        top = f"{g.death_sigma * 1e3:9.3f}" if g.death_sigma is not None else f"{'stroke':>9}"
+        per = f"{g.persistence * 1e3:10.3f}" if g.death_sigma is not None else f"{'-':>10}"
+        note = "chosen" if r["grasp"] == chosen else (r["error"] or "")
+        wrapped = textwrap.wrap(note, width=note_width, break_long_words=False, break_on_hyphens=False) or [""]
+        lines.append(f"{k:>4} {r['grasp']:>5} {g.sigma0 * 1e3:9.3f} {top} {per} {r['tolerance'] * 1e3:12.3f}  "
+                     f"{wrapped[0]}".rstrip())
+        lines += [indent + w for w in wrapped[1:]]
+    return lines
+
+
 def cmd_target(args) -> int:
-    from .analysis import analyze
     from .target import rank_grasps, plan_target, TargetError
     contour, gripper = _prepare(args)
-    report = analyze(contour, gripper, samples_per_span=args.samples_per_span)
+    report = _analyze(contour, gripper, args)
     if not report.grasps:
         raise TargetError("the object has no immobilizing grasp for this gripper: nothing to target")
     kw = dict(margin=args.margin, puncture_margin=args.puncture_margin, char_length=args.char_length)
@@ -180,7 +272,8 @@ def cmd_target(args) -> int:
     if row is None:   # a grasp asked for by --grasp outside the ranking (shallow): plan it anyway
         g = report.grasps[chosen]
         try:
-            p = plan_target(report, chosen, **kw)
+            with _step(f"target search of grasp {chosen} (asked for, not ranked)"):
+                p = plan_target(report, chosen, **kw)
             row = {"grasp": chosen, "plan": p, "tolerance": p.tolerance, "persistence": g.persistence,
                    "cage_depth": g.cage_depth, "error": None}
         except TargetError as e:
@@ -189,13 +282,8 @@ def cmd_target(args) -> int:
     if row["plan"] is None:
         raise TargetError(f"grasp {chosen}: {row['error']}")
     plan = row["plan"]
-    print(f"{'rank':>4} {'grasp':>5} {'sigma0 mm':>9} {'cage top':>9} {'persist mm':>10} {'tolerance mm':>12}  note")
-    for k, r in enumerate(rows):
-        g = report.grasps[r["grasp"]]
-        top = f"{g.death_sigma * 1e3:9.3f}" if g.death_sigma is not None else f"{'stroke':>9}"
-        per = f"{g.persistence * 1e3:10.3f}" if g.death_sigma is not None else f"{'-':>10}"
-        note = "chosen" if r["grasp"] == chosen else (r["error"] or "")
-        print(f"{k:>4} {r['grasp']:>5} {g.sigma0 * 1e3:9.3f} {top} {per} {r['tolerance'] * 1e3:12.3f}  {note[:70]}")
+    for line in ranking_lines(report, rows, chosen):
+        print(line)
     shallow = len(report.grasps) - len(report.ranked(args.min_persistence))
     if shallow:
         print(f"({shallow} grasp(s) uncertified or with cages shallower than {args.min_persistence * 1e3:.2f} mm "
@@ -222,13 +310,17 @@ def cmd_target(args) -> int:
         print(f"target written to {args.json}")
     if args.plot:
         from .plot import plot_cage_slice
-        print(f"figure written to {plot_cage_slice(report, plan, args.plot)}")
+        with _step(f"drawing the cage slice {args.plot}"):
+            fig = plot_cage_slice(report, plan, args.plot)
+        print(f"figure written to {fig}")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="python -m planner", description="Three-finger caging planner", epilog=EPILOG)
-    ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    ap.add_argument("-v", "--verbose", action="store_true",
+                    help="debug logging (the details behind warnings) and progress lines on stderr")
+
     sub = ap.add_subparsers(dest="command", required=True)
 
     def common(p):
@@ -237,6 +329,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("gripper", help="*.gripper.json (type and fields, metres)")
         p.add_argument("--finger-radius", type=float, default=0.0, metavar="R",
                        help="finger radius in metres: the outline is grown by R first (default 0: point fingers)")
+        p.add_argument("--progress", dest="progress", action="store_true", default=None,
+                       help="progress of the long steps (offset, analysis, each grasp's target search, figures) as "
+                            "INFO lines on stderr (default: a status line only when stderr is a terminal)")
+        p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress output")
         p.add_argument("--samples-per-span", type=int, default=8, metavar="N",
                        help=f"samples per span for the three-finger stratum, 1..{MAX_SAMPLES_PER_SPAN} (default 8)")
 
@@ -273,14 +369,24 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    status = _setup_progress(getattr(args, "progress", None), args.verbose)
     try:
         return args.func(args)
     except (InputError, ContourError, GripperError) as e:
+        _clear(status)
         print(f"error: {e}", file=sys.stderr)
         return EXIT_INPUT
     except ValueError as e:  # PlannerError and other meaningful refusals
+        _clear(status)
         print(f"error: {e}", file=sys.stderr)
         return EXIT_INPUT
+    finally:
+        _clear(status)
+
+
+def _clear(status) -> None:
+    if isinstance(status, _StatusLine):
+        status.clear()
 
 
 if __name__ == "__main__":  # pragma: no cover

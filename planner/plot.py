@@ -1,4 +1,5 @@
-"""Figures of a caging analysis, in the style of the paper's figures 4 and 6 (matplotlib, Agg).
+"""Figures of a caging analysis, in the style of the paper's figures 4 and 6 (matplotlib; the backend is
+left to the caller: a script without a display gets matplotlib's headless fallback).
 
 * Object panels: the contour with the fingers at the immobilizing grasp (open circles), at its
   puncture (filled circles) and at a configuration inside the cage (grey).
@@ -11,19 +12,20 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import matplotlib
+import matplotlib.colors
+import matplotlib.lines
+import matplotlib.patches
+import matplotlib.pyplot as plt
+import numpy as np
+from scipy import ndimage
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from scipy import ndimage  # noqa: E402
-
-from .strata2 import contact_space_grid  # noqa: E402
-from .types import CagingReport, Grasp  # noqa: E402
+from .strata2 import contact_space_grid
+from .types import CagingReport, Grasp
 
 log = logging.getLogger(__name__)
 
-__all__ = ["plot_report", "plot_cage_slice", "draw_configuration", "draw_contact_space", "cage_mask"]
+__all__ = ["plot_report", "plot_cage_slice", "draw_configuration", "draw_contact_space", "cage_mask",
+           "contact_space_title", "ball_section_radius", "slice_target_xy"]
 
 _ROLE_STYLE = {
     "grasp": dict(marker="o", color="tab:blue", label="immobilizing grasp (index 0)"),
@@ -156,9 +158,23 @@ def draw_contact_space(ax, report: CagingReport, i: int, j: int, grasp: Grasp | 
     ax.set_ylim(0, n)
     ax.set_xlabel(f"s{i + 1} (finger {i + 1} contact parameter)")
     ax.set_ylabel(f"s{j + 1} (finger {j + 1})")
-    ax.set_title(f"contact space X{i + 1}{j + 1}: forbidden (grey), no configuration (hatched), F123 (black), cage (dark)",
-                 fontsize=8)
+    ax.set_title(contact_space_title(gripper, i, j, cage=grasp is not None), fontsize=8)
     ax.legend(fontsize=6, loc="upper right", framealpha=0.85)
+
+
+def contact_space_title(gripper, i: int, j: int, cage: bool = True) -> str:
+    """Title of the X_ij panel: only what the panel can show for this gripper (a two-finger gripper has no
+    third finger, hence no forbidden region and no three-finger stratum F_123)."""
+    k = gripper.third_index(i, j)
+    parts = []
+    if k is not None:
+        parts.append(f"finger {k + 1} inside the object (grey)")
+    parts.append("no configuration (hatched)")
+    if gripper.n_fingers == 3:
+        parts.append("F123 (black)")
+    if cage:
+        parts.append("cage (dark)")
+    return f"contact space X{i + 1}{j + 1} of the {gripper.type_name} gripper: " + ", ".join(parts)
 
 
 def _pair_params(cp, i, j, contour, gripper):
@@ -228,35 +244,95 @@ def plot_report(report: CagingReport, out: str | Path, grasp: int = 0) -> Path:
     return out
 
 
+def ball_section_radius(radius: float, char_length: float, dtheta) -> np.ndarray:
+    """Radius (m) of the cross-section at rotation offset ``dtheta`` (rad, scalar or array) of the ball of
+    object displacements sqrt(dx^2 + dy^2 + (L_c dtheta)^2) <= radius: sqrt(radius^2 - (L_c dtheta)^2),
+    NaN where that is negative (the slice misses the ball)."""
+    d = np.asarray(dtheta, float)
+    r2 = float(radius) ** 2 - (float(char_length) * d) ** 2
+    return np.where(r2 >= 0, np.sqrt(np.maximum(r2, 0.0)), np.nan)
+
+
+def slice_target_xy(pose, centroid, dtheta_gripper: float) -> np.ndarray:
+    """Where the target lies (m, object frame) on the gripper-angle slice theta_target + ``dtheta_gripper``:
+    the gripper pose seen from the object turned by -dtheta_gripper about its centroid and not moved
+    (planner.target.displaced_gripper_poses with displacement (0, 0, -dtheta_gripper)), i.e. the target
+    position rotated by dtheta_gripper about the centroid. Object translations (dx, dy) move the gripper
+    pose by a rotated (-dx, -dy) of the same length, so the ball's section is the disc around this point."""
+    p = np.asarray(pose, float)[:2]
+    c = np.asarray(centroid, float)
+    cs, sn = np.cos(dtheta_gripper), np.sin(dtheta_gripper)
+    rel = p - c
+    return c + np.array([cs * rel[0] - sn * rel[1], sn * rel[0] + cs * rel[1]])
+
+
+#: cell classes of a cage-slice panel: (name, colour)
+_SLICE_CLASSES = (("finger inside the object", "0.72"), ("free: escapes or not examined", "white"),
+                  ("free: closes into another grasp", "tab:orange"), ("cage: closes into the grasp", "tab:blue"))
+
+
+def _slice_classes(sl, k: int) -> np.ndarray:
+    """(nx, ny) class index into _SLICE_CLASSES of the slice's theta layer k."""
+    lab = sl.labels[:, :, k]
+    cage = sl.in_cage[:, :, k]
+    other = np.zeros(lab.shape, bool)
+    others = [l for l, d in sl.drain.items() if d >= 0 and d not in sl.success]
+    if others:
+        other = np.isin(lab, others)
+    out = np.where(lab > 0, 1, 0)
+    out[other] = 2
+    out[cage] = 3
+    return out
+
+
 def plot_cage_slice(report: CagingReport, plan, out: str | Path) -> Path:
-    """The cage slice at sigma_t: for several gripper angles around the target, the (x, y) cells of the
-    grasp's cage (fine local slice), the target and its translational tolerance circle; the predicted
-    outcome of object displacements (dx, dy) at dtheta = 0; and the object with the fingers at the target."""
-    from .target import OUTCOME_NAMES, predict
+    """The cage slice at sigma_t: on four gripper-angle slices (theta_target + offset) the (x, y) cells of
+    the grasp's cage (fine local slice), where the target lies on that slice (the object turned by
+    -offset about its centroid) and the section of the tolerance ball there (radius
+    sqrt(r^2 - (L_c offset)^2), none where the slice misses the ball); the predicted outcome of object
+    displacements (dx, dy) at dtheta = 0; and the object with the fingers at the target."""
+    from .target import OUTCOME_NAMES, cage_top, predict
 
     out = Path(out)
     contour, gripper = report.contour, report.gripper
     sl = plan.fine_slice if plan.fine_slice is not None else plan.slice
-    fig, axes = plt.subplots(2, 3, figsize=(13, 8.5))
-    cage = sl.in_cage
+    fig, axes = plt.subplots(2, 3, figsize=(13, 10), layout="constrained")
+    fig.get_layout_engine().set(h_pad=0.12, hspace=0.04)
     th0 = plan.pose[2]
-    offsets = np.array([-1.0, -0.5, 0.0, 0.5]) * max(plan.tolerance_theta, sl.steps[2])
-    ext = np.array([sl.x[0], sl.x[-1], sl.y[0], sl.y[-1]]) * 1e3
-    for ax, dth in zip(axes.ravel()[:4], offsets):
-        th = th0 + dth
-        k = int(np.round(((th % gripper.symmetry_period) - sl.theta[0]) / sl.steps[2])) % len(sl.theta)
-        free = sl.labels[:, :, k] > 0
-        img = np.where(cage[:, :, k], 2, np.where(free, 1, 0)).T
-        ax.imshow(img, origin="lower", extent=ext, cmap=matplotlib.colors.ListedColormap(["0.75", "white", "tab:blue"]),
-                  vmin=0, vmax=2, interpolation="nearest")
-        ax.plot(plan.pose[0] * 1e3, plan.pose[1] * 1e3, "k+", ms=12, mew=2, label="target")
-        circ = plt.Circle((plan.pose[0] * 1e3, plan.pose[1] * 1e3), plan.tolerance_xy * 1e3, fill=False,
-                          ec="tab:red", lw=1.2, label=f"xy tolerance {plan.tolerance_xy * 1e3:.2f} mm")
-        ax.add_patch(circ)
-        ax.set_title(f"gripper theta = target {np.degrees(dth):+.1f} deg", fontsize=9)
+    r, Lc = plan.tolerance, plan.char_length
+    th_ball = r / Lc            # the ball's half-extent in theta
+    dt = sl.steps[2]
+    # the pure-rotation limit (the target on the cage's edge, beyond the ball), inside the ball on both sides, 0
+    wanted = [-max(plan.tolerance_theta, dt), -0.75 * th_ball, 0.0, 0.75 * th_ball]
+    ext = np.array([sl.x[0] - sl.steps[0] / 2, sl.x[-1] + sl.steps[0] / 2,
+                    sl.y[0] - sl.steps[1] / 2, sl.y[-1] + sl.steps[1] / 2]) * 1e3
+    cmap = matplotlib.colors.ListedColormap([c for _, c in _SLICE_CLASSES])
+    period = gripper.symmetry_period
+    seen = set()
+    for ax, want in zip(axes.ravel()[:4], wanted):
+        k = int(np.round((((th0 + want) % period) - sl.theta[0]) / dt)) % len(sl.theta)
+        dth = float((sl.theta[k] - th0 + period / 2) % period - period / 2)   # the slice's true offset
+        cls = _slice_classes(sl, k)
+        seen |= set(np.unique(cls).tolist())
+        ax.imshow(cls.T, origin="lower", extent=ext, cmap=cmap, vmin=-0.5, vmax=len(_SLICE_CLASSES) - 0.5,
+                  interpolation="nearest")
+        c = slice_target_xy(plan.pose, plan.centroid, dth) * 1e3
+        ax.plot(c[0], c[1], "k+", ms=12, mew=2, label="target (object turned, not moved)")
+        rho = float(ball_section_radius(r, Lc, dth))
+        if np.isfinite(rho):
+            ax.add_patch(plt.Circle(c, rho * 1e3, fill=False, ec="tab:red", lw=1.4,
+                                    label=f"tolerance ball section, radius {rho * 1e3:.2f} mm"))
+            sub = f"ball section radius {rho * 1e3:.2f} mm"
+        else:
+            sub = f"outside the tolerance ball (|L_c dtheta| {Lc * abs(dth) * 1e3:.1f} > {r * 1e3:.2f} mm)"
+        if dth == 0.0 or abs(dth) < 0.5 * dt:
+            ax.add_patch(plt.Circle(c, plan.tolerance_xy * 1e3, fill=False, ec="k", ls="--", lw=1.0,
+                                    label=f"pure-translation tolerance {plan.tolerance_xy * 1e3:.2f} mm"))
+        ax.set_title(f"gripper theta = target {np.degrees(dth):+.1f} deg (object turned {np.degrees(-dth):+.1f} deg)"
+                     f"\n{sub}", fontsize=8.5)
         ax.set_xlabel("gripper x (mm, object frame)")
         ax.set_ylabel("gripper y (mm)")
-        ax.legend(fontsize=7, loc="upper right")
+        ax.legend(fontsize=6.5, loc="upper right", framealpha=0.85)
     # predicted outcome of object displacements (dx, dy), dtheta = 0
     ax = axes.ravel()[4]
     R = 3 * plan.tolerance_xy
@@ -268,6 +344,8 @@ def plot_cage_slice(report: CagingReport, plan, out: str | Path) -> Path:
               interpolation="nearest")
     ax.add_patch(plt.Circle((0, 0), plan.tolerance_xy * 1e3, fill=False, ec="k", lw=1.0, ls="--"))
     handles = [matplotlib.patches.Patch(color=cmap(i), label=OUTCOME_NAMES[i]) for i in range(4)]
+    handles.append(matplotlib.lines.Line2D([], [], color="k", ls="--", lw=1.0,
+                                           label=f"pure-translation tolerance {plan.tolerance_xy * 1e3:.2f} mm"))
     ax.legend(handles=handles, fontsize=7, loc="upper right")
     ax.set_title("predicted outcome of object displacement (dtheta = 0)", fontsize=9)
     ax.set_xlabel("dx (mm)")
@@ -282,10 +360,16 @@ def plot_cage_slice(report: CagingReport, plan, out: str | Path) -> Path:
     ax.legend(fontsize=7, loc="lower right")
     ax.set_title(f"tolerance {plan.tolerance * 1e3:.2f} mm (ball, L_c {plan.char_length * 1e3:.0f} mm), "
                  f"{np.degrees(plan.tolerance_theta):.1f} deg; naive {plan.naive_tolerance * 1e3:.2f} mm", fontsize=8)
+    top = cage_top(report, plan.grasp_index)
+    top_txt = (f"cage top {top * 1e3:.2f} mm" if g0.death_sigma is not None
+               else f"caged up to sigma_max {top * 1e3:.1f} mm")
     fig.suptitle(f"cage slice of grasp {plan.grasp_index} at sigma_t = {plan.sigma_t * 1e3:.2f} mm "
-                 f"(sigma0 {g0.sigma0 * 1e3:.2f}, sigma1 {g0.sigma1 * 1e3:.2f} mm): blue = cage, white = free, "
-                 "grey = finger in object", fontsize=9)
-    fig.tight_layout()
+                 f"(sigma0 {g0.sigma0 * 1e3:.2f} mm, {top_txt}): gripper poses (x, y) on four "
+                 "gripper-angle slices", fontsize=9)
+    handles = [matplotlib.patches.Patch(facecolor=col, edgecolor="0.3", lw=0.5, label=name)
+               for q, (name, col) in enumerate(_SLICE_CLASSES) if q in seen]
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8, frameon=False,
+               title="slice cells (gripper pose at sigma_t, one colour per class present)", title_fontsize=8)
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return out

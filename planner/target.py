@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass, field
 
 import cv2
@@ -35,6 +36,7 @@ from .topology import OUTSIDE, UNKNOWN, _Descender
 from .types import CagingReport, Grasp
 
 log = logging.getLogger(__name__)
+_progress = logging.getLogger("planner.progress")   # progress lines of the long steps (shown by the CLI)
 
 __all__ = ["TargetError", "CageSlice", "Plan", "cage_slice", "in_cage", "plan_target", "predict",
            "rank_grasps", "PREDICTED", "OTHER_GRASP", "ESCAPES", "FINGER_ON_OBJECT", "OUTCOME_NAMES",
@@ -547,8 +549,11 @@ def rank_grasps(report: CagingReport, *, min_persistence: float = DEFAULT_MIN_PE
     perceived outline's ripples): they are not targets."""
     rows = []
     order = report.ranked(min_persistence)
-    for k in order[:max_plans] if max_plans is not None else order:
+    todo = order[:max_plans] if max_plans is not None else order
+    for q, k in enumerate(todo):
         g = report.grasps[k]
+        _progress.info("target search of grasp %d (%d of %d) ...", k, q + 1, len(todo))
+        t0 = time.perf_counter()
         try:
             p = plan_target(report, k, **kwargs)
             rows.append({"grasp": k, "plan": p, "tolerance": p.tolerance, "persistence": g.persistence,
@@ -556,5 +561,7 @@ def rank_grasps(report: CagingReport, *, min_persistence: float = DEFAULT_MIN_PE
         except TargetError as e:
             rows.append({"grasp": k, "plan": None, "tolerance": 0.0, "persistence": g.persistence,
                          "cage_depth": g.cage_depth, "error": str(e)})
+        _progress.info("target search of grasp %d: done in %.1f s", k, time.perf_counter() - t0,
+                       extra={"done": True})
     rows.sort(key=lambda r: (-r["tolerance"], -min(r["persistence"], 1e9)))
     return rows

@@ -380,7 +380,7 @@ def _one_pass(desc, contour, gripper, known, found, candidates, chains, L, probe
                     stalls.append((cp.sigma, f"a descent from the {cp.kind} critical point at sigma "
                                              f"{cp.sigma:.6f} m ended without an answer ({res.status} at sigma "
                                              f"{res.sigma:.6f} m)"))
-                    log.warning("%s", stalls[-1][1])
+                    log.debug("%s", stalls[-1][1])   # summed up once per analysis (planner.analysis)
             labels.append(lab)
             ends.append(res)
         of = union(labels[0], labels[1], cp) if len(labels) == 2 else []
