@@ -19,7 +19,9 @@ Method
   physical configuration and the seam ``theta = period ~ 0`` is glued), and sigma layers
   ``sigma_min + j * sigma_step``.
 * Inside test: a fine signed-distance raster of the dense polygon (``raster_factor`` pixels per xy step; sign
-  from ``cv2.fillPoly``, exact point-to-polyline distance in a band around the curve). A finger is looked up at
+  from ``cv2.fillPoly`` and, within two pixels of the curve, from a point-in-polygon test (never from the side
+  of the nearest segment, wrong at sharp corners); exact point-to-polyline distance in a band around the
+  curve). A finger is looked up at
   its nearest pixel, so the test is off by at most half a pixel diagonal (0.06 mm for a 1.4 mm xy step), far
   below the grid step. A cell is free when every finger at the cell centre is outside.
 * Sweep: sigma upward, layer by layer. Each layer is labelled with ``scipy.ndimage.label`` (26 neighbours in
@@ -37,23 +39,42 @@ Method
 * Persistence: a cage that dies within ``min_persistence`` sigma steps of its birth is noise.
 * Local refinement of births (``refine_factor``): the birth of every persistent cage is swept again on a grid
   ``refine_factor`` times finer in x, y, theta and sigma, in a box of +-4 coarse cells around its birth cell
-  (the box edges count as outside) and a sigma window around the coarse birth. The lowest birth of that sweep
-  within the combined error window gives the birth sigma and pose.
+  (in theta: as many steps as move the farthest finger by 4 xy steps; the box edges count as outside) and a
+  sigma window around the coarse birth. The lowest birth of that sweep within the combined error window gives
+  the birth sigma and pose.
 * Local refinement of deaths (``death_factor``): the whole cage (its extent just before it dies, plus four
   coarse cells; the box edges count as outside) is swept again on a grid ``death_factor`` times finer over a
   sigma window around its life; the refined death replaces the coarse one unless the cage is too large for
-  ``death_max_cells``, is not found there, or dies by reaching the edge of that box.
+  ``death_max_cells`` or is not found there. A cage that dies by reaching the edge of that box is swept again
+  in boxes with twice and four times the pad (within the budget); an escape that still leaves the largest
+  box that fits is taken there. The same sweep refines a birth that the small birth box could not hold.
+* Sweep top: by default a few steps above ``gripper.caging_bound(D)`` (D the contour's diameter): no cage
+  exists above it. Theta steps are sized for the farthest finger wherever a cage can live: at the lower of
+  the sweep top, that bound and the reach (the opening above which no finger that opens can touch the object
+  together with another finger; the parallel jaw's bar alone has only its own fingers to resolve there).
+* Birth polish (``polish``): from the refined birth cell, sigma is minimised continuously over (x, y, theta,
+  sigma) with every finger's exact distance to the dense polygon kept non-negative (SLSQP); the result
+  replaces the grid's birth when a free path joins it to the birth cell (it is then in the cage's component).
+  The grid places a birth within its error only, and along a flat valley (the pear: 0.1 mm of sigma over
+  0.2 rad) anywhere along it; the polish puts it on the valley floor. Its stated error stays the grid's.
+* Adaptive refinement (``relative_error``): a cage whose birth + death error exceeds that fraction of its
+  depth is refined again on local grids twice, four times as fine (up to ``max_factor``), birth and death
+  separately.
 
 Grid error (:attr:`CageEvent.birth_error`, :attr:`CageEvent.death_error`, :meth:`BruteForceResult.error_at`):
 a cell centre is at most half a cell diagonal away from the true grasp or puncture configuration, which moves a
 finger by at most
 ``xy_step/sqrt(2) + R(sigma) * theta_step/2`` (R: the largest finger distance from the palm centre). Undoing
 that move by opening costs ``G`` times as much sigma, ``G = 1 / (slowest finger opening rate |d f/d sigma|)``
-(1 for the equilateral and parallel-jaw grippers, 2 for the two-finger gripper), assuming the fingers open
-roughly along their contact normals. The raster half-pixel and the sub-step interpolation are added on top.
+(1 for the equilateral gripper, 2 for the two-finger gripper), assuming the fingers open roughly along their
+contact normals. A finger that does not open (the parallel jaw's bar) cannot be backed off by opening: the palm
+must move back, which displaces the opening fingers by as much again, so G doubles for such grippers
+(parallel jaw: 2; see :func:`_gripper_rates`). The raster half-pixel and the sub-step interpolation (bounded
+at sharp corners by the finger's step itself, see :func:`_error_function`) are added on top.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -182,9 +203,11 @@ class GridSpec:
         contour's bounding box (about 0.1 m for the test shapes):
 
         * ``xy_step = L / 64``; ``sigma_step = L / 64`` (sub-step interpolation resolves sigma within a step).
-        * ``theta_steps``: one rotation step moves a finger at distance L/2 from the palm centre by one xy step.
-        * ``sigma_top = gripper.sigma_max``; ``sigma_bottom = 0.1 L``: a gripper that small cannot surround any
-          part of the ~10 cm test shapes, so that layer is all "outside".
+        * ``theta_steps``: one rotation step moves the farthest finger from the palm centre by at most one xy
+          step anywhere a cage can live (its distance at ``min(sigma_top, default_sigma_top)``, at least L/2).
+        * ``sigma_top``: :meth:`default_sigma_top` (the physical caging bound plus a few steps, at most
+          ``gripper.sigma_max``); ``sigma_bottom = 0.1 L``: a gripper that small cannot surround any part of
+          the ~10 cm test shapes, so that layer is all "outside".
         * ``margin = 0.15 L`` around the bounding box. A cage needs the object between the fingers, which keeps
           the palm centre near the object; a cage that nevertheless reaches the box edge is flagged
           (:attr:`CageEvent.boundary_death`) and logged.
@@ -199,13 +222,25 @@ class GridSpec:
         if not (xy_step > 0 and sigma_step > 0):
             raise ValueError(f"steps must be positive, got xy_step={xy_step!r}, sigma_step={sigma_step!r}")
         period = float(gripper.symmetry_period)
-        if theta_steps is None:
-            theta_steps = max(12, int(math.ceil(period * (L / 2) / xy_step)))
-        theta_steps = int(theta_steps)
-        sigma_top = float(gripper.sigma_max) if sigma_top is None else float(sigma_top)
+        if sigma_top is None:
+            sigma_top = cls.default_sigma_top(contour, gripper, xy_step, sigma_step, pts=pts)
+        sigma_top = float(sigma_top)
         if sigma_top > gripper.sigma_max * (1 + 1e-9):
             raise ValueError(f"sigma_top {sigma_top!r} exceeds the gripper's sigma_max {gripper.sigma_max!r}")
         sigma_bottom = 0.1 * L if sigma_bottom is None else float(sigma_bottom)
+        if theta_steps is None:
+            # one rotation step moves the farthest finger by at most one xy step wherever a cage can live (the
+            # finger distance grows with sigma: at a wide opening it is far more than L/2). Above the physical
+            # caging bound nothing is caged, so an explicit sigma_top beyond it does not refine theta further
+            # (the error model still uses the finger distance at each opening there).
+            cage_top = min(sigma_top, cls.default_sigma_top(contour, gripper, xy_step, sigma_step, pts=pts),
+                           _reach_top(gripper, _diameter(pts), sigma_bottom, sigma_top, xy_step, sigma_step))
+            R = max(L / 2, _finger_radius(gripper, np.linspace(min(sigma_bottom, cage_top), cage_top, 5)))
+            # above the reach only fingers that do not open can be in contact together (the parallel jaw's
+            # bar): their distance from the palm is what a theta step must resolve there
+            R = max(R, _fixed_finger_radius(gripper, sigma_top))
+            theta_steps = max(12, int(math.ceil(period * R / xy_step)))
+        theta_steps = int(theta_steps)
         if not 0 < sigma_bottom < sigma_top:
             raise ValueError(f"need 0 < sigma_bottom < sigma_top, got {sigma_bottom!r} and {sigma_top!r}")
         margin = 0.15 * L if margin is None else float(margin)
@@ -219,6 +254,30 @@ class GridSpec:
                    nx=nx, ny=ny, xy_step=xy_step, theta_period=period, theta_steps=theta_steps,
                    sigma_min=sigma_bottom, sigma_step=sigma_step, sigma_layers=layers,
                    raster_factor=int(raster_factor))
+
+
+    @staticmethod
+    def default_sigma_top(contour, gripper, xy_step: float, sigma_step: float, *, pts=None) -> float:
+        """Top of the default sweep (m): ``gripper.caging_bound(D)`` (D the contour's diameter, from the dense
+        polygon) plus ``2 err + 2 sigma_step`` (err: the coarse grid error there, so that a cage dying right
+        at the bound, e.g. a disc's, is still seen to die), at most ``gripper.sigma_max``. Above the bound every
+        pair of fingers that opens is farther apart than the object is wide, so no cage exists there (nothing
+        to sweep). Grippers without a finite bound sweep to sigma_max."""
+        top = float(gripper.sigma_max)
+        bound_fn = getattr(gripper, "caging_bound", None)
+        if bound_fn is None:
+            return top
+        if pts is None:
+            pts = _dense_polygon(contour)
+        bound = float(bound_fn(_diameter(pts)))
+        if not (math.isfinite(bound) and bound > 0):
+            return top
+        sg = np.array([bound, min(top, 2 * bound)])
+        gain, _, _ = _gripper_rates(gripper, sg)
+        R = _finger_radius(gripper, sg)
+        theta_step = float(gripper.symmetry_period) / max(12, math.ceil(gripper.symmetry_period * R / xy_step))
+        err = gain * (xy_step / math.sqrt(2) + R * theta_step / 2) + sigma_step
+        return min(top, bound + 2 * err + 2 * sigma_step)
 
 
 # ---------------------------------------------------------------------------------------------- results
@@ -238,6 +297,8 @@ class CageEvent:
         grid when ``refined``).
     refined: the birth comes from the local refinement sweep.
     death_refined: the death comes from the re-sweep of the whole cage on a finer grid.
+    polished: the birth sigma and pose come from the continuous polish (:func:`_polish_birth`) of the grid's
+        birth: a configuration of the cage's component, joined to the birth cell by a free path.
     """
 
     birth_sigma: float
@@ -250,6 +311,7 @@ class CageEvent:
     death_error: float = 0.0
     refined: bool = False
     death_refined: bool = False
+    polished: bool = False
 
     @property
     def depth(self) -> Optional[float]:
@@ -332,31 +394,129 @@ def _dense_polygon(contour, spacing: Optional[float] = None) -> np.ndarray:
     return p[::-1].copy() if area < 0 else p
 
 
-def _polyline_signed_distance(poly: np.ndarray, q: np.ndarray, k: int = 3):
-    """Distance (m) from points q (m, 2) to the closed CCW polyline ``poly`` and its sign (+1 outside)."""
+def _diameter(pts: np.ndarray) -> float:
+    """Largest distance between two points of ``pts`` (m): the farthest pair of their convex hull."""
+    from scipy.spatial import ConvexHull
+    from scipy.spatial.distance import pdist
+    return float(pdist(pts[ConvexHull(pts).vertices]).max())
+
+
+def _reach_top(gripper, D: float, lo: float, hi: float, xy_step: float, sigma_step: float) -> float:
+    """The opening (m) above which every finger that moves with sigma is farther than ``D`` (the object's
+    diameter) from every other finger, plus a margin of a few steps; ``hi`` when there is none below it.
+    Above it a moving finger never touches the object together with another finger, so no grasp or puncture
+    involves a moving finger there (a cage of the fixed fingers alone, the parallel jaw's bar around a neck,
+    does not care how far the thumb is). Equilateral: D / sqrt 3; two-finger: D; parallel jaw:
+    sqrt(D^2 - c^2 / 4). Found on 257 openings (to a sigma step), independently of the gripper's own bound."""
+    sg = np.linspace(float(lo), float(hi), 257)
+    loc = np.asarray(gripper.fingers(np.zeros((sg.size, 3)), sg)).reshape(sg.size, -1, 2)
+    moving = np.max(np.linalg.norm(loc - loc[:1], axis=-1), axis=0) > 1e-12
+    if not moving.any() or loc.shape[1] < 2:
+        return float(hi)
+    d = np.linalg.norm(loc[:, :, None, :] - loc[:, None, :, :], axis=-1)  # (n, K, K)
+    K = loc.shape[1]
+    pair = moving[:, None] & ~np.eye(K, dtype=bool)
+    near = np.any(np.where(pair[None], d, np.inf) <= D, axis=(1, 2))  # some moving finger within D of another
+    if not near.any():
+        return float(lo)
+    j = int(np.nonzero(near)[0][-1])
+    if j >= sg.size - 1:
+        return float(hi)
+    return min(float(hi), float(sg[j + 1]) + 2 * xy_step + 3 * sigma_step)
+
+
+def _fixed_finger_radius(gripper, sigma: float) -> float:
+    """Largest distance (m) from the palm centre of a finger that does not move with sigma (0 if none)."""
+    a = np.asarray(gripper.fingers(np.zeros(3), 0.5 * float(sigma)))
+    b = np.asarray(gripper.fingers(np.zeros(3), float(sigma)))
+    fixed = np.linalg.norm(a - b, axis=-1) <= 1e-12
+    return float(np.max(np.linalg.norm(b[fixed], axis=-1))) if fixed.any() else 0.0
+
+
+def _finger_radius(gripper, sigmas) -> float:
+    """Largest finger distance (m) from the palm centre over the openings ``sigmas``."""
+    return float(max(np.max(np.linalg.norm(np.asarray(gripper.fingers(np.zeros(3), float(sg))), axis=-1))
+                     for sg in np.atleast_1d(sigmas)))
+
+
+def _polyline_distance(poly: np.ndarray, q: np.ndarray, k: int = 3, tree=None) -> np.ndarray:
+    """Distance (m) from points q (m, 2) to the closed polyline ``poly`` (the segments at its ``k`` vertices
+    nearest to each point; the vertices are much closer together than the distances asked for)."""
     n = poly.shape[0]
-    _, near = cKDTree(poly).query(q, k=k)
+    _, near = (cKDTree(poly) if tree is None else tree).query(q, k=k)
+    near = near.reshape(q.shape[0], k)
     best = np.full(q.shape[0], np.inf)
-    sign = np.ones(q.shape[0])
     for c in range(k):
         for off in (-1, 0):
             s0 = (near[:, c] + off) % n
             a = poly[s0]
             ab = poly[(s0 + 1) % n] - a
-            t = np.clip(np.einsum("ij,ij->i", q - a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0)
-            dist = np.linalg.norm(q - a - t[:, None] * ab, axis=1)
-            cr = ab[:, 0] * (q[:, 1] - a[:, 1]) - ab[:, 1] * (q[:, 0] - a[:, 0])  # > 0: left = inside (CCW)
-            better = dist < best
-            best = np.where(better, dist, best)
-            sign = np.where(better, np.where(cr > 0, -1.0, 1.0), sign)
-    return best, sign
+            t = np.clip(np.einsum("ij,ij->i", q - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300),
+                        0.0, 1.0)
+            np.minimum(best, np.linalg.norm(q - a - t[:, None] * ab, axis=1), out=best)
+    return best
+
+
+def _inside_polygon(poly: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Point-in-polygon test (bool per point of q) for the closed polygon ``poly``. The sign of a distance
+    must come from a test like this, not from the side of the nearest segment: when the nearest point of the
+    curve is a vertex at a sharp corner, the two segments that meet there are equally near and the side of
+    (at least) one of them is wrong (r300 grown by 5 mm: a point 2.86 mm inside a concave corner got +2.86)."""
+    from matplotlib.path import Path
+    return Path(poly).contains_points(q)
+
+
+def _polyline_signed_distance(poly: np.ndarray, q: np.ndarray, k: int = 3):
+    """Distance (m) from points q (m, 2) to the closed CCW polyline ``poly`` and its sign (+1 outside, from
+    a point-in-polygon test)."""
+    return _polyline_distance(poly, q, k), np.where(_inside_polygon(poly, q), -1.0, 1.0)
+
+
+class _ExactSD:
+    """Signed distance (m, positive outside) of the dense polygon at arbitrary points and its gradient:
+    exact distance to the segments at the ``k`` nearest vertices, sign from a point-in-polygon test (used by
+    the birth polish, a few points at a time)."""
+
+    def __init__(self, poly: np.ndarray, k: int = 8):
+        from matplotlib.path import Path
+        self.poly, self.k = poly, k
+        self.tree = cKDTree(poly)
+        self.path = Path(poly)
+        self.ab = np.roll(poly, -1, axis=0) - poly
+        self.len2 = np.maximum(np.einsum("ij,ij->i", self.ab, self.ab), 1e-300)
+
+    def grad(self, q: np.ndarray):
+        """(signed distance (n,), unit gradient (n, 2)) at the points q (n, 2)."""
+        q = np.asarray(q, float).reshape(-1, 2)
+        n = self.poly.shape[0]
+        _, near = self.tree.query(q, k=self.k)
+        near = np.asarray(near).reshape(q.shape[0], self.k)
+        s0 = ((near[:, :, None] + np.array([-1, 0])) % n).reshape(q.shape[0], -1)  # (m, 2k) segments
+        a = self.poly[s0]
+        ab = self.ab[s0]
+        t = np.clip(np.einsum("mjk,mjk->mj", q[:, None, :] - a, ab) / self.len2[s0], 0.0, 1.0)
+        foot = a + t[..., None] * ab
+        dv = q[:, None, :] - foot
+        dist = np.linalg.norm(dv, axis=-1)
+        j = np.argmin(dist, axis=1)
+        r = np.arange(q.shape[0])
+        d = dist[r, j]
+        g = dv[r, j] / np.maximum(d, 1e-300)[:, None]
+        sign = np.where(self.path.contains_points(q), -1.0, 1.0)
+        return sign * d, sign[:, None] * g
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        return self.grad(q)[0]
 
 
 class _Raster:
     """Signed distance (m, positive outside) of the dense polygon on pixel centres ``(X0 + i h, Y0 + j h)``.
 
-    Sign from ``cv2.fillPoly``; exact point-to-polyline distance within ``band`` of the curve and +-band beyond
-    (only the sign matters there). Outside the raster everything is outside the object."""
+    Exact point-to-polyline distance within ``band`` of the curve and +-band beyond (only the sign matters
+    there). Sign from ``cv2.fillPoly``, except within two pixels of the curve, where the fill's boundary
+    pixels are ambiguous: there it comes from a point-in-polygon test (:func:`_inside_polygon`). The fill
+    rounds vertices to 1/256 pixel, so farther than two pixels from the curve its sign is exact. Outside the
+    raster everything is outside the object."""
 
     def __init__(self, poly: np.ndarray, origin, h: float, band: float):
         lo = poly.min(axis=0) - band - 3 * h
@@ -377,7 +537,11 @@ class _Raster:
         cv2.polylines(bandmask, [pix], True, 1, thickness=max(3, int(math.ceil(2 * band / h)) + 3),
                       lineType=cv2.LINE_8, shift=shift)
         bi, bj = np.nonzero(bandmask)
-        d, sgn = _polyline_signed_distance(poly, np.c_[self.X0 + bi * h, self.Y0 + bj * h])
+        q = np.c_[self.X0 + bi * h, self.Y0 + bj * h]
+        d = _polyline_distance(poly, q)
+        sgn = np.where(img[bi, bj].astype(bool), -1.0, 1.0)
+        near = d <= 2 * h
+        sgn[near] = np.where(_inside_polygon(poly, q[near]), -1.0, 1.0)
         keep = d < band
         sd[bi[keep], bj[keep]] = (sgn * d)[keep].astype(np.float32)
         self.sd = sd
@@ -400,21 +564,70 @@ def _check_symmetry(gripper, period: float, sigmas) -> None:
 
 
 def _gripper_rates(gripper, sigmas: np.ndarray):
-    """(gain G, radius coefficients (r0, r1) with R(sigma) <= r0 + r1 sigma, fastest opening rate)."""
+    """(gain G, radius coefficients (r0, r1) with R(sigma) <= r0 + r1 sigma, fastest opening rate).
+
+    G = 1 / (slowest opening rate of a finger that moves with sigma), doubled when some finger does not move
+    with sigma (the parallel jaw's bar): opening cannot undo a fixed finger's displacement; the palm has to
+    move back by as much, which displaces the opening fingers by as much again (star, parallel jaw: the grid
+    death at a three-finger puncture with both jaw fingers in contact is 1.1 mm late on a 2x death grid whose
+    undoubled error is 0.94 mm)."""
     sg = np.linspace(float(sigmas[0]), float(sigmas[-1]), 33)
     loc = np.stack([np.asarray(gripper.fingers(np.zeros(3), s)) for s in sg])  # (n, K, 2)
     rate = np.linalg.norm(np.diff(loc, axis=0), axis=-1) / np.diff(sg)[:, None]
     rmin = np.min(np.where(rate > 1e-9, rate, np.inf))
     gain = float(1.0 / rmin) if np.isfinite(rmin) else 1.0
+    if np.any(np.max(rate, axis=0) <= 1e-9) and np.isfinite(rmin):
+        gain *= 2.0
     rad = np.max(np.linalg.norm(loc, axis=-1), axis=1)
     r1, r0 = np.polyfit(sg, rad, 1)
     r0 = float(r0 + np.max(rad - (r0 + r1 * sg)))  # upper envelope
     return gain, (r0, float(r1)), float(rate.max())
 
 
-def _error_function(spec: GridSpec, gain: float, radius, rate_max: float, hr: float, kmax: float):
-    """sigma -> grid error (m), see the module docstring."""
-    interp = rate_max * spec.sigma_step ** 2 * kmax / 8.0
+class _Turning:
+    """Largest total turning (rad) of the closed polyline over any arc of a given length: the curvature of
+    the outline at a scale, robust to tiny sharp spots (a corner of turning alpha counts as alpha, not as
+    alpha / (its tiny spacing), the way the largest curvature of a polyline would)."""
+
+    def __init__(self, poly: np.ndarray):
+        seg = np.diff(np.vstack([poly, poly[:1]]), axis=0)
+        lens = np.linalg.norm(seg, axis=1)
+        keep = lens > 1e-12 * max(float(lens.max()), 1e-300)  # repeated vertices have no direction
+        seg, lens = seg[keep], lens[keep]
+        ang = np.arctan2(seg[:, 1], seg[:, 0])
+        turn = np.abs(np.angle(np.exp(1j * (np.roll(ang, -1) - ang))))  # at the vertex after segment k
+        self.s = np.concatenate([[0.0], np.cumsum(np.r_[lens, lens])])  # arc length at vertex k (twice round)
+        self.T = np.concatenate([[0.0], np.cumsum(np.r_[turn, turn])])  # turning before vertex k
+        self.n = lens.size
+        self.total = float(self.s[self.n])
+
+    def __call__(self, ell: float) -> float:
+        ell = min(float(ell), self.total)
+        k = np.arange(self.n)
+        end = np.searchsorted(self.s, self.s[k] + ell, side="right")  # vertices within [s_k, s_k + ell]
+        return float(np.max(self.T[end] - self.T[k]))
+
+
+def _error_function(spec: GridSpec, gain: float, radius, rate_max: float, hr: float, turning: _Turning):
+    """sigma -> grid error (m), see the module docstring.
+
+    Sub-step term. A finger that becomes free between two layers moves by at most ``ell = rate_max *
+    sigma_step`` over that step; its signed distance is interpolated linearly, and the error of that is the
+    largest deviation ``delta`` of the distance along the finger's path from its chord. Near a smooth arc of
+    curvature k (a pass at grazing incidence, the worst) that is the sagitta ``k ell^2 / 8``; past a sharp
+    corner of turning alpha it is at most ``(ell / 4)(sin phi1 + sin phi2) <= ell alpha / 4`` (the distance
+    is piecewise linear with a kink at the corner, phi1 + phi2 = alpha); both are at most ``ell Theta / 4``
+    with Theta the total turning of the outline over an arc of length ell (:class:`_Turning`, the arc the
+    path's nearest points can cover). The distance is 1-Lipschitz in the finger position, so also ``delta
+    <= ell / 2``. Opening along the contact normal turns a distance error into ``gain`` times as much sigma,
+    and whatever the geometry the interpolated sigma and the true one both lie inside the step, so the term
+    is ``min(sigma_step, gain * min(ell / 2, ell Theta / 4))``. The largest curvature (about 1e8 1/m at an
+    offset's pinned corners, i.e. a sagitta of metres) is NOT a bound: the step across a sharp corner bounds
+    its own sagitta.
+    """
+    ell = rate_max * spec.sigma_step
+    delta = min(ell / 2, ell * turning(ell) / 4)
+    interp = min(spec.sigma_step, gain * delta)
 
     def err(sigma: float) -> float:
         R = radius[0] + radius[1] * sigma
@@ -678,32 +891,37 @@ def _sweep(S: GridSpec, gripper, rast: _Raster, min_persistence: float, refine_i
                 t_sweep=time.perf_counter() - t0 - t_refine, t_refine=t_refine, thr=thr)
 
 
-def _birth_spec(S: GridSpec, rec: dict, err: float, f: int, pad: int) -> Optional[GridSpec]:
+def _birth_spec(S: GridSpec, rec: dict, err: float, f: int, pad: int, radius=None) -> Optional[GridSpec]:
     """A grid ``f`` times finer in x, y, theta and sigma around the birth cell of ``rec`` (``pad`` coarse
-    cells each way; its edges count as outside) over sigma in [birth - 2 err - step, birth + err + 2 steps]:
-    it holds the young cage, whose smallest opening it resolves better."""
+    cells each way in x and y, and in theta as many steps as move the farthest finger by ``pad`` xy steps
+    (``radius``: its distance coefficients), at least ``pad``; its edges count as outside) over sigma in
+    [birth - 2 err - step, birth + err + 2 steps]: it holds the young cage, whose smallest opening it
+    resolves better."""
     i, a, b = rec["birth_cell"]
+    pad_t = pad if radius is None else min(_theta_pad(S, radius, rec["birth_sigma"], pad), (S.n_theta - 2) // 2)
     a_lo, a_hi = max(0, a - pad), min(S.nx - 1, a + pad)
     b_lo, b_hi = max(0, b - pad), min(S.ny - 1, b + pad)
     lo = max(S.sigma_min, rec["birth_sigma"] - 2 * err - S.sigma_step)
     hi = min(S.sigma_top, rec["birth_sigma"] + err + 2 * S.sigma_step)
     step = S.sigma_step / f
     layers = int(math.floor((hi - lo) / step + 1e-9)) + 1
-    if layers < 3 or min(a_hi - a_lo, b_hi - b_lo) < 2 or 2 * pad >= S.n_theta - 1:
+    if layers < 3 or min(a_hi - a_lo, b_hi - b_lo) < 2 or 2 * pad_t >= S.n_theta - 1:
         return None
     return GridSpec(x_min=S.x_min + a_lo * S.xy_step, y_min=S.y_min + b_lo * S.xy_step,
                     nx=(a_hi - a_lo) * f + 1, ny=(b_hi - b_lo) * f + 1, xy_step=S.xy_step / f,
                     theta_period=S.theta_period, theta_steps=S.theta_steps * f, sigma_min=lo, sigma_step=step,
                     sigma_layers=layers, raster_factor=S.raster_factor // f,
-                    theta_min=S.theta_min + (i - pad) * S.theta_step, theta_count=2 * pad * f + 1)
+                    theta_min=S.theta_min + (i - pad_t) * S.theta_step, theta_count=2 * pad_t * f + 1)
 
 
-def _death_spec(S: GridSpec, rec: dict, err: float, f: int, max_cells: float) -> Optional[GridSpec]:
+def _death_spec(S: GridSpec, rec: dict, err: float, f: int, max_cells: float, pad: int = _DEATH_PAD,
+                pad_t: Optional[int] = None) -> Optional[GridSpec]:
     """A grid ``f`` times finer around the whole cage of ``rec`` (its extent just before it dies, plus
-    ``_DEATH_PAD`` coarse cells; the edges count as outside) over sigma in [birth - 2 err - step,
-    death + 2 err + step]; None when that holds more than ``max_cells`` cells."""
+    ``pad`` coarse cells in x and y and ``pad_t`` (default ``pad``) in theta; the edges count as outside)
+    over sigma in [birth - 2 err - step, death + 2 err + step]; None when that holds more than ``max_cells``
+    cells."""
     a_lo, a_hi, b_lo, b_hi, ths = rec["extent"]
-    pad = _DEATH_PAD
+    pad_t = pad if pad_t is None else int(pad_t)
     a_lo, b_lo = max(0, a_lo - pad), max(0, b_lo - pad)
     a_hi, b_hi = min(S.nx - 1, a_hi + pad), min(S.ny - 1, b_hi + pad)
     N = S.n_theta
@@ -719,9 +937,9 @@ def _death_spec(S: GridSpec, rec: dict, err: float, f: int, max_cells: float) ->
             if run > best_len:
                 best_len, best_end = run, k
         span = N - min(best_len, N)
-        if span + 2 * pad < N - 1:
-            theta_min = ((start + best_end + 1) % N - pad) * S.theta_step
-            count = (span - 1 + 2 * pad) * f + 1
+        if span + 2 * pad_t < N - 1:
+            theta_min = ((start + best_end + 1) % N - pad_t) * S.theta_step
+            count = (span - 1 + 2 * pad_t) * f + 1
     lo = max(S.sigma_min, rec["birth_sigma"] - 2 * err - S.sigma_step)
     hi = min(S.sigma_top, rec["death_sigma"] + 2 * err + S.sigma_step)
     step = S.sigma_step / f
@@ -737,34 +955,164 @@ def _death_spec(S: GridSpec, rec: dict, err: float, f: int, max_cells: float) ->
                     theta_count=count)
 
 
+def _theta_pad(S: GridSpec, radius, sigma: float, pad: int) -> int:
+    """Theta steps (at least ``pad``) that move the farthest finger at opening ``sigma`` by ``pad`` xy steps:
+    a box padded by ``pad`` cells is as wide in theta as in x and y, whatever the theta step."""
+    R = radius[0] + radius[1] * sigma
+    return max(pad, int(math.ceil(pad * S.xy_step / (R * S.theta_step) - 1e-9)))
+
+
 def _refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_persistence, refine_iterations,
-                  err_c, f, max_cells, gain, radius, rate_max, hr, kmax) -> CageEvent:
+                  err_c, f, max_cells, gain, radius, rate_max, hr, turning) -> CageEvent:
     """Re-sweep a whole cage on a finer grid around it; return the event with the refined death (or ``ev``
-    when the cage is too large for ``max_cells``, is not found, or dies by reaching the edge of that box)."""
-    sub = _death_spec(spec, rec, max(err_c(rec["birth_sigma"]), ev.death_error), f, max_cells)
-    if sub is None:
+    when the cage is too large for ``max_cells`` or is not found). A cage that dies by reaching the edge of
+    that box (its extent on the fine grid exceeds the coarse one: a merge with a big neighbour whose saddle
+    lies beyond the pad, or a flat valley) is swept again in a box with twice the pad, and again, while the
+    box fits ``max_cells``; only then is the coarse death kept. The same sweep refines the birth when the
+    local birth refinement could not (a young cage elongated beyond its small box)."""
+    err0 = max(err_c(rec["birth_sigma"]), ev.death_error)
+    base_t = _theta_pad(spec, radius, ev.death_sigma, _DEATH_PAD)
+    edge = None  # (grow, record, err_f) of the largest box in which the cage reached the edge
+    for grow in (1, 2, 4):
+        sub = _death_spec(spec, rec, err0, f, max_cells, pad=_DEATH_PAD * grow, pad_t=base_t * grow)
+        if sub is None:
+            # Out of budget. An escape (a merge with the outside on the coarse grid) leads out of any box:
+            # there, reaching the edge of a box grown beyond the cage's coarse extent by twice the pad is the
+            # escape itself (pear: 42.652 mm at pad 8 vs 42.695 mm at pad 16, where it no longer touches it).
+            if edge is not None and edge[0] >= 2 and ev.merged_with == "outside":
+                best, err_f = edge[1], edge[2]
+                break
+            return ev
+        out = _sweep(sub, gripper, rast, min_persistence, refine_iterations, keep_bounded=False)
+        err_f = _error_function(sub, gain, radius, rate_max, hr, turning)
+        cands = [r for r in out["records"] if not r["vanished"] and r["death_sigma"] is not None
+                 and abs(r["birth_sigma"] - ev.birth_sigma) <= ev.birth_error + err_f(r["birth_sigma"])
+                 and abs(r["death_sigma"] - ev.death_sigma) <= ev.death_error + err_f(r["death_sigma"])
+                 and r["death_sigma"] - r["birth_sigma"] >= out["thr"]]
+        if not cands:
+            log.info("death refinement did not find the cage born at sigma=%.5f", ev.birth_sigma)
+            return ev
+        best = min(cands, key=lambda r: abs(r["birth_sigma"] - ev.birth_sigma))
+        if not best["boundary_death"]:
+            break
+        edge = (grow, best, err_f)
+        log.info("cage born at sigma=%.5f reached the edge of its death box (pad %d): growing it",
+                 ev.birth_sigma, _DEATH_PAD * grow)
+    else:
+        if not (edge[0] >= 2 and ev.merged_with == "outside"):
+            return ev
+        best, err_f = edge[1], edge[2]
+    birth = dict(birth_sigma=ev.birth_sigma, birth_pose=ev.birth_pose, birth_error=ev.birth_error,
+                 refined=ev.refined)
+    eb = err_f(best["birth_sigma"])
+    if not ev.refined and eb < ev.birth_error:
+        birth = dict(birth_sigma=best["birth_sigma"], birth_pose=best["birth_pose"], birth_error=eb, refined=True)
+    return CageEvent(death_sigma=best["death_sigma"], merged_with=ev.merged_with, label=ev.label,
+                     boundary_death=False, death_error=err_f(best["death_sigma"]), death_refined=True, **birth)
+
+
+def _polish_birth(ev: CageEvent, gripper, esd: _ExactSD, spec: GridSpec, radius, hr: float) -> CageEvent:
+    """Continuous polish of a cage's birth (sigma and pose; the grid only places it within its error, and
+    along a flat valley of the grasp, e.g. the pear's, rotating the gripper by 0.2 rad raises sigma by 0.1 mm,
+    so the lowest cell can sit anywhere along it). From the birth cell, free a little above its birth sigma,
+    minimise sigma over (x, y, theta, sigma) with every finger's exact signed distance to the dense polygon
+    kept non-negative (SLSQP), inside a box of +-6 coarse cells. The result replaces the grid birth only
+    when it is free and a straight free path (or the pose moved at the start's sigma, then closed) joins it
+    to the start: it then lies in the cage's component and its sigma is an upper bound of the cage's lowest
+    opening (an estimate of it when SLSQP converged). The stated error is the grid's, unchanged."""
+    from scipy.optimize import minimize
+    err = float(ev.birth_error)
+    R = max(float(radius[0] + radius[1] * ev.birth_sigma), 1e-6)  # theta scaled by the finger distance
+    P = float(spec.theta_period)
+
+    def fingers(V: np.ndarray) -> np.ndarray:
+        V = np.atleast_2d(V)
+        poses = np.c_[V[:, 0], V[:, 1], V[:, 2] / R]
+        return np.asarray(gripper.fingers(poses, V[:, 3])).reshape(V.shape[0], -1, 2)
+
+    def gap(v: np.ndarray) -> np.ndarray:
+        return esd(fingers(v)[0])
+
+    hjac = 1e-7
+
+    def gap_jac(v: np.ndarray) -> np.ndarray:
+        """d gap / d v (K, 4): the distance gradient at each finger times the finger's motion (central
+        differences of gripper.fingers, exact for its smooth kinematics)."""
+        V = np.vstack([v + hjac * np.eye(4), v - hjac * np.eye(4)])
+        F = fingers(V)  # (8, K, 2)
+        J = (F[:4] - F[4:]) / (2 * hjac)  # (4, K, 2)
+        _, gr = esd.grad(fingers(v)[0])
+        return np.einsum("kc,ikc->ki", gr, J)
+
+    # the sweep's free test is the raster's (nearest pixel): up to half a pixel diagonal off the exact one,
+    # so the start (a free cell) and the path back to it may be inside the exact polygon by that much
+    slack = 0.75 * hr
+    x0, y0, th0 = (float(u) for u in ev.birth_pose)
+    start = None
+    for tol in (0.0, slack):  # strictly free if raising sigma can make it so, else within the raster's slack
+        for k in (0.0, 0.25, 0.5, 1.0, 2.0):
+            v = np.array([x0, y0, th0 * R, ev.birth_sigma + k * err])
+            if float(gap(v).min()) > -tol:
+                start = v
+                break
+        if start is not None:
+            break
+    if start is None:
+        log.debug("polish %.5f: the birth cell is not free", ev.birth_sigma)
         return ev
-    out = _sweep(sub, gripper, rast, min_persistence, refine_iterations, keep_bounded=False)
-    err_f = _error_function(sub, gain, radius, rate_max, hr, kmax)
-    cands = [r for r in out["records"] if not r["vanished"] and r["death_sigma"] is not None
-             and abs(r["birth_sigma"] - ev.birth_sigma) <= ev.birth_error + err_f(r["birth_sigma"])
-             and abs(r["death_sigma"] - ev.death_sigma) <= ev.death_error + err_f(r["death_sigma"])
-             and r["death_sigma"] - r["birth_sigma"] >= out["thr"]]
-    if not cands:
-        log.info("death refinement did not find the cage born at sigma=%.5f", ev.birth_sigma)
+    box = 6 * spec.xy_step
+    lo_s = max(spec.sigma_min, ev.birth_sigma - 3 * err)
+    bounds = [(start[0] - box, start[0] + box), (start[1] - box, start[1] + box),
+              (start[2] - box, start[2] + box), (lo_s, start[3] + err)]
+    v = start
+    for _ in range(2):  # a warm restart when the first run ends off the constraints (SLSQP line search)
+        try:
+            res = minimize(lambda v: v[3], v, jac=lambda v: np.array([0.0, 0.0, 0.0, 1.0]), method="SLSQP",
+                           bounds=bounds, constraints=[dict(type="ineq", fun=gap, jac=gap_jac)],
+                           options=dict(maxiter=200, ftol=1e-11))
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            log.debug("polish %.5f: %s", ev.birth_sigma, exc)
+            return ev
+        v = np.clip(np.array(res.x, float), [b[0] for b in bounds], [b[1] for b in bounds])
+        if res.success and float(gap(v).min()) > -1e-3 * slack:
+            break
+    for _ in range(40):  # SLSQP ends on the constraint to round-off: lift sigma until free
+        if float(gap(v).min()) > -1e-3 * slack:
+            break
+        v[3] += 1e-9
+    else:
+        log.debug("polish %.5f: SLSQP ended inside the object (%s)", ev.birth_sigma, res.message)
         return ev
-    best = min(cands, key=lambda r: abs(r["birth_sigma"] - ev.birth_sigma))
-    if best["boundary_death"]:
+    if not (v[3] <= start[3] + err and v[3] >= lo_s):
+        log.debug("polish %.5f: sigma %.6f out of its window", ev.birth_sigma, v[3])
         return ev
-    return CageEvent(birth_sigma=ev.birth_sigma, birth_pose=ev.birth_pose, death_sigma=best["death_sigma"],
-                     merged_with=ev.merged_with, label=ev.label, boundary_death=False,
-                     birth_error=ev.birth_error, death_error=err_f(best["death_sigma"]), refined=ev.refined,
-                     death_refined=True)
+
+    def free_path(a: np.ndarray, b: np.ndarray) -> bool:
+        n = 64
+        for _ in range(3):
+            t = np.linspace(0.0, 1.0, n)[:, None]
+            F = fingers(a + t * (b - a))
+            step = float(np.max(np.linalg.norm(np.diff(F, axis=0), axis=-1))) if n > 1 else 0.0
+            if step <= hr or n >= 4096:
+                break
+            n = min(4096, int(math.ceil(n * step / hr)) + 1)
+        return bool(np.all(esd(F.reshape(-1, 2)) > -slack))
+
+    corner = np.array([v[0], v[1], v[2], start[3]])
+    if not (free_path(start, v) or (free_path(start, corner) and free_path(corner, v))):
+        log.info("birth polish of the cage born at sigma=%.5f: no free path back to its cell", ev.birth_sigma)
+        return ev
+    if not (v[3] <= ev.birth_sigma or res.success):
+        log.debug("polish %.5f: SLSQP did not converge (%s)", ev.birth_sigma, res.message)
+        return ev
+    pose = (float(v[0]), float(v[1]), float((v[2] / R) % P))
+    return dataclasses.replace(ev, birth_sigma=float(v[3]), birth_pose=pose, polished=True)
 
 
 def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_persistence: float = 2.0,
                       refine_factor: int = 4, death_factor: int = 2, death_max_cells: float = 2.5e7,
-                      refine_iterations: int = 7) -> BruteForceResult:
+                      refine_iterations: int = 7, polish: bool = True, relative_error: Optional[float] = None,
+                      max_factor: int = 16) -> BruteForceResult:
     """Sweep the sublevel sets F_c of free space (see the module docstring) and return the persistent cages.
 
     contour: the point-finger contour (object frame, m); gripper: a :class:`planner.grippers.Gripper`;
@@ -773,7 +1121,11 @@ def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_
     finer (1 = none; must divide ``spec.raster_factor``). death_factor: refinement of every death by a
     re-sweep of the whole cage on a grid that many times finer (1 = none; must divide ``raster_factor``),
     skipped for a cage whose box would exceed ``death_max_cells`` cells. refine_iterations: bisection steps
-    that place a death inside its sigma step."""
+    that place a death inside its sigma step. polish: the continuous polish of every birth (sigma and pose,
+    :func:`_polish_birth`). relative_error: when set (e.g. 0.25), a cage whose birth + death error exceeds
+    that fraction of its depth is refined again on local grids twice as fine (birth and death separately,
+    whichever error exceeds half of that budget), up to ``max_factor`` times the coarse grid (a divisor of
+    ``raster_factor``) and within ``death_max_cells``; the errors stated are those of the grids used."""
     t_start = time.perf_counter()
     if spec is None:
         spec = GridSpec.auto(contour, gripper)
@@ -805,13 +1157,12 @@ def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_
     gain, radius, rate_max = _gripper_rates(gripper, spec.sigmas)
     poly = _dense_polygon(contour, spacing=min(4 * hr, spec.xy_step / 2))
     rast = _Raster(poly, (spec.x_min, spec.y_min), hr, band=1.5 * rate_max * spec.sigma_step + 4 * hr)
-    seg = np.diff(np.vstack([poly, poly[:1]]), axis=0)
-    turn = np.abs(np.angle(np.exp(1j * np.diff(np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))))))
-    kmax = float(np.max(turn / np.maximum(np.linalg.norm(seg, axis=1)[1:], 1e-12)))
+    turning = _Turning(poly)  # the outline's curvature at the scale of a finger's sigma step (error model)
+    esd = _ExactSD(poly) if polish else None
     t_raster = time.perf_counter() - t0
 
     coarse = _sweep(spec, gripper, rast, min_persistence, refine_iterations, keep_bounded=True)
-    err_c = _error_function(spec, gain, radius, rate_max, hr, kmax)
+    err_c = _error_function(spec, gain, radius, rate_max, hr, turning)
     events: list[CageEvent] = []
     n_noise = 0
     t_local = 0.0
@@ -832,10 +1183,34 @@ def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_
         tl = time.perf_counter()
         if f > 1:
             ev = _refine(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, rate_max, err_c,
-                         f, gain, radius, hr, kmax)
+                         f, gain, radius, hr, turning)
         if death_factor > 1 and rec["extent"] is not None and ev.death_sigma is not None and not ev.boundary_death:
             ev = _refine_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, err_c,
-                               death_factor, death_max_cells, gain, radius, rate_max, hr, kmax)
+                               death_factor, death_max_cells, gain, radius, rate_max, hr, turning)
+        if relative_error is not None and ev.death_sigma is not None and not ev.boundary_death:
+            # finer local grids until the cage's error (birth + death) is at most relative_error of its depth
+            fb, fd = f, death_factor
+            while True:
+                depth = ev.death_sigma - ev.birth_sigma
+                budget = relative_error * depth
+                if ev.birth_error + ev.death_error <= budget or depth <= 0:
+                    break
+                grew = False
+                if ev.birth_error > budget / 2 and 2 * fb <= max_factor and spec.raster_factor % (2 * fb) == 0:
+                    fb *= 2
+                    grew = True
+                    ev = _refine(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, rate_max,
+                                 err_c, fb, gain, radius, hr, turning)
+                if (ev.death_error > budget / 2 and rec["extent"] is not None and 2 * fd <= max_factor
+                        and spec.raster_factor % (2 * fd) == 0):
+                    fd *= 2
+                    grew = True
+                    ev = _refine_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, err_c,
+                                       fd, death_max_cells, gain, radius, rate_max, hr, turning)
+                if not grew:
+                    break
+        if polish:
+            ev = _polish_birth(ev, gripper, esd, spec, radius, hr)
         t_local += time.perf_counter() - tl
         events.append(ev)
     events.sort(key=lambda e: e.birth_sigma)
@@ -849,7 +1224,7 @@ def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_
 
 
 def _refine(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_persistence, refine_iterations,
-            rate_max, err_c, f, gain, radius, hr, kmax) -> CageEvent:
+            rate_max, err_c, f, gain, radius, hr, turning) -> CageEvent:
     """Re-sweep the birth of one cage on a finer local grid; return the event with the refined birth (or
     ``ev`` unchanged if the local sweep does not find it)."""
     eb = err_c(ev.birth_sigma)
@@ -858,11 +1233,11 @@ def _refine(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_persist
     for ff, pad in ((f, _BIRTH_PAD), (f // 2, 2 * _BIRTH_PAD)):
         if ff < 2:
             break
-        sub = _birth_spec(spec, rec, eb, ff, pad)
+        sub = _birth_spec(spec, rec, eb, ff, pad, radius)
         if sub is None:
             continue
         out = _sweep(sub, gripper, rast, min_persistence, refine_iterations, keep_bounded=False)
-        err_f = _error_function(sub, gain, radius, rate_max, hr, kmax)
+        err_f = _error_function(sub, gain, radius, rate_max, hr, turning)
         # The young cage soon reaches the edge of the small box, so lifetimes mean nothing here: take the
         # lowest birth within the error window (fragments of one basin are born at nearly the same sigma).
         for r in out["records"]:

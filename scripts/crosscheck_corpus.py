@@ -12,22 +12,24 @@ outline's diameter) and lists deep analytic cages the reference does not see.
     python scripts/crosscheck_corpus.py data/corpus --gripper equilateral --json out.json
     python scripts/crosscheck_corpus.py a.contour.json b.contour.json --finger-radius 0 --grid fine
 
-Tolerance. The brute force's error formula (``CageEvent.birth_error`` / ``death_error``) adds a sub-step
-interpolation term ``rate sigma_step^2 kmax / 8`` with ``kmax`` the largest curvature of the outline; on a
-grown outline with sharp concave corners (kmax ~ 1e8 1/m) that term is meaningless (7-100 mm), and it also
-widens the reference's refinement windows until the death re-sweep exceeds its cell budget and is skipped.
-The interpolated sigma at which a cell becomes free always lies inside the sigma step in which it does, so
-this script runs the brute force with that term capped at one sigma step (:func:`capped_reference_error`,
-which also corrects the sign of its raster near sharp corners, see :func:`polygon_signed_distance`; the
-sweep itself is unchanged):
+Tolerance. The reference's own grid error (``CageEvent.birth_error`` / ``death_error``, see
+``planner.bruteforce._error_function``; the reference is used as it is, nothing patched):
 
-    err(sigma) = G (xy_step / sqrt 2 + R(sigma) theta_step / 2 + pixel / sqrt 2) + min(interp, sigma_step)
+    err(sigma) = G (xy_step / sqrt 2 + R(sigma) theta_step / 2 + pixel / sqrt 2) + sub-step term
 
 (G = 1 / slowest finger opening rate: 1 equilateral, 2 two-finger; R the largest finger distance from the
-palm centre), on the grid each estimate comes from: births on the 4x local refinement, deaths on the
-``--death-factor`` (default 4) re-sweep of the whole cage, else the coarse grid. The tolerance of a match is
-that error plus 0.05 mm for the analysis. A cage is checked when its depth is at least ``--depth-factor``
-(default 3) times (birth error + death error); every tolerance is in the JSON (mm in the table).
+palm centre; the sub-step term at most half a sigma step at sharp corners), on the grid each estimate comes
+from. The grid is chosen per cage: births on the 4x local refinement (then polished, see
+``planner.bruteforce._polish_birth``), deaths on the ``--death-factor`` (default 4) re-sweep of the whole
+cage, and every cage whose birth + death error exceeds ``1 / --depth-factor`` (default 1/4) of its depth is
+refined again on local grids 8x and 16x finer (``brute_force_cages(relative_error=...)``). The tolerance of a
+match is that error plus 0.05 mm for the analysis.
+
+Every persistent brute-force cage is reported with a status: ``matched``; a disagreement (``no-grasp``,
+``death-early``, ``death-off``, ``death-missed``, ``death-unexplained``, ``reference-above-bound``); or
+``unresolved`` when even the finest local grid leaves its error above 1 / depth-factor of its depth (its
+match against the analysis is still recorded in ``match_status``, at the error reached). A cage is
+``checked`` when it is resolved and did not reach the box edge.
 
 Output: a table per outline on stdout, progress (tqdm) on stderr, everything (with every brute-force cage,
 its match and every grasp) in ``--json``. Deterministic (sorted inputs, no randomness).
@@ -35,7 +37,6 @@ its match and every grasp) in ``--json``. Deterministic (sorted inputs, no rando
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
 import math
@@ -50,7 +51,6 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from planner import bruteforce as bfm  # noqa: E402
 from planner.analysis import analyze, prepare_contour  # noqa: E402
 from planner.bruteforce import GridSpec, brute_force_cages  # noqa: E402
 from planner.io import load_contour, load_gripper  # noqa: E402
@@ -60,6 +60,7 @@ GRIPPER_FILES = {name: ROOT / "data" / "grippers" / f"{name}.gripper.json"
 ANALYTIC_TOL = 5e-5       # m: allowance for the analytic planner's own numerical error
 GRID_SCALES = {"default": 1.0, "fine": 0.75, "coarse": 1.25}  # xy and sigma steps relative to GridSpec.auto
 REFINE_FACTOR = 4
+MAX_FACTOR = 16           # finest local grid (x the default one) the per-cage refinement may use
 BOUND_TOL = 1e-6          # m: slack on the physical bound
 
 
@@ -103,48 +104,6 @@ def physical_bound(gripper, D: float):
     if gripper.type_name == "two-finger":
         return D                  # fingers sigma apart
     return None
-
-
-# ---------------------------------------------------------------------------------------------- tolerance
-def capped_error_function(spec, gain: float, radius, rate_max: float, hr: float, kmax: float):
-    """planner.bruteforce._error_function with its sub-step term capped at one sigma step (see the module
-    docstring): the same signature, so that it can stand in for it during a sweep."""
-    interp = min(rate_max * spec.sigma_step ** 2 * kmax / 8.0, spec.sigma_step)
-
-    def err(sigma: float) -> float:
-        R = radius[0] + radius[1] * sigma
-        move = spec.xy_step / math.sqrt(2) + R * spec.theta_step / 2 + hr / math.sqrt(2)
-        return gain * move + interp
-
-    return err
-
-
-_ORIG_SD = bfm._polyline_signed_distance
-
-
-def polygon_signed_distance(poly: np.ndarray, q: np.ndarray, k: int = 3):
-    """planner.bruteforce._polyline_signed_distance with the sign from a point-in-polygon test. The original
-    takes the sign from the side of the nearest segment, which is wrong when the nearest point is a vertex at
-    a sharp corner (the grown outline's concave corners): r300 + 5 mm, equilateral, finger at
-    (-13.35, -13.57) mm is 2.86 mm INSIDE the object but gets +2.86 mm, so a cell that is not free is
-    labelled free and a false cage is born 1.8 mm below the true grasp."""
-    from matplotlib.path import Path as _MPath
-    d, _ = _ORIG_SD(poly, q, k)
-    inside = _MPath(poly).contains_points(q)
-    return d, np.where(inside, -1.0, 1.0)
-
-
-@contextlib.contextmanager
-def capped_reference_error():
-    """Run the brute force with :func:`capped_error_function` (its refinement windows, its match windows and
-    the errors it reports) and :func:`polygon_signed_distance` (its raster's sign near the curve), restoring
-    the module afterwards. The sweep itself is unchanged."""
-    orig = bfm._error_function, bfm._polyline_signed_distance
-    bfm._error_function, bfm._polyline_signed_distance = capped_error_function, polygon_signed_distance
-    try:
-        yield
-    finally:
-        bfm._error_function, bfm._polyline_signed_distance = orig
 
 
 # ---------------------------------------------------------------------------------------------- matching
@@ -208,68 +167,20 @@ def match_outline(report, bf, gripper, depth_factor: float, bound=None) -> dict:
         depth = end - e.birth_sigma
         rec = dict(birth_sigma=e.birth_sigma, birth_pose=list(e.birth_pose), death_sigma=e.death_sigma,
                    merged_with=e.merged_with, birth_refined=e.refined, death_refined=e.death_refined,
-                   boundary_death=e.boundary_death, birth_tol=tb, death_tol=td, depth=depth,
-                   )
-        rec["checked"] = bool(depth >= depth_factor * (tb + td)) and not e.boundary_death
-        if bound is not None and e.birth_sigma > bound + tb:
-            # no cage can exist above the physical bound: a grid artefact of the reference (its theta step is
-            # sized for fingers L/2 from the palm; at large sigma a finger jumps several xy steps per step)
-            rec.update(status="reference-above-bound", checked=False, grasp=None)
-            cages.append(rec)
-            continue
-        cands = []
-        for k, g in enumerate(grasps):
-            if abs(g.sigma0 - e.birth_sigma) > tb + ANALYTIC_TOL:
-                continue
-            pd = pose_distance(gripper, e.birth_pose, g.grasp.pose, g.sigma0)
-            if pd <= pose_tol(g.sigma0) or in_component(bf, g.grasp.pose, g.sigma0 + 2 * tb, e.label):
-                cands.append((abs(g.sigma0 - e.birth_sigma), pd, k))
-        if not cands:
-            rec.update(status="no-grasp", grasp=None)
-            cages.append(rec)
-            continue
-        _, pd, k = min(cands)
-        g = grasps[k]
-        used.add(k)
-        rec.update(grasp=k, grasp_sigma0=g.sigma0, grasp_pose=list(g.grasp.pose), pose_distance=pd,
-                   sigma1=g.sigma1, escape=g.escape_sigma, birth_diff=g.sigma0 - e.birth_sigma)
-        err = td + ANALYTIC_TOL
-        chain = merge_chain(report, g, top)
-        rec["chain"] = [[s, why] for s, why in chain]
-        status, via = None, None
-        if e.death_sigma is None:
-            if not chain or chain[0][0] >= top - err:
-                status, via = "matched", "none"
-            else:
-                status = "death-missed"  # the reference never sees it die; the analysis says it does
-        else:
-            hits = [(abs(e.death_sigma - s), s, why) for s, why in chain if abs(e.death_sigma - s) <= err]
-            if not chain and e.death_sigma >= top - err:
-                status, via = "matched", "top"
-            elif hits:
-                _, s, why = min(hits)
-                # a later merge than the puncture is the reference's death only when every grasp the
-                # component swallowed before it is too shallow for the reference (absorbed, not persistent)
-                ok = why == "puncture"
-                if not ok:
-                    shallow = [h for h in group_of(report, g) if h is not g and h.sigma1 is not None
-                               and h.sigma0 >= g.sigma0 - tb and (h.sigma1 - h.sigma0) < thr + 2 * err
-                               and h.sigma1 < s - 1e-12]
-                    ok = bool(shallow) or why == "escape" and e.merged_with == "outside"
-                if ok:
-                    status, via = "matched", why
-                    rec["death_diff"] = e.death_sigma - s
-                else:
-                    status = "death-unexplained"
-            else:
-                status = "death-early" if (not chain or e.death_sigma < chain[0][0]) else "death-off"
-            if status != "matched":
-                near = min(chain, key=lambda c: abs(c[0] - e.death_sigma), default=None)
-                rec["death_diff"] = None if near is None else e.death_sigma - near[0]
-        rec.update(status=status, death_via=via)
-        if status != "matched" and e.death_sigma is None and chain:
-            rec["death_diff"] = chain[0][0] - top
+                   birth_polished=bool(getattr(e, "polished", False)), boundary_death=e.boundary_death,
+                   birth_tol=tb, death_tol=td, depth=depth,
+                   error_fraction=(tb + td) / depth if depth > 0 else math.inf)
+        rec["resolved"] = bool(depth > 0 and tb + td <= depth / depth_factor + 1e-12)
+        rec["checked"] = rec["resolved"] and not e.boundary_death
         cages.append(rec)
+        if bound is not None and e.birth_sigma > bound + tb:
+            # no cage can exist above the physical bound: the reference is wrong there (reported, checked)
+            rec.update(status="reference-above-bound", checked=not e.boundary_death, grasp=None)
+            continue
+        _match_cage(rec, e, report, bf, gripper, grasps, used, thr, pose_tol, top)
+        if not rec["resolved"]:
+            rec["match_status"] = rec["status"]
+            rec["status"] = "unresolved"
     # deep analytic cages the reference does not report
     missing = []
     for k, g in enumerate(grasps):
@@ -281,6 +192,68 @@ def match_outline(report, bf, gripper, depth_factor: float, bound=None) -> dict:
             missing.append(dict(grasp=k, sigma0=g.sigma0, sigma1=g.sigma1, escape=g.escape_sigma, depth=d,
                                 pose=list(g.grasp.pose)))
     return dict(cages=cages, analytic_only=missing)
+
+
+def _match_cage(rec: dict, e, report, bf, gripper, grasps, used: set, thr: float, pose_tol, top: float) -> None:
+    """Match one brute-force cage ``e`` with a grasp and its death with the grasp's merge chain; writes
+    ``status`` (and the matched grasp and the differences) into ``rec``."""
+    tb, td = e.birth_error, e.death_error
+    cands = []
+    for k, g in enumerate(grasps):
+        if abs(g.sigma0 - e.birth_sigma) > tb + ANALYTIC_TOL:
+            continue
+        pd = pose_distance(gripper, e.birth_pose, g.grasp.pose, g.sigma0)
+        if pd <= pose_tol(g.sigma0) or in_component(bf, g.grasp.pose, g.sigma0 + 2 * tb, e.label):
+            cands.append((abs(g.sigma0 - e.birth_sigma), pd, k))
+    if not cands:
+        near = min(grasps, key=lambda g: abs(g.sigma0 - e.birth_sigma), default=None)
+        rec.update(status="no-grasp", grasp=None,
+                   nearest_sigma0=None if near is None else near.sigma0,
+                   nearest_pose=None if near is None else list(near.grasp.pose))
+        return
+    _, pd, k = min(cands)
+    g = grasps[k]
+    used.add(k)
+    rec.update(grasp=k, grasp_sigma0=g.sigma0, grasp_pose=list(g.grasp.pose), pose_distance=pd,
+               sigma1=g.sigma1, escape=g.escape_sigma, birth_diff=g.sigma0 - e.birth_sigma,
+               puncture_kind=None if g.puncture is None else g.puncture.kind,
+               certified=bool(getattr(g, "certified", True)))
+    err = td + ANALYTIC_TOL
+    chain = merge_chain(report, g, top)
+    rec["chain"] = [[s, why] for s, why in chain]
+    status, via = None, None
+    if e.death_sigma is None:
+        if not chain or chain[0][0] >= top - err:
+            status, via = "matched", "none"
+        else:
+            status = "death-missed"  # the reference never sees it die; the analysis says it does
+    else:
+        hits = [(abs(e.death_sigma - s), s, why) for s, why in chain if abs(e.death_sigma - s) <= err]
+        if not chain and e.death_sigma >= top - err:
+            status, via = "matched", "top"
+        elif hits:
+            _, s, why = min(hits)
+            # a later merge than the puncture is the reference's death only when every grasp the component
+            # swallowed before it is too shallow for the reference (absorbed, not persistent)
+            ok = why == "puncture"
+            if not ok:
+                shallow = [h for h in group_of(report, g) if h is not g and h.sigma1 is not None
+                           and h.sigma0 >= g.sigma0 - tb and (h.sigma1 - h.sigma0) < thr + 2 * err
+                           and h.sigma1 < s - 1e-12]
+                ok = bool(shallow) or why == "escape" and e.merged_with == "outside"
+            if ok:
+                status, via = "matched", why
+                rec["death_diff"] = e.death_sigma - s
+            else:
+                status = "death-unexplained"
+        else:
+            status = "death-early" if (not chain or e.death_sigma < chain[0][0]) else "death-off"
+        if status != "matched":
+            near = min(chain, key=lambda c: abs(c[0] - e.death_sigma), default=None)
+            rec["death_diff"] = None if near is None else e.death_sigma - near[0]
+    rec.update(status=status, death_via=via)
+    if status != "matched" and e.death_sigma is None and chain:
+        rec["death_diff"] = chain[0][0] - top
 
 
 def grasp_dict(g) -> dict:
@@ -307,7 +280,7 @@ def bound_violations(report, gripper, D: float) -> list[dict]:
 
 
 # ---------------------------------------------------------------------------------------------- one outline
-def crosscheck(path: Path, gname: str, finger_radius: float, grid: str, depth_factor: float = 3.0,
+def crosscheck(path: Path, gname: str, finger_radius: float, grid: str, depth_factor: float = 4.0,
                death_factor: int = 4, death_max_cells: float = 2e8, bruteforce: bool = True) -> dict:
     out = dict(outline=path.name, path=str(path), gripper=gname, finger_radius=finger_radius, grid=grid)
     gripper = load_gripper_named(gname)
@@ -339,14 +312,15 @@ def crosscheck(path: Path, gname: str, finger_radius: float, grid: str, depth_fa
     sc = GRID_SCALES[grid]
     spec = GridSpec.auto(contour, gripper, xy_step=base.xy_step * sc, sigma_step=base.sigma_step * sc)
     t0 = time.perf_counter()
-    with capped_reference_error():
-        bf = brute_force_cages(contour, gripper, spec, refine_factor=REFINE_FACTOR, death_factor=death_factor,
-                               death_max_cells=death_max_cells)
+    bf = brute_force_cages(contour, gripper, spec, refine_factor=REFINE_FACTOR, death_factor=death_factor,
+                           death_max_cells=death_max_cells, relative_error=1.0 / depth_factor,
+                           max_factor=MAX_FACTOR)
     out["t_bruteforce"] = time.perf_counter() - t0
     out["bruteforce_timings"] = bf.timings_s
     out["grid_spec"] = dict(xy_step=spec.xy_step, theta_steps=spec.theta_steps, sigma_step=spec.sigma_step,
                             cells=spec.n_cells, refine_factor=REFINE_FACTOR, death_factor=death_factor,
-                            persistence=2 * spec.sigma_step)
+                            max_factor=MAX_FACTOR, relative_error=1.0 / depth_factor,
+                            persistence=2 * spec.sigma_step, sigma_top=spec.sigma_top)
     ev = bf.events
     out["tolerance_mm"] = dict(coarse=1e3 * bf.error_at(spec.sigma_top),
                                birth=1e3 * max((e.birth_error for e in ev), default=0.0),
@@ -361,9 +335,11 @@ def summary_row(r: dict) -> dict:
     cages = r.get("cages", [])
     chk = [c for c in cages if c["checked"]]
     bad = [c for c in chk if c["status"] != "matched"]
+    unres = [c for c in cages if not c["resolved"]]
     return dict(outline=r["outline"], gripper=r["gripper"], status=r["status"], spans=r.get("spans"),
                 grasps=len(r.get("grasps", [])), bf=len(cages), checked=len(chk), matched=len(chk) - len(bad),
-                unmatched=bad, analytic_only=r.get("analytic_only", []),
+                unmatched=bad, unresolved=unres, analytic_only=r.get("analytic_only", []),
+                max_error_fraction=max((c["error_fraction"] for c in chk), default=None),
                 violations=r.get("bound_violations", []), t_analysis=r.get("t_analysis"),
                 t_bruteforce=r.get("t_bruteforce"))
 
@@ -374,29 +350,33 @@ def _mm(v):
 
 def print_table(results: list[dict], file=sys.stdout) -> None:
     hdr = (f"{'outline':<24} {'gripper':<12} {'spans':>5} {'grasps':>6} {'bf':>3} {'chk':>3} {'match':>5} "
-           f"{'viol':>4} {'an s':>6} {'bf s':>6}  tol mm (birth/death)  unmatched")
+           f"{'unres':>5} {'viol':>4} {'an s':>6} {'bf s':>6}  err/depth  disagreements")
     print(hdr, file=file)
     for r in results:
         s = summary_row(r)
         if r["status"] != "ok":
             print(f"{s['outline']:<24} {s['gripper']:<12} {r['status']}: {r.get('error', '')[:90]}", file=file)
             continue
-        tm = r.get("tolerance_mm", {})
-        um = "; ".join(
-            f"[{c['status']}] birth {_mm(c['birth_sigma'])} death {_mm(c['death_sigma'])} "
-            + (f"vs s0 {_mm(c.get('grasp_sigma0'))} s1 {_mm(c.get('sigma1'))} esc {_mm(c.get('escape'))}"
-               if c.get("grasp") is not None else "no grasp")
-            for c in s["unmatched"])
+
+        def cage(c):
+            return (f"[{c['status']}{'/' + c['match_status'] if c.get('match_status') else ''}] "
+                    f"birth {_mm(c['birth_sigma'])}+-{_mm(c['birth_tol'])} death {_mm(c['death_sigma'])}"
+                    f"+-{_mm(c['death_tol'])} "
+                    + (f"vs s0 {_mm(c.get('grasp_sigma0'))} s1 {_mm(c.get('sigma1'))} esc {_mm(c.get('escape'))}"
+                       if c.get("grasp") is not None else "no grasp"))
+
+        um = "; ".join(cage(c) for c in s["unmatched"] + s["unresolved"])
         if s["analytic_only"]:
             um += ("; " if um else "") + "analytic-only: " + ", ".join(
                 f"s0 {_mm(a['sigma0'])} s1 {_mm(a['sigma1'])}" for a in s["analytic_only"])
         if s["violations"]:
             um += ("; " if um else "") + "bound: " + ", ".join(
                 f"s0 {_mm(v['sigma0'])} esc {_mm(v['escape'])} > {_mm(v['bound'])}" for v in s["violations"])
-        tols = f"{tm.get('birth', 0):.2f}/{tm.get('death', 0):.2f}" if tm else "-"
+        fr = s["max_error_fraction"]
+        frs = "-" if fr is None else f"{100 * fr:.0f} %"
         print(f"{s['outline']:<24} {s['gripper']:<12} {s['spans']:>5} {s['grasps']:>6} {s['bf']:>3} "
-              f"{s['checked']:>3} {s['matched']:>5} {len(s['violations']):>4} "
-              f"{(s['t_analysis'] or 0):6.2f} {(s['t_bruteforce'] or 0):6.1f}  {tols:<21} {um}", file=file)
+              f"{s['checked']:>3} {s['matched']:>5} {len(s['unresolved']):>5} {len(s['violations']):>4} "
+              f"{(s['t_analysis'] or 0):6.2f} {(s['t_bruteforce'] or 0):6.1f}  {frs:>9}  {um}", file=file)
 
 
 def _json_default(o):
@@ -418,8 +398,9 @@ def main(argv=None) -> int:
     ap.add_argument("--grid", choices=sorted(GRID_SCALES), default="default",
                     help="brute-force grid: GridSpec.auto steps times 1 (default), 0.75 (fine) or 1.25 (coarse)")
     ap.add_argument("--death-factor", type=int, default=4, help="brute-force death refinement factor")
-    ap.add_argument("--depth-factor", type=float, default=3.0,
-                    help="check a cage when its depth >= this times (birth tol + death tol)")
+    ap.add_argument("--depth-factor", type=float, default=4.0,
+                    help="refine each cage until its depth >= this times (birth tol + death tol); a cage "
+                         "that cannot be refined that far is reported unresolved")
     ap.add_argument("--no-bruteforce", action="store_true", help="only the analysis and the physical bound")
     ap.add_argument("--json", help="write all results to this file")
     ap.add_argument("-v", "--verbose", action="store_true")
@@ -443,7 +424,8 @@ def main(argv=None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(dict(args=vars(args), results=results), indent=1,
                                               default=_json_default) + "\n")
-    bad = sum(len(summary_row(r)["unmatched"]) + len(r.get("bound_violations", [])) for r in results)
+    bad = sum(len(summary_row(r)["unmatched"]) + len(summary_row(r)["unresolved"])
+              + len(r.get("bound_violations", [])) for r in results)
     return 1 if bad else 0
 
 

@@ -192,7 +192,9 @@ def test_gridspec_auto_and_refined():
     g = EquilateralGripper(0.12)
     s = GridSpec.auto(c, g)
     assert s.periodic and s.theta_period == pytest.approx(2 * math.pi / 3)
-    assert s.sigma_top <= g.sigma_max + 1e-12 and s.sigma_top > g.sigma_max - s.sigma_step
+    top = GridSpec.default_sigma_top(c, g, s.xy_step, s.sigma_step)  # the caging bound + a few steps
+    assert g.caging_bound(c.diameter) + s.sigma_step < top <= g.sigma_max
+    assert s.sigma_top <= top + 1e-12 and s.sigma_top > top - s.sigma_step
     _, p = c.sample(64)
     assert s.xs[0] < p[:, 0].min() and s.xs[-1] > p[:, 0].max()
     assert s.ys[0] < p[:, 1].min() and s.ys[-1] > p[:, 1].max()
@@ -254,3 +256,159 @@ def test_halving_the_steps_moves_estimates_less_than_the_error(name, gripper):
         if a.death_sigma is not None:
             assert abs(a.death_sigma - b.death_sigma) <= a.death_error
         assert b.death_error < a.death_error
+
+
+# ----------------------------------------------------------------------------------------------- sharp corners
+def _plus(a: float = 0.045, b: float = 0.015) -> Contour:
+    """A plus sign with sharp corners (every corner control point tripled: the spline passes through it with
+    a kink), four concave ones among them; off-grid shift."""
+    corners = [(b, -b), (a, -b), (a, b), (b, b), (b, a), (-b, a), (-b, b), (-a, b), (-a, -b), (-b, -b),
+               (-b, -a), (b, -a)]
+    return _shifted(Contour(np.repeat(np.array(corners, float), 3, axis=0)))
+
+
+def _dense_l() -> np.ndarray:
+    """An L-shaped polygon (CCW, 1 m squares) with its reflex corner at (1, 1), densely sampled."""
+    from planner.bruteforce import _dense_polygon  # noqa: F401  (same module under test)
+    poly = np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], float)
+    return np.vstack([np.linspace(poly[k], poly[(k + 1) % 6], 50, endpoint=False) for k in range(6)])
+
+
+def test_signed_distance_sign_at_sharp_corners():
+    """Regression (defect 1): the sign came from the side of the nearest segment, wrong where the nearest
+    point of the curve is a corner vertex (r300 grown by 5 mm: a finger 2.86 mm inside a concave corner got
+    +2.86 mm and a false cage was born). Now from a point-in-polygon test: points nearest the reflex corner
+    of an L, inside and outside, and nearest a convex corner from outside."""
+    from matplotlib.path import Path
+    from planner.bruteforce import _Raster, _polyline_signed_distance
+    dense = _dense_l()
+    q = np.array([[1.05, 1.02], [0.9, 0.95], [0.98, 0.999], [1.5, 1.5], [2.1, 1.05], [2.05, -0.1]])
+    d, sign = _polyline_signed_distance(dense, q)
+    assert sign.tolist() == [1.0, -1.0, -1.0, 1.0, 1.0, 1.0]
+    assert d[1] == pytest.approx(math.hypot(0.1, 0.05), rel=1e-9)
+    # the whole raster: every pixel's sign agrees with an exact point-in-polygon test
+    h = 0.01
+    rast = _Raster(dense, (0.0031, 0.0067), h, band=0.2)  # no pixel centre on the curve
+    ii, jj = np.meshgrid(np.arange(rast.W), np.arange(rast.H), indexing="ij")
+    pts = np.c_[rast.X0 + ii.ravel() * h, rast.Y0 + jj.ravel() * h]
+    inside = Path(dense).contains_points(pts).reshape(rast.W, rast.H)
+    assert np.array_equal(rast.sd <= 0, inside)
+
+
+def test_error_bounded_at_sharp_corners():
+    """Regression (defect 2): the sub-step term used the largest curvature of the polyline (here ~3e12 1/m
+    at the tripled control points), giving errors of metres. Its bound now comes from the turning over one
+    finger step (at most the step itself), so the errors stay a cell or so, and every death is refined."""
+    from planner.bruteforce import _dense_polygon, _Turning
+    c = _plus()
+    poly = _dense_polygon(c, spacing=1e-4)
+    assert _Turning(poly)(1e-3) == pytest.approx(math.pi / 2, abs=0.05)  # one corner per millimetre arc
+    g = EquilateralGripper(0.12)
+    res = brute_force_cages(c, g)
+    s = res.spec
+    # the whole error: the move term plus at most one sigma step (here at most half of it: a corner's
+    # sagitta is bounded by half the finger's step)
+    move = s.xy_step / math.sqrt(2) + s.sigma_top * s.theta_step / 2 + s.xy_step / s.raster_factor / math.sqrt(2)
+    assert res.error <= move + 0.5 * s.sigma_step + 1e-12
+    for ev in res.events:
+        assert ev.refined and ev.death_refined and not ev.boundary_death
+        assert ev.birth_error < 1e-3 and ev.death_error < 1.5e-3
+    # the deep cages: four images of one under the plus's four-fold symmetry (shallow ones near the
+    # persistence threshold may come in incomplete sets on the grid)
+    deep = [ev for ev in res.events if ev.death_sigma - ev.birth_sigma > 10 * ev.death_error]
+    assert len(deep) == 4
+    assert max(ev.birth_sigma for ev in deep) - min(ev.birth_sigma for ev in deep) <= deep[0].birth_error
+
+
+@pytest.mark.parametrize("gripper", [EquilateralGripper(0.12), TwoFingerGripper(0.15)], ids=["eq", "two"])
+def test_gridspec_theta_steps_for_the_farthest_finger(gripper):
+    """Regression (defect 3): theta steps were sized for fingers L/2 from the palm, so at wide openings one
+    rotation step moved a finger by several xy steps and the coarse grid made cages above the physical bound.
+    Now the sweep stops a few steps above ``gripper.caging_bound(D)`` (nothing is caged above it) and one
+    theta step moves the farthest finger by at most one xy step wherever a cage can live, up to that bound;
+    an explicit top of sigma_max sweeps higher but refines theta no further (nothing to resolve there)."""
+    c = shapes.pear()
+    bound = gripper.caging_bound(c.diameter)
+    s = GridSpec.auto(c, gripper)
+    assert bound + s.sigma_step < s.sigma_top <= min(gripper.sigma_max, bound + 12 * s.sigma_step)
+    full = GridSpec.auto(c, gripper, sigma_top=gripper.sigma_max)
+    assert full.theta_steps <= s.theta_steps
+    for spec in (s, full):
+        R = float(np.max(np.linalg.norm(gripper.fingers(np.zeros(3), bound), axis=-1)))
+        assert R * spec.theta_step <= spec.xy_step * (1 + 1e-9)
+
+
+def test_gridspec_theta_steps_parallel_jaw_reach():
+    """The parallel jaw has no caging bound (its bar can be trapped at any opening), but above
+    sqrt(D^2 - c^2/4) the thumb cannot touch the object together with a jaw finger: theta steps are sized for
+    the thumb up to there (hand-derived reach), and for the bar's fingers above."""
+    from planner.bruteforce import _diameter, _dense_polygon, _reach_top
+    c = shapes.pear()
+    g = ParallelJawGripper(c=0.03, sigma_max=0.15)
+    D = _diameter(_dense_polygon(c))
+    s = GridSpec.auto(c, g, sigma_top=g.sigma_max)
+    reach = math.sqrt(D ** 2 - 0.03 ** 2 / 4)
+    top = _reach_top(g, D, s.sigma_min, s.sigma_top, s.xy_step, s.sigma_step)
+    assert reach <= top <= reach + 2 * s.xy_step + 4 * s.sigma_step
+    R = float(np.max(np.linalg.norm(g.fingers(np.zeros(3), reach), axis=-1)))
+    assert R * s.theta_step <= s.xy_step * (1 + 1e-9)
+
+
+def test_no_cage_above_the_caging_bound():
+    """Regression (defect 3): swept to sigma_max, the two-finger gripper finds no cage born above the
+    physical bound (D: the fingers are farther apart than the object is wide)."""
+    c = _lobed()
+    g = TwoFingerGripper(0.15)
+    bound = g.caging_bound(c.diameter)
+    res = brute_force_cages(c, g, GridSpec.auto(c, g, sigma_top=g.sigma_max))
+    assert len(res.events) == 2
+    assert all(ev.birth_sigma <= bound and (ev.death_sigma or np.inf) <= bound + ev.death_error
+               for ev in res.events)
+
+
+# ----------------------------------------------------------------------------------------------- birth polish
+def test_polished_birth_of_the_circle_is_exact(circle_eq):
+    """The continuous polish of the birth: the triangle around the disc closes to sigma_0 = rho with the palm
+    at the centre (the grid alone places it within its error, about a millimetre)."""
+    c, g, spec, res = circle_eq
+    ev = res.events[0]
+    r = _radii(c, OFFSET)
+    assert ev.polished
+    assert float(r.min()) - 1e-6 <= ev.birth_sigma <= float(r.max()) + 1e-6
+    assert np.hypot(*(np.asarray(ev.birth_pose[:2]) - OFFSET)) <= 1e-4
+
+
+def test_polished_birth_lies_on_the_flat_valley_floor():
+    """Pear, equilateral: the grasp's valley is flat along theta (rotating by 0.2 rad with x, y following
+    raises sigma by about 0.1 mm), so the lowest grid cell sits anywhere along it. The polished birth is no
+    higher than the grid's, within its error, free (every finger outside the curve) and tight (closing by
+    0.02 mm at that pose puts a finger inside)."""
+    from matplotlib.path import Path
+    c = shapes.pear()
+    g = EquilateralGripper(0.12)
+    spec = GridSpec.auto(c, g)
+    raw = brute_force_cages(c, g, spec, polish=False).events
+    pol = brute_force_cages(c, g, spec).events
+    assert len(raw) == len(pol) == 1
+    a, b = raw[0], pol[0]
+    assert b.polished and not a.polished
+    assert a.birth_sigma - a.birth_error <= b.birth_sigma <= a.birth_sigma + 1e-12
+    _, p = c.sample(400)
+    path = Path(p)
+    pose = np.asarray(b.birth_pose)
+    assert not path.contains_points(g.fingers(pose, b.birth_sigma + 1e-6)).any()
+    assert path.contains_points(g.fingers(pose, b.birth_sigma - 2e-5)).any()
+    assert b.death_sigma == a.death_sigma
+
+
+# ----------------------------------------------------------------------------------------------- relative error
+def test_relative_error_refines_each_cage_to_a_fraction_of_its_depth(lobed_two):
+    """relative_error=0.2: every cage is refined on local grids (up to 16x) until its birth + death error is
+    at most a fifth of its depth; the estimates stay within the coarser errors."""
+    c, g, coarse = lobed_two
+    res = brute_force_cages(c, g, relative_error=0.2)
+    assert len(res.events) == len(coarse.events) == 2
+    for a, b in zip(coarse.events, res.events):
+        assert b.birth_error + b.death_error <= 0.2 * (b.death_sigma - b.birth_sigma) + 1e-12
+        assert abs(a.birth_sigma - b.birth_sigma) <= a.birth_error
+        assert abs(a.death_sigma - b.death_sigma) <= a.death_error + b.death_error

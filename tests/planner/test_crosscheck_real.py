@@ -7,15 +7,16 @@ radius); ``CAGING_CROSSCHECK_CORPUS`` may name another folder. The default suite
 
 Contract, equilateral and two-finger grippers:
 
-1. every persistent brute-force cage whose depth is at least ``DEPTH_FACTOR`` times its grid error (birth +
-   death) is matched by an analytic grasp (sigma_0 within the birth error + 0.05 mm, the pose within three
-   cells or in the cage's component) and its death by the grasp's puncture, or by a later merge of the
-   grasp's group when every grasp merged before it is too shallow for the reference (the escape when the
-   reference says it merged with the outside). The tolerance is the reference's grid error with its
-   sub-step term capped at one sigma step (see the script's docstring): at most 1 / DEPTH_FACTOR of the
-   depth of every checked cage, about 1 mm where the reference refined the death (4x grid), 3.7-5.5 mm
-   where it could not (coarse grid; then only cages deeper than about 15-20 mm are checked);
-2. the physical bound: no grasp's escape above D / sqrt 3 (equilateral) or D (two-finger), D the grown
+1. every persistent brute-force cage is resolved: the script refines it on local grids (4x, then 8x and 16x
+   where needed) until its grid error (birth + death) is at most 1 / DEPTH_FACTOR = 25 % of its depth; a cage
+   that cannot be resolved is reported ``unresolved`` and fails here (it would otherwise be accepted at a
+   tolerance comparable to its depth);
+2. every resolved cage is matched by an analytic grasp (sigma_0 within the birth error + 0.05 mm, the pose
+   within three cells or in the cage's component) and its death by the grasp's puncture, or by a later merge
+   of the grasp's group when every grasp merged before it is too shallow for the reference (the escape when
+   the reference says it merged with the outside). The tolerance is the reference's own grid error on the
+   grid the estimate comes from (see the script's docstring);
+3. the physical bound: no grasp's escape above D / sqrt 3 (equilateral) or D (two-finger), D the grown
    outline's diameter; a grasp without an escape while sigma_max exceeds the bound is a violation unless
    it is marked uncertified (``certified`` False).
 """
@@ -72,7 +73,8 @@ def _describe(r: dict) -> str:
     for c in r.get("cages", []):
         lines.append(f"  cage birth={c['birth_sigma'] * 1e3:.3f}+-{c['birth_tol'] * 1e3:.3f} death="
                      f"{c['death_sigma']}+-{c['death_tol'] * 1e3:.3f} {c['merged_with']} checked={c['checked']} "
-                     f"{c['status']} grasp={c.get('grasp')} chain={c.get('chain')}")
+                     f"{c['status']} ({c.get('match_status')}) error/depth={c['error_fraction']:.2f} "
+                     f"grasp={c.get('grasp')} chain={c.get('chain')}")
     return "\n".join(lines)
 
 
@@ -86,6 +88,8 @@ def _check(path: Path, gname: str, bruteforce: bool = True) -> None:
     assert not r["bound_violations"], f"physical bound broken: {r['bound_violations']}\n{info}"
     if not bruteforce:
         return
+    unresolved = [c for c in r["cages"] if not c["resolved"]]
+    assert not unresolved, f"cages whose grid error stays above 1/{DEPTH_FACTOR:g} of their depth\n{info}"
     checked = [c for c in r["cages"] if c["checked"]]
     for c in checked:
         end = c["death_sigma"] if c["death_sigma"] is not None else None
@@ -118,14 +122,11 @@ def test_physical_bound_all(path, gname):
     _check(path, gname, bruteforce=False)
 
 
-def test_reference_sign_fix_at_sharp_corner():
-    """The script's corrected raster sign: a point just inside a sharp concave corner of a polygon is inside
-    (the nearest-segment rule of the reference gets it wrong there)."""
-    import numpy as np
+def test_script_uses_the_reference_unpatched():
+    """The script once patched the reference's error formula and raster sign; those defects are fixed in
+    planner.bruteforce (tests/planner/test_bruteforce.py), and the script now runs the reference as it is."""
+    from planner import bruteforce as bfm
+    before = (bfm._error_function, bfm._polyline_signed_distance, bfm._Raster)
     cc = _script()
-    # an L-shaped polygon (CCW) with its reflex corner at (1, 1); (0.9, 0.95) is inside, nearest the corner
-    poly = np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], float)
-    dense = np.vstack([np.linspace(poly[k], poly[(k + 1) % 6], 50, endpoint=False) for k in range(6)])
-    q = np.array([[1.05, 1.02], [0.9, 0.95], [1.5, 1.5]])
-    d, sign = cc.polygon_signed_distance(dense, q)
-    assert sign.tolist() == [1.0, -1.0, 1.0]
+    assert not hasattr(cc, "capped_reference_error") and not hasattr(cc, "polygon_signed_distance")
+    assert (bfm._error_function, bfm._polyline_signed_distance, bfm._Raster) == before
