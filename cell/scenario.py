@@ -573,7 +573,7 @@ def _object(where: str, i: int, data: Any, base: Path, layout: CellLayout) -> di
     ob = _Table(where, f"[[objects]][{i + 1}]", data, SECTIONS["objects"] + ("urdf", "scale", "density"))
     kinds = ob.given(("shape", "contour", "mesh", "urdf"))
     if len(kinds) != 1:
-        raise ob.error(None, "needs exactly one of shape, contour, mesh or urdf"
+        raise ob.error(None, "needs exactly one of shape, contour or mesh (or urdf for a URDF file)"
                              + (f" (got {', '.join(kinds)})" if kinds else ""))
     kind = kinds[0]
     value = ob.string(kind)

@@ -238,3 +238,28 @@ def test_run_cell_says_the_target_advice_once():
     assert "--finger-radius" in {a for act in mod._parser()._actions for a in act.option_strings}
     h = mod._parser().format_help()
     assert "THETA_DEG" in h and "DTHETA_DEG" in h and "metres" in h
+
+
+# ------------------------------------------------------------------------------------------ scenarios
+def test_scenario_objects_from_files(mesh_dir):
+    from cell.scenario import ScenarioError, parse_scenario
+
+    base = ROOT / "data" / "meshes"
+    s = parse_scenario({"objects": [{"urdf": "bracket.urdf", "density": 1200.0, "pose": [0.55, 0.0, 30.0]}]},
+                       base_dir=base)
+    assert s.config.object == f"{BRACKET_URDF}?density=1200" and s.config.is_mesh_part
+    assert s.config.object_pose[2] == pytest.approx(math.radians(30.0))
+    s = parse_scenario({"objects": [{"mesh": "bracket.stl", "scale": 0.001, "pose": [0.55, 0.0, 0.0]}]},
+                       base_dir=base)
+    assert s.config.object == f"{BRACKET}?scale=0.001" and s.object_names == ("bracket",)
+    assert parse_scenario({"objects": [{"mesh": "teddy", "pose": [0.55, 0.0, 0.0]}]}).config.object == "teddy"
+    bad = [({"shape": "pear", "scale": 2.0}, "[[objects]][1].scale applies only to a mesh or urdf part"),
+           ({"mesh": "nope.stl"}, "[[objects]][1].mesh file not found"),
+           ({"mesh": "bracket.stl"}, "[[objects]][1].mesh: "),                 # millimetres without scale
+           ({"mesh": "bracket.urdf"}, "give it as urdf"),
+           ({"urdf": "bracket.stl"}, "must be a .urdf file"),
+           ({"mesh": "bracket.stl", "scale": -1.0}, "[[objects]][1].scale must be > 0")]
+    for entry, msg in bad:
+        with pytest.raises(ScenarioError, match=None) as ei:
+            parse_scenario({"objects": [{**entry, "pose": [0.55, 0.0, 0.0]}]}, base_dir=base)
+        assert msg in str(ei.value) and "\n" not in str(ei.value), (entry, str(ei.value))
