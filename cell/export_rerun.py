@@ -654,7 +654,7 @@ def preview(rrd_path, png_path) -> Path:
     ax_top.set_ylabel("y (m)")
     handles, labels = ax_top.get_legend_handles_labels()
     uniq = dict(zip(labels, handles))
-    ax_top.legend(uniq.values(), uniq.keys(), fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=2)
+    ax_top.legend(uniq.values(), uniq.keys(), fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2)
     outcome = data.get(E["outcome"])
     ax_top.set_title("top view: " + (outcome["TextLog:text"][0][0].split(":")[0] if outcome else ""))
     if ring or path:
@@ -682,7 +682,8 @@ def preview(rrd_path, png_path) -> Path:
         V = np.asarray(ent["Scalars:scalars"], dtype=float)
         names = (data.get(key + ":static") or {}).get("SeriesLines:names", [[]])[0]
         for j in range(V.shape[1]):
-            ax.plot(ent["time"], V[:, j], lw=1, label=names[j] if j < len(names) else None)
+            label = names[j] if j < len(names) else None
+            ax.plot(ent["time"], V[:, j], lw=1, label=f"joint {j + 1}" if key.endswith("q_meas") else label)
         ax.set_ylabel(f"{key.split('/')[-1]} ({unit})")
         ax.set_title(key, fontsize=9)
         if ev:
@@ -690,7 +691,7 @@ def preview(rrd_path, png_path) -> Path:
                 ax.axvline(t0, color="0.7", lw=0.7)
                 ax.text(t0, 1.0, " " + txt[0].split()[-1], transform=ax.get_xaxis_transform(), fontsize=7,
                         rotation=90, va="top", ha="left", color="0.35")
-    ax_q.legend(fontsize=6, ncol=2, loc="lower left")
+    ax_q.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
     ax_s.set_xlabel(f"{TIMELINE} (s)")
     fig.suptitle(f"{Path(rrd_path).name}: read back from the rerun recording (rerun.chunk.RrdReader)", fontsize=11)
     fig.savefig(png, dpi=110)
