@@ -1051,20 +1051,10 @@ def _lock(out: Path):
 
 # =========================================================================================== backends
 def _silence_pybullet_banner() -> None:
-    """Import pybullet with file descriptors 1 and 2 silenced (it prints its build time at import)."""
-    if "pybullet" in sys.modules:
-        return
-    saved = [os.dup(1), os.dup(2)]
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        os.dup2(devnull, 2)
-        importlib.import_module("pybullet")
-    finally:
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        for f in saved + [devnull]:
-            os.close(f)
+    """Import pybullet with its build banner silenced (see cell._bullet: the one place that does it)."""
+    from ._bullet import import_pybullet
+
+    import_pybullet()
 
 
 def _worker_main(conn, trial_fn_path: str | None) -> None:
@@ -1516,19 +1506,84 @@ def summarize(records: Sequence[dict], bins: Sequence[float] = (), unit: str = "
     return rows
 
 
+#: summary.csv: the calibration error (JSON [tx, ty, yaw] in the rows of :func:`summarize`) as three columns
+_CALIBRATION_COLUMNS = ("calibration_error_x", "calibration_error_y", "calibration_error_yaw")
+
+
+def _flat_gripper(text: str) -> dict:
+    """A gripper spec (JSON text of :func:`summarize`) as flat columns: ``gripper`` the kind, and
+    ``gripper_<field>`` per further field (a list field: ``gripper_<field>_<i>`` per element)."""
+    g = json.loads(text) if text else {}
+    out = {"gripper": g.get("kind", "")}
+    for k, v in sorted(g.items()):
+        if k == "kind":
+            continue
+        if isinstance(v, (list, tuple)):
+            for i, x in enumerate(v):
+                out[f"gripper_{k}_{i}"] = x
+        elif isinstance(v, Mapping):
+            for kk, x in sorted(v.items()):
+                out[f"gripper_{k}_{kk}"] = x
+        else:
+            out[f"gripper_{k}"] = v
+    return out
+
+
+def _flat_row(row: Mapping) -> dict:
+    """A :func:`summarize` row as summary.csv cells: no JSON text in any column."""
+    out = {}
+    for k, v in row.items():
+        if k == "gripper":
+            out.update(_flat_gripper(v))
+        elif k == "calibration_error":
+            cal = json.loads(v) if isinstance(v, str) else v
+            for name, x in zip(_CALIBRATION_COLUMNS, cal if cal is not None else (None,) * 3):
+                out[name] = x
+        else:
+            out[k] = v
+    return out
+
+
+def _summary_columns(flat_rows: Sequence[Mapping]) -> list[str]:
+    """summary.csv's columns: _SUMMARY_COLUMNS with ``gripper`` followed by every ``gripper_*`` field any row
+    has (sorted) and ``calibration_error`` replaced by its three components."""
+    extra = sorted({k for r in flat_rows for k in r if k.startswith("gripper_")})
+    cols = []
+    for c in _SUMMARY_COLUMNS:
+        if c == "gripper":
+            cols += ["gripper"] + extra
+        elif c == "calibration_error":
+            cols += list(_CALIBRATION_COLUMNS)
+        else:
+            cols.append(c)
+    return cols
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
 def write_summary(records: Sequence[dict], path: str | os.PathLike, bins: Sequence[float] = (),
                   unit: str | None = None) -> Path:
-    """Write :func:`summarize` as CSV (unit: from the records' specs when not given)."""
+    """Write :func:`summarize` as CSV (unit: from the records' specs when not given): one plain value per
+    cell, the gripper spec and the calibration error flattened into columns (see docs/cell-formats.md)."""
     if unit is None:
         units = {r.get("spec", {}).get("unit", "m") for r in records}
         unit = units.pop() if len(units) == 1 else "m"
-    rows = summarize(records, bins, unit)
+    rows = [_flat_row(r) for r in summarize(records, bins, unit)]
+    cols = _summary_columns(rows)
     path = Path(path)
     with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=_SUMMARY_COLUMNS)
+        w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
         for row in rows:
-            w.writerow({k: ("" if v is None else (f"{v:.6g}" if isinstance(v, float) else v)) for k, v in row.items()})
+            w.writerow({k: _cell(row.get(k)) for k in cols})
     return path
 
 

@@ -1,4 +1,5 @@
-"""Figures of an error-tolerance experiment (matplotlib, Agg), written next to its results.
+"""Figures of an error-tolerance experiment (matplotlib), written next to its results. The backend is
+left to the caller (without a display matplotlib falls back to a headless one by itself).
 
 * ``success_vs_displacement.png``: success rate (observed grasped-predicted) against the effective
   displacement magnitude per strategy, 95 % Wilson intervals, one panel per condition;
@@ -21,13 +22,13 @@ import math
 from pathlib import Path
 from typing import Sequence
 
-import matplotlib
+import matplotlib.colors
+import matplotlib.lines
+import matplotlib.patches
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from .experiment import OBSERVED_CLASSES, PLANS_DIR, PREDICTED_CLASSES, STRATEGIES, is_error, summarize  # noqa: E402
+from .experiment import OBSERVED_CLASSES, PLANS_DIR, PREDICTED_CLASSES, STRATEGIES, is_error, summarize
 
 log = logging.getLogger(__name__)
 
@@ -88,7 +89,7 @@ def plot_success(records: Sequence[dict], out: str | Path, unit: str = "toleranc
     n = max(1, len(conds))
     cols = min(n, 2)
     nrows = int(math.ceil(n / cols))
-    fig, axes = plt.subplots(nrows, cols, figsize=(6.4 * cols, 4.3 * nrows), squeeze=False)
+    fig, axes = plt.subplots(nrows, cols, figsize=(6.4 * cols, 5.0 * nrows), squeeze=False, layout="constrained")
     scale = 1.0 if unit == "tolerance" else 1e3
     for ax, cond in zip(axes.ravel(), conds):
         for s in STRATEGIES:
@@ -116,12 +117,13 @@ def plot_success(records: Sequence[dict], out: str | Path, unit: str = "toleranc
         ax.set_ylabel("reached the predicted grasp")
         ax.set_title(_cond_label(cond), fontsize=8)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower left", title="solid: observed, dotted: predicted", title_fontsize=7)
+        # below the axes: inside, the legend would hide bands and points
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, frameon=False,
+                  title="solid: observed, dotted: predicted", title_fontsize=7)
     for ax in axes.ravel()[len(conds):]:
         ax.axis("off")
     fig.suptitle(f"{name}: success rate against displacement (bands: 95 % Wilson intervals)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return out
 
@@ -136,7 +138,8 @@ def plot_tolerance_region(records: Sequence[dict], maps: dict, out: str | Path, 
     outcomes drawn on it (first scene's map; the other scenes' predicted-region boundaries as thin lines)."""
     out = Path(out)
     strategies = [s for s in STRATEGIES if any(r.get("strategy") == s for r in records)]
-    fig, axes = plt.subplots(1, max(1, len(strategies)), figsize=(5.2 * max(1, len(strategies)), 5.4), squeeze=False)
+    ncols = max(1, len(strategies))
+    fig, axes = plt.subplots(1, ncols, figsize=(max(5.2 * ncols, 8.0), 6.4), squeeze=False, layout="constrained")
     keys = []
     for r in records:
         k = r.get("plan_key")
@@ -205,11 +208,10 @@ def plot_tolerance_region(records: Sequence[dict], maps: dict, out: str | Path, 
     handles += [matplotlib.lines.Line2D([], [], ls="", marker="o", mfc="w", mec="k", label="disagrees with prediction"),
                 matplotlib.lines.Line2D([], [], ls="--", color="k", label="translation tolerance"),
                 matplotlib.lines.Line2D([], [], ls=":", color="k", label="tolerance ball radius")]
-    fig.legend(handles=handles, loc="lower center", ncol=6, fontsize=7, frameon=False)
-    fig.suptitle(f"{name}: predicted tolerance region (dtheta = 0 slice) and observed outcomes "
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(4, max(2, ncols + 1)), fontsize=7, frameon=False)
+    fig.suptitle(f"{name}: predicted tolerance region (dtheta = 0 slice) and observed outcomes\n"
                  "(trials of several seeds at one displacement are spread on a small ring)", fontsize=10)
-    fig.tight_layout(rect=(0, 0.11, 1, 0.97))
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return out
 
@@ -246,6 +248,6 @@ def plot_confusion(records: Sequence[dict], out: str | Path, name: str = "") -> 
                      + (f"\n({crashed[label]} crashed trial(s) left out)" if crashed.get(label) else ""), fontsize=9)
     fig.suptitle(f"{name}: predicted against observed outcome", fontsize=10)
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return out

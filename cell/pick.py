@@ -46,7 +46,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pybullet as p
 
 from . import config as _config
 from .camera import CameraCalibration, CameraNoise, Frame, default_overhead_camera, render
@@ -63,6 +62,9 @@ from .pipeline import (ClosingLog, GraspEvaluation, LiftCheck, MotionPlan, Perce
                        perceive_object, plan_motion, plan_pick, run_pipeline, _apply, _compose, _inverse, _rot)
 from .robot import Robot, joint_maps
 from .sim import Simulator
+from ._bullet import import_pybullet
+
+p = import_pybullet()   # the build banner silenced (cell._bullet)
 
 __all__ = [
     "Outcome", "Vibration", "PickConfig", "CellLayout", "ObjectSpec", "ConfigError", "PlanError", "Fault",
@@ -360,7 +362,7 @@ class Cell:
         self._push_vec = np.zeros(3)
         self.watch_contacts = False
         self.recorder = None          # cell.render.FrameRecorder (GIF frames) when images are asked for
-        self.recorder_hi = None       # the same viewing camera at 640x480 for the still images
+        self.recorder_hi = None       # a viewing camera at 640x480 on the fingers (grasp.png)
         self.max_speed_seen = 0.0
 
     @property
@@ -575,7 +577,7 @@ def _write_images(cfg: PickConfig, cell: Cell | None, state: PerceptionState | N
     out.mkdir(parents=True, exist_ok=True)
     if state is not None:
         cal, per = cell.calibration, state.perception
-        z = TABLE_TOP_Z + per.height
+        z = rd.overlay_height(per, TABLE_TOP_Z)     # the outline's own height (a 3-D part's slab: the fingertips)
         _, pts = per.contour.sample(24)
         img, zc = rd.zoom(state.frame.rgb, cal, pts, z)
         rd.draw_outline(img, zc, pts, z, rd.GREEN, 2)
@@ -596,7 +598,7 @@ def _write_images(cfg: PickConfig, cell: Cell | None, state: PerceptionState | N
     if grasp_rgb is not None:
         images["grasp"] = str(rd.save_png(out / "grasp.png", grasp_rgb))
     if cell is not None and cell.recorder is not None:
-        final = rd.render(cell.sim.client, cell.recorder_hi).rgb.copy()
+        final = rd.render(cell.sim.client, cell.recorder.calib).rgb.copy()    # the run's framing: the lifted part
         rd.draw_legend(final, [(f"final state: {outcome_text}", rd.WHITE)])
         images["final"] = str(rd.save_png(out / "final.png", final))
         if cell.recorder.frames:
@@ -607,7 +609,7 @@ def _grasp_image(cell: Cell, state: PerceptionState, plan: PickPlan, ev: GraspEv
     from . import render as rd
 
     img = render(cell.sim.client, cell.recorder_hi).rgb.copy()
-    z = TABLE_TOP_Z + state.perception.height
+    z = rd.overlay_height(state.perception, TABLE_TOP_Z)
     rho = cell.params.finger_radius
     rd.draw_discs(img, cell.recorder_hi, ev.predicted_world, z, rho, rd.RED, 2)
     M = motion_since_perception(cell.hardware, state)
@@ -615,7 +617,7 @@ def _grasp_image(cell: Cell, state: PerceptionState, plan: PickPlan, ev: GraspEv
     rd.draw_outline(img, cell.recorder_hi, _apply(M, pts), z, rd.GREEN, 1)
     worst = max(ev.finger_errors_mm)
     rd.draw_legend(img, [(f"after closing: sigma {ev.sigma_error_mm:+.2f} mm vs sigma_0", rd.WHITE),
-                         (f"predicted fingers (at the top face), max error {worst:.2f} mm", rd.RED),
+                         (f"predicted fingers (at the outline height), max error {worst:.2f} mm", rd.RED),
                          ("perceived contour carried with the object", rd.GREEN)])
     return img
 
@@ -680,10 +682,11 @@ def run_pick(config: PickConfig, keep_log: bool = False) -> PickResult:
         t0 = time.perf_counter()
         cell = build_cell(config, record=record)
         if config.images_dir is not None:
-            from .render import FrameRecorder, viewing_camera
+            from .render import FrameRecorder, run_camera, viewing_camera
 
             ctr = config.object_pose[:2]
-            cell.recorder = FrameRecorder(cell.sim.client, viewing_camera(ctr, 320, 240), config.gif_fps)
+            # the GIF (and the final state) keep the part in view through the lift; grasp.png looks at the fingers
+            cell.recorder = FrameRecorder(cell.sim.client, run_camera(ctr, lift=config.lift_height), config.gif_fps)
             cell.recorder_hi = viewing_camera(ctr, 640, 480)
         timings["setup_s"] = time.perf_counter() - t0
 

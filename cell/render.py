@@ -19,7 +19,7 @@ import numpy as np
 from .camera import CameraCalibration, render
 from .sim import TABLE_CENTRE
 
-__all__ = ["viewing_camera", "project_table_points", "draw_outline", "draw_discs", "draw_crosses",
+__all__ = ["viewing_camera", "run_camera", "overlay_height", "RUN_VIEW_SIZE", "project_table_points", "draw_outline", "draw_discs", "draw_crosses",
            "draw_legend", "zoom", "save_png", "FrameRecorder", "save_gif"]
 
 log = logging.getLogger(__name__)
@@ -40,6 +40,27 @@ def viewing_camera(center: Sequence[float] = TABLE_CENTRE, width: int = 640, hei
     f = fx if fx is not None else 0.9 * width
     return CameraCalibration.look_at(eye, c, (0.0, 0.0, 1.0), width=width, height=height, fx=f,
                                      near=0.05, far=3.0)
+
+
+#: pixel size of the run GIF and of the final-state image
+RUN_VIEW_SIZE = (640, 480)
+
+
+def run_camera(center: Sequence[float] = TABLE_CENTRE, width: int = RUN_VIEW_SIZE[0], height: int = RUN_VIEW_SIZE[1],
+               lift: float = 0.10, part_height: float = 0.05) -> CameraCalibration:
+    """The viewing camera of a whole run (the GIF, the final state): aimed halfway up the path of the part,
+    from the table to ``lift`` m above it (plus the part's ``part_height``), and far enough away that the
+    part stays in the frame from the approach to the end of the lift (checked in tests/cell)."""
+    top = lift + part_height
+    return viewing_camera(center, width, height, distance=0.62, elevation_deg=16.0, target_z=0.5 * top)
+
+
+def overlay_height(perception, table_z: float = 0.0) -> float:
+    """World height (m) at which a perceived outline and the fingers planned on it are drawn: the outline's
+    own height, i.e. the fingertips' height of a 3-D part's slab outline (``outline_height``), else the
+    top face of a prism (``height``) — never the part's highest point when the outline lies below it."""
+    h = getattr(perception, "outline_height", None)
+    return float(table_z) + float(h if h is not None else perception.height)
 
 
 def project_table_points(calib: CameraCalibration, xy, z) -> np.ndarray:
@@ -139,7 +160,7 @@ def save_png(path: str | os.PathLike, rgb: np.ndarray) -> Path:
 class FrameRecorder:
     """Captures frames of a fixed camera at ``fps`` frames per SIMULATED second.
 
-    client: PyBullet client; calib: the camera (e.g. :func:`viewing_camera` at 320x240).
+    client: PyBullet client; calib: the camera (e.g. :func:`run_camera`, 640x480).
     :meth:`maybe_capture` is called with the simulated time after each physics step and renders only
     when the next frame is due; ``max_frames`` bounds the memory and time spent."""
 

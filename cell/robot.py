@@ -24,13 +24,15 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-import pybullet as p
 import pybullet_data
 from scipy.spatial.transform import Rotation
 
 from .gripper_model import ARM_JOINTS, HOME_Q, PALM_LINK, TCP_LINK, GripperParams, build_gripper, build_robot, cached_urdf
 from .motion_math import pose_xyz_yaw
 from .sim import ROBOT_BASE, Simulator, yaw_quaternion
+from ._bullet import import_pybullet
+
+p = import_pybullet()   # the build banner silenced (cell._bullet)
 
 __all__ = ["SimGripper", "Robot", "Kinematics", "FingerContact", "load_gripper", "HOME_Q", "joint_maps",
            "pose_xyz_yaw", "TCP_LINK", "PALM_LINK", "FINGER_CONTACT_STIFFNESS", "FINGER_CONTACT_ERP"]

@@ -17,11 +17,13 @@ import os
 from typing import Sequence
 
 import numpy as np
-import pybullet as p
 import pybullet_data
 
 from .config import CAMERA_MOUNT_BASE, ROBOT_BASE, TABLE_CENTRE, TABLE_TOP_Z
 from .motion_math import yaw_quaternion
+from ._bullet import import_pybullet
+
+p = import_pybullet()   # PyBullet with its build banner silenced: see cell._bullet
 
 __all__ = ["Simulator", "SimulatorError", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
            "yaw_quaternion"]
