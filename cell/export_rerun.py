@@ -576,9 +576,9 @@ def preview(rrd_path, png_path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    png = check_output(png_path)
     data = read_rrd(rrd_path)
     E = ENTITIES
-    png = check_output(png_path)
     fig = plt.figure(figsize=(15, 8.4), layout="constrained")
     gs = fig.add_gridspec(2, 3, width_ratios=[1.1, 1.1, 1.3])
     ax_img, ax_top = fig.add_subplot(gs[0, 0]), fig.add_subplot(gs[:, 1])

@@ -70,7 +70,8 @@ def demo(tmp_path_factory):
 
 def test_the_export_holds_every_entity_with_one_row_per_sample(demo):
     run, rrd = demo
-    assert rrd.is_file() and rrd.suffix == ".rrd" and [p.name for p in rrd.parent.iterdir()] == ["demo.npz", "demo.rrd"]
+    assert rrd.is_file() and rrd.suffix == ".rrd"
+    assert sorted(p.name for p in rrd.parent.iterdir()) == ["demo.npz", "demo.rrd"]       # no temp file left
     rows, static, store = _rows(rrd)
     n = len(run)
     assert [c.name for c in store.schema().index_columns()] == ["sim_time"]
@@ -161,7 +162,7 @@ def test_bad_input_is_one_error_line_and_exit_2(tmp_path):
         ((log, "--out", tmp_path / "x.png"), "must be a .rrd file"),
         ((log, "--out", tmp_path / "x.rrd", "--preview", tmp_path / "nowhere" / "p.png"), "does not exist"),
     ]
-    code = "\n".join(["import sys, runpy", "from cell.export_rerun import main", "codes = []"] + [
+    code = "\n".join(["from cell.export_rerun import main", "codes = []"] + [
         f"codes.append(main({[str(a) for a in args]!r}))" for args, _ in cases] + ["print(codes)"])
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.stdout.strip() == str([2] * len(cases)), r.stderr
