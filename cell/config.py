@@ -273,7 +273,7 @@ class ObjectSpec:
         _finite(f"object {self.object!r} height (m)", self.height, 0.0, 0.07, strict_lo=True)
         _finite(f"object {self.object!r} mass (kg)", self.mass, 0.0, 5.0, strict_lo=True)
         if self.name is None:
-            s(self, "name", Path(self.object).name)
+            s(self, "name", Path(self.object.partition("?")[0] if self.object in MESHES else self.object).name)
 
 
 def make_gripper_params(kind: str, sigma_max: float | None = None, c: float | None = None,
@@ -325,7 +325,7 @@ class PickConfig:
         slab whose outline is planned on (the fingers touch the part between their tips and the palm).
         None = chosen per part: a prism (vertical walls) is planned on its top-face outline with the
         fingertips at fingertip_height; a mesh part on the slab above max(fingertip_height,
-        PART_OUTLINE_FRACTION x its perceived height), at most MIN_SLAB below its top
+        PART_OUTLINE_FRACTION x its perceived height), at most MIN_SLAB below its top, rounded to 0.1 mm
         (:meth:`outline_height_for`). The run report states it (perception.outline_height).
     object_margin: the perceived outline is grown by finger radius + this (m) for planning; None = 0 for
         prisms, MESH_MARGIN for the duck (its convex collision parts stand out of the rendered surface)
@@ -510,7 +510,8 @@ class PickConfig:
         if not self.is_mesh_part:
             return None
         h = max(self.fingertip_height, PART_OUTLINE_FRACTION * float(top_height))
-        return float(max(min(h, float(top_height) - MIN_SLAB), 0.5 * self.fingertip_height))
+        h = max(min(h, float(top_height) - MIN_SLAB), 0.5 * self.fingertip_height)
+        return round(float(h), 4)       # 0.1 mm steps: a re-perceived frame gives the same slab
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)

@@ -171,7 +171,8 @@ def is_part_spec(spec) -> bool:
 
 def check_spec(spec: str) -> str:
     """Validate a part spec cheaply (parameters, the file exists and has a known suffix) and return it in
-    canonical form; PartError (one line) if not. The mesh itself is read by :func:`load_part`."""
+    canonical form (an absolute file path, parameters in a fixed order); PartError (one line) if not. The
+    mesh itself is read by :func:`load_part`."""
     src, params = parse_spec(spec)
     if src == "duck" or src in LIBRARY or _RANDOM.fullmatch(src):
         if src != "duck":
@@ -184,7 +185,7 @@ def check_spec(spec: str) -> str:
         raise PartError(f"{src}: not a part file (known suffixes: {', '.join(MESH_SUFFIXES)})")
     if not path.is_file():
         raise PartError(f"part file not found: {src}")
-    return part_spec(str(path), params.get("scale"), params.get("density"))
+    return part_spec(str(path.resolve()), params.get("scale"), params.get("density"))
 
 
 # ------------------------------------------------------------------------------------------ the part

@@ -187,7 +187,7 @@ def test_run_cell_teddy_reports_its_outline_height(tmp_path):
     d = json.loads(out.read_text())
     per = d["perception"]
     assert per["mode"] == "slab"
-    assert per["outline_height"] == pytest.approx(0.3 * per["height"], abs=1e-9)
+    assert per["outline_height"] == pytest.approx(round(0.3 * per["height"], 4), abs=1e-12)   # 30 %, 0.1 mm steps
     assert d["motion"]["z_grasp"] == pytest.approx(per["outline_height"])
 
 
