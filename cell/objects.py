@@ -551,10 +551,11 @@ def _spawn_duck(client, pose, table_z, mass, friction, drop, collision_margin, r
     if density is not None:
         mass = float(density) * float(sum(ConvexHull(V).volume for V in parts))
     com, I = convex_parts_mass_properties(parts, mass)
-    moments, axes = np.linalg.eigh(I)
-    if np.linalg.det(axes) < 0:
-        axes[:, 0] = -axes[:, 0]
     q = p.multiplyTransforms([0, 0, 0], _quat_z(pose[2]), [0, 0, 0], spec["upright"])[1]
+    # principal axes nearest the upright frame's (mesh y is up), so the reported body orientation is upright
+    U = np.array(p.getMatrixFromQuaternion(spec["upright"])).reshape(3, 3)
+    moments, axes_up = principal_axes_near(U @ I @ U.T)
+    axes = U.T @ axes_up
     Rm = np.array(p.getMatrixFromQuaternion(q)).reshape(3, 3)
     zmin = float((np.vstack(parts) @ Rm.T)[:, 2].min())
     cs = p.createCollisionShape(p.GEOM_MESH, fileName=col_path, meshScale=[scale] * 3, physicsClientId=client)
