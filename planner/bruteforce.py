@@ -56,7 +56,9 @@ Method
   sigma) with every finger's exact distance to the dense polygon kept non-negative (SLSQP); the result
   replaces the grid's birth when a free path joins it to the birth cell (it is then in the cage's component).
   The grid places a birth within its error only, and along a flat valley (the pear: 0.1 mm of sigma over
-  0.2 rad) anywhere along it; the polish puts it on the valley floor. Its stated error stays the grid's.
+  0.2 rad) anywhere along it; the polish puts it on the valley floor. The polished sigma is an upper bound of
+  the cage's lowest opening and the grid's birth minus its error a lower bound: the stated birth error is the
+  width of that interval (at most the grid's).
 * Adaptive refinement (``relative_error``): a cage whose birth + death error exceeds that fraction of its
   depth is refined again on local grids twice, four times as fine (up to ``max_factor``), birth and death
   separately.
@@ -1011,7 +1013,8 @@ def _refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_p
                      boundary_death=False, death_error=err_f(best["death_sigma"]), death_refined=True, **birth)
 
 
-def _polish_birth(ev: CageEvent, gripper, esd: _ExactSD, spec: GridSpec, radius, hr: float) -> CageEvent:
+def _polish_birth(ev: CageEvent, gripper, esd: _ExactSD, spec: GridSpec, radius, hr: float,
+                  gain: float = 1.0) -> CageEvent:
     """Continuous polish of a cage's birth (sigma and pose; the grid only places it within its error, and
     along a flat valley of the grasp, e.g. the pear's, rotating the gripper by 0.2 rad raises sigma by 0.1 mm,
     so the lowest cell can sit anywhere along it). From the birth cell, free a little above its birth sigma,
@@ -1019,7 +1022,8 @@ def _polish_birth(ev: CageEvent, gripper, esd: _ExactSD, spec: GridSpec, radius,
     kept non-negative (SLSQP), inside a box of +-6 coarse cells. The result replaces the grid birth only
     when it is free and a straight free path (or the pose moved at the start's sigma, then closed) joins it
     to the start: it then lies in the cage's component and its sigma is an upper bound of the cage's lowest
-    opening (an estimate of it when SLSQP converged). The stated error is the grid's, unchanged."""
+    opening (an estimate of it when SLSQP converged), while the grid's birth minus its error is a lower bound:
+    the stated error becomes the width of that interval (one-sided: the true value can only be lower)."""
     from scipy.optimize import minimize
     err = float(ev.birth_error)
     R = max(float(radius[0] + radius[1] * ev.birth_sigma), 1e-6)  # theta scaled by the finger distance
@@ -1106,7 +1110,13 @@ def _polish_birth(ev: CageEvent, gripper, esd: _ExactSD, spec: GridSpec, radius,
         log.debug("polish %.5f: SLSQP did not converge (%s)", ev.birth_sigma, res.message)
         return ev
     pose = (float(v[0]), float(v[1]), float((v[2] / R) % P))
-    return dataclasses.replace(ev, birth_sigma=float(v[3]), birth_pose=pose, polished=True)
+    # the cage's lowest opening lies in [grid birth - grid error, v[3]]: v[3] is in the component, the grid
+    # error bounds how far below the grid's birth it can be; so the one-sided error of v[3] is the width of
+    # that interval (at least the raster's half pixel), never more than the grid's
+    floor = gain * hr / math.sqrt(2)
+    error = err if v[3] > ev.birth_sigma else max(float(v[3]) - (ev.birth_sigma - err), floor)
+    return dataclasses.replace(ev, birth_sigma=float(v[3]), birth_pose=pose, birth_error=min(error, err),
+                               polished=True)
 
 
 def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_persistence: float = 2.0,
@@ -1210,7 +1220,7 @@ def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_
                 if not grew:
                     break
         if polish:
-            ev = _polish_birth(ev, gripper, esd, spec, radius, hr)
+            ev = _polish_birth(ev, gripper, esd, spec, radius, hr, gain)
         t_local += time.perf_counter() - tl
         events.append(ev)
     events.sort(key=lambda e: e.birth_sigma)

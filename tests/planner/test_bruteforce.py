@@ -393,6 +393,9 @@ def test_polished_birth_lies_on_the_flat_valley_floor():
     a, b = raw[0], pol[0]
     assert b.polished and not a.polished
     assert a.birth_sigma - a.birth_error <= b.birth_sigma <= a.birth_sigma + 1e-12
+    # its error: the interval between the grid's lower bound and the polished (upper) bound
+    assert b.birth_error <= a.birth_error
+    assert b.birth_sigma - b.birth_error == pytest.approx(a.birth_sigma - a.birth_error, abs=1e-12)
     _, p = c.sample(400)
     path = Path(p)
     pose = np.asarray(b.birth_pose)
