@@ -208,21 +208,24 @@ def test_run_cell_user_files_end_with_a_clear_outcome(tmp_path, kind):
     assert d["config"]["object_pose"][2] == pytest.approx(math.radians(40))      # --pose takes degrees
 
 
-def test_run_cell_bad_input_ends_at_once(tmp_path):
-    cases = [
-        (["--record", str(tmp_path / "missing" / "run.npz")], "does not exist"),
-        (["--images", str(RUN_CELL)], "is a file, not a folder"),
-        (["--images", str(RUN_CELL / "sub")], "is a file, not a folder"),
-        (["--object", str(tmp_path / "nope.stl")], "part file not found"),
-        (["--object", str(BRACKET)], "scale 0.001 for a file in millimetres"),
-        (["--object", "pear", "--object-scale", "2"], "apply to mesh parts"),
-        (["--object", "teddy", "--object-scale", "-1"], "positive"),
-    ]
-    for args, msg in cases:
-        r = _run_cell(*args, env_dir=tmp_path / "m", timeout=60)
-        assert r.returncode == 2, (args, r.stdout, r.stderr)
-        assert r.stdout == "" and r.stderr.count("\n") == 1 and r.stderr.startswith("error: "), (args, r.stderr)
-        assert msg in r.stderr, (args, r.stderr)
+_BAD_RUNS = [
+    (["--record", "{tmp}/missing/run.npz"], "does not exist"),
+    (["--images", str(RUN_CELL)], "is a file, not a folder"),
+    (["--images", str(RUN_CELL / "sub")], "is a file, not a folder"),
+    (["--object", "{tmp}/nope.stl"], "part file not found"),
+    (["--object", str(BRACKET)], "scale 0.001 for a file in millimetres"),
+    (["--object", "pear", "--object-scale", "2"], "apply to mesh parts"),
+    (["--object", "teddy", "--object-scale", "-1"], "positive"),
+]
+
+
+@pytest.mark.parametrize("args,msg", _BAD_RUNS, ids=[f"{a[0]}-{i}" for i, (a, _) in enumerate(_BAD_RUNS)])
+def test_run_cell_bad_input_ends_at_once(tmp_path, args, msg):
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    r = _run_cell(*args, env_dir=tmp_path / "m", timeout=60)
+    assert r.returncode == 2, (args, r.stdout, r.stderr)
+    assert r.stdout == "" and r.stderr.count("\n") == 1 and r.stderr.startswith("error: "), (args, r.stderr)
+    assert msg in r.stderr, (args, r.stderr)
 
 
 def test_run_cell_says_the_target_advice_once():

@@ -131,10 +131,14 @@ def test_mesh_to_contour_writes_the_planners_outline(tmp_path, monkeypatch):
     assert low.area == pytest.approx(_slab_area(part, 0.3 * part.height), rel=0.03)
     span = [float(np.ptp(c.sample(32)[1], axis=0).max()) for c in (low, high)]
     assert span[0] > 0.065 and span[1] < 0.055                          # the handle (73 mm) is in the low one only
-    # bad input: one line, exit 2
-    for args, msg in (((str(ROOT / "data" / "meshes" / "bracket.stl"), str(tmp_path / "b.json")), "scale 0.001"),
-                      (("mug", str(tmp_path / "missing" / "m.json")), "does not exist"),
-                      (("mug", str(out_low), "--outline-height", "0.2"), "no part of it is higher")):
-        r = _script(*args, tmp_path=tmp_path)
-        assert r.returncode == 2 and r.stderr.startswith("error: ") and r.stderr.count("\n") == 1, r.stderr
-        assert msg in r.stderr
+
+
+@pytest.mark.parametrize("args,msg", [
+    ((str(ROOT / "data" / "meshes" / "bracket.stl"), "{tmp}/b.json"), "scale 0.001"),
+    (("random_urdfs/001", "{tmp}/missing/m.json"), "does not exist"),
+    (("random_urdfs/001", "{tmp}/m.json", "--outline-height", "0.2"), "no part of it is higher"),
+])
+def test_mesh_to_contour_bad_input_is_one_line(tmp_path, args, msg):
+    r = _script(*[a.replace("{tmp}", str(tmp_path)) for a in args], tmp_path=tmp_path)
+    assert r.returncode == 2 and r.stderr.startswith("error: ") and r.stderr.count("\n") == 1, r.stderr
+    assert msg in r.stderr
