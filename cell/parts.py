@@ -266,13 +266,10 @@ def _quiet_fds():
 
 
 def _pybullet():
-    """The pybullet module, imported with its build banner (printed on stderr) silenced."""
-    import sys
+    """The pybullet module, imported with its build banner silenced (cell._bullet)."""
+    from ._bullet import import_pybullet
 
-    if "pybullet" not in sys.modules:
-        with _quiet_fds():
-            import pybullet  # noqa: F401
-    return sys.modules["pybullet"]
+    return import_pybullet()
 
 
 def _load_trimesh(path: Path):
