@@ -466,7 +466,11 @@ class GraspEvaluation:
     reference_grasp: the accepted grasp (PickPlan.accepted) the errors are measured against: the one nearest
     to the final configuration.
     object_motion: the object's motion since perception: displacement of its perceived centroid (dx, dy)
-    (m) and rotation dtheta (rad), displacement and pushing during closing included."""
+    (m) and rotation dtheta (rad), displacement and pushing during closing included.
+    drain_grasp: where the planner's frictionless closing descent from the measured final configuration (gripper
+    pose relative to the object, sigma_final, opened by drain_opened_mm until every finger clears the perceived
+    outline) ends: a grasp index, -1 outside, -2 unknown. A grasp held off its pose but in the valley of sigma
+    that drains into the predicted grasp (friction stopped the fingers on a nearly flat slope) is that grasp."""
 
     sigma_final: float
     sigma_error_mm: float
@@ -484,10 +488,26 @@ class GraspEvaluation:
     predicted_world: np.ndarray = field(repr=False, default=None)
     fingers_world: np.ndarray = field(repr=False, default=None)
     reference_grasp: int = -1
+    drain_grasp: int = -2
+    drain_opened_mm: float = float("nan")
 
     def to_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         return _jsonable(d)
+
+
+def _drain_of(report, pose, sigma: float) -> tuple[int, float]:
+    """Where the planner's closing descent from the measured final configuration ends: the grasp index (or
+    OUTSIDE -1 / UNKNOWN -2), after opening it just enough (0.25 mm steps, at most 2 mm) that every finger is
+    clear of the perceived outline (measured contacts sit a hair inside it). Also the opening used (mm)."""
+    from planner.descent import UNKNOWN, Descender
+    desc = Descender(report.contour, report.gripper, [g.grasp for g in report.grasps])
+    for k in range(9):
+        q = np.array([pose[0], pose[1], pose[2], sigma + 2.5e-4 * k])
+        gaps, _ = desc.signed_gaps(q)
+        if np.all(gaps > 0):
+            return int(desc.run(q, {}, record=False).label), 0.25 * k
+    return int(UNKNOWN), float("nan")
 
 
 def motion_since_perception(hw: CellHardware, state: PerceptionState) -> tuple[float, float, float]:
@@ -570,6 +590,7 @@ def evaluate_grasp(hw: CellHardware, plan: PickPlan, state: PerceptionState) -> 
     gc = _compose(Minv, (float(tx), float(ty), float(yaw)))
     pos_err = float(np.hypot(gc[0] - pk[0], gc[1] - pk[1]))
     ang_err = float(_wrap(gc[2] - pk[2]))
+    drain, opened = _drain_of(report, gc, float(sigma))
     return GraspEvaluation(
         sigma_final=float(sigma), sigma_error_mm=(sigma - ref_grasp.sigma0) * 1e3,
         finger_errors_mm=tuple(float(v) * 1e3 for v in finger_err),
@@ -578,7 +599,8 @@ def evaluate_grasp(hw: CellHardware, plan: PickPlan, state: PerceptionState) -> 
         expected_contacts=tuple(bool(v) for v in expected), nearest_grasp=int(best[1]),
         nearest_distance_mm=best[0] * 1e3, position_error_mm=pos_err * 1e3, angle_error_deg=math.degrees(ang_err),
         angle_tolerance_deg=math.degrees(plan.angle_tolerance), object_motion=_centroid_motion(M, state),
-        predicted_world=_apply(M, P), fingers_world=Fw, reference_grasp=int(ref))
+        predicted_world=_apply(M, P), fingers_world=Fw, reference_grasp=int(ref), drain_grasp=drain,
+        drain_opened_mm=opened)
 
 
 # =========================================================================================== lift
@@ -658,15 +680,25 @@ def classify(plan: PickPlan, ev: GraspEvaluation, lift: LiftCheck, closing: Clos
     if abs(ev.sigma_error_mm) > tol:
         return Outcome.GRASPED_OTHER, (f"held near grasp {plan.grasp_index} but sigma is {ev.sigma_error_mm:+.2f} mm "
                                        f"off sigma_0 (tolerance {tol:.2f} mm)")
+    # off the grasp's pose at its sigma: still the predicted grasp when frictionless closing from the measured
+    # configuration ends in it (friction stopped the fingers along a nearly flat valley of sigma leading there)
+    in_valley = ev.drain_grasp in plan.accepted
+    valley = (f"; {ev.position_error_mm:.2f} mm / {ev.angle_error_deg:+.1f} deg off its pose, in its valley "
+              f"(closing from the measured configuration ends in grasp {ev.drain_grasp})")
+    off = ""
     if ev.position_error_mm > config.position_tolerance * 1e3:
-        return Outcome.GRASPED_OTHER, (f"held near grasp {plan.grasp_index} but the gripper is "
-                                       f"{ev.position_error_mm:.2f} mm off its pose")
+        if not in_valley:
+            return Outcome.GRASPED_OTHER, (f"held near grasp {plan.grasp_index} but the gripper is "
+                                           f"{ev.position_error_mm:.2f} mm off its pose")
+        off = valley
     if abs(ev.angle_error_deg) > ev.angle_tolerance_deg:
-        return Outcome.GRASPED_OTHER, (f"held near grasp {plan.grasp_index} but turned {ev.angle_error_deg:+.1f} deg "
-                                       f"(tolerance {ev.angle_tolerance_deg:.1f} deg)")
+        if not in_valley:
+            return Outcome.GRASPED_OTHER, (f"held near grasp {plan.grasp_index} but turned "
+                                           f"{ev.angle_error_deg:+.1f} deg (tolerance {ev.angle_tolerance_deg:.1f} deg)")
+        off = valley
     worst = max(ev.finger_errors_mm)
     return Outcome.GRASPED_PREDICTED, (f"closed into grasp {plan.grasp_index}: sigma {ev.sigma_error_mm:+.2f} mm, "
-                                       f"fingers within {worst:.2f} mm of the prediction, lift held")
+                                       f"fingers within {worst:.2f} mm of the prediction, lift held{off}")
 
 
 # =========================================================================================== result

@@ -57,7 +57,8 @@ def bench_one(path: Path, gripper, rho: float, repeats: int, bruteforce: bool, i
     ranked = report.ranked(DEFAULT_MIN_PERSISTENCE)
     row = {"outline": path.name.replace(".contour.json", ""), "spans": contour.n, "grasps": len(report.grasps),
            "certified": sum(g.certified for g in report.grasps), "persistent": len(ranked),
-           "analysis_s": statistics.median(runs), "offset_s": offset_s, "input_error_m": input_error, "stages_s": report.timings_s,
+           "analysis_s": statistics.median(runs), "offset_s": offset_s, "input_error_m": input_error,
+           "stages_s": report.timings_s,
            "bound_m": report.caging_bound, "violations": []}
     for k, g in enumerate(report.grasps):
         if g.certified and g.escape is not None and g.escape.sigma > report.caging_bound + 1e-7 * contour.size:
@@ -112,7 +113,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--outline-error", choices=("manifest", "zero"), default="manifest",
                     help="how well each outline is known, which sets the finger-radius offset's tolerance to "
-                         "max(0.1 mm, half of it): 'manifest' (each outline's fit error recorded in the corpus "
+                         "max(0.1 mm, a quarter of it): 'manifest' (each outline's fit error recorded in the corpus "
                          "MANIFEST.json, default) or 'zero' (the file is exact: 0.1 mm)")
     ap.add_argument("--bruteforce", action="store_true", help="also time planner.bruteforce at its default grid")
     ap.add_argument("--limit", type=int, default=None, help="only the first N outlines")

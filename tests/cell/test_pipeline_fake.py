@@ -65,6 +65,8 @@ def test_fake_run_measures_the_grasp_the_theory_predicts(pear_run):
     assert max(ev.finger_errors_mm) < 1.0
     assert abs(ev.sigma_error_mm) < 0.3
     assert all(ev.in_contact) and all(np.isfinite(ev.contact_errors_mm)) and max(ev.contact_errors_mm) < 1.0
+    # closing from the measured final configuration (gripper pose relative to the object) drains into the grasp
+    assert ev.drain_grasp == ev.reference_grasp and ev.drain_opened_mm <= 1.0
     # the trajectories were executed back to back: each starts at the previous one's end (FakeArm checks it)
     tr = fc.arm.executed
     for a, b in zip(tr, tr[1:]):
@@ -141,3 +143,17 @@ def test_a_force_limit_beyond_the_gripper_is_refused_before_anything_moves():
     assert r.outcome.value == "error"
     assert r.reason == "bad configuration: force_limit 150 N exceeds the gripper's maximum 100 N"
     assert fc.phases == [] and fc.arm.executed == []
+
+
+def test_the_valley_rule_follows_the_planner_descent(pear_run):
+    """The measured configuration is judged by where frictionless closing from it ends (cell.pipeline._drain_of):
+    the planned grasp's own pose drains into it, a pose shifted 2 mm along x (inside its cage: pear tolerance is
+    larger) too, and a gripper far away from the object closes to the outside."""
+    from cell.pipeline import _drain_of
+    _, r = pear_run
+    rep, k = r.plan.report, r.plan.grasp_index
+    g = rep.grasps[k]
+    x, y, th = g.grasp.pose
+    assert _drain_of(rep, (x, y, th), g.sigma0)[0] == k
+    assert _drain_of(rep, (x + 0.5 * r.plan.tolerance, y, th), g.sigma0 + 1e-3)[0] in r.plan.accepted
+    assert _drain_of(rep, (x + 0.5, y, th), g.sigma0)[0] == -1
