@@ -42,7 +42,9 @@ entries are numbered from 1 (``[[objects]][2]`` = the second object table).
     ``palm_mass``, ``palm_margin``, ``finger_effort``, ``finger_velocity``, ``finger_damping``).
 ``[[objects]]`` *required, at least one*
     exactly one of ``shape`` (a planner.shapes name), ``contour`` (a ``*.contour.json`` file, relative to
-    the scenario file's folder) or ``mesh`` (a cell.objects.MESHES name); ``pose = [x, y, theta_deg]``
+    the scenario file's folder), ``mesh`` (a part library name such as ``teddy`` or ``random_urdfs/001``, or
+    an OBJ/STL file relative to the scenario file's folder) or ``urdf`` (a URDF file); for a mesh or URDF
+    part ``scale`` (file units x scale = metres) and ``density`` (kg/m^3); ``pose = [x, y, theta_deg]``
     *required*; ``height`` (prism height, default 0.03), ``mass`` (default 0.1), ``name`` (for reports),
     ``pick`` (boolean). Exactly one object has ``pick = true``, unless there is only one object (then
     it is the one to pick). The others become PickConfig.extra_objects (obstacles); with several
@@ -127,7 +129,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
     "camera": _DEFAULT_CAMERA_KEYS + _CALIBRATION_KEYS + ("depth_noise",),
     "camera_mount": ("enabled", "position", "yaw_deg", "height", "bar_length"),
     "gripper": ("kind", "sigma_max", "c") + _PHYSICAL,
-    "objects": ("shape", "contour", "mesh", "pose", "height", "mass", "name", "pick"),
+    "objects": ("shape", "contour", "mesh", "urdf", "scale", "density", "pose", "height", "mass", "name", "pick"),
     "disturbance": ("displacement", "vibration"),
     "job": ("strategy", "seed", "solver_iterations") + _JOB_FLOATS,
     "expect": ("outcome", "reason", "max_finger_error_mm", "max_sigma_error_mm", "max_cycle_time_s", "checks", "golden",
@@ -570,7 +572,7 @@ def _object(where: str, i: int, data: Any, base: Path, layout: CellLayout) -> di
     part that cannot be made is an error of this key."""
     from .parts import PartError, check_spec, is_part_spec, load_part, part_spec
 
-    ob = _Table(where, f"[[objects]][{i + 1}]", data, SECTIONS["objects"] + ("urdf", "scale", "density"))
+    ob = _Table(where, f"[[objects]][{i + 1}]", data, SECTIONS["objects"])
     kinds = ob.given(("shape", "contour", "mesh", "urdf"))
     if len(kinds) != 1:
         raise ob.error(None, "needs exactly one of shape, contour or mesh (or urdf for a URDF file)"
