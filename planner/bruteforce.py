@@ -328,7 +328,8 @@ class BruteForceResult:
     events: persistent cages sorted by birth sigma. spec: the (coarse) grid. timings_s: wall seconds per stage
     ("raster", "sweep", "refine", "total"). n_births / n_noise / n_vanished: births of the coarse sweep, the
     ones discarded as non-persistent, and bounded components that stopped growing without merging (a
-    discretisation artefact, also discarded).
+    discretisation artefact, also discarded). n_duplicates: cages whose polished birth is the same
+    configuration as an older cage's (one true component the grid split in two; see :func:`_merge_duplicates`).
     """
 
     events: list
@@ -337,6 +338,7 @@ class BruteForceResult:
     n_births: int
     n_noise: int
     n_vanished: int
+    n_duplicates: int = 0
     _error_fn: Callable = field(repr=False, default=None)
     _bounded: tuple = field(repr=False, default=())
     _lookup: Callable = field(repr=False, default=None)
@@ -1119,6 +1121,43 @@ def _polish_birth(ev: CageEvent, gripper, esd: _ExactSD, spec: GridSpec, radius,
                                polished=True)
 
 
+def _merge_duplicates(events: list, period: float, radius, tol_sigma: float = 1e-6,
+                      tol_pose: float = 1e-4) -> tuple[list, int]:
+    """Drop cages whose polished birth is the configuration of another polished cage (sigma within
+    ``tol_sigma``, pose within ``tol_pose`` m with theta scaled by the finger distance, modulo the period).
+    Both are joined by free paths below their deaths to that one configuration, so the grid split one true
+    component in two (a thin passage it did not resolve); the true component joins the outside or another
+    cage as soon as either part does, so the one with the earlier death is kept (text-glyph-0 grown 5 mm,
+    two-finger: two cages born at 18.257 mm at the same pose, dying at 27.34 and 28.02 mm). Returns (events,
+    number dropped)."""
+    keep: list = []
+    dropped = 0
+    for e in events:
+        dup = None
+        if e.polished:
+            R = radius[0] + radius[1] * e.birth_sigma
+            for k, o in enumerate(keep):
+                if not o.polished or abs(o.birth_sigma - e.birth_sigma) > tol_sigma:
+                    continue
+                dth = (e.birth_pose[2] - o.birth_pose[2] + period / 2) % period - period / 2
+                if math.hypot(e.birth_pose[0] - o.birth_pose[0], e.birth_pose[1] - o.birth_pose[1]) \
+                        + R * abs(dth) <= tol_pose:
+                    dup = k
+                    break
+        if dup is None:
+            keep.append(e)
+            continue
+        dropped += 1
+        o = keep[dup]
+        end_o = math.inf if o.death_sigma is None else o.death_sigma
+        end_e = math.inf if e.death_sigma is None else e.death_sigma
+        log.info("cages born at sigma=%.6f (deaths %s, %s) are one component the grid split: keeping the "
+                 "earlier death", e.birth_sigma, o.death_sigma, e.death_sigma)
+        if end_e < end_o:
+            keep[dup] = e
+    return keep, dropped
+
+
 def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_persistence: float = 2.0,
                       refine_factor: int = 4, death_factor: int = 2, death_max_cells: float = 2.5e7,
                       refine_iterations: int = 7, polish: bool = True, relative_error: Optional[float] = None,
@@ -1224,12 +1263,13 @@ def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_
         t_local += time.perf_counter() - tl
         events.append(ev)
     events.sort(key=lambda e: e.birth_sigma)
+    events, n_dup = _merge_duplicates(events, spec.theta_period, radius)
     timings = {"raster": t_raster, "sweep": coarse["t_sweep"], "refine": coarse["t_refine"] + t_local,
                "total": time.perf_counter() - t_start}
     log.info("brute force: %d cells, %d births, %d persistent, %.2f s", spec.n_cells, len(coarse["records"]),
              len(events), timings["total"])
     return BruteForceResult(events=events, spec=spec, timings_s=timings, n_births=len(coarse["records"]),
-                            n_noise=n_noise, n_vanished=coarse["n_vanished"], _error_fn=err_c,
+                            n_noise=n_noise, n_vanished=coarse["n_vanished"], n_duplicates=n_dup, _error_fn=err_c,
                             _bounded=tuple(coarse["bounded"]), _lookup=coarse["lookup"])
 
 

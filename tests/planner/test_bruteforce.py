@@ -415,3 +415,16 @@ def test_relative_error_refines_each_cage_to_a_fraction_of_its_depth(lobed_two):
         assert b.birth_error + b.death_error <= 0.2 * (b.death_sigma - b.birth_sigma) + 1e-12
         assert abs(a.birth_sigma - b.birth_sigma) <= a.birth_error
         assert abs(a.death_sigma - b.death_sigma) <= a.death_error + b.death_error
+
+
+def test_duplicate_polished_births_are_one_cage():
+    """Two grid components whose polished births are the same configuration are one true component (the grid
+    split it): the one that dies first is kept; distinct births and unpolished ones are left alone."""
+    from planner.bruteforce import _merge_duplicates
+    P = 2 * math.pi / 3
+    a = CageEvent(0.01826, (0.007, 0.011, 1.2), 0.02734, "outside", polished=True)
+    b = CageEvent(0.01826 + 1e-8, (0.007 + 1e-6, 0.011, 1.2 + P), 0.02802, "outside", polished=True)
+    c = CageEvent(0.01826, (0.030, 0.011, 1.2), 0.03, "outside", polished=True)
+    d = CageEvent(0.01826, (0.007, 0.011, 1.2), 0.029, "outside", polished=False)
+    out, n = _merge_duplicates([b, a, c, d], P, (0.0, 1.0))
+    assert n == 1 and out == [a, c, d]
