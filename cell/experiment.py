@@ -1378,21 +1378,27 @@ def _save_maps(out: Path, key: str, maps: dict) -> None:
 
 
 class _LogBar:
-    """Progress as log lines (when tqdm is off: not a terminal)."""
+    """Progress as log lines when tqdm is off (stderr not a terminal): one INFO line each time another tenth
+    of this run's trials is done (and at the end)."""
 
     def __init__(self, total, initial, name):
         self.total, self.n, self.name = total, initial, name
         self.t0 = time.perf_counter()
         self.start = initial
-        self.step = max(1, total // 10)
+        self.tenths = 0          # tenths of this run's trials already logged
 
     def update(self, k):
         self.n += k
-        if (self.n - self.start) % self.step == 0 or self.n == self.total:
+        todo = self.total - self.start
+        done = self.n - self.start
+        tenths = 10 if todo <= 0 or self.n >= self.total else (10 * done) // todo
+        if tenths > self.tenths:
+            self.tenths = tenths
             dt = time.perf_counter() - self.t0
-            rate = (self.n - self.start) / dt if dt > 0 else 0.0
+            rate = done / dt if dt > 0 else 0.0
             eta = (self.total - self.n) / rate if rate > 0 else float("nan")
-            log.info("%s: %d/%d trials, %.1f trials/min, ETA %.0f s", self.name, self.n, self.total, 60 * rate, eta)
+            log.info("%s: %d/%d trials (%d %%), %.1f trials/min, ETA %.0f s", self.name, self.n, self.total,
+                     10 * tenths, 60 * rate, eta)
 
     def close(self):
         pass
