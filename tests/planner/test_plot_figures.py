@@ -135,32 +135,42 @@ def test_ranking_table_never_cuts_a_note():
 
 
 # ------------------------------------------------------------------------------ no backend at import
-def test_importing_the_plot_module_sets_no_backend():
-    code = textwrap.dedent("""
+def test_importing_the_plot_module_sets_no_backend(tmp_path):
+    """No matplotlib.use at import; without a display or MPLBACKEND a figure is still written (matplotlib's
+    headless fallback)."""
+    out = tmp_path / "x.png"
+    code = textwrap.dedent(f"""
         import matplotlib
         calls = []
         matplotlib.use = lambda *a, **k: calls.append(a)
         import planner.plot, planner.cli
         assert not calls, calls
-        print("ok")
+        import matplotlib.pyplot as plt
+        from planner.grippers import TwoFingerGripper
+        from planner.plot import draw_configuration
+        from planner.shapes import circle
+        fig, ax = plt.subplots()
+        draw_configuration(ax, circle(), TwoFingerGripper(0.15), (0, 0, 0), 0.1)
+        fig.savefig({str(out)!r})
+        print(matplotlib.get_backend().lower())
     """)
     env = {"PATH": "/usr/bin:/bin", "HOME": str(Path.home())}      # no MPLBACKEND, no DISPLAY
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env, timeout=60)
-    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+    assert r.returncode == 0 and r.stdout.strip() == "agg", r.stderr
+    assert out.stat().st_size > 5_000
     for f in (ROOT / "planner").glob("*.py"):
         assert "matplotlib.use(" not in f.read_text(), f
 
 
-def test_headless_figure_without_mplbackend(tmp_path):
-    """No display, no MPLBACKEND: the plot command still writes its figure (matplotlib's headless fallback)."""
-    env = {"PATH": "/usr/bin:/bin", "HOME": str(Path.home())}
-    out = tmp_path / "x.png"
-    r = subprocess.run([sys.executable, "-m", "planner", "plot", str(ROOT / "data/contours/peanut.contour.json"),
-                        str(ROOT / "data/grippers/two-finger.gripper.json"), "--out", str(out)],
-                       capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
-    assert r.returncode == 0, r.stderr
-    assert r.stderr == ""               # no progress lines either: stderr is not a terminal
-    assert out.stat().st_size > 20_000
+def test_no_progress_output_off_a_terminal(capsys):
+    """Without --progress and with stderr not a terminal the CLI writes nothing on stderr (the one-line
+    error form of bad input stays one line)."""
+    from planner.cli import main
+
+    assert main(["cage", str(ROOT / "data/contours/pear.contour.json"),
+                 str(ROOT / "data/grippers/equilateral.gripper.json")]) == 0
+    cap = capsys.readouterr()
+    assert cap.err == "" and "immobilizing grasp(s)" in cap.out
 
 
 # ------------------------------------------------------------------------------ warnings and progress
@@ -192,7 +202,7 @@ def test_uncertified_grasps_give_one_warning(monkeypatch, caplog):
 
 def test_cli_progress_lines(tmp_path):
     """--progress: INFO lines for the analysis and each grasp's target search on stderr (without it and
-    with stderr not a terminal nothing: see test_headless_figure_without_mplbackend)."""
+    with stderr not a terminal nothing: see test_no_progress_output_off_a_terminal)."""
     args = [sys.executable, "-m", "planner", "target", str(ROOT / "data/contours/pear.contour.json"),
             str(ROOT / "data/grippers/equilateral.gripper.json"), "--max-plans", "1"]
     r = subprocess.run(args + ["--progress"], capture_output=True, text=True, cwd=ROOT, timeout=120)
