@@ -1174,7 +1174,9 @@ def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_
     :func:`_polish_birth`). relative_error: when set (e.g. 0.25), a cage whose birth + death error exceeds
     that fraction of its depth is refined again on local grids twice as fine (birth and death separately,
     whichever error exceeds half of that budget), up to ``max_factor`` times the coarse grid (a divisor of
-    ``raster_factor``) and within ``death_max_cells``; the errors stated are those of the grids used."""
+    ``raster_factor``) and within ``death_max_cells`` (a death whose whole cage does not fit the budget at
+    ``death_factor`` is re-swept at half that factor, down to 2); the errors stated are those of the grids
+    used."""
     t_start = time.perf_counter()
     if spec is None:
         spec = GridSpec.auto(contour, gripper)
@@ -1239,23 +1241,38 @@ def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_
         if relative_error is not None and ev.death_sigma is not None and not ev.boundary_death:
             # finer local grids until the cage's error (birth + death) is at most relative_error of its depth
             fb, fd = f, death_factor
+            death_stuck = False
+            if (not ev.death_refined and death_factor > 2 and rec["extent"] is not None
+                    and ev.birth_error + ev.death_error > relative_error * (ev.death_sigma - ev.birth_sigma)):
+                # the whole cage did not fit the budget at death_factor: a coarser re-sweep may
+                ff = death_factor // 2
+                while ff >= 2 and not ev.death_refined:
+                    ev = _refine_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, err_c,
+                                       ff, death_max_cells, gain, radius, rate_max, hr, turning)
+                    ff //= 2
+                death_stuck = not ev.death_refined
             while True:
                 depth = ev.death_sigma - ev.birth_sigma
                 budget = relative_error * depth
                 if ev.birth_error + ev.death_error <= budget or depth <= 0:
                     break
                 grew = False
-                if ev.birth_error > budget / 2 and 2 * fb <= max_factor and spec.raster_factor % (2 * fb) == 0:
+                # the birth takes the whole remaining budget once the death cannot be refined further
+                birth_budget = budget - ev.death_error if death_stuck else budget / 2
+                if (ev.birth_error > birth_budget and 2 * fb <= max_factor
+                        and spec.raster_factor % (2 * fb) == 0):
                     fb *= 2
                     grew = True
                     ev = _refine(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, rate_max,
                                  err_c, fb, gain, radius, hr, turning)
                 if (ev.death_error > budget / 2 and rec["extent"] is not None and 2 * fd <= max_factor
-                        and spec.raster_factor % (2 * fd) == 0):
+                        and spec.raster_factor % (2 * fd) == 0 and not death_stuck):
                     fd *= 2
                     grew = True
+                    before = ev.death_error
                     ev = _refine_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, err_c,
                                        fd, death_max_cells, gain, radius, rate_max, hr, turning)
+                    death_stuck = not ev.death_error < before  # out of budget or not found: finer will not do
                 if not grew:
                     break
         if polish:
