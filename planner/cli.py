@@ -317,7 +317,7 @@ def cmd_target(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="python -m planner", description="Three-finger caging planner", epilog=EPILOG)
+    ap = _Parser(prog="planner", description="Three-finger caging planner", epilog=EPILOG)
     ap.add_argument("-v", "--verbose", action="store_true",
                     help="debug logging (the details behind warnings) and progress lines on stderr")
 

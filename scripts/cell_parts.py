@@ -25,7 +25,6 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # run from a checkout without installing
 
 #: the default set: the teddy, the mug, the duck and random URDFs 000-015 (the boxes lego and domino have no
 #: cage for the equilateral gripper; name them to include them)

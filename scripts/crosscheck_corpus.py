@@ -48,8 +48,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 from planner.analysis import analyze, prepare_contour  # noqa: E402
 from planner.bruteforce import GridSpec, brute_force_cages  # noqa: E402

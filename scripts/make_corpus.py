@@ -35,7 +35,6 @@ import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from planner.contour import Contour  # noqa: E402
 from planner.io import save_contour  # noqa: E402
