@@ -11,8 +11,9 @@ them (``scenarios/user_mesh_bracket.toml`` names ``../data/meshes/bracket.stl``)
     resources.resolve("configs/quick.toml")              # the argument if it exists here, else the shipped file
 
 The commands fall back on :func:`resolve` for the files they read, so ``cell-experiment configs/quick.toml``
-works from any folder. ``python -m cell.resources`` prints the folders; ``python -m cell.resources --copy DIR``
-copies them into DIR to edit.
+works from any folder. ``python -m cell.resources`` prints the folders, ``python -m cell.resources REL ...`` the
+paths of shipped files (``planner cage "$(python -m cell.resources data/contours/pear.contour.json)" ...``) and
+``python -m cell.resources --copy DIR`` copies the folders into DIR to edit.
 """
 from __future__ import annotations
 
@@ -101,16 +102,23 @@ def resolve(arg: str | os.PathLike) -> str:
 
 def _main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cell.resources",
-                                 description="Print where the shipped data/, configs/ and scenarios/ folders are, "
-                                             "or copy them into a folder to edit.")
+                                 description="Print where the shipped data/, configs/ and scenarios/ folders (or the "
+                                             "files REL) are, or copy the folders into a folder to edit.")
+    ap.add_argument("rel", nargs="*", metavar="REL",
+                    help="shipped files or folders by their repository path (e.g. data/contours/pear.contour.json): "
+                         "print their paths, one a line")
     ap.add_argument("--copy", metavar="DIR", default=None,
                     help="copy data/, configs/ and scenarios/ into DIR (created; existing files are kept)")
     args = ap.parse_args(argv)
     try:
         base = root()
+        paths = [path(r) for r in args.rel]
     except ResourceError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return 2
+    if args.rel and args.copy is None:
+        print("\n".join(map(str, paths)))
+        return 0
     if args.copy is None:
         for f in FOLDERS:
             print(f"{f}: {base / f}")

@@ -205,8 +205,10 @@ print("ok")
 """
     r = _run_installed(installed, code, tmp_path)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout + r.stderr
-    r = _run_installed(installed, "import sys, runpy; sys.argv = ['x', '--copy', 'files']; "
-                                  "runpy.run_module('cell.resources', run_name='__main__')", tmp_path)
+    run_m = "import sys, runpy; sys.argv = ['x', *{!r}]; runpy.run_module('cell.resources', run_name='__main__')"
+    r = _run_installed(installed, run_m.format(["data/contours/pear.contour.json"]), tmp_path)
+    assert r.returncode == 0 and r.stdout == f"{share / 'data' / 'contours' / 'pear.contour.json'}\n", r.stdout + r.stderr
+    r = _run_installed(installed, run_m.format(["--copy", "files"]), tmp_path)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "files" / "configs" / "quick.toml").read_bytes() == (ROOT / "configs" / "quick.toml").read_bytes()
     assert (tmp_path / "files" / "data" / "meshes" / "bracket.stl").is_file()
