@@ -18,8 +18,14 @@ Strategies (all judged against the same immobilizing grasp, the one the caging p
 
 Predictions (codes and names of planner.target): the disturbance the planner is asked about is the
 *effective* displacement, the rigid motion of the true object relative to where perception saw it: the
-commanded displacement composed with the calibration error's bias (vibration and depth noise are not
-predicted). Below the grasp's puncture opening sigma_1 the prediction is the cage-slice lookup
+commanded displacement composed with the calibration error's bias (depth noise is not predicted).
+Vibration and pushes are predicted through their displacement envelope (cell.disturbance: the extra
+translation of the object relative to the gripper while the fingers come down and close, from the
+amplitude, frequency, ramp, push force, rate and duration, the object's mass and the table friction):
+the outcome is then the one of the whole set 'effective displacement + envelope' (``PREDICTED`` only if
+all of it closes into the grasp, ``finger-on-object`` if a finger meets the object anywhere in it), and
+the record says what was assumed (``disturbance_model``, ``envelope``, ``predicted_nominal``,
+``predicted_any_direction``, ``uncertain``). Below the grasp's puncture opening sigma_1 the prediction is the cage-slice lookup
 (``caging``: planner.target.predict; ``direct``: a cage slice at its own opening, refined near the
 grasp): inside the cage it is a guarantee; a finger whose disc overlaps the displaced (perceived)
 contour, by the exact signed distance, predicts ``finger-on-object`` whatever the slice's raster cell
@@ -375,8 +381,9 @@ def _slices_predict(slices, grasp_index: int, poses) -> np.ndarray:
     return _slice_outcomes(drain, grasp_index)
 
 
-def _predict(plans: _Plans, strategy: str, d_eff) -> dict:
-    """The planner's predicted outcome for a strategy's target and the effective displacement (module doc)."""
+def _predict(plans: _Plans, strategy: str, d_eff, env=None) -> dict:
+    """The planner's predicted outcome for a strategy's target and the effective displacement (module doc);
+    ``env``: the disturbance's cell.disturbance.Envelope (None or zero: the displacement alone)."""
     from planner.target import OUTCOME_NAMES, displaced_gripper_poses, predict
     from planner.topology import descend
 
@@ -407,11 +414,180 @@ def _predict(plans: _Plans, strategy: str, d_eff) -> dict:
         code, basis = 3, "cage-slice"
     else:
         code, basis = slice_code, "cage-slice"
-    return {"predicted": OUTCOME_NAMES[code], "predicted_basis": basis,
-            "predicted_slice": None if slice_code is None else OUTCOME_NAMES[slice_code],
-            "predicted_descent": OUTCOME_NAMES[code_d], "descent_label": label,
-            "guaranteed": bool(basis == "cage-slice" and code == 0 and in_cage_level),
-            "target_clearance_mm": clr * 1e3}
+    out = {"predicted": OUTCOME_NAMES[code], "predicted_basis": basis,
+           "predicted_slice": None if slice_code is None else OUTCOME_NAMES[slice_code],
+           "predicted_descent": OUTCOME_NAMES[code_d], "descent_label": label,
+           "guaranteed": bool(basis == "cage-slice" and code == 0 and in_cage_level),
+           "target_clearance_mm": clr * 1e3,
+           "predicted_nominal": OUTCOME_NAMES[code], "disturbance_model": "none", "envelope": None,
+           "predicted_any_direction": None, "success_fraction_any_direction": None, "uncertain": False}
+    if env is None or env.zero:
+        return out
+    ev = _envelope_prediction(plans, strategy, d_eff, env, basis)
+    code = ev["code"]
+    out.update(predicted=OUTCOME_NAMES[code], disturbance_model="envelope", envelope=ev["envelope"],
+               predicted_any_direction=OUTCOME_NAMES[ev["code_any"]],
+               success_fraction_any_direction=ev["success_fraction"], uncertain=ev["uncertain"],
+               guaranteed=bool(basis == "cage-slice" and code == 0 and in_cage_level))
+    return out
+
+
+#: at most this many envelope points per set test (the lattice step doubles until it fits)
+_ENVELOPE_MAX_POINTS = 20000
+#: shake axes tried when the axis is unknown (evenly spaced in [0, pi))
+_ENVELOPE_DIRECTIONS = 36
+
+
+def _envelope_code(codes) -> int:
+    """One outcome for a set of displacements the object sweeps (or may reach): PREDICTED when every one
+    closes into the grasp; else FINGER_ON_OBJECT when a finger meets the object at any of them (the object
+    passes there while the fingers come down); else the most frequent of the other outcomes."""
+    codes = np.asarray(codes, dtype=np.int64).ravel()
+    if codes.size == 0 or (codes == 0).all():
+        return 0
+    if (codes == 3).any():
+        return 3
+    return int(np.bincount(codes[codes != 0], minlength=4).argmax())
+
+
+def _envelope_step(plans: _Plans, strategy: str) -> float:
+    """Lattice step (m) of the envelope's set test: half the finest slice cell the strategy's lookups use
+    (the caging plan's slices for the descent-based naive strategy)."""
+    steps = []
+    if strategy == "direct" and plans.direct_slices is not None:
+        steps += [s for sl in plans.direct_slices for s in sl.steps[:2]]
+    ext = plans.caging.external
+    if ext is not None and not steps:
+        steps += list(ext.slice.steps[:2]) + (list(ext.fine_slice.steps[:2]) if ext.fine_slice is not None else [])
+    return 0.5 * min(steps) if steps else 1.5e-4
+
+
+def _fit_offsets(make, step: float):
+    """make(step) -> offsets; the step doubled until at most _ENVELOPE_MAX_POINTS points."""
+    offs = make(step)
+    while len(offs) > _ENVELOPE_MAX_POINTS:
+        step *= 2.0
+        offs = make(step)
+    return offs, step
+
+
+def _envelope_prediction(plans: _Plans, strategy: str, d_eff, env, basis: str) -> dict:
+    """The outcome for the effective displacement plus the disturbance's envelope (cell.disturbance):
+    a set test of the envelope's translations on the strategy's cage slice with the exact finger test
+    (``cage-slice``), or closing descents from the envelope's extreme points (``descent``: no cage).
+
+    code: the outcome with the envelope as the disturbance gives it (the shake along its known axis);
+    code_any: the outcome when the shake axis is unknown (a disc of the shake's radius plus the pushes:
+    PREDICTED only if every axis gives it); success_fraction: the fraction of axes that give PREDICTED;
+    uncertain: the axes (or, for descents, the extreme points) disagree."""
+    from planner.target import displaced_gripper_poses, predict
+    from planner.topology import descend
+
+    target = plans.targets[strategy]
+    report, k = target.report, target.grasp_index
+    contour, gripper = report.contour, report.gripper
+    centroid = tuple(float(v) for v in contour.centroid)
+    d0 = np.asarray(d_eff, float)
+    grasps = [gr.grasp for gr in report.grasps]
+
+    def displaced(offs):
+        D = np.repeat(d0[None, :], len(offs), 0)
+        D[:, :2] += offs
+        return D
+
+    def sample_codes(offs, descents=False):
+        """Outcome codes of the displacements d_eff + offs: 3 where a finger overlaps the displaced
+        contour (exact signed distance), else the slice lookup, the closing descent (``descents``) or,
+        without a slice, 0 (the finger test only)."""
+        D = displaced(offs)
+        poses = displaced_gripper_poses(target.pose, D, centroid)
+        clr = contour.signed_distance(gripper.fingers(poses, target.sigma_t))[0].min(axis=-1)
+        if basis != "cage-slice" and not descents:
+            return np.where(clr <= 0, 3, 0).astype(np.int64)
+        if descents:
+            codes = np.full(len(D), 3, dtype=np.int64)
+            for i in np.flatnonzero(clr > 0):
+                lab = int(descend(contour, gripper, np.r_[poses[i], target.sigma_t], {}, grasps).label)
+                codes[i] = 0 if lab == k else (1 if lab >= 0 else 2)
+            return codes
+        if strategy == "caging":
+            sl = predict(target.external, D)
+        else:
+            sl = _slices_predict(plans.direct_slices, k, poses)
+        return np.where(clr <= 0, 3, sl).astype(np.int64)
+
+    h0 = _envelope_step(plans, strategy)
+    info = env.to_dict()
+    if basis == "cage-slice":
+        offs, h = _fit_offsets(env.offsets, h0)
+        code = _envelope_code(sample_codes(offs))
+        n_samples = len(offs)
+        if env.shake > 0:
+            per_dir = []
+            for kd in range(_ENVELOPE_DIRECTIONS):
+                a = math.pi * kd / _ENVELOPE_DIRECTIONS
+                o, _ = _fit_offsets(lambda s, a=a: _set_offsets(a, -env.shake, env.shake, env.push, s), h0)
+                per_dir.append(_envelope_code(sample_codes(o)))
+            per_dir = np.asarray(per_dir)
+        else:                      # pushes only: the envelope is a disc whatever the axis
+            per_dir = np.asarray([code])
+        frac = float((per_dir == 0).mean())
+        code_any = _envelope_code(per_dir)
+        uncertain = bool(0.0 < frac < 1.0)
+    else:
+        # no cage: closing descents from the envelope's extreme points (the segment's ends, a ring of 8 on a
+        # disc) and the displacement itself; a finger test on the whole envelope's cover
+        offs, h = _fit_offsets(env.offsets, h0)
+        touch = bool((sample_codes(offs) == 3).any()) if len(offs) else False
+        ext_pts = [np.zeros(2)]
+        if env.known_direction:
+            u = np.array([math.cos(env.direction), math.sin(env.direction)])
+            ext_pts += [env.shake_lo * u, env.shake_hi * u]
+            if env.push > 0:
+                ext_pts += [s * u + env.push * np.array([math.cos(b), math.sin(b)])
+                            for s in (env.shake_lo, env.shake_hi) for b in np.linspace(0, 2 * math.pi, 4, endpoint=False)]
+        ring = [env.radius * np.array([math.cos(b), math.sin(b)]) for b in np.linspace(0, 2 * math.pi, 8, endpoint=False)]
+        if not env.known_direction:
+            ext_pts += ring
+        codes = sample_codes(np.asarray(ext_pts), descents=True)
+        code = 3 if touch else _envelope_code(codes)
+        codes_any = np.r_[codes, sample_codes(np.asarray(ring), descents=True)] if env.known_direction else codes
+        touch_any = bool((sample_codes(_fit_offsets(lambda s: _set_offsets(None, 0.0, 0.0, env.radius, s), h0)[0])
+                          == 3).any())
+        code_any = 3 if touch_any else _envelope_code(codes_any)
+        frac = 0.0 if touch_any else float((codes_any == 0).mean())
+        uncertain = bool(len(set(codes_any.tolist())) > 1)
+        n_samples = len(offs)
+    info.update(samples=int(n_samples), step_mm=h * 1e3)
+    return {"code": int(code), "code_any": int(code_any), "success_fraction": frac, "uncertain": uncertain,
+            "envelope": info}
+
+
+def _set_offsets(direction, lo, hi, radius, step):
+    from .disturbance import set_offsets
+
+    return set_offsets(direction, lo, hi, radius, step)
+
+
+def _disturbance_envelope(cfg, cell):
+    """The cell.disturbance.Envelope of the trial's vibration and pushes (None when there are none): the
+    object's true mass from the simulator, the object-table friction of the config (the object's own friction
+    is 1, PyBullet multiplies them), the shake axis the config gives or, when it leaves it open, the one the
+    cell drew for this trial (part of the disturbance the experiment applies, like the displacement)."""
+    from .disturbance import envelope
+
+    vib = cfg.vibration
+    if not vib.active:
+        return None
+    mass = float(cfg.object_mass)
+    try:
+        from ._bullet import import_pybullet
+
+        mass = float(import_pybullet().getDynamicsInfo(cell.object, -1, physicsClientId=cell.sim.client)[0])
+    except Exception:                                   # a cell without a PyBullet body: the config's mass
+        pass
+    drawn = float(cell.shake_dir) if vib.shaking and vib.direction is None else None
+    return envelope(vib, table_friction=cfg.table_friction, mass=mass, direction=drawn, time_step=cfg.time_step)
 
 
 def _prediction_maps(plans: _Plans) -> dict:
@@ -551,7 +727,7 @@ def _trial_body(spec: TrialSpec) -> dict:
                 dist.update(magnitude=m, magnitude_rel=m / ext.tolerance if ext.tolerance > 0 else None,
                             magnitude_cmd=_metric(d_cmd, Lc))
             t1 = time.perf_counter()
-            rec["prediction"] = _predict(plans, spec.strategy, d_eff)
+            rec["prediction"] = _predict(plans, spec.strategy, d_eff, _disturbance_envelope(cfg, cell))
             run.timings["prediction_s"] = time.perf_counter() - t1
             apply_displacement(cell, centroid, d_cmd)
 
