@@ -436,6 +436,11 @@ def _predict(plans: _Plans, strategy: str, d_eff, env=None) -> dict:
 _ENVELOPE_MAX_POINTS = 20000
 #: shake axes tried when the axis is unknown (evenly spaced in [0, pi))
 _ENVELOPE_DIRECTIONS = 36
+#: m: an envelope point is clear of the part only if every finger is this far from the perceived outline:
+#: planner.target's default target margin (the planner keeps the fingers 0.5 mm clear at the target for
+#: the outline's error and the contact detection; the cage slice's free space has no such margin). The
+#: displacement alone (zero envelope) keeps the slice's own test, so those predictions are unchanged.
+_ENVELOPE_CLEARANCE = 5e-4
 
 
 def _envelope_code(codes) -> int:
@@ -473,8 +478,9 @@ def _fit_offsets(make, step: float):
 
 def _envelope_prediction(plans: _Plans, strategy: str, d_eff, env, basis: str) -> dict:
     """The outcome for the effective displacement plus the disturbance's envelope (cell.disturbance):
-    a set test of the envelope's translations on the strategy's cage slice with the exact finger test
-    (``cage-slice``), or closing descents from the envelope's extreme points (``descent``: no cage).
+    a set test of the envelope's translations on the strategy's cage slice with the exact finger test (every
+    finger _ENVELOPE_CLEARANCE clear; ``cage-slice``), or closing descents from the envelope's extreme points
+    (``descent``: no cage).
 
     code: the outcome with the envelope as the disturbance gives it (the shake along its known axis);
     code_any: the outcome when the shake axis is unknown (a disc of the shake's radius plus the pushes:
@@ -495,13 +501,18 @@ def _envelope_prediction(plans: _Plans, strategy: str, d_eff, env, basis: str) -
         D[:, :2] += offs
         return D
 
-    def sample_codes(offs, descents=False):
-        """Outcome codes of the displacements d_eff + offs: 3 where a finger overlaps the displaced
-        contour (exact signed distance), else the slice lookup, the closing descent (``descents``) or,
-        without a slice, 0 (the finger test only)."""
+    min_clr = [math.inf]
+
+    def sample_codes(offs, descents=False, record=False):
+        """Outcome codes of the displacements d_eff + offs: 3 where a finger comes within
+        _ENVELOPE_CLEARANCE of the displaced contour (exact signed distance), else the slice lookup, the
+        closing descent (``descents``) or, without a slice, 0 (the finger test only)."""
         D = displaced(offs)
         poses = displaced_gripper_poses(target.pose, D, centroid)
         clr = contour.signed_distance(gripper.fingers(poses, target.sigma_t))[0].min(axis=-1)
+        if record and len(clr):
+            min_clr[0] = min(min_clr[0], float(clr.min()))
+        clr = clr - _ENVELOPE_CLEARANCE
         if basis != "cage-slice" and not descents:
             return np.where(clr <= 0, 3, 0).astype(np.int64)
         if descents:
@@ -520,7 +531,7 @@ def _envelope_prediction(plans: _Plans, strategy: str, d_eff, env, basis: str) -
     info = env.to_dict()
     if basis == "cage-slice":
         offs, h = _fit_offsets(env.offsets, h0)
-        code = _envelope_code(sample_codes(offs))
+        code = _envelope_code(sample_codes(offs, record=True))
         n_samples = len(offs)
         if env.shake > 0:
             per_dir = []
@@ -538,7 +549,7 @@ def _envelope_prediction(plans: _Plans, strategy: str, d_eff, env, basis: str) -
         # no cage: closing descents from the envelope's extreme points (the segment's ends, a ring of 8 on a
         # disc) and the displacement itself; a finger test on the whole envelope's cover
         offs, h = _fit_offsets(env.offsets, h0)
-        touch = bool((sample_codes(offs) == 3).any()) if len(offs) else False
+        touch = bool((sample_codes(offs, record=True) == 3).any()) if len(offs) else False
         ext_pts = [np.zeros(2)]
         if env.known_direction:
             u = np.array([math.cos(env.direction), math.sin(env.direction)])
@@ -558,7 +569,8 @@ def _envelope_prediction(plans: _Plans, strategy: str, d_eff, env, basis: str) -
         frac = 0.0 if touch_any else float((codes_any == 0).mean())
         uncertain = bool(len(set(codes_any.tolist())) > 1)
         n_samples = len(offs)
-    info.update(samples=int(n_samples), step_mm=h * 1e3)
+    info.update(samples=int(n_samples), step_mm=h * 1e3, min_clearance_mm=min_clr[0] * 1e3,
+                clearance_margin_mm=_ENVELOPE_CLEARANCE * 1e3)
     return {"code": int(code), "code_any": int(code_any), "success_fraction": frac, "uncertain": uncertain,
             "envelope": info}
 

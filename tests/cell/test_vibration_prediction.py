@@ -194,12 +194,23 @@ def test_the_envelope_prediction_is_the_set_test_on_the_cage_slice(pear_plans):
     fr = p["success_fraction_any_direction"]
     if 0 < fr < 1:
         assert p["uncertain"] and p["predicted_any_direction"] != "predicted-grasp"
-    # a known axis: the same as the slice lookups along its segment
-    env = _shake(0.8 * plan.tolerance_xy, 0.4)
-    offs = env.offsets(1e-5)
-    codes = predict(plan, np.c_[offs, np.zeros(len(offs))])
-    p = _predict(plans, "caging", (0, 0, 0), env)
-    assert (p["predicted"] == "predicted-grasp") == bool((codes == 0).all())
+    # a known axis: the slice lookups along its segment, every finger the planner's margin clear
+    from planner.target import displaced_gripper_poses
+
+    from cell.experiment import _ENVELOPE_CLEARANCE, _envelope_step
+
+    report = plans.caging.report
+    for frac in (0.3, 0.6, 0.9):
+        env = _shake(frac * plan.tolerance_xy, 0.4)
+        offs = env.offsets(_envelope_step(plans, "caging"))
+        D = np.c_[offs, np.zeros(len(offs))]
+        poses = displaced_gripper_poses(plan.pose, D, tuple(report.contour.centroid))
+        clr = report.contour.signed_distance(report.gripper.fingers(poses, plan.sigma_t))[0].min(axis=-1)
+        ok = bool((predict(plan, D) == 0).all() and (clr > _ENVELOPE_CLEARANCE).all())
+        p = _predict(plans, "caging", (0, 0, 0), env)
+        assert (p["predicted"] == "predicted-grasp") == ok, frac
+        assert p["envelope"]["min_clearance_mm"] == pytest.approx(clr.min() * 1e3)
+        assert p["envelope"]["samples"] == len(offs)
 
 
 # ----------------------------------------------------------------------------------------------- end to end
