@@ -668,8 +668,8 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
     lo_n = min(min_control, hi_n)
     every: list[_Candidate] = []
 
-    def search(gamma: float, hi_n: int = hi_n) -> _Candidate | None:
-        """Smallest usable n <= hi_n within tol by doubling + bisection, for one start parameterisation."""
+    def search(gamma: float) -> _Candidate | None:
+        """Smallest usable n within tol by doubling + bisection, for one start parameterisation."""
         fits: dict[int, _Candidate] = {}
 
         def ok(m: int) -> bool:
@@ -711,19 +711,15 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
         return fits[good]
 
     # chord-length start first (exact on evenly spaced splines); the turning blend where that cannot
-    # meet the tolerance (sharp corners, thin features: more spans where the outline turns)
-    # (offset, start_n given: both starts, the smaller n wins, since neither start is the better one everywhere)
-    found_any = []
+    # meet the tolerance (sharp corners, thin features: more spans where the outline turns). (Taking whichever
+    # start gives the smaller n was tried: 10 % fewer spans on the corpus, but fits that follow a perceived
+    # pear's curvature worse, 1-3 mm off in its grasp's flat valley.)
     for gamma in (0.0, _GAMMA):
-        found = search(gamma, min([hi_n] + [q.m - 1 for q in found_any]))
+        found = search(gamma)
         if found is not None:
             if gamma:
                 found.notes.append("spans spread by turning")
-            found_any.append(found)
-            if start_n is None:
-                break
-    if found_any:
-        return result(min(found_any, key=lambda q: q.m))
+            return result(found)
 
     best = min(every, key=lambda q: q.err)
     if not relax:

@@ -132,9 +132,7 @@ def test_relabelled_copy_of_the_grasp_is_evaluated_with_matching_finger_labels()
 def test_vibration_during_approach_and_closing():
     res = run_pick(PickConfig(vibration=Vibration(amplitude=0.001, frequency=6.0, push_force=0.2, push_rate=2.0),
                               target="midpoint", seed=2))
-    # the pushes during closing leave the grasp a little less settled than a quiet one: the part slips up to
-    # about 2 mm as it is lifted (2.03 mm measured with the finger-radius offset at its 0.1 mm tolerance)
-    _check_predicted_grasp(res, finger_tol_mm=3.0, slip_mm=2.5)
+    _check_predicted_grasp(res, finger_tol_mm=3.0)
 
 
 def test_midpoint_target_rule():

@@ -61,10 +61,14 @@ def test_fake_run_measures_the_grasp_the_theory_predicts(pear_run):
     fc, r = pear_run
     assert r.outcome.value == "grasped-predicted", r.reason
     ev = r.evaluation
-    # the fake closes exactly as the frictionless theory says: the only errors are the perception's
-    assert max(ev.finger_errors_mm) < 1.0
+    # the fake closes exactly as the frictionless theory says: the only errors are the perception's. The pear's
+    # grasp lies in a valley of sigma so flat that outline fits of equal quality (0.02-0.1 mm from the camera's
+    # outline, which is itself 0.3 mm off the true one) put its minimum 0.9-1.5 mm apart along it, at the same
+    # sigma to 0.1 mm: the fingers are held to the cell's 2 mm pose tolerance, sigma to 0.3 mm, and the measured
+    # configuration must drain into the planned grasp
+    assert max(ev.finger_errors_mm) < 2.0
     assert abs(ev.sigma_error_mm) < 0.3
-    assert all(ev.in_contact) and all(np.isfinite(ev.contact_errors_mm)) and max(ev.contact_errors_mm) < 1.0
+    assert all(ev.in_contact) and all(np.isfinite(ev.contact_errors_mm)) and max(ev.contact_errors_mm) < 2.0
     # closing from the measured final configuration (gripper pose relative to the object) drains into the grasp
     assert ev.drain_grasp == ev.reference_grasp and ev.drain_opened_mm <= 1.0
     # the trajectories were executed back to back: each starts at the previous one's end (FakeArm checks it)
