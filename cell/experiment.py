@@ -25,8 +25,8 @@ amplitude, frequency, ramp, push force, rate and duration, the object's mass and
 the outcome is then the one of the whole set 'effective displacement + envelope' (``PREDICTED`` only if
 all of it closes into the grasp, ``finger-on-object`` if a finger meets the object anywhere in it), and
 the record says what was assumed (``disturbance_model``, ``envelope``, ``predicted_nominal``,
-``predicted_any_direction``, ``uncertain``). Below the grasp's puncture opening sigma_1 the prediction is the cage-slice lookup
-(``caging``: planner.target.predict; ``direct``: a cage slice at its own opening, refined near the
+``predicted_any_direction``, ``uncertain``). Below the grasp's puncture opening sigma_1 the prediction
+is the cage-slice lookup (``caging``: planner.target.predict; ``direct``: a cage slice at its own opening, refined near the
 grasp): inside the cage it is a guarantee; a finger whose disc overlaps the displaced (perceived)
 contour, by the exact signed distance, predicts ``finger-on-object`` whatever the slice's raster cell
 says. At or above sigma_1 (``naive``) no cage exists and the
