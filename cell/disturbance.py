@@ -27,9 +27,10 @@ at the cell's physics time step or finer (at least 200 steps per period: coarser
 object drift by millimetres that a finer integration does not show). Each step the object takes the
 table's velocity if friction can supply that change (|v_t - v_o| <= mu g dt), else it is accelerated
 toward it at mu g. While A w^2 <= mu g the object rides the table and the excursion is [-A, A]; above it
-the object slides, lags and can drift in the ramp. The envelope is that excursion hulled over this and every smaller amplitude
-on a 0.05 mm grid (the amplitude rounded up to it; monotone in the amplitude by construction, which a
-sliding object is not: a stronger shake can move it less, and the bound does not credit that), at least
+the object slides, lags and can drift in the ramp. The envelope is that excursion hulled over this and
+every smaller amplitude on a 0.05 mm grid (the amplitude rounded up to it; monotone in the amplitude by
+construction, which a sliding object is not: a stronger shake can move it less, and the bound does not
+credit that), at least
 the table's own travel (the simulated table's PD position control overshoots the command: 1.6 % at 5 Hz,
 :func:`sim_table_gain`), and widened for a sliding object, whose drift the 1-D model underestimates
 against PyBullet (see :func:`shake_excursion`). 4 mm at 5 Hz on mu = 0.4 (g A w^2 = 1.02 mu g): envelope

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from cell.config import Vibration
-from cell.disturbance import (AMPLITUDE_STEP, G, Envelope, envelope, poisson_quantile, push_excursion, set_offsets,
-                              shake_excursion, sim_table_gain)
+from cell.disturbance import (G, envelope, poisson_quantile, push_excursion, set_offsets, shake_excursion,
+                              sim_table_gain)
 
 MU, MASS = 0.4, 0.1
 
