@@ -330,7 +330,7 @@ def perceive(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, finge
     twicing (``2 G x - G G x``) so that it removes the pixel staircase without shrinking curved
     parts (0 = off). If no fit meets ``fit_tol`` (sharp corners), the best simple fit is kept (logged;
     ``fit_residual`` reports what was reached); ``fit_relax_steps`` is kept for compatibility and unused.
-    offset_tol: the finger-radius offset's tolerance (m), raised to a quarter of the outline fit's max error.
+    offset_tol: the finger-radius offset's tolerance (m), raised to half the outline fit's max error.
     fit_stride: every fit_stride-th smoothed point goes to the fit (the smoothed points are
     correlated over a few pixels, and the fit's cost grows steeply with the point count).
     mode: outline mode, "auto" (default), "top" or "silhouette" (see the module doc). pick_near: table

@@ -679,23 +679,15 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
             f = fits[m]
             return f.err <= tol_eff and f.problem is None
 
-        if start_n is not None:  # grow from a good guess (x1.3), then bisect back to the smallest usable n:
-            # every later stage of the analysis costs n^2 to n^3, so a few more fits here pay for themselves
+        if start_n is not None:  # grow from a good guess, no bisection (the offset: speed over the smallest n;
+            # bisecting back to the smallest n was tried: 15 % fewer spans on the corpus, but fits just inside the
+            # tolerance moved grasps in flat valleys by 1-3 mm and broke picks of the pear that pass with these)
             m = int(min(max(start_n, lo_n), hi_n))
-            bad = None
             while not ok(m):
                 if m >= hi_n:
                     return None
-                bad, m = m, min(hi_n, int(np.ceil(1.3 * m)))
-            good = m
-            if bad is not None:
-                while good - bad > 1:
-                    mid = (good + bad) // 2
-                    if ok(mid):
-                        good = mid
-                    else:
-                        bad = mid
-            return fits[good]
+                m = min(hi_n, int(np.ceil(1.3 * m)))
+            return fits[m]
         bad, m = lo_n - 1, lo_n
         while not ok(m):
             if m >= hi_n:

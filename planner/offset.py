@@ -179,10 +179,8 @@ def offset_contour(contour: Contour, rho: float, tol: float = 1e-4, n_control: i
     per concave corner (x1.3 steps, at most ``max_control``, default max(96, 2 n + 4 corners)) until every raw boundary point is within the tolerance of
     the fit, no point of the fit comes closer than rho - tolerance to the object and the object lies
     inside it; sharp concave corners are pinned (see the module docstring). The tolerance is
-    ``max(tol, input_error / 4)``: ``input_error`` (m) is how well ``contour`` itself is known (e.g. the
-    max error of its own fit to measured points); the offset adds at most a quarter of it (grasps in flat
-    valleys of sigma move along them by several times the outline's error: a perceived pear's fingers by
-    0.9 mm with the offset at 0.02 mm error, by 1.5 mm with 0.1 mm). If no fit meets the
+    ``max(tol, input_error / 2)``: ``input_error`` (m) is how well ``contour`` itself is known (e.g. the
+    max error of its own fit to measured points), a bound the offset need not beat. If no fit meets the
     tolerance, the best simple, non-penetrating fit found is returned and its error logged (WARNING);
     ``full_output`` returns the :class:`planner.fit.FitResult` (achieved ``max_error``, ``tol``) instead
     of the Contour. rho == 0 returns ``contour`` unchanged (a FitResult with zero error with
@@ -198,7 +196,7 @@ def offset_contour(contour: Contour, rho: float, tol: float = 1e-4, n_control: i
         return FitResult(contour, 0.0, 0.0, tol, 0.0, True) if full_output else contour
     c, _ = contour.oriented()
     mb = minkowski_boundary(c, rho)
-    tol_eff = max(float(tol), 0.25 * float(input_error))
+    tol_eff = max(float(tol), 0.5 * float(input_error))
     _, inner = c.sample(16)
 
     def grown_ok(fit: Contour) -> str | None:

@@ -113,7 +113,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--outline-error", choices=("manifest", "zero"), default="manifest",
                     help="how well each outline is known, which sets the finger-radius offset's tolerance to "
-                         "max(0.1 mm, a quarter of it): 'manifest' (each outline's fit error recorded in the corpus "
+                         "max(0.1 mm, half of it): 'manifest' (each outline's fit error recorded in the corpus "
                          "MANIFEST.json, default) or 'zero' (the file is exact: 0.1 mm)")
     ap.add_argument("--bruteforce", action="store_true", help="also time planner.bruteforce at its default grid")
     ap.add_argument("--limit", type=int, default=None, help="only the first N outlines")

@@ -63,7 +63,7 @@ def test_fake_run_measures_the_grasp_the_theory_predicts(pear_run):
     ev = r.evaluation
     # the fake closes exactly as the frictionless theory says: the only errors are the perception's. The pear's
     # grasp lies in a valley of sigma so flat that outline fits of equal quality (0.02-0.1 mm from the camera's
-    # outline, which is itself 0.3 mm off the true one) put its minimum 0.9-1.5 mm apart along it, at the same
+    # outline, which is itself 0.3 mm off the true one) put its minimum 0.6-1.7 mm apart along it, at the same
     # sigma to 0.1 mm: the fingers are held to the cell's 2 mm pose tolerance, sigma to 0.3 mm, and the measured
     # configuration must drain into the planned grasp
     assert max(ev.finger_errors_mm) < 2.0
