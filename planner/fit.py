@@ -26,12 +26,10 @@ original's control points are evenly spaced along the curve the refit recovers i
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from numba import njit
 from scipy import sparse
 from scipy.sparse import linalg as splinalg
 from scipy.spatial import cKDTree
@@ -133,41 +131,18 @@ def _normal_solve(M: sparse.spmatrix, rhs: np.ndarray) -> np.ndarray:
 
 def _project(c: Contour, X: np.ndarray, s: np.ndarray, steps: int = 6) -> np.ndarray:
     """Local Newton foot-point projection of X onto c starting from parameters s (unwrapped, same order)."""
-    a, b, cc = c.coefficients
-    return _project_kernel(np.ascontiguousarray(a), np.ascontiguousarray(b), np.ascontiguousarray(cc),
-                           np.ascontiguousarray(X, dtype=float), np.array(s, dtype=float), int(steps))
-
-
-@njit(cache=True)
-def _project_kernel(a, b, c, X, s, steps):
-    """Compiled loop of :func:`_project` (the fit's hot spot: thousands of points, dozens of fits), each point
-    on its own: Newton on |r(s) - X|^2 / 2 (Gauss-Newton where the Hessian is not safely positive), steps
-    clipped to half a span, stopping once a step is below 1e-12. ``s`` is updated in place and returned."""
-    n = a.shape[0]
-    for p in range(X.shape[0]):
-        for _ in range(steps):
-            sm = s[p] % n
-            i = int(math.floor(sm))
-            if i > n - 1:
-                i = n - 1
-            u = sm - i
-            rx = a[i, 0] + b[i, 0] * u + c[i, 0] * u * u - X[p, 0]
-            ry = a[i, 1] + b[i, 1] * u + c[i, 1] * u * u - X[p, 1]
-            tx = b[i, 0] + 2.0 * c[i, 0] * u
-            ty = b[i, 1] + 2.0 * c[i, 1] * u
-            g = rx * tx + ry * ty
-            gg = tx * tx + ty * ty
-            H = gg + 2.0 * (rx * c[i, 0] + ry * c[i, 1])
-            if not H > 0.1 * gg:
-                H = gg
-            step = -g / H
-            if step > 0.5:
-                step = 0.5
-            elif step < -0.5:
-                step = -0.5
-            s[p] += step
-            if abs(step) < 1e-12:
-                break
+    s = s.copy()
+    for _ in range(steps):
+        r = c.eval(s) - X
+        r1 = c.d1(s)
+        g = np.einsum("ij,ij->i", r, r1)
+        gg = np.einsum("ij,ij->i", r1, r1)
+        H = gg + np.einsum("ij,ij->i", r, c.d2(s))
+        H = np.where(H > 0.1 * gg, H, gg)  # Gauss-Newton where the Hessian is not safely positive
+        step = np.clip(-g / H, -0.5, 0.5)
+        s += step
+        if np.all(np.abs(step) < 1e-12):
+            break
     return s
 
 
@@ -679,9 +654,7 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
             f = fits[m]
             return f.err <= tol_eff and f.problem is None
 
-        if start_n is not None:  # grow from a good guess, no bisection (the offset: speed over the smallest n;
-            # bisecting back to the smallest n was tried: 15 % fewer spans on the corpus, but fits just inside the
-            # tolerance moved grasps in flat valleys by 1-3 mm and broke picks of the pear that pass with these)
+        if start_n is not None:  # grow from a good guess, no bisection (the offset: speed over the smallest n)
             m = int(min(max(start_n, lo_n), hi_n))
             while not ok(m):
                 if m >= hi_n:
@@ -703,9 +676,7 @@ def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_con
         return fits[good]
 
     # chord-length start first (exact on evenly spaced splines); the turning blend where that cannot
-    # meet the tolerance (sharp corners, thin features: more spans where the outline turns). (Taking whichever
-    # start gives the smaller n was tried: 10 % fewer spans on the corpus, but fits that follow a perceived
-    # pear's curvature worse, 1-3 mm off in its grasp's flat valley.)
+    # meet the tolerance (sharp corners, thin features: more spans where the outline turns)
     for gamma in (0.0, _GAMMA):
         found = search(gamma)
         if found is not None:
