@@ -26,18 +26,6 @@ TABLE_Z = 0.0
 HEIGHT = 0.03
 
 
-@pytest.fixture()
-def client(tmp_path, monkeypatch):
-    monkeypatch.setenv("CELL_MESH_DIR", str(tmp_path / "meshes"))
-    c = p.connect(p.DIRECT)
-    he = [0.6, 0.6, 0.02]
-    cs = p.createCollisionShape(p.GEOM_BOX, halfExtents=he, physicsClientId=c)
-    vs = p.createVisualShape(p.GEOM_BOX, halfExtents=he, rgbaColor=[0.55, 0.55, 0.55, 1], physicsClientId=c)
-    p.createMultiBody(0, cs, vs, basePosition=[0, 0, TABLE_Z - 0.02], physicsClientId=c)
-    yield c
-    p.disconnect(c)
-
-
 def _world(contour: Contour, pose) -> Contour:
     """The contour placed at pose (x, y, theta) in the table frame (exact: B-splines are affine invariant)."""
     x, y, th = pose

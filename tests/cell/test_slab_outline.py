@@ -27,18 +27,6 @@ CAM = default_overhead_camera(0.0)
 POSE = (0.02, -0.01, 0.5)
 
 
-@pytest.fixture
-def client(tmp_path, monkeypatch):
-    monkeypatch.setenv("CELL_MESH_DIR", str(tmp_path / "meshes"))
-    c = p.connect(p.DIRECT)
-    he = [0.6, 0.6, 0.02]
-    cs = p.createCollisionShape(p.GEOM_BOX, halfExtents=he, physicsClientId=c)
-    vs = p.createVisualShape(p.GEOM_BOX, halfExtents=he, rgbaColor=[0.55, 0.55, 0.55, 1], physicsClientId=c)
-    p.createMultiBody(0, cs, vs, basePosition=[0, 0, -0.02], physicsClientId=c)
-    yield c
-    p.disconnect(c)
-
-
 def _to_table(xy, pose=POSE) -> np.ndarray:
     x, y, th = pose
     R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
