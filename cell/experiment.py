@@ -286,9 +286,10 @@ def _plan_key(state, cfg, spec: TrialSpec) -> str:
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(per.finger_contour.control_points, dtype=float).tobytes())
     h.update(np.float64(per.height).tobytes())
+    h.update(repr(getattr(per, "outline_height", None)).encode())   # a mesh part's slab height (None: a prism)
     h.update(repr(cfg.params).encode())
     h.update(json.dumps([cfg.target, cfg.sigma_margin, cfg.sigma_tolerance, cfg.fingertip_height,
-                         spec.direct_opening, spec.naive_margin]).encode())
+                         cfg.outline_height, spec.direct_opening, spec.naive_margin]).encode())
     return h.hexdigest()[:16]
 
 
@@ -1081,12 +1082,16 @@ def _which(exc) -> str:
 
 
 def _path_or_name(o, base_dir, where) -> str:
+    """A grid.objects entry with a relative file path resolved against the config's folder (a part spec's
+    ``?scale=...&density=...`` suffix kept); names (``pear``, ``teddy``, ``random_urdfs/004``) unchanged."""
     if not isinstance(o, str) or not o:
         raise _err(where, f"grid.objects entries must be names or contour file paths, got {o!r}")
-    if (o.endswith(".json") or "/" in o) and base_dir is not None and not Path(o).is_absolute():
-        cand = Path(base_dir) / o
+    src, sep, query = o.partition("?")
+    if (src.endswith(".json") or "/" in src or "." in Path(src).name) and base_dir is not None \
+            and not Path(src).is_absolute():
+        cand = Path(base_dir) / src
         if cand.exists():
-            return str(cand.resolve())
+            return str(cand.resolve()) + sep + query
     return o
 
 

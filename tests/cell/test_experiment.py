@@ -494,3 +494,16 @@ def test_cli_reports_bad_arguments_in_one_line(tmp_path):
                              capture_output=True, text=True, timeout=120)
         assert out.returncode == 2, args
         assert out.stderr.count("\n") == 1 and out.stderr.startswith("error: ") and needle in out.stderr, out.stderr
+
+
+def test_a_relative_part_file_with_a_scale_resolves_against_the_config_folder(tmp_path):
+    """grid.objects = ["parts/bracket.stl?scale=0.001"]: the file found beside the config, the scale kept;
+    library names unchanged."""
+    import shutil
+
+    (tmp_path / "parts").mkdir()
+    shutil.copy(ROOT / "data" / "meshes" / "bracket.stl", tmp_path / "parts" / "bracket.stl")
+    exp = ex.parse_experiment({"name": "p", "grid": {"objects": ["parts/bracket.stl?scale=0.001", "teddy"]}},
+                              base_dir=tmp_path)
+    objs = sorted({t.object for t in exp.trials})
+    assert objs == sorted([str((tmp_path / "parts" / "bracket.stl").resolve()) + "?scale=0.001", "teddy"])
