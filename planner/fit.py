@@ -484,7 +484,7 @@ def fit_closed_bspline(points, n_control: int | None = None, tol: float = 2e-4, 
     Contour, or a :class:`FitResult` with ``full_output``) is counter-clockwise (the input order is
     reversed if it ran clockwise) and has passed :meth:`Contour.validate`; the achieved max error is
     logged at INFO."""
-    res = _fit_search(points, n_control, tol, min_control, max_control, iterations, noise=noise,
+    res = fit_search(points, n_control, tol, min_control, max_control, iterations, noise=noise,
                       relax=relax)
     return res if full_output else res.contour
 
@@ -498,10 +498,10 @@ def fit_outline(points, tol: float | None = None, noise: float | None = None, n_
     nz = estimate_noise(points) if noise is None else float(noise)
     if tol is None:
         tol = max(1e-4, 3.0 * nz)
-    return _fit_search(points, n_control, tol, min_control, max_control, iterations, noise=nz, relax=True)
+    return fit_search(points, n_control, tol, min_control, max_control, iterations, noise=nz, relax=True)
 
 
-def _fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_control: int = 8,
+def fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_control: int = 8,
                 max_control: int = 96, iterations: int = 4, corners=None,
                 accept: Callable[[Contour], str | None] | None = None, *, noise: float | None = None,
                 relax: bool = False, start_n: int | None = None) -> FitResult:

@@ -36,7 +36,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from .contour import Contour
-from .fit import FitResult, _fit_search
+from .fit import FitResult, fit_search
 
 __all__ = ["offset_contour", "minkowski_boundary", "MinkowskiBoundary"]
 
@@ -209,7 +209,7 @@ def offset_contour(contour: Contour, rho: float, tol: float = 1e-4, n_control: i
 
     if max_control is None:
         max_control = max(96, 2 * c.n + 4 * mb.corner_index.size)
-    res = _fit_search(mb.points, n_control=n_control, tol=tol_eff, max_control=max_control, accept=grown_ok,
+    res = fit_search(mb.points, n_control=n_control, tol=tol_eff, max_control=max_control, accept=grown_ok,
                       corners=(mb.corner_index, mb.corner_direction), relax=True,
                       start_n=None if n_control is not None else c.n + 2 * mb.corner_index.size)
     if not res.met:

@@ -32,7 +32,8 @@ from scipy import ndimage
 
 from .contour import Contour
 from .grippers import Gripper
-from .topology import OUTSIDE, UNKNOWN, _Descender
+from .descent import Descender
+from .topology import OUTSIDE, UNKNOWN
 from .types import CagingReport, Grasp
 
 log = logging.getLogger(__name__)
@@ -186,7 +187,7 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
     comp_ids, sizes = np.unique(labels[labels > 0], return_counts=True)
     order = np.argsort(-sizes)
     grasps = [g.grasp for g in report.grasps]
-    desc = _Descender(contour, gripper, grasps)
+    desc = Descender(contour, gripper, grasps)
     drain = {}
     # the components that get descents (largest first), their deepest cells and their cells, each in one
     # pass over the grid (per-component scans cost O(cells) each)
@@ -275,7 +276,7 @@ def in_cage(report: CagingReport, grasp_index: int, configs, method: str = "desc
     out = np.zeros(len(configs), bool)
     below = (configs[:, 3] < sigma1) & (configs[:, 3] > 0)
     if method == "descent":
-        desc = _Descender(report.contour, report.gripper, [x.grasp for x in report.grasps])
+        desc = Descender(report.contour, report.gripper, [x.grasp for x in report.grasps])
         F = report.gripper.fingers(configs[:, :3], configs[:, 3])
         d, _ = report.contour.signed_distance(F)
         free = np.all(d > 0, axis=1)

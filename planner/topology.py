@@ -40,7 +40,6 @@ __all__ = ["DescentResult", "descend", "assign_punctures", "OUTSIDE", "UNKNOWN",
 
 
 
-_Descender = Descender  # the historical private name (kept for callers)
 
 
 def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: list[ContactChain] | None,

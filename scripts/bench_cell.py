@@ -16,12 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from cell.camera import default_overhead_camera, render
-from cell.objects import spawn_prism
-from cell.perception import perceive
-from cell.pick import PickConfig, run_pick
-from cell.robot import Robot
-from cell.sim import TABLE_CENTRE, Simulator
+from cell.core.camera import default_overhead_camera, render
+from cell.sim.objects import spawn_prism
+from cell.pipeline.perception import perceive
+from cell.core.config import PickConfig
+from cell.sim.runner import run_pick
+from cell.sim.robot import Robot
+from cell.core.config import TABLE_CENTRE
+from cell.sim.simulator import Simulator
 from planner.shapes import pear
 
 

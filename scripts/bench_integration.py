@@ -30,9 +30,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     root = Path(__file__).resolve().parents[1]
 
-    from cell.pick import PickConfig, run_pick
-    from cell.recording import RunLog, compare_runs
-    from cell.replay import replan
+    from cell.core.config import PickConfig
+    from cell.sim.runner import run_pick
+    from cell.bench.recording import RunLog, compare_runs
+    from cell.bench.replay import replan
 
     plain, rec, sizes = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
@@ -58,7 +59,8 @@ def main(argv=None) -> int:
     print(f"run log load {t_load * 1e3:.0f} ms, replan from the recorded frame {t_replan:.2f} s, "
           f"compare_runs {t_cmp * 1e3:.0f} ms")
 
-    from cell.pick import build_cell, perceive_object, plan_pick
+    from cell.sim.cell import build_cell
+    from cell.pipeline.plan import perceive_object, plan_pick
 
     for obj in ("tapered-l", "star"):
         cfg = PickConfig(object=obj)
@@ -74,9 +76,9 @@ def main(argv=None) -> int:
               f"{statistics.median(ts):.2f} s, tolerance {plan.tolerance * 1e3:.2f} mm")
 
     from planner import shapes
-    from cell.config import PickConfig as PC
+    from cell.core.config import PickConfig as PC
     from cell.fake import FakeCell
-    from cell.pipeline import run_pipeline
+    from cell.pipeline.run import run_pipeline
 
     fake = []
     for _ in range(args.repeats):
@@ -87,10 +89,11 @@ def main(argv=None) -> int:
     print(f"fake cell (no simulator) full pick: median {statistics.median(fake):.2f} s ({res.outcome.value}; "
           f"planning {res.timings['planning_s']:.2f} s of it)")
 
-    from cell.kinematics import UrdfKinematics
-    from cell.gripper_model import HOME_Q, GripperParams, build_robot, cached_urdf
-    from cell.motion import IKSolver
-    from cell.robot import Kinematics
+    from cell.sim.kinematics import UrdfKinematics
+    from cell.core.gripper_params import HOME_Q, GripperParams
+    from cell.sim.gripper_model import build_robot, cached_urdf
+    from cell.pipeline.motion import IKSolver
+    from cell.sim.robot import Kinematics
 
     ours = UrdfKinematics.for_gripper(GripperParams())
     pb = Kinematics(cached_urdf(build_robot(GripperParams())))
@@ -109,7 +112,7 @@ def main(argv=None) -> int:
         print(f"{name}: fk {fk * 1e6:.0f} us, jacobian {jac * 1e6:.0f} us, IKSolver tcp pose {t_ik * 1e3:.2f} ms")
     pb.close()
 
-    from cell.scenario import discover, load_scenario, run_scenario
+    from cell.bench.scenario import discover, load_scenario, run_scenario
 
     total = 0.0
     for f in discover(root / "scenarios"):

@@ -28,7 +28,8 @@ def run_one(path: str, gripper: str, seed: int) -> dict:
     """One pick of the outline at ``path`` (a worker process: imports PyBullet itself)."""
     import logging
     logging.basicConfig(level=logging.ERROR)
-    from cell.pick import PickConfig, run_pick
+    from cell.core.config import PickConfig
+    from cell.sim.runner import run_pick
     cfg = PickConfig(object=path, gripper=gripper, seed=seed)
     try:
         res = run_pick(cfg)

@@ -38,12 +38,13 @@ def run_one(spec: str, gripper: str, seed: int, mesh_dir: str, fraction: float |
 
     logging.basicConfig(level=logging.ERROR)
     os.environ["CELL_MESH_DIR"] = mesh_dir
-    import cell.config
-    from cell.parts import PartError, load_part, parse_spec
-    from cell.pick import PickConfig, run_pick
+    import cell.core.config
+    from cell.sim.parts import PartError, load_part, parse_spec
+    from cell.core.config import PickConfig
+    from cell.sim.runner import run_pick
 
     if fraction is not None:      # a measurement knob: the default rule's fraction of the part's height
-        cell.config.PART_OUTLINE_FRACTION = fraction
+        cell.core.config.PART_OUTLINE_FRACTION = fraction
 
     row = {"part": spec, "gripper": gripper, "seed": seed}
     if parse_spec(spec)[0] != "duck":

@@ -78,7 +78,7 @@ def _mask_outline(mask: np.ndarray, clean_px: int = 2) -> np.ndarray:
 
 
 def _smooth_closed(X: np.ndarray, sigma: float) -> np.ndarray:
-    """Closed-chain Gaussian smoothing by twicing (as cell.perception): removes the staircase, keeps
+    """Closed-chain Gaussian smoothing by twicing (as cell.pipeline.perception): removes the staircase, keeps
     curved parts (O(sigma^4) shrinkage)."""
     k = X.shape[0]
     F = np.fft.rfft(X, axis=0)

@@ -1,6 +1,6 @@
 """Packaging: the wheel holds every package, the entry points and the shipped files (data/, configs/, scenarios/
 under cell/share/); each entry point's --help works from another working directory, both from the wheel's
-files (as an installed user runs them) and from the checkout; cell.resources finds the shipped files in both
+files (as an installed user runs them) and from the checkout; cell.core.resources finds the shipped files in both
 layouts; scripts/ are thin wrappers without sys.path edits.
 
 The wheel is built once per module (``pip wheel --no-deps``, about 15 s) from a copy of the checkout, so that
@@ -29,12 +29,12 @@ ENTRY_POINTS = {
     "cell-replay": ("cell.cli.replay_run", "main", "replay_run.py"),
     "cell-plot-run": ("cell.cli.plot_run", "main", "plot_run.py"),
     "cell-build-urdf": ("cell.cli.build_urdf", "main", "build_urdf.py"),
-    "cell-export-rerun": ("cell.export_rerun", "main", "export_rerun.py"),
+    "cell-export-rerun": ("cell.cli.export_rerun", "main", "export_rerun.py"),
     "cell-mesh-to-contour": ("cell.cli.mesh_to_contour", "main", "mesh_to_contour.py"),
 }
 #: the module each entry point runs as with ``python -m``
-CLI_MODULES = {ep: ("cell.cli.export_rerun" if mod == "cell.export_rerun" else mod)
-               for ep, (mod, _, _) in ENTRY_POINTS.items()}
+CLI_MODULES = {ep: mod
+                for ep, (mod, _, _) in ENTRY_POINTS.items()}
 SHIPPED = ("data", "configs", "scenarios")
 _SKIP = ("__pycache__", ".pytest_cache", ".git", ".venv", "out", "build", "*.egg-info", "*.pyc", "dist")
 
@@ -90,7 +90,7 @@ def test_wheel_has_every_package_and_module(wheel):
     expected = {str(p.relative_to(ROOT)) for pkg in ("cell", "planner") for p in (ROOT / pkg).rglob("*.py")
                 if "__pycache__" not in p.parts and (p.parent / "__init__.py").is_file()}
     assert expected <= names, sorted(expected - names)
-    assert {"cell/cli/__init__.py", "cell/resources.py", "planner/cli.py"} <= names
+    assert {"cell/cli/__init__.py", "cell/core/resources.py", "planner/cli.py"} <= names
     assert {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")} == {"cell", "planner"}
 
 
@@ -164,9 +164,9 @@ def test_scripts_are_thin_wrappers():
         assert "sys.path" not in p.read_text(), f"{p.name} edits sys.path"
 
 
-# ------------------------------------------------------------------------------------------- cell.resources
+# ------------------------------------------------------------------------------------------- cell.core.resources
 def test_resources_in_the_checkout(tmp_path, monkeypatch):
-    from cell import resources
+    from cell.core import resources
 
     assert resources.checkout_root() == ROOT and resources.root() == ROOT
     assert resources.path("data/contours/pear.contour.json") == ROOT / "data" / "contours" / "pear.contour.json"
@@ -185,27 +185,27 @@ def test_resources_in_the_checkout(tmp_path, monkeypatch):
 def test_resources_of_the_installed_wheel(installed, tmp_path):
     """From the wheel's files (no checkout): the shipped files are found under cell/share from any folder, a
     config and a scenario load by their repository paths (the scenario's ../data/meshes part too), and
-    ``python -m cell.resources --copy`` copies them out."""
+    ``python -m cell.core.resources --copy`` copies them out."""
     share = installed / "cell" / "share"
     code = f"""
 from pathlib import Path
-from cell import resources
+from cell.core import resources
 assert resources.checkout_root() is None
 assert resources.root() == Path({str(share)!r}), resources.root()
 assert resources.resolve("configs/quick.toml") == {str(share / "configs" / "quick.toml")!r}
 from planner.io import load_contour, load_gripper
 load_contour(resources.path("data/contours/pear.contour.json"))
 load_gripper(resources.path("data/grippers/equilateral.gripper.json"))
-from cell.experiment import load_experiment
+from cell.experiments import load_experiment
 assert load_experiment(resources.resolve("configs/quick.toml")).name == "quick"
-from cell.scenario import load_scenario
+from cell.bench.scenario import load_scenario
 s = load_scenario(resources.resolve("scenarios/user_mesh_bracket.toml"))
 assert {str(share / "data" / "meshes" / "bracket.stl")!r} in s.config.object, s.config.object
 print("ok")
 """
     r = _run_installed(installed, code, tmp_path)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout + r.stderr
-    run_m = "import sys, runpy; sys.argv = ['x', *{!r}]; runpy.run_module('cell.resources', run_name='__main__')"
+    run_m = "import sys, runpy; sys.argv = ['x', *{!r}]; runpy.run_module('cell.core.resources', run_name='__main__')"
     r = _run_installed(installed, run_m.format(["data/contours/pear.contour.json"]), tmp_path)
     assert r.returncode == 0 and r.stdout == f"{share / 'data' / 'contours' / 'pear.contour.json'}\n", r.stdout + r.stderr
     r = _run_installed(installed, run_m.format(["--copy", "files"]), tmp_path)

@@ -4,8 +4,8 @@
     cell-build-urdf --check    # exit 1 if a committed file differs from the generator
     cell-build-urdf --out DIR  # write elsewhere
 
-Every model passes cell.gripper_model.check_robot (one tree, limits, masses, inertias, mimics,
-geometry) before it is written; the models are defined by cell.gripper_model.default_models().
+Every model passes cell.sim.gripper_model.check_robot (one tree, limits, masses, inertias, mimics,
+geometry) before it is written; the models are defined by cell.sim.gripper_model.default_models().
 The default folder is the checkout's urdf/ (from any working directory); for an installed package,
 which has no checkout, urdf/ in the working directory.
 """
@@ -16,8 +16,8 @@ import logging
 import sys
 from pathlib import Path
 
-from cell.gripper_model import URDFCheckError, default_models, urdf_xml, write_urdf
-from cell.resources import checkout_root
+from cell.sim.gripper_model import URDFCheckError, default_models, urdf_xml, write_urdf
+from cell.core.resources import checkout_root
 
 #: the checkout's root (None for an installed package: then urdf/ in the working directory)
 ROOT = checkout_root()

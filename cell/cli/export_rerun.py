@@ -7,11 +7,11 @@ command (``python scripts/export_rerun.py`` is the same command).
 
 Needs rerun-sdk: the optional ``viewer`` extra (``pip install 'caging-pick-cell[viewer]'``, or ``pip install -e
 '.[viewer]'`` in a checkout). Entity paths, units and frames: docs/viewer.md. The export and its command line
-live in cell.export_rerun; this module is the command's name in cell.cli.
+live in cell.bench.export_rerun; this module is the command's name in cell.cli.
 """
 from __future__ import annotations
 
-from cell.export_rerun import main
+from cell.bench.export_rerun import main
 
 __all__ = ["main"]
 

@@ -19,7 +19,7 @@ perspective, pixel footprint or depth noise, and no object margin.
 
 Exit status 0 when written; 2 with one ``error: ...`` line for a bad part, option or output path. A shipped
 part named by its repository path (``data/meshes/bracket.stl``) is found from any working directory
-(cell.resources.resolve).
+(cell.core.resources.resolve).
 """
 from __future__ import annotations
 
@@ -72,9 +72,9 @@ def main(argv=None) -> int:
             return 2
 
     from planner.io import save_contour
-    from cell import resources
-    from cell.config import MIN_SLAB, PART_OUTLINE_FRACTION
-    from cell.parts import PartError, check_spec, load_part, part_spec, slab_contour
+    from cell.core import resources
+    from cell.core.config import MIN_SLAB, PART_OUTLINE_FRACTION
+    from cell.sim.parts import PartError, check_spec, load_part, part_spec, slab_contour
 
     try:
         spec = check_spec(part_spec(resources.resolve(args.part), args.scale))

@@ -1,4 +1,4 @@
-"""Replay a recorded run (a cell.recording RunLog, written by ``run_cell.py --record``): the ``cell-replay``
+"""Replay a recorded run (a cell.bench.recording RunLog, written by ``run_cell.py --record``): the ``cell-replay``
 command (``python scripts/replay_run.py`` is the same command).
 
     cell-replay run.npz                      # re-plan from the recorded camera frame
@@ -44,8 +44,8 @@ def main(argv=None) -> int:
             ap.error(f"{opt} {out}: " + ("is a folder, give a file name" if Path(out).is_dir()
                                          else f"folder {Path(out).parent} does not exist"))
 
-    from cell.recording import RunLog, RunLogError, plot_timeline
-    from cell.replay import plan_departures, playback_gif, replan
+    from cell.bench.recording import RunLog, RunLogError, plot_timeline
+    from cell.bench.replay import plan_departures, playback_gif, replan
 
     try:
         run_log = RunLog.load(args.log)

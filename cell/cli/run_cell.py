@@ -8,7 +8,7 @@ command (``python scripts/run_cell.py`` is the same command).
     cell-pick --vibration 0.002 8 --images out/ --json out/result.json
     cell-pick --scenario scenarios/pear_centred.toml --record out/run.npz
 
-With ``--scenario FILE`` the run is described by a scenario file (cell.scenario: the cell layout, the
+With ``--scenario FILE`` the run is described by a scenario file (cell.bench.scenario: the cell layout, the
 parts, disturbances, job parameters and expectations); the per-field options are then not allowed.
 The script prints the result, the commissioning checks and the verdict, and exits 0 when the scenario's
 expectations are met, 1 when they are not, 2 for a bad file (one ``error:`` line on stderr).
@@ -18,7 +18,7 @@ finger on the object, physics failure); 2 bad arguments or a run that could not 
 seen, unreachable target, no grasp), with one line ``error: ...`` on stderr. Everything the run does
 lives in cell.pick (run_pick); this command only parses arguments and prints. A file argument that names a
 shipped file by its repository path (``--scenario scenarios/pear_centred.toml``, ``--object
-data/contours/star.contour.json``) is found from any working directory (cell.resources.resolve).
+data/contours/star.contour.json``) is found from any working directory (cell.core.resources.resolve).
 """
 from __future__ import annotations
 
@@ -57,9 +57,10 @@ def _quiet_stderr():
 with _quiet_stderr():
     import pybullet  # noqa: E402,F401
 
-from cell import resources  # noqa: E402
-from cell.pick import ConfigError, PickConfig, Vibration, gui_available, run_pick  # noqa: E402
-from cell.scenario import ScenarioError, load_scenario, run_scenario  # noqa: E402
+from cell.core import resources
+from cell.core.config import ConfigError, PickConfig, Vibration, gui_available
+from cell.sim.runner import run_pick
+from cell.bench.scenario import ScenarioError, load_scenario, run_scenario
 
 #: options that set PickConfig fields (not allowed with --scenario); their defaults are applied below
 _FIELD_OPTIONS = ("object", "object_scale", "object_density", "object_mass", "outline_height", "pose", "height",
@@ -185,7 +186,7 @@ def main(argv=None) -> int:
         sys.stderr.write(f"error: {exc}\n")
         return 2
     if config.is_mesh_part and config.object.partition("?")[0] != "duck":
-        from cell.parts import PartError, load_part
+        from cell.sim.parts import PartError, load_part
 
         try:                          # import (or load from the cache) now: a bad part is one error line
             part = load_part(config.object)
@@ -210,8 +211,8 @@ def main(argv=None) -> int:
 def _object_spec(args) -> str:
     """The object spec of --object with --object-scale / --object-density folded in (ValueError if they are
     given for an object that is not a mesh part)."""
-    from cell.objects import MESHES
-    from cell.parts import PartError, part_spec
+    from cell.core.meshes import MESHES
+    from cell.sim.parts import PartError, part_spec
 
     obj = resources.resolve(args.object) if args.object else "pear"
     if args.object_scale is None and args.object_density is None:
@@ -274,7 +275,7 @@ def _write_json(path: str, data) -> bool:
 
 
 def _print_checks(result) -> None:
-    from cell.commissioning import format_checks
+    from cell.bench.commissioning import format_checks
 
     if getattr(result, "checks", None):
         print(format_checks(result.checks))

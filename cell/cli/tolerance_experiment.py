@@ -10,8 +10,8 @@ killed run resumes); OUT/summary.csv (per strategy, condition and displacement b
 (headline numbers) and the figures (OUT/success_vs_displacement.png, tolerance_region.png,
 confusion.png) are rewritten at the end. Exit status: 0 done (even if some trials crashed: they are
 recorded with their error), 2 a bad config or argument (one line ``error: ...`` on stderr).
-Everything lives in cell.experiment; this command parses arguments and prints. A shipped config named by its
-repository path (``configs/quick.toml``) is found from any working directory (cell.resources.resolve).
+Everything lives in cell.experiments; this command parses arguments and prints. A shipped config named by its
+repository path (``configs/quick.toml``) is found from any working directory (cell.core.resources.resolve).
 """
 from __future__ import annotations
 
@@ -25,10 +25,13 @@ from pathlib import Path
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-from cell import resources  # noqa: E402
-from cell.experiment import ExperimentError, _silence_pybullet_banner, load_experiment, run_experiment  # noqa: E402
+from cell.core import resources
+from cell.experiments.backends import silence_pybullet_banner
+from cell.experiments.runner import run_experiment
+from cell.experiments.schema import load_experiment
+from cell.experiments.spec import ExperimentError
 
-_silence_pybullet_banner()   # pybullet prints its build time at import: keep stdout/stderr for this command
+silence_pybullet_banner()   # pybullet prints its build time at import: keep stdout/stderr for this command
 
 
 class _Parser(argparse.ArgumentParser):
@@ -61,7 +64,7 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
     if not args.verbose:
-        logging.getLogger("cell.experiment").setLevel(logging.INFO)
+        logging.getLogger("cell.experiments").setLevel(logging.INFO)
     try:
         exp = load_experiment(resources.resolve(args.config))
         out = Path(args.out) if args.out else Path("out") / "experiments" / exp.name

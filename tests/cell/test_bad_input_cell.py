@@ -1,6 +1,6 @@
 """Bad input to the cell's tools: broken run logs (compare_runs, replay_run, plot_run: exit 2, one ``error:``
 line, not a departure), crashed experiment trials (counted apart, never a failure, out of every rate) and
-scenario cell geometry checked at load (cell.layout_checks): each within seconds; good input unchanged."""
+scenario cell geometry checked at load (cell.core.layout_checks): each within seconds; good input unchanged."""
 from __future__ import annotations
 
 import csv
@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import cell.experiment as ex
-from cell.layout_checks import JOINT_RANGES, joint_limit_problems, min_move_time
-from cell.recording import RunLog, RunLogError, compare_runs
-from cell.scenario import ScenarioError, load_scenario
+import cell.experiments as ex
+from cell.core.layout_checks import JOINT_RANGES, joint_limit_problems, min_move_time
+from cell.bench.recording import RunLog, RunLogError, compare_runs
+from cell.bench.scenario import ScenarioError, load_scenario
 from tests.cell.test_recording import make_run
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -170,7 +170,7 @@ def _rec(strategy, mag, observed, predicted, seed=0, error=None):
            "prediction": {"predicted": predicted, "predicted_basis": "cage-slice"}, "agree": ex.observed_class(observed) == predicted, "error": None,
            "disturbance": {"magnitude_rel": mag}, "timing": {"wall_s": 1.0},
            "spec": ex.TrialSpec(strategy=strategy, seed=seed, displacement=(mag, 0, 0), unit="tolerance").to_dict()}
-    if error:   # as cell.experiment writes a crashed trial
+    if error:   # as cell.experiments writes a crashed trial
         rec.update(observed="error", observed_class="failure", reason=error, disturbance=None, prediction=None,
                    agree=False, error=error)
     return rec
@@ -186,7 +186,7 @@ def test_crashed_trials_are_counted_apart_and_left_out_of_every_rate(tmp_path):
     c = rows["caging"]
     assert (c["n"], c["errors"], c["success"], c["agree"]) == (4, 2, 3, 3)
     assert c["success_rate"] == 0.75 and c["agreement_rate"] == 0.75        # not 3/6 and 3/6
-    assert (c["success_ci_lo"], c["success_ci_hi"]) == ex._wilson(3, 4)
+    assert (c["success_ci_lo"], c["success_ci_hi"]) == ex.wilson_interval(3, 4)
     assert c["observed_failure"] == 0 and c["observed_escapes"] == 1        # a crash is not a pick failure
     d = rows["direct"]
     assert (d["n"], d["errors"], d["success_rate"], d["agreement_rate"]) == (0, 1, None, None)
@@ -222,7 +222,7 @@ def test_a_run_with_crashes_keeps_every_trial_and_rates_only_the_finished(tmp_pa
 
 
 def test_the_confusion_figure_leaves_crashes_out(tmp_path, monkeypatch):
-    import cell.experiment_plots as plots
+    import cell.experiments.plots as plots
 
     seen = []
     real = plots.plt.subplots
@@ -298,7 +298,7 @@ def test_the_rate_limit_bound():
     # 1e-9 rad/s^3 over joint 1's 340 degrees: (32 x 5.934 / 1e-9)^(1/3) s = 5748 s = 1.6 h
     assert min_move_time(JOINT_RANGES[0], 1.71, 5.0, 1e-9) == pytest.approx(5748, rel=1e-3)
     # the defaults (iiwa data-sheet speeds, 5 rad/s^2, 50 rad/s^3) cross every range in a few seconds
-    from cell.config import CellLayout
+    from cell.core.config import CellLayout
     lay = CellLayout()
     assert joint_limit_problems(lay.joint_velocity_limits, lay.joint_acceleration_limits, lay.joint_jerk_limits) == []
     assert max(min_move_time(D, v, a, j) for D, v, a, j in zip(JOINT_RANGES, lay.joint_velocity_limits,

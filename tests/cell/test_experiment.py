@@ -1,4 +1,4 @@
-"""Error-tolerance experiments (cell.experiment, cell.experiment_plots, scripts/tolerance_experiment.py).
+"""Error-tolerance experiments (cell.experiments, cell.experiments.plots, scripts/tolerance_experiment.py).
 
 Real trials are kept few (each perceived scene costs one caging plan, ~2 s; a trial ~0.7 s). The runner's
 bookkeeping (crashes, dead workers, retries) is also checked with a cheap deterministic trial function
@@ -18,10 +18,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell import experiment as ex
-from cell.experiment import (ExperimentError, TrialSpec, calibration_bias, effective_displacement, load_experiment,
-                             parse_experiment, read_results, run_experiment, run_trial, summarize, trial_id,
-                             write_summary)
+from cell import experiments as ex
+from cell.experiments.runner import save_maps
+from cell.experiments.trial import execute_trial, perceive_trial
+from cell.experiments.spec import ExperimentError, TrialSpec, calibration_bias, effective_displacement, trial_id
+from cell.experiments.schema import load_experiment, parse_experiment
+from cell.experiments.backends import read_results
+from cell.experiments.runner import run_experiment
+from cell.experiments.trial import run_trial
+from cell.experiments.results import summarize, write_summary
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "tolerance_experiment.py"
@@ -173,7 +178,7 @@ def test_trial_ids_are_deterministic_and_canonical():
         other = TrialSpec(**{**a.to_dict(), **change})
         assert other.id != a.id, change
     # the same id in a fresh interpreter (no dependence on hash seeds or process state)
-    code = ("from cell.experiment import TrialSpec; print(TrialSpec(strategy='direct', seed=3, "
+    code = ("from cell.experiments import TrialSpec; print(TrialSpec(strategy='direct', seed=3, "
             "displacement=(1, 0, 0), unit='tolerance', vibration={'amplitude': 0.001, 'frequency': 5}, "
             "pick={'table_friction': 0.4}).id)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
@@ -212,14 +217,15 @@ def test_effective_displacement_composes_the_calibration_bias_analytically():
 
 
 def test_calibration_error_biases_the_perception_as_predicted():
-    from cell.pick import build_cell, perceive_object
+    from cell.sim.cell import build_cell
+    from cell.pipeline.plan import perceive_object
 
     spec = TrialSpec(calibration_error=(0.002, -0.001, 0.0))
     cfg = spec.pick_config()
     cells = [build_cell(cfg), build_cell(cfg)]
     try:
         exact = perceive_object(cells[0].hardware, cfg)
-        biased = ex._perceive(cells[1], spec.calibration_error, (0.55, 0.0))
+        biased = perceive_trial(cells[1], spec.calibration_error, (0.55, 0.0))
     finally:
         for c in cells:
             c.close()
@@ -231,7 +237,7 @@ def test_calibration_error_biases_the_perception_as_predicted():
 
 # ------------------------------------------------------------------------------------------ real trials
 def test_caging_trial_reproduces_run_pick_and_its_prediction():
-    from cell.pick import run_pick
+    from cell.sim.runner import run_pick
 
     d = (0.0015, -0.001, 0.02)
     spec = TrialSpec(strategy="caging", seed=1, displacement=d, unit="m")
@@ -388,7 +394,7 @@ def test_an_unimportable_trial_function_is_refused_before_running(tmp_path):
     with pytest.raises(ExperimentError, match="cannot import the trial function 'no_such_module:f'"):
         run_experiment(cfg, tmp_path / "o", workers=2, progress=False, trial_fn="no_such_module:f")
     # a worker that cannot import it records the failure per trial instead of dying
-    rec, extras = ex._execute(TrialSpec().to_dict(), "no_such_module:f")
+    rec, extras = execute_trial(TrialSpec().to_dict(), "no_such_module:f")
     assert rec["error"].startswith("cannot import the trial function") and extras == {}
     assert rec["id"] == TrialSpec().id
 
@@ -427,7 +433,7 @@ def test_summary_counts_rates_bins_and_csv(tmp_path):
     r = key[("caging", 0.5)]                  # magnitude exactly 1.0 falls in (0.5, 1.0]
     assert (r["n"], r["success"], r["agree"], r["observed_escapes"]) == (4, 3, 3, 1)
     assert r["success_rate"] == 0.75 and r["agreement_rate"] == 0.75
-    lo, hi = ex._wilson(3, 4)
+    lo, hi = ex.wilson_interval(3, 4)
     assert (r["success_ci_lo"], r["success_ci_hi"]) == (lo, hi) and 0.2 < lo < 0.75 < hi < 1.0
     assert key[("caging", 0.0)]["success_rate"] == 1.0 and key[("caging", 0.0)]["success_ci_lo"] > 0.45
     assert key[("direct", 1.5)]["observed_failure"] == 1 and key[("direct", 1.5)]["agree"] == 0
@@ -444,7 +450,7 @@ def test_summary_counts_rates_bins_and_csv(tmp_path):
 
 
 def test_figures_are_drawn_from_records_and_maps(tmp_path):
-    from cell.experiment_plots import make_figures
+    from cell.experiments.plots import make_figures
 
     cfg = _fake_config(tmp_path, seeds="[0, 1]")
     out = tmp_path / "o"
@@ -452,7 +458,7 @@ def test_figures_are_drawn_from_records_and_maps(tmp_path):
     recs = _lines(out / ex.RESULTS_FILE)
     g = np.linspace(-3, 3, 61)
     X, Y = np.meshgrid(g, g)
-    ex._save_maps(out, "k0", {"grid": g, "caging": np.where(np.hypot(X, Y) < 1.2, 0, 3).astype(np.int8),
+    save_maps(out, "k0", {"grid": g, "caging": np.where(np.hypot(X, Y) < 1.2, 0, 3).astype(np.int8),
                               "tolerance": 1.0, "tolerance_xy": 1.2, "tolerance_theta": 0.3})
     for r in recs:
         r["plan_key"] = "k0"

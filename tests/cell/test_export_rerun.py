@@ -1,4 +1,4 @@
-"""The rerun export of a recorded run (cell.export_rerun, scripts/export_rerun.py), read back with rerun's
+"""The rerun export of a recorded run (cell.bench.export_rerun, scripts/export_rerun.py), read back with rerun's
 own reader (rerun.chunk.RrdReader): the entity paths, one row per tick / camera frame / phase, the values
 against the run log, and the command line's bad input.
 
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.recording import RunLog
+from cell.bench.recording import RunLog
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "export_rerun.py"
@@ -57,8 +57,9 @@ def _column(store, entity: str, component: str):
 def demo(tmp_path_factory):
     """The demo pick recorded, and its export."""
     pytest.importorskip("rerun")
-    from cell.export_rerun import export_run
-    from cell.pick import PickConfig, run_pick
+    from cell.bench.export_rerun import export_run
+    from cell.core.config import PickConfig
+    from cell.sim.runner import run_pick
 
     folder = tmp_path_factory.mktemp("export")
     log_path = folder / "demo.npz"
@@ -118,7 +119,7 @@ def test_the_exported_values_match_the_run_log(demo):
     _, O = _column(store, "/world/perception/outline", "LineStrips3D:strips")
     outline = np.asarray(O[0][0])
     assert outline.shape[1] == 3 and np.allclose(outline[:, 2], 0.03, atol=1.5e-3)
-    from cell.config import object_contour
+    from cell.core.config import object_contour
 
     x, y, th, _ = run.channels["object_pose"][0]
     c, s = np.cos(-th), np.sin(-th)
@@ -135,7 +136,7 @@ def test_the_exported_values_match_the_run_log(demo):
 def test_the_preview_is_drawn_from_the_recording_and_the_cli_writes_one(demo, tmp_path):
     from matplotlib.image import imread
 
-    from cell.export_rerun import preview
+    from cell.bench.export_rerun import preview
 
     run, rrd = demo
     png = preview(rrd, tmp_path / "preview.png")
@@ -162,7 +163,7 @@ def test_bad_input_is_one_error_line_and_exit_2(tmp_path):
         ((log, "--out", tmp_path / "x.png"), "must be a .rrd file"),
         ((log, "--out", tmp_path / "x.rrd", "--preview", tmp_path / "nowhere" / "p.png"), "does not exist"),
     ]
-    code = "\n".join(["from cell.export_rerun import main", "codes = []"] + [
+    code = "\n".join(["from cell.bench.export_rerun import main", "codes = []"] + [
         f"codes.append(main({[str(a) for a in args]!r}))" for args, _ in cases] + ["print(codes)"])
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.stdout.strip() == str([2] * len(cases)), r.stderr
@@ -185,7 +186,7 @@ def test_without_rerun_the_command_says_how_to_install_it(tmp_path):
 
 def test_a_log_without_a_usable_config_exports_its_channels(tmp_path):
     pytest.importorskip("rerun")
-    from cell.export_rerun import export_run
+    from cell.bench.export_rerun import export_run
     from tests.cell.test_recording import copy_run, make_run
 
     run = copy_run(make_run(), config="not a config")

@@ -14,8 +14,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-import cell.experiment as ex
-from cell.experiment import TrialSpec, run_experiment, write_summary
+import cell.experiments as ex
+from cell.experiments.spec import TrialSpec
+from cell.experiments.runner import run_experiment
+from cell.experiments.results import write_summary
 
 ROOT = Path(__file__).resolve().parents[2]
 FAKE = "tests.cell.test_experiment:fake_trial"
@@ -84,7 +86,7 @@ def test_summary_columns_are_documented():
 @pytest.fixture
 def kept_figures(monkeypatch):
     """The figures the plot functions draw, kept open (plt.close is intercepted)."""
-    import cell.experiment_plots as ep
+    import cell.experiments.plots as ep
 
     close = ep.plt.close
     kept = []
@@ -100,7 +102,7 @@ def _inside(inner, outer, tol=1.0) -> bool:
 
 
 def test_success_legend_does_not_cover_the_bands(tmp_path, kept_figures):
-    from cell.experiment_plots import plot_success
+    from cell.experiments.plots import plot_success
 
     plot_success(_records(), tmp_path / "s.png", "tolerance", "test", [0.0, 0.5, 1.0, 2.0])
     fig = kept_figures[-1]
@@ -116,7 +118,7 @@ def test_success_legend_does_not_cover_the_bands(tmp_path, kept_figures):
 
 def test_tolerance_region_title_and_legend_inside(tmp_path, kept_figures):
     """A long title and the figure legend of a one- or several-panel figure stay within the figure."""
-    from cell.experiment_plots import plot_tolerance_region
+    from cell.experiments.plots import plot_tolerance_region
 
     for recs in (_records(), [r for r in _records() if r["strategy"] == "caging"]):
         plot_tolerance_region(recs, {}, tmp_path / "t.png", "an experiment with a rather long name")
@@ -135,12 +137,12 @@ def test_no_backend_forced_at_import_and_headless_figures(tmp_path):
         import matplotlib
         calls = []
         matplotlib.use = lambda *a, **k: calls.append(a)
-        import cell.experiment_plots, cell.recording, cell.render
+        import cell.experiments.plots, cell.bench.recording, cell.sim.render
         assert not calls, calls
         import json, sys
         sys.path.insert(0, {str(ROOT)!r})
         from tests.cell.test_figures_feedback import _records
-        from cell.experiment_plots import plot_success
+        from cell.experiments.plots import plot_success
         plot_success(_records(), {str(tmp_path / 's.png')!r})
         print(matplotlib.get_backend().lower())
     """)
@@ -148,13 +150,13 @@ def test_no_backend_forced_at_import_and_headless_figures(tmp_path):
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "agg"            # matplotlib's own headless fallback
     assert (tmp_path / "s.png").stat().st_size > 10_000
-    for f in (ROOT / "cell").glob("*.py"):
+    for f in (ROOT / "cell").rglob("*.py"):
         for line in f.read_text().splitlines():
             assert not line.startswith(("matplotlib.use(", "mpl.use(")), f"{f.name}: {line}"
 
 
 # ------------------------------------------------------------------------------------------ stderr noise
-@pytest.mark.parametrize("module", ["cell.sim", "cell.robot", "cell.pick"])
+@pytest.mark.parametrize("module", ["cell.sim.simulator", "cell.sim.robot", "cell.pick"])
 def test_importing_a_simulator_module_prints_no_banner(module):
     r = subprocess.run([sys.executable, "-c", f"import {module}, pybullet; print('ok')"], capture_output=True,
                        text=True, cwd=ROOT, timeout=120)
@@ -163,7 +165,7 @@ def test_importing_a_simulator_module_prints_no_banner(module):
 
 
 def test_banner_silencer_leaves_the_streams_working():
-    code = ("import sys; from cell._bullet import import_pybullet; p = import_pybullet(); "
+    code = ("import sys; from cell.sim.bullet import import_pybullet; p = import_pybullet(); "
             "assert import_pybullet() is p is sys.modules['pybullet']; "
             "print('out'); print('err', file=sys.stderr)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
@@ -183,7 +185,7 @@ def test_experiment_logs_progress_every_tenth_off_a_terminal(tmp_path, caplog):
         magnitudes = [0.0, 0.5, 1.0, 1.5, 2.0]
         directions = 2
     """))
-    with caplog.at_level(logging.INFO, logger="cell.experiment"):
+    with caplog.at_level(logging.INFO, logger="cell.experiments"):
         res = run_experiment(cfg, tmp_path / "o", workers=0, progress=None, figures=False, trial_fn=FAKE)
     lines = [r.getMessage() for r in caplog.records if "trials/min" in r.getMessage()]
     assert res.total >= 20
@@ -193,7 +195,7 @@ def test_experiment_logs_progress_every_tenth_off_a_terminal(tmp_path, caplog):
 
 # ------------------------------------------------------------------------------------------ run images
 def test_overlay_drawn_at_the_outline_height():
-    from cell.render import overlay_height
+    from cell.sim.render import overlay_height
 
     prism = SimpleNamespace(height=0.03, outline_height=None)
     part = SimpleNamespace(height=0.09, outline_height=0.012)   # a 3-D part: slab outline at the fingertips
@@ -203,8 +205,8 @@ def test_overlay_drawn_at_the_outline_height():
 
 
 def test_run_camera_keeps_the_part_through_the_lift():
-    from cell.config import PickConfig
-    from cell.render import RUN_VIEW_SIZE, project_table_points, run_camera
+    from cell.core.config import PickConfig
+    from cell.sim.render import RUN_VIEW_SIZE, project_table_points, run_camera
 
     cfg = PickConfig()
     ctr = np.asarray(cfg.object_pose[:2])

@@ -6,9 +6,10 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from cell.gripper_model import GripperParams
-from cell.robot import HOME_Q, Robot, load_gripper
-from cell.sim import Simulator
+from cell.core.gripper_params import GripperParams
+from cell.core.gripper_params import HOME_Q
+from cell.sim.robot import Robot, load_gripper
+from cell.sim.simulator import Simulator
 
 EQ = GripperParams(kind="equilateral", sigma_max=0.12)
 PJ = GripperParams(kind="parallel-jaw", sigma_max=0.15, c=0.05)

@@ -1,5 +1,5 @@
-"""cell.kinematics.UrdfKinematics: FK / Jacobian against PyBullet (double-precision link frames) and yourdfpy,
-finite differences, IK through cell.motion.IKSolver checked by PyBullet FK, import without PyBullet,
+"""cell.sim.kinematics.UrdfKinematics: FK / Jacobian against PyBullet (double-precision link frames) and yourdfpy,
+finite differences, IK through cell.pipeline.motion.IKSolver checked by PyBullet FK, import without PyBullet,
 bad input."""
 import json
 import math
@@ -14,10 +14,11 @@ import yourdfpy
 from scipy.spatial.transform import Rotation
 from yourdfpy.urdf import Inertial, Joint, Limit, Link, Robot
 
-from cell import robot as cell_robot
-from cell.gripper_model import ARM_JOINTS, HOME_Q, GripperParams, build_robot, cached_urdf
-from cell.kinematics import TCP_LINK, UrdfKinematics, matrix_to_quaternion, quaternion_to_matrix
-from cell.motion import IKSolver, tcp_down_quaternion
+from cell.sim import robot as cell_robot
+from cell.core.gripper_params import ARM_JOINTS, HOME_Q, GripperParams
+from cell.sim.gripper_model import build_robot, cached_urdf
+from cell.sim.kinematics import TCP_LINK, UrdfKinematics, matrix_to_quaternion, quaternion_to_matrix
+from cell.pipeline.motion import IKSolver, tcp_down_quaternion
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -35,7 +36,7 @@ def _yaw_quat(yaw):
 
 @pytest.fixture(scope="module", params=list(CASES))
 def pair(request):
-    """(ours, PyBullet's cell.robot.Kinematics, base yaw) on the same robot URDF and base pose."""
+    """(ours, PyBullet's cell.sim.robot.Kinematics, base yaw) on the same robot URDF and base pose."""
     params, base, yaw = CASES[request.param]
     ours = UrdfKinematics.for_gripper(params, base_position=base, base_yaw=yaw)
     pb = cell_robot.Kinematics(cached_urdf(build_robot(params)), base, _yaw_quat(yaw))
@@ -72,7 +73,7 @@ def test_fk_matches_pybullet(pair):
         assert np.max(np.abs(pos - pos_pb)) < 1e-9
         assert _quat_close(quat, quat_pb) < 1e-9
         assert abs(np.linalg.norm(quat) - 1.0) < 1e-12 and quat[3] >= 0
-        # cell.robot.Kinematics.fk returns getLinkState's [4]/[5], computed in float32: equal to that precision
+        # cell.sim.robot.Kinematics.fk returns getLinkState's [4]/[5], computed in float32: equal to that precision
         pos_k, quat_k = pb.fk(q)
         assert np.max(np.abs(pos - pos_k)) < 1e-6 and _quat_close(quat, quat_k) < 1e-6
     # batched FK (N, 7) equals the one-by-one results
@@ -132,7 +133,7 @@ def test_jacobian_matches_pybullet_and_finite_differences(pair):
         J = ours.jacobian(q)
         assert J.shape == (6, 7)
         np.testing.assert_allclose(J, _fd_jacobian(ours, q), atol=1e-6)
-        # cell.robot.Kinematics rotates PyBullet's base-frame calculateJacobian into the world frame
+        # cell.sim.robot.Kinematics rotates PyBullet's base-frame calculateJacobian into the world frame
         np.testing.assert_allclose(J, pb.jacobian(q), atol=1e-9)
     JJ = ours.jacobian(Q)
     assert JJ.shape == (len(Q), 6, 7)
@@ -189,8 +190,8 @@ class Block(importlib.abc.MetaPathFinder):
             raise ImportError("pybullet is blocked in this test")
 sys.meta_path.insert(0, Block())
 import numpy as np
-from cell.kinematics import UrdfKinematics
-from cell.gripper_model import HOME_Q
+from cell.sim.kinematics import UrdfKinematics
+from cell.core.gripper_params import HOME_Q
 k = UrdfKinematics.for_gripper(base_position=(0.1, 0.0, 0.0), base_yaw=0.2)
 pos, quat = k.fk(HOME_Q)
 J = k.jacobian(HOME_Q)
@@ -310,7 +311,7 @@ def test_bad_input_raises_clear_value_errors():
 
 
 def test_satisfies_the_kinematic_model_interface():
-    from cell.interfaces import KinematicModel
+    from cell.core.interfaces import KinematicModel
 
     kin = UrdfKinematics.for_gripper()
     assert isinstance(kin, KinematicModel)

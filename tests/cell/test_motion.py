@@ -8,11 +8,14 @@ import pytest
 import yourdfpy
 from scipy.spatial.transform import Rotation
 
-from cell.gripper_model import GripperParams, build_robot
-from cell.motion import (IKError, IKSolver, JointLimits, TrajectoryError, chain, execute, plan_path,
-                         plan_segment, plan_to_tcp_pose, tcp_down_quaternion)
-from cell.robot import HOME_Q, Robot, pose_xyz_yaw
-from cell.sim import Simulator, SimulatorError
+from cell.core.gripper_params import GripperParams
+from cell.sim.gripper_model import build_robot
+from cell.pipeline.motion import (IKError, IKSolver, JointLimits, TrajectoryError, chain, execute, plan_path,
+                                  plan_segment, plan_to_tcp_pose, tcp_down_quaternion)
+from cell.core.gripper_params import HOME_Q
+from cell.sim.robot import Robot
+from cell.core.frames import pose_xyz_yaw
+from cell.sim.simulator import Simulator, SimulatorError
 
 DT = 1.0 / 240.0
 GRID = [(x, y, z, yaw) for x in (0.42, 0.55, 0.68) for y in (-0.25, 0.0, 0.25)

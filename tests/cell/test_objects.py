@@ -1,4 +1,4 @@
-"""Tests of cell.objects: convex decomposition, prism mass properties, dynamic concave prisms, the duck."""
+"""Tests of cell.sim.objects: convex decomposition, prism mass properties, dynamic concave prisms, the duck."""
 from __future__ import annotations
 
 import os
@@ -10,9 +10,9 @@ import pytest
 
 from planner import shapes
 from planner.contour import Contour
-from cell import objects as ob
-from cell.objects import (ObjectError, contour_polygon, convex_decomposition, convex_parts_mass_properties,
-                          object_pose, prism_mesh, spawn_mesh, spawn_prism, triangulate_polygon)
+from cell.sim import objects as ob
+from cell.sim.objects import (ObjectError, contour_polygon, convex_decomposition, convex_parts_mass_properties,
+                              object_pose, prism_mesh, spawn_mesh, spawn_prism, triangulate_polygon)
 
 TABLE_Z = 0.0
 

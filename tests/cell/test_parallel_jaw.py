@@ -25,11 +25,11 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from cell.config import PickConfig
-from cell.gripper_model import GripperParams
-from cell.objects import object_pose, spawn_prism
-from cell.robot import FINGER_CONTACT_ERP, FINGER_CONTACT_STIFFNESS, load_gripper
-from cell.sim import Simulator
+from cell.core.config import PickConfig
+from cell.core.gripper_params import GripperParams
+from cell.sim.objects import object_pose, spawn_prism
+from cell.sim.robot import FINGER_CONTACT_ERP, FINGER_CONTACT_STIFFNESS, load_gripper
+from cell.sim.simulator import Simulator
 from planner import shapes
 from planner.analysis import analyze
 from planner.offset import offset_contour

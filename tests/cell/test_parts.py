@@ -1,4 +1,4 @@
-"""Parts from files (cell.parts): OBJ / STL / URDF import, the pybullet_data library, mass from the mesh, the
+"""Parts from files (cell.sim.parts): OBJ / STL / URDF import, the pybullet_data library, mass from the mesh, the
 convex-piece cache, the stable resting pose, bad parts, and run_cell.py's part options and output checks."""
 from __future__ import annotations
 
@@ -13,10 +13,11 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from cell import parts
-from cell.config import ConfigError, PickConfig
-from cell.objects import MESHES, object_pose, spawn_mesh
-from cell.parts import PartError, check_spec, load_part, part_spec
+from cell.sim import parts
+from cell.core.config import ConfigError, PickConfig
+from cell.core.meshes import MESHES
+from cell.sim.objects import object_pose, spawn_mesh
+from cell.sim.parts import PartError, check_spec, load_part, part_spec
 
 ROOT = Path(__file__).resolve().parents[2]
 BRACKET = ROOT / "data" / "meshes" / "bracket.stl"
@@ -157,7 +158,7 @@ def test_bad_parts_are_one_line_errors_or_stated_repairs(tmp_path, mesh_dir, cap
     with pytest.raises(PartError, match="flat"):
         load_part(str(flat))
     open_box = _box_stl(tmp_path / "open_box.stl", open_face=True)
-    with caplog.at_level("WARNING", logger="cell.parts"):
+    with caplog.at_level("WARNING", logger="cell.sim.parts"):
         part = load_part(part_spec(open_box, scale=0.001))
     assert part.repairs and "not watertight" in part.repairs[0]
     assert any("not watertight" in r.getMessage() for r in caplog.records)
@@ -245,7 +246,7 @@ def test_run_cell_says_the_target_advice_once():
 
 # ------------------------------------------------------------------------------------------ scenarios
 def test_scenario_objects_from_files(mesh_dir):
-    from cell.scenario import ScenarioError, parse_scenario
+    from cell.bench.scenario import ScenarioError, parse_scenario
 
     base = ROOT / "data" / "meshes"
     s = parse_scenario({"objects": [{"urdf": "bracket.urdf", "density": 1200.0, "pose": [0.55, 0.0, 30.0]}]},

@@ -1,4 +1,4 @@
-"""Tests of cell.camera and cell.perception on rendered PyBullet frames.
+"""Tests of cell.camera and cell.pipeline.perception on rendered PyBullet frames.
 
 Accuracy bounds checked here (default overhead camera, 0.7 m, fx = fy = 1000 px, about 0.67 mm per
 pixel on a 3 cm high top face): Hausdorff distance between the perceived and the true outline
@@ -18,9 +18,9 @@ import pytest
 
 from planner import shapes
 from planner.contour import Contour
-from cell.camera import CameraCalibration, CameraError, CameraNoise, Frame, default_overhead_camera, render
-from cell.objects import spawn_mesh, spawn_prism
-from cell.perception import PerceptionError, outline_points, perceive, segment
+from cell.core.camera import CameraCalibration, CameraError, CameraNoise, Frame, default_overhead_camera, render
+from cell.sim.objects import spawn_mesh, spawn_prism
+from cell.pipeline.perception import PerceptionError, outline_points, perceive, segment
 
 TABLE_Z = 0.0
 HEIGHT = 0.03

@@ -1,4 +1,4 @@
-"""The pick pipeline end to end (cell.pick, cell.render, scripts/run_cell.py).
+"""The pick pipeline end to end (cell.pick, cell.sim.render, scripts/run_cell.py).
 
 Ground-truth cross-checks: the predicted finger centres of the evaluation are compared with the TRUE
 object outline (the known shape at its true pose, carried by the measured motion), not only with the
@@ -19,8 +19,10 @@ import pytest
 
 from planner import shapes
 from planner.contour import Contour
-from cell.pick import (ConfigError, Outcome, PickConfig, Vibration, _apply, _compose, _inverse, grasp_angle_tolerance,
-                       run_pick)
+from cell.core.config import ConfigError, Outcome, PickConfig, Vibration
+from cell.core.frames import planar_apply as _apply, planar_compose as _compose, planar_inverse as _inverse
+from cell.pipeline.plan import grasp_angle_tolerance
+from cell.sim.runner import run_pick
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "run_cell.py"
@@ -214,7 +216,7 @@ def test_planar_rigid_motion_helpers():
 def test_angle_tolerance_grows_with_the_sigma_tolerance():
     from planner import analyze
     from planner.offset import offset_contour
-    from cell.gripper_model import GripperParams
+    from cell.core.gripper_params import GripperParams
 
     rep = analyze(offset_contour(shapes.pear(), RHO), GripperParams().planner_gripper())
     g = rep.grasps[0]

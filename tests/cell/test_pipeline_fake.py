@@ -1,4 +1,4 @@
-"""The pick pipeline driven through cell.interfaces by a fake cell (cell.fake) that never imports PyBullet."""
+"""The pick pipeline driven through cell.core.interfaces by a fake cell (cell.fake) that never imports PyBullet."""
 from __future__ import annotations
 
 import json
@@ -18,9 +18,9 @@ POSE = (0.55, 0.0, 0.4)
 
 
 def _fake_run(contour: Contour, pose=POSE, on_stage=None, **cfg):
-    from cell.config import PickConfig
+    from cell.core.config import PickConfig
     from cell.fake import FakeCell
-    from cell.pipeline import run_pipeline
+    from cell.pipeline.run import run_pipeline
 
     fc = FakeCell(contour, pose=pose)
     config = PickConfig(object=cfg.pop("object", "pear"), object_pose=pose, depth_noise=0.0, **cfg)
@@ -33,7 +33,7 @@ def test_pipeline_runs_on_fake_hardware_without_pybullet():
     code = textwrap.dedent("""
         import json, sys
         from planner import shapes
-        from cell.config import PickConfig
+        from cell.core.config import PickConfig
         from cell.fake import FakeCell
         from cell.pipeline import run_pipeline
         fc = FakeCell(shapes.pear(), pose=(0.55, 0.0, 0.4))
@@ -84,7 +84,9 @@ def test_fake_run_measures_the_grasp_the_theory_predicts(pear_run):
 def test_fake_and_pybullet_perception_give_the_same_plan(pear_run):
     """Same object, same camera: the plan from the fake's ray-cast image and from PyBullet's rendering
     agree (target within 1 mm / 1 deg, same grasp)."""
-    from cell.pick import PickConfig, build_cell, perceive_object, plan_pick
+    from cell.core.config import PickConfig
+    from cell.sim.cell import build_cell
+    from cell.pipeline.plan import perceive_object, plan_pick
 
     _, r = pear_run
     cfg = PickConfig(object="pear", object_pose=POSE, depth_noise=0.0)
@@ -123,14 +125,14 @@ def test_an_object_too_large_is_a_plan_failure():
 
 def test_cell_hardware_rejects_an_incomplete_device():
     from cell.fake import FakeCell
-    from cell.interfaces import CellHardware
+    from cell.core.interfaces import CellHardware
 
     fc = FakeCell(shapes.pear())
 
     class NoCapture:
         calibration = fc.camera.calibration
 
-    with pytest.raises(TypeError, match="camera does not implement cell.interfaces.Camera"):
+    with pytest.raises(TypeError, match="camera does not implement cell.core.interfaces.Camera"):
         CellHardware(NoCapture(), fc.arm, fc.gripper, fc.clock)
     hw = CellHardware(fc.camera, fc.arm, fc.gripper, fc.clock)
     with pytest.raises(ValueError, match="unknown phase"):
@@ -138,9 +140,9 @@ def test_cell_hardware_rejects_an_incomplete_device():
 
 
 def test_a_force_limit_beyond_the_gripper_is_refused_before_anything_moves():
-    from cell.config import PickConfig
+    from cell.core.config import PickConfig
     from cell.fake import FakeCell
-    from cell.pipeline import run_pipeline
+    from cell.pipeline.run import run_pipeline
 
     fc = FakeCell(shapes.pear())
     r = run_pipeline(fc.hardware, PickConfig(force_limit=150.0, depth_noise=0.0))
@@ -153,7 +155,7 @@ def test_the_valley_rule_follows_the_planner_descent(pear_run):
     """The measured configuration is judged by where frictionless closing from it ends (cell.pipeline._drain_of):
     the planned grasp's own pose drains into it, a pose shifted 2 mm along x (inside its cage: pear tolerance is
     larger) too, and a gripper far away from the object closes to the outside."""
-    from cell.pipeline import _drain_of
+    from cell.pipeline.evaluate import _drain_of
     _, r = pear_run
     rep, k = r.plan.report, r.plan.grasp_index
     g = rep.grasps[k]

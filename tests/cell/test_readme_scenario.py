@@ -8,7 +8,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_readme_scenario_runs_as_documented(tmp_path):
-    from cell.scenario import load_scenario, run_scenario
+    from cell.bench.scenario import load_scenario, run_scenario
 
     text = (ROOT / "README.md").read_text(encoding="utf-8")
     blocks = re.findall(r"```toml\n(.*?)```", text, flags=re.S)

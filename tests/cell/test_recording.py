@@ -1,7 +1,7 @@
 """Run logs: telemetry buffer, .npz round trip, load errors, phase-by-phase golden-run comparison, timeline
-figure, CLIs, and that cell.recording / cell.commissioning stay free of pybullet.
+figure, CLIs, and that cell.bench.recording / cell.bench.commissioning stay free of pybullet.
 
-Synthetic runs are built from real ruckig segments (cell.motion.plan_segment, dt = 1/240 s) through the
+Synthetic runs are built from real ruckig segments (cell.pipeline.motion.plan_segment, dt = 1/240 s) through the
 TelemetryBuffer, with 'measured' = commanded through a first-order lag plus seeded noise."""
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.motion import JointLimits, plan_segment
-from cell.recording import (CHANNELS, DEFAULT_CONTACTS, FORMAT_VERSION, PHASES, RunLog, RunLogError,
-                            TelemetryBuffer, Tolerances, compare_runs, plot_timeline)
+from cell.pipeline.motion import JointLimits, plan_segment
+from cell.bench.recording import (CHANNELS, DEFAULT_CONTACTS, FORMAT_VERSION, PHASES, RunLog, RunLogError,
+                                  TelemetryBuffer, Tolerances, compare_runs, plot_timeline)
 
 ROOT = Path(__file__).resolve().parents[2]
 DT = 1.0 / 240.0
@@ -427,8 +427,8 @@ def test_plot_cli(golden, tmp_path):
 
 
 def test_modules_do_not_import_pybullet():
-    code = ("import sys, cell.recording, cell.commissioning; "
-            "bad = [m for m in ('pybullet', 'cell.robot', 'cell.sim', 'cell.pick') if m in sys.modules]; "
+    code = ("import sys, cell.bench.recording, cell.bench.commissioning; "
+            "bad = [m for m in ('pybullet', 'cell.sim.robot', 'cell.sim.simulator', 'cell.pick') if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr

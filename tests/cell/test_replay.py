@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.pick import PickConfig, run_pick
-from cell.recording import RunLog, compare_runs
+from cell.core.config import PickConfig
+from cell.sim.runner import run_pick
+from cell.bench.recording import RunLog, compare_runs
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -66,7 +67,7 @@ def test_a_displaced_object_departs_from_the_golden_run(golden):
 
 
 def test_replay_reproduces_the_plan_from_the_recorded_frame(golden):
-    from cell.replay import plan_departures, replan
+    from cell.bench.replay import plan_departures, replan
 
     path, r = golden
     log = RunLog.load(path)
@@ -96,7 +97,7 @@ def test_replay_script(golden, tmp_path):
 def test_the_arm_rate_limits_of_the_layout_bound_the_executed_motion(golden):
     """A slower arm (0.5 rad/s, 2 rad/s^2) in the cell layout: the motion is planned within it, the
     commissioning checks measure it against it, and the cycle is longer than the golden run's."""
-    from cell.config import CellLayout
+    from cell.core.config import CellLayout
 
     _, gold = golden
     r = run_pick(PickConfig(layout=CellLayout(joint_velocity_limits=0.5, joint_acceleration_limits=2.0)),
@@ -109,7 +110,7 @@ def test_the_arm_rate_limits_of_the_layout_bound_the_executed_motion(golden):
     assert checks["joint-acceleration"].passed and checks["joint-acceleration"].value <= 1.0 + 1e-3
     assert r.log.cycle_time > gold.log.cycle_time + 0.5
     # the same executed motion judged against a stricter arm fails the velocity check, naming the joint
-    from cell.commissioning import run_checks
+    from cell.bench.commissioning import run_checks
 
     strict = dict(r.log.meta["limits"], velocity=[0.4] * 7)
     bad = {c.name: c for c in run_checks(r.log, strict)}

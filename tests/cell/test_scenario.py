@@ -1,4 +1,4 @@
-"""Scenario files (cell.scenario): loading, the mapping onto PickConfig, strict one-line validation errors,
+"""Scenario files (cell.bench.scenario): loading, the mapping onto PickConfig, strict one-line validation errors,
 the expectation logic on constructed results, and run_cell.py --scenario (bad file, excluded options, a
 quick real run with a recorded log). The shipped suite itself runs in test_scenario_suite.py."""
 from __future__ import annotations
@@ -14,11 +14,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from cell.camera import CameraCalibration
-from cell.commissioning import CHECK_NAMES, Check
-from cell.config import CAMERA_MOUNT_BASE, CellLayout, Outcome, PickConfig
-from cell.scenario import (SECTIONS, Expectation, Scenario, ScenarioError, check_expectation, discover,
-                           load_scenario, parse_scenario, run_scenario)
+from cell.core.camera import CameraCalibration
+from cell.bench.commissioning import CHECK_NAMES, Check
+from cell.core.config import CAMERA_MOUNT_BASE, CellLayout, Outcome, PickConfig
+from cell.bench.scenario import (SECTIONS, Expectation, Scenario, ScenarioError, check_expectation, discover,
+                                 load_scenario, parse_scenario, run_scenario)
 from planner import shapes
 from planner.io import save_contour
 
@@ -535,7 +535,7 @@ def test_bounds_without_a_grasp_evaluation_or_log_are_unmet():
 
 # ----------------------------------------------------------------------------------------- running (quick real runs)
 def test_run_scenario_records_a_log_with_the_verdict(tmp_path):
-    from cell.recording import RunLog
+    from cell.bench.recording import RunLog
 
     s = load_scenario(SCENARIOS / "too_large.toml")
     rec = tmp_path / "logs" / "run.npz"
@@ -594,7 +594,7 @@ def test_run_cell_scenario_excludes_field_options_and_runs_one(tmp_path):
 
 
 def test_run_cell_record_without_a_scenario(tmp_path):
-    from cell.recording import RunLog
+    from cell.bench.recording import RunLog
 
     rec = tmp_path / "pf.npz"
     r = _run_cell("--pose", "0.55", "0.30", "0.0", "--record", str(rec))    # out of view: a quick perception failure
@@ -605,7 +605,7 @@ def test_run_cell_record_without_a_scenario(tmp_path):
 
 
 def test_arm_rate_limits_reach_the_layout(tmp_path):
-    from cell.scenario import load_scenario
+    from cell.bench.scenario import load_scenario
 
     f = tmp_path / "limits.toml"
     f.write_text("[cell]\njoint_velocity_limits = [1.0, 1.0, 1.2, 1.5, 2.0, 2.5, 2.5]\n"
@@ -619,7 +619,7 @@ def test_a_golden_run_in_the_expectations(tmp_path):
     """Record a golden run of a scenario, then run the scenario against it: no departure; the same scenario
     with the part displaced departs from it (each departure one failure line); a missing golden file is a
     load error naming [expect].golden."""
-    from cell.scenario import load_scenario, run_scenario
+    from cell.bench.scenario import load_scenario, run_scenario
 
     base = "[[objects]]\nshape = \"pear\"\npose = [0.55, 0.0, 20.0]\n"
     rec = tmp_path / "golden.npz"

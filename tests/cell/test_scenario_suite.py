@@ -1,8 +1,8 @@
-"""The shipped scenario suite (scenarios/*.toml) run end to end, and the pytest plugin (cell.pytest_plugin)
-driven as a user would: ``pytest -p cell.pytest_plugin --scenarios DIR`` in a subprocess.
+"""The shipped scenario suite (scenarios/*.toml) run end to end, and the pytest plugin (cell.bench.pytest_plugin)
+driven as a user would: ``pytest -p cell.bench.pytest_plugin --scenarios DIR`` in a subprocess.
 
 (pytest >= 8 refuses ``pytest_plugins`` outside the root conftest, so this module does not load the plugin:
-it parametrises over :func:`cell.pytest_plugin.collect_params` and runs :func:`check_scenario` directly.)
+it parametrises over :func:`cell.bench.pytest_plugin.collect_params` and runs :func:`check_scenario` directly.)
 The suite takes ~25 s on 2 cores (each scenario 0.4-6 s)."""
 from __future__ import annotations
 
@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from cell.commissioning import CHECK_NAMES
-from cell.config import Outcome
-from cell.pytest_plugin import DEFAULT_SCENARIOS, check_scenario, collect_params
+from cell.bench.commissioning import CHECK_NAMES
+from cell.core.config import Outcome
+from cell.bench.pytest_plugin import DEFAULT_SCENARIOS, check_scenario, collect_params
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT / "scenarios"
@@ -96,7 +96,7 @@ def tiny_suite(tmp_path):
 
 def _pytest(*args, cwd):
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
-    return subprocess.run([sys.executable, "-m", "pytest", "-p", "cell.pytest_plugin", "-p", "no:cacheprovider",
+    return subprocess.run([sys.executable, "-m", "pytest", "-p", "cell.bench.pytest_plugin", "-p", "no:cacheprovider",
                            *args], capture_output=True, text=True, cwd=cwd, timeout=300, env=env)
 
 

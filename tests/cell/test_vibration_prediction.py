@@ -1,5 +1,5 @@
-"""Prediction under vibration and pushes: the displacement envelope (cell.disturbance) and the experiment's
-envelope prediction (cell.experiment._predict)."""
+"""Prediction under vibration and pushes: the displacement envelope (cell.sim.disturbance) and the experiment's
+envelope prediction (cell.experiments.predict.predict_outcome)."""
 from __future__ import annotations
 
 import math
@@ -8,9 +8,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from cell.config import Vibration
-from cell.disturbance import (G, envelope, poisson_quantile, push_excursion, set_offsets, shake_excursion,
-                              sim_table_gain)
+from cell.core.config import Vibration
+from cell.sim.disturbance import (G, envelope, poisson_quantile, push_excursion, set_offsets, shake_excursion,
+                                  sim_table_gain)
 
 MU, MASS = 0.4, 0.1
 
@@ -120,11 +120,11 @@ def test_envelope_covers_are_nested_as_the_envelope_grows():
 # ----------------------------------------------------------------------------------------------- prediction
 @pytest.fixture(scope="module")
 def pear_plans():
-    """A caging plan of the pear (planner only, no cell) in the shape cell.experiment._predict reads."""
+    """A caging plan of the pear (planner only, no cell) in the shape cell.experiments.predict.predict_outcome reads."""
     from planner import analyze, gripper_from_dict, load_contour
     from planner.target import plan_target
 
-    from cell.resources import data_dir
+    from cell.core.resources import data_dir
 
     report = analyze(load_contour(data_dir() / "contours" / "pear.contour.json"),
                      gripper_from_dict({"type": "equilateral", "sigma_max": 0.12}))
@@ -143,14 +143,14 @@ def _shake(A, direction=None):
 def test_zero_envelope_leaves_the_old_prediction_unchanged(pear_plans):
     from planner.target import OUTCOME_NAMES, predict
 
-    from cell.experiment import _predict
+    from cell.experiments.predict import predict_outcome
 
     plans, plan = pear_plans
     t = plan.tolerance
     for d in [(0, 0, 0), (0.5 * t, 0, 0), (0, -t, 0), (1.5 * t, 0.5 * t, 0), (0, 0, 0.3 * t / plan.char_length)]:
-        old = _predict(plans, "caging", d)
+        old = predict_outcome(plans, "caging", d)
         for env in (None, envelope({}, table_friction=MU, mass=MASS), _shake(0.0, 1.0)):
-            assert _predict(plans, "caging", d, env) == old
+            assert predict_outcome(plans, "caging", d, env) == old
         assert old["disturbance_model"] == "none" and old["envelope"] is None and not old["uncertain"]
         assert old["predicted"] == old["predicted_nominal"]
         if old["target_clearance_mm"] > 0:
@@ -158,7 +158,7 @@ def test_zero_envelope_leaves_the_old_prediction_unchanged(pear_plans):
 
 
 def test_a_larger_amplitude_never_predicts_success_where_a_smaller_one_does_not(pear_plans):
-    from cell.experiment import _predict
+    from cell.experiments.predict import predict_outcome
 
     plans, plan = pear_plans
     t = plan.tolerance
@@ -167,7 +167,7 @@ def test_a_larger_amplitude_never_predicts_success_where_a_smaller_one_does_not(
         for m in (0.0, 0.7):
             d = (m * t * math.cos(a_dir), m * t * math.sin(a_dir), 0.0)
             for axis in (None, 0.7):
-                preds = [_predict(plans, "caging", d, _shake(A, axis)) for A in amps]
+                preds = [predict_outcome(plans, "caging", d, _shake(A, axis)) for A in amps]
                 ok = [p["predicted"] == "predicted-grasp" for p in preds]
                 assert all(not (b and not a) for a, b in zip(ok, ok[1:])), (d, axis, ok)
                 fr = [p["success_fraction_any_direction"] for p in preds[1:]]
@@ -177,37 +177,37 @@ def test_a_larger_amplitude_never_predicts_success_where_a_smaller_one_does_not(
 def test_the_envelope_prediction_is_the_set_test_on_the_cage_slice(pear_plans):
     from planner.target import predict
 
-    from cell.experiment import _predict
+    from cell.experiments.predict import predict_outcome
 
     plans, plan = pear_plans
     # a shake far inside the cage: success, guaranteed; a shake beyond the finger clearance along the
     # axis of a finger: a finger meets the object
-    small = _predict(plans, "caging", (0, 0, 0), _shake(0.2 * plan.tolerance_xy, 0.0))
+    small = predict_outcome(plans, "caging", (0, 0, 0), _shake(0.2 * plan.tolerance_xy, 0.0))
     assert small["predicted"] == "predicted-grasp" and small["guaranteed"] and small["disturbance_model"] == "envelope"
     assert small["envelope"]["direction_source"] == "cell" and small["envelope"]["samples"] >= 3
-    big = _predict(plans, "caging", (0, 0, 0), _shake(0.03))
+    big = predict_outcome(plans, "caging", (0, 0, 0), _shake(0.03))
     assert big["predicted"] == "finger-on-object" and big["predicted_any_direction"] == "finger-on-object"
     assert big["success_fraction_any_direction"] == 0.0 and not big["guaranteed"]
     # straddling: some axes succeed, others do not -> uncertain; the any-axis prediction is not success
     env = _shake(1.1 * plan.tolerance_xy)
-    p = _predict(plans, "caging", (0, 0, 0), env)
+    p = predict_outcome(plans, "caging", (0, 0, 0), env)
     fr = p["success_fraction_any_direction"]
     if 0 < fr < 1:
         assert p["uncertain"] and p["predicted_any_direction"] != "predicted-grasp"
     # a known axis: the slice lookups along its segment, every finger the planner's margin clear
     from planner.target import displaced_gripper_poses
 
-    from cell.experiment import _ENVELOPE_CLEARANCE, _envelope_step
+    from cell.experiments.predict import ENVELOPE_CLEARANCE, envelope_step
 
     report = plans.caging.report
     for frac in (0.3, 0.6, 0.9):
         env = _shake(frac * plan.tolerance_xy, 0.4)
-        offs = env.offsets(_envelope_step(plans, "caging"))
+        offs = env.offsets(envelope_step(plans, "caging"))
         D = np.c_[offs, np.zeros(len(offs))]
         poses = displaced_gripper_poses(plan.pose, D, tuple(report.contour.centroid))
         clr = report.contour.signed_distance(report.gripper.fingers(poses, plan.sigma_t))[0].min(axis=-1)
-        ok = bool((predict(plan, D) == 0).all() and (clr > _ENVELOPE_CLEARANCE).all())
-        p = _predict(plans, "caging", (0, 0, 0), env)
+        ok = bool((predict(plan, D) == 0).all() and (clr > ENVELOPE_CLEARANCE).all())
+        p = predict_outcome(plans, "caging", (0, 0, 0), env)
         assert (p["predicted"] == "predicted-grasp") == ok, frac
         assert p["envelope"]["min_clearance_mm"] == pytest.approx(clr.min() * 1e3)
         assert p["envelope"]["samples"] == len(offs)
@@ -217,7 +217,8 @@ def test_the_envelope_prediction_is_the_set_test_on_the_cage_slice(pear_plans):
 def test_trials_record_what_the_prediction_assumed():
     """Two cell trials (pear, caging, seed 0): no vibration keeps the displacement-only prediction; a 4 mm
     shake at 5 Hz is predicted from its envelope (the cell's axis) and the record says so."""
-    from cell.experiment import TrialSpec, run_trial
+    from cell.experiments.spec import TrialSpec
+    from cell.experiments.trial import run_trial
 
     pick = {"object_pose": [0.55, 0.0, 0.4], "table_friction": 0.4}
     still = run_trial(TrialSpec(strategy="caging", seed=0, pick=pick))

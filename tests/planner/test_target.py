@@ -7,7 +7,7 @@ from planner.grippers import EquilateralGripper, TwoFingerGripper
 from planner.shapes import peanut, pear, star
 from planner.target import (ESCAPES, FINGER_ON_OBJECT, PREDICTED, TargetError, _directions,
                             displaced_gripper_poses, in_cage, plan_target, predict, rank_grasps)
-from planner.topology import _Descender
+from planner.descent import Descender
 
 
 @pytest.fixture(scope="module")
@@ -18,7 +18,7 @@ def pear_eq():
 
 def _exact_drain(report, poses, sigma):
     """Closing descent from each gripper pose at ``sigma`` (exact; None where a finger is inside)."""
-    desc = _Descender(report.contour, report.gripper, [g.grasp for g in report.grasps])
+    desc = Descender(report.contour, report.gripper, [g.grasp for g in report.grasps])
     out = []
     for p in poses:
         F = report.gripper.fingers(np.asarray(p), sigma)
@@ -216,7 +216,7 @@ def test_target_on_a_perceived_l_shape_has_a_real_tolerance():
     poses = displaced_gripper_poses(p.pose, disp, p.centroid)
     # every closing from there ends in the grasp: at it, or (nearly straight sides make a flat family of
     # minima around it) stalled within 0.05 mm of its sigma_0; never outside, never in another grasp
-    desc = _Descender(rep.contour, rep.gripper, [g.grasp for g in rep.grasps])
+    desc = Descender(rep.contour, rep.gripper, [g.grasp for g in rep.grasps])
     for q in poses:
         r = desc.run(np.r_[q, p.sigma_t], {})
         assert r.label == k or (r.label == -2 and abs(r.sigma - rep.grasps[k].sigma0) < 5e-5), (r.label, r.sigma)

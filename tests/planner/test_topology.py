@@ -5,7 +5,8 @@ import pytest
 from planner import analyze
 from planner.grippers import EquilateralGripper, ParallelJawGripper, TwoFingerGripper
 from planner.shapes import ellipse, peanut, pear, star
-from planner.topology import OUTSIDE, _Descender, assign_punctures, side_starts
+from planner.descent import Descender
+from planner.topology import OUTSIDE, assign_punctures, side_starts
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +38,7 @@ def test_peanut_waist_grasp_and_its_saddle_puncture(peanut_two):
     assert g.sigma1 > g.sigma0
     # the waist: both contacts on the concave neck, squeezing across it (gripper axis ~ vertical)
     assert abs(np.cos(g.grasp.pose[2])) < 0.2
-    desc = _Descender(r.contour, r.gripper, [g.grasp])
+    desc = Descender(r.contour, r.gripper, [g.grasp])
     labels = []
     for q0, act in side_starts(r.contour, r.gripper, g.puncture, list(r.chains)):
         assert q0[3] < g.sigma1
@@ -50,7 +51,7 @@ def test_peanut_waist_grasp_and_its_saddle_puncture(peanut_two):
 def test_closing_from_inside_the_cage_ends_in_the_grasp(peanut_two):
     r = peanut_two
     g = r.grasps[0]
-    desc = _Descender(r.contour, r.gripper, [g.grasp])
+    desc = Descender(r.contour, r.gripper, [g.grasp])
     rng = np.random.default_rng(0)
     sig = g.sigma0 + 0.5 * (g.sigma1 - g.sigma0)
     hits = 0
@@ -105,7 +106,7 @@ def test_relabelled_copies_are_one_grasp():
             assert np.linalg.norm(poses[a] - poses[b]) > 1e-6
     # the grasp seen under another labelling (theta + 2 pi/3) is matched to the same grasp
     g = r.grasps[0]
-    desc = _Descender(r.contour, r.gripper, [g.grasp])
+    desc = Descender(r.contour, r.gripper, [g.grasp])
     q = np.r_[g.grasp.pose, g.sigma0]
     q[2] += 2 * np.pi / 3
     assert desc._match(q) == 0

@@ -1,0 +1,283 @@
+"""Pipeline stages evaluate, lift and classify: :func:`evaluate_grasp`, :func:`lift_object`, :func:`classify`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.grippers import Gripper
+
+from cell.core.config import Fault, Outcome, PickConfig, jsonable
+from cell.core.interfaces import CellHardware
+from cell.core.frames import planar_apply, planar_compose, planar_inverse, planar_rot, pose_xyz_yaw, wrap_angle
+from cell.pipeline.execute import ClosingLog, MotionPlan
+from cell.pipeline.plan import PerceptionState, PickPlan
+
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "GraspEvaluation", "LiftCheck", "evaluate_grasp", "lift_object", "classify",
+]
+
+_jsonable = jsonable
+_Fault = Fault
+
+# 2D rigid motions (x, y, theta) of cell.core.frames, by their short names here
+_rot, _apply, _inverse, _compose, _wrap = planar_rot, planar_apply, planar_inverse, planar_compose, wrap_angle
+
+# =========================================================================================== evaluation
+@dataclass(frozen=True, eq=False)
+class GraspEvaluation:
+    """The closed grasp against the prediction (errors in mm / deg; fingers in the robot's order).
+
+    sigma_final (m), sigma_error_mm = sigma_final - sigma_0. finger_errors_mm: each finger centre's distance
+    to its predicted centre (planner fingers at (grasp pose, sigma_0), carried by the object's measured
+    motion since perception). contact_errors_mm: distance of each finger's measured contact point on the
+    object (force-weighted) to the predicted contact point (predicted centre - finger radius x normal);
+    NaN if that finger touches nothing. in_contact, contact_forces (N): finger-object contacts.
+    expected_contacts: fingers that touch at the predicted grasp. nearest_grasp: index of the report's grasp
+    nearest to the final configuration (max finger distance over relabelled copies), nearest_distance_mm.
+    position_error_mm, angle_error_deg: gripper pose relative to the object vs the planned grasp.
+    reference_grasp: the accepted grasp (PickPlan.accepted) the errors are measured against: the one nearest
+    to the final configuration.
+    object_motion: the object's motion since perception: displacement of its perceived centroid (dx, dy)
+    (m) and rotation dtheta (rad), displacement and pushing during closing included.
+    drain_grasp: where the planner's frictionless closing descent from the measured final configuration (gripper
+    pose relative to the object, sigma_final, opened by drain_opened_mm until every finger clears the perceived
+    outline) ends: a grasp index, -1 outside, -2 unknown. A grasp held off its pose but in the valley of sigma
+    that drains into the predicted grasp (friction stopped the fingers on a nearly flat slope) is that grasp."""
+
+    sigma_final: float
+    sigma_error_mm: float
+    finger_errors_mm: tuple[float, ...]
+    contact_errors_mm: tuple[float, ...]
+    in_contact: tuple[bool, ...]
+    contact_forces: tuple[float, ...]
+    expected_contacts: tuple[bool, ...]
+    nearest_grasp: int
+    nearest_distance_mm: float
+    position_error_mm: float
+    angle_error_deg: float
+    angle_tolerance_deg: float
+    object_motion: tuple[float, float, float]
+    predicted_world: np.ndarray = field(repr=False, default=None)
+    fingers_world: np.ndarray = field(repr=False, default=None)
+    reference_grasp: int = -1
+    drain_grasp: int = -2
+    drain_opened_mm: float = float("nan")
+
+    def to_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return _jsonable(d)
+
+
+def _drain_of(report, pose, sigma: float) -> tuple[int, float]:
+    """Where the planner's closing descent from the measured final configuration ends: the grasp index (or
+    OUTSIDE -1 / UNKNOWN -2), after opening it just enough (0.25 mm steps, at most 2 mm) that every finger is
+    clear of the perceived outline (measured contacts sit a hair inside it). Also the opening used (mm)."""
+    from planner.descent import UNKNOWN, Descender
+    desc = Descender(report.contour, report.gripper, [g.grasp for g in report.grasps])
+    for k in range(9):
+        q = np.array([pose[0], pose[1], pose[2], sigma + 2.5e-4 * k])
+        gaps, _ = desc.signed_gaps(q)
+        if np.all(gaps > 0):
+            return int(desc.run(q, {}, record=False).label), 0.25 * k
+    return int(UNKNOWN), float("nan")
+
+
+def motion_since_perception(hw: CellHardware, state: PerceptionState) -> tuple[float, float, float]:
+    """The object's planar rigid motion (x, y, theta) since perception, from the cell's ground truth;
+    the identity when the cell has none (the object is assumed where it was perceived)."""
+    if hw.truth is None or state.true_pose is None:
+        return 0.0, 0.0, 0.0
+    x, y, th, _ = hw.truth.object_pose()
+    return _compose((x, y, th), _inverse(state.true_pose))
+
+
+def _centroid_motion(M, state: PerceptionState) -> tuple[float, float, float]:
+    c = np.asarray(state.perception.contour.centroid, dtype=float)
+    d = _apply(M, c[None])[0] - c
+    return float(d[0]), float(d[1]), float(M[2])
+
+
+def _copy_fingers(gripper: Gripper, pose, sigma: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(pose copy, fingers (n, 2)) for every relabelled copy of a configuration."""
+    out = []
+    for k in range(gripper.copies):
+        pk = np.array([pose[0], pose[1], pose[2] + k * gripper.symmetry_period])
+        out.append((pk, gripper.fingers(pk, sigma)))
+    return out
+
+
+def evaluate_grasp(hw: CellHardware, plan: PickPlan, state: PerceptionState) -> GraspEvaluation:
+    """Measure the closed grasp and compare it with the plan (see GraspEvaluation)."""
+    report, gripper = plan.report, plan.report.gripper
+    g = hw.gripper
+    M = motion_since_perception(hw, state)
+    Minv = _inverse(M)
+    sigma = g.sigma()
+    Fw = np.asarray(g.finger_positions())[:, :2]
+    Fc = _apply(Minv, Fw)                                   # actual finger centres, perception frame
+    # nearest grasp over all grasps and relabelled copies (finger labels = the robot's)
+    best = (math.inf, -1, None)
+    planned = (math.inf, None, None)
+    for i, gr in enumerate(report.grasps):
+        for pk, P in _copy_fingers(gripper, gr.grasp.pose, gr.sigma0):
+            D = float(np.max(np.linalg.norm(Fc - P, axis=1)))
+            if D < best[0]:
+                best = (D, i, pk)
+            if i in plan.accepted and D < planned[0]:
+                planned = (D, pk, P, i)
+    _, pk, P, ref = planned
+    ref_grasp = report.grasps[ref]
+    finger_err = np.linalg.norm(Fc - P, axis=1)
+    # which fingers touch at the prediction, and where (finger-contour parameter -> object surface point)
+    _, mapping = gripper.canonical_relabel(pk)
+    cdict = ref_grasp.grasp.contacts_dict()
+    rho = g.params.finger_radius
+    expected = np.array([mapping[k] in cdict for k in range(gripper.n_fingers)])
+    pred_contact = P.copy()
+    for k in range(gripper.n_fingers):
+        s = cdict.get(mapping[k])
+        if s is not None:
+            n = report.contour.normal(np.array([s]))[0]
+            pred_contact[k] = P[k] - rho * n / np.linalg.norm(n)
+    contacts = list(g.contacts())
+    n_f = gripper.n_fingers
+    force = np.zeros(n_f)
+    wsum = np.zeros((n_f, 2))
+    wtot = np.zeros(n_f)
+    in_contact = np.zeros(n_f, dtype=bool)
+    for c in contacts:
+        force[c.finger] += c.normal_force
+        in_contact[c.finger] = True
+        if c.position is not None:
+            wgt = max(c.normal_force, 1e-9)
+            wsum[c.finger] += wgt * np.asarray(c.position[:2])
+            wtot[c.finger] += wgt
+    contact_err = np.full(n_f, np.nan)
+    for k in range(n_f):
+        if wtot[k] > 0:
+            cw = wsum[k] / wtot[k]
+            contact_err[k] = float(np.linalg.norm(_apply(Minv, cw[None])[0] - pred_contact[k]))
+    # gripper pose relative to the object vs the planned grasp copy
+    tx, ty, _, yaw = pose_xyz_yaw(*hw.arm.tcp_pose())
+    gc = _compose(Minv, (float(tx), float(ty), float(yaw)))
+    pos_err = float(np.hypot(gc[0] - pk[0], gc[1] - pk[1]))
+    ang_err = float(_wrap(gc[2] - pk[2]))
+    drain, opened = _drain_of(report, gc, float(sigma))
+    return GraspEvaluation(
+        sigma_final=float(sigma), sigma_error_mm=(sigma - ref_grasp.sigma0) * 1e3,
+        finger_errors_mm=tuple(float(v) * 1e3 for v in finger_err),
+        contact_errors_mm=tuple(float(v) * 1e3 for v in contact_err),
+        in_contact=tuple(bool(v) for v in in_contact), contact_forces=tuple(float(v) for v in force),
+        expected_contacts=tuple(bool(v) for v in expected), nearest_grasp=int(best[1]),
+        nearest_distance_mm=best[0] * 1e3, position_error_mm=pos_err * 1e3, angle_error_deg=math.degrees(ang_err),
+        angle_tolerance_deg=math.degrees(plan.angle_tolerance), object_motion=_centroid_motion(M, state),
+        predicted_world=_apply(M, P), fingers_world=Fw, reference_grasp=int(ref), drain_grasp=drain,
+        drain_opened_mm=opened)
+
+
+# =========================================================================================== lift
+@dataclass(frozen=True)
+class LiftCheck:
+    """The lift: tcp and object rise (m, the object's centre of mass), its slip relative to the tcp during the
+    lift (mm, of the centre of mass), its tilt from upright after the lift (deg), whether the mean of the
+    finger centres lies inside the object's outline (carried by its measured motion; reported only: a grasp in
+    a concavity holds the part with the mean outside it), how many fingers touch it, and ``held``: the part is
+    judged from the contacts and its motion with the gripper: >= 2 fingers touch it and it rose with the
+    gripper (>= 80 % of the tcp's rise)."""
+
+    tcp_rise: float
+    object_rise: float
+    slip_mm: float
+    tilt_deg: float
+    between_fingers: bool
+    fingers_in_contact: int
+    held: bool
+
+
+def _tilt_deg(quaternion) -> float:
+    """Angle (deg) between a frame's z axis and the world z axis."""
+    x, y, z, w = (float(v) for v in quaternion)
+    zz = 1.0 - 2.0 * (x * x + y * y)
+    return math.degrees(math.acos(float(np.clip(zz, -1.0, 1.0))))
+
+
+def lift_object(hw: CellHardware, motion: MotionPlan, state: PerceptionState, config: PickConfig) -> LiftCheck:
+    """('lift') Lift by config.lift_height with the fingers still squeezing and check the object came up
+    between the fingers (the simulated cell switches the finger friction to lift_friction). Without
+    ground truth the object is taken to rise with the tcp while >= 2 fingers touch it."""
+    g = hw.gripper
+    hw.phase("lift")
+    tcp0 = hw.arm.tcp_pose()[0]
+    com0 = np.asarray(hw.truth.object_state()[0]) if hw.truth is not None else None
+    hw.arm.execute(motion.lift, settle_s=0.3)
+    hw.phase("hold")
+    tcp1 = hw.arm.tcp_pose()[0]
+    n_touch = len({c.finger for c in g.contacts()})
+    tcp_rise = float(tcp1[2] - tcp0[2])
+    if com0 is not None:
+        com1, q1 = hw.truth.object_state()
+        com1 = np.asarray(com1)
+        tilt = _tilt_deg(q1)
+        obj_rise = float(com1[2] - com0[2])
+        slip = float(np.linalg.norm((com1 - tcp1) - (com0 - tcp0)))
+    else:
+        tilt, slip = 0.0, 0.0
+        obj_rise = tcp_rise if n_touch >= 2 else 0.0
+    M = motion_since_perception(hw, state)
+    mid = _apply(_inverse(M), np.asarray(g.finger_positions())[:, :2].mean(axis=0)[None])   # perception frame
+    between = bool(state.perception.contour.contains(mid)[0])
+    held = obj_rise >= 0.8 * tcp_rise and n_touch >= 2
+    return LiftCheck(tcp_rise, obj_rise, slip * 1e3, tilt, bool(between), int(n_touch), bool(held))
+
+
+# =========================================================================================== outcome
+def classify(plan: PickPlan, ev: GraspEvaluation, lift: LiftCheck, closing: ClosingLog,
+             config: PickConfig) -> tuple[Outcome, str]:
+    """The outcome and a one-line reason (see the module doc)."""
+    if closing.closed_on_nothing:
+        return Outcome.LOST, "the fingers closed to the stroke limit on nothing"
+    if not lift.held:
+        why = []
+        if lift.object_rise < 0.8 * lift.tcp_rise:
+            why.append(f"object rose {lift.object_rise * 1e3:.1f} of {lift.tcp_rise * 1e3:.1f} mm")
+        if lift.fingers_in_contact < 2:
+            why.append(f"{lift.fingers_in_contact} finger(s) in contact")
+        return Outcome.LOST, "lift failed: " + ", ".join(why)
+    if ev.nearest_grasp not in plan.accepted:
+        planned = (f"grasp {plan.grasp_index}" if len(plan.accepted) == 1
+                   else f"grasps {sorted(plan.accepted)} of grasp {plan.grasp_index}'s cage")
+        return Outcome.GRASPED_OTHER, (f"held in grasp {ev.nearest_grasp} (fingers {ev.nearest_distance_mm:.1f} mm "
+                                       f"from it), not the planned {planned}")
+    tol = config.sigma_tolerance * 1e3
+    if abs(ev.sigma_error_mm) > tol:
+        return Outcome.GRASPED_OTHER, (f"held near grasp {plan.grasp_index} but sigma is {ev.sigma_error_mm:+.2f} mm "
+                                       f"off sigma_0 (tolerance {tol:.2f} mm)")
+    # off the grasp's pose at its sigma: still the predicted grasp when frictionless closing from the measured
+    # configuration ends in it (friction stopped the fingers along a nearly flat valley of sigma leading there)
+    in_valley = ev.drain_grasp in plan.accepted
+    valley = (f"; {ev.position_error_mm:.2f} mm / {ev.angle_error_deg:+.1f} deg off its pose, in its valley "
+              f"(closing from the measured configuration ends in grasp {ev.drain_grasp})")
+    off = ""
+    if ev.position_error_mm > config.position_tolerance * 1e3:
+        if not in_valley:
+            return Outcome.GRASPED_OTHER, (f"held near grasp {plan.grasp_index} but the gripper is "
+                                           f"{ev.position_error_mm:.2f} mm off its pose")
+        off = valley
+    if abs(ev.angle_error_deg) > ev.angle_tolerance_deg:
+        if not in_valley:
+            return Outcome.GRASPED_OTHER, (f"held near grasp {plan.grasp_index} but turned "
+                                           f"{ev.angle_error_deg:+.1f} deg (tolerance {ev.angle_tolerance_deg:.1f} deg)")
+        off = valley
+    worst = max(ev.finger_errors_mm)
+    return Outcome.GRASPED_PREDICTED, (f"closed into grasp {plan.grasp_index}: sigma {ev.sigma_error_mm:+.2f} mm, "
+                                       f"fingers within {worst:.2f} mm of the prediction, lift held{off}")
+
+

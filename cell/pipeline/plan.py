@@ -1,0 +1,278 @@
+"""Pipeline stages perceive and plan: :func:`perceive_object` (camera -> PerceptionState) and
+:func:`plan_pick` (planner report and target -> PickPlan).
+"""
+from __future__ import annotations
+
+import importlib
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from planner import analyze
+from planner.contour import Contour
+from planner.grippers import Gripper
+from planner.types import CagingReport, Grasp
+
+from cell.core.camera import Frame
+from cell.core.config import TABLE_TOP_Z, Fault, PickConfig, jsonable
+from cell.core.gripper_params import GripperParams
+from cell.core.interfaces import CellHardware
+from cell.core.frames import planar_apply, planar_compose, planar_inverse, planar_rot, wrap_angle
+from cell.pipeline.perception import Perception, perceive
+
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "PerceptionState", "PickPlan", "PlanError", "perceive_object", "plan_pick", "grasp_angle_tolerance", "STAGES",
+]
+
+_jsonable = jsonable
+_Fault = Fault
+
+# 2D rigid motions (x, y, theta) of cell.core.frames, by their short names here
+_rot, _apply, _inverse, _compose, _wrap = planar_rot, planar_apply, planar_inverse, planar_compose, wrap_angle
+
+
+#: the hook points of run_pipeline's ``on_stage(name, run)`` callback, in order
+STAGES = ("perceived", "planned", "motion-planned", "closed", "evaluated", "lifted")
+
+
+
+@dataclass(frozen=True, eq=False)
+class PerceptionState:
+    """What was perceived, and the object's true pose at that moment (for the evaluation).
+
+    perception: cell.pipeline.perception.Perception (table frame). frame: the camera frame. true_pose: object
+    link pose (x, y, theta) when the image was taken (simulator ground truth). wall_s: wall seconds."""
+
+    perception: Perception
+    frame: Frame
+    true_pose: tuple[float, float, float] | None
+    wall_s: float
+
+
+def perceive_object(hw: CellHardware, config: PickConfig, calibration=None) -> PerceptionState:
+    """Capture a camera frame and perceive the object to pick (the one nearest ``config.pick_near`` when
+    given, else the only one); PerceptionError if it cannot. ``calibration``: the calibration the
+    perception believes (default the camera's own). true_pose: the truth's object pose (None without)."""
+    t0 = time.perf_counter()
+    frame = hw.camera.capture()
+    cal = hw.camera.calibration if calibration is None else calibration
+    radius = hw.gripper.params.finger_radius + config.margin
+    # a 3-D part is planned on the outline of its slab above the fingertips (config.outline_height_for)
+    slab = config.outline_height_for if (config.outline_height is not None or config.is_mesh_part) else None
+    per = perceive(frame, cal, TABLE_TOP_Z, finger_radius=radius, pick_near=config.pick_near, outline_height=slab)
+    true = None
+    if hw.truth is not None:
+        x, y, th, _ = hw.truth.object_pose()
+        true = (x, y, th)
+    return PerceptionState(per, frame, true, time.perf_counter() - t0)
+
+
+# =========================================================================================== planning
+@dataclass(frozen=True, eq=False)
+class PickPlan:
+    """The caging target (table frame, m / rad).
+
+    grasp_index, grasp: the chosen immobilizing grasp of ``report``. pose: target gripper pose (x, y, theta)
+    (theta in [0, symmetry period) as the planner gives it; the motion picks the equivalent tcp yaw).
+    sigma_t: target opening (m). sigma0, sigma1: the grasp's opening and its puncture's (None: no puncture
+    below sigma_max). clearance: smallest finger-to-object distance at the target (m). tolerance: the
+    planner's displacement tolerance (m, NaN for the midpoint rule). angle_tolerance: rotation (rad) about
+    the grasp over which sigma stays within the sigma tolerance (used to judge the final grasp).
+    source: 'planner.target' or 'midpoint'. external: planner.target.Plan when used.
+    accept: the report's grasps that count as the planned one (closing from the target may end in any of
+    them: the grasp and the younger grasps its cage absorbed below sigma_t; planner.target.Plan.success).
+    """
+
+    grasp_index: int
+    grasp: Grasp
+    pose: tuple[float, float, float]
+    sigma_t: float
+    sigma0: float
+    sigma1: float | None
+    clearance: float
+    tolerance: float
+    angle_tolerance: float
+    source: str
+    report: CagingReport = field(repr=False)
+    external: Any = field(default=None, repr=False)
+    wall_s: float = 0.0
+    accept: frozenset | None = None
+
+    @property
+    def accepted(self) -> frozenset:
+        """The grasp indices that count as the planned grasp (``accept``, default just ``grasp_index``)."""
+        return self.accept if self.accept else frozenset({self.grasp_index})
+
+    def predicted_fingers(self) -> np.ndarray:
+        """Planner finger centres (n, 2) at (grasp pose, sigma0), perception table frame."""
+        return self.report.gripper.fingers(np.asarray(self.grasp.grasp.pose), self.sigma0)
+
+    def target_fingers(self) -> np.ndarray:
+        """Finger centres (n, 2) at the target (pose, sigma_t)."""
+        return self.report.gripper.fingers(np.asarray(self.pose), self.sigma_t)
+
+    def to_dict(self) -> dict:
+        return _jsonable({
+            "grasp_index": self.grasp_index, "pose": self.pose, "sigma_t": self.sigma_t, "sigma0": self.sigma0,
+            "sigma1": self.sigma1, "grasp_pose": self.grasp.grasp.pose, "grasp_kind": self.grasp.grasp.kind,
+            "clearance": self.clearance, "tolerance": self.tolerance,
+            "angle_tolerance_deg": math.degrees(self.angle_tolerance), "source": self.source,
+            "n_grasps": len(self.report.grasps), "accepted_grasps": sorted(int(k) for k in self.accepted),
+            "persistence": self.grasp.persistence if self.grasp.death_sigma is not None else None,
+            "grasps": [{"sigma0": g.sigma0, "sigma1": g.sigma1, "pose": g.grasp.pose} for g in self.report.grasps]})
+
+
+class PlanError(Exception):
+    """The planner gave no usable grasp or target (becomes the ``plan-failure`` outcome)."""
+
+
+_PlanError = PlanError  # the name used inside this module
+
+
+def _target_module(mode: str):
+    """planner.target when it should be used (module exists and provides plan_target), else None."""
+    if mode == "midpoint":
+        return None
+    try:
+        mod = importlib.import_module("planner.target")
+    except ImportError:
+        mod = None
+    if mod is None or not hasattr(mod, "plan_target"):
+        if mode == "planner":
+            raise _PlanError("target 'planner' requested but planner.target.plan_target is not available")
+        return None
+    return mod
+
+
+def _clearance(contour: Contour, gripper: Gripper, pose, sigma: float) -> float:
+    F = gripper.fingers(np.asarray(pose, dtype=float), sigma)
+    return float(contour.signed_distance(F)[0].min())
+
+
+def grasp_angle_tolerance(report: CagingReport, grasp: Grasp, sigma_tol: float,
+                          lo: float = math.radians(1.0), hi: float = math.radians(45.0)) -> float:
+    """How far (rad) the gripper may turn relative to the object about the grasp while sigma stays within
+    ``sigma_tol`` of sigma_0 on the grasp's contact stratum: a three-finger grasp walks its F_123 chain, a
+    two-finger one samples the contact pair's neighbourhood. Clamped to [lo, hi]; ``hi`` if undetermined."""
+    cp = grasp.grasp
+    contour, gripper = report.contour, report.gripper
+    s0 = cp.sigma
+    try:
+        if cp.kind == "three-finger" and cp.chain is not None and cp.chain_position is not None:
+            ch = report.chains[cp.chain]
+            th = np.unwrap(np.asarray(ch.poses)[:, 2])
+            sig = np.asarray(ch.sigma)
+            m = len(sig)
+            i0 = int(round(cp.chain_position)) % m
+            best = 0.0
+            for step in (1, -1):
+                i, travelled = i0, 0
+                while travelled < m:
+                    j = i + step
+                    if not ch.closed and not 0 <= j < m:
+                        break
+                    j %= m
+                    if sig[j] > s0 + sigma_tol:
+                        break
+                    d = th[j] - th[i0]
+                    if ch.closed and abs(j - i0) > m // 2:     # crossed the seam of a closed loop
+                        d = _wrap(d)
+                    best = max(best, abs(float(d)))
+                    i, travelled = j, travelled + 1
+            return float(np.clip(best, lo, hi))
+        if cp.kind == "two-finger" and len(cp.fingers) == 2:
+            (i, j), (si, sj) = cp.fingers, cp.contacts
+            ds = np.linspace(-0.8, 0.8, 65)
+            A, B = np.meshgrid(si + ds, sj + ds, indexing="ij")
+            fi, fj = contour.eval(A.ravel() % contour.n), contour.eval(B.ravel() % contour.n)
+            pose, sigma, valid = gripper.pose_from_pair(i, j, fi, fj)
+            ok = valid & (sigma <= s0 + sigma_tol)
+            if not ok.any():
+                return hi
+            period = gripper.symmetry_period
+            d = (pose[ok, 2] - cp.pose[2] + period / 2) % period - period / 2
+            return float(np.clip(np.max(np.abs(d)), lo, hi))
+    except Exception as exc:  # an estimate only: never let it break a run
+        log.debug("angle tolerance estimate failed: %s", exc)
+    return hi
+
+
+#: how many of the most persistent grasps plan_pick tries for a target before it gives up
+_MAX_TARGET_TRIES = 12
+
+
+def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig) -> PickPlan:
+    """Caging analysis of the perceived (finger-radius grown) contour and the target of the best grasp.
+
+    Grasps are tried by persistence (CagingReport.ranked: certified grasps whose cage is at least
+    config.min_persistence deep, default max(1 mm, 3 x the outline's fit residual), deepest first); the
+    first that gives a target wins: planner.target.plan_target when available (config.target), else
+    the grasp pose opened to sigma0 + 0.5 (top - sigma0) with top the cage's top (planner.target.cage_top),
+    below sigma_max - sigma_margin, fingers clear of the object. Raises _PlanError with a one-line reason."""
+    t0 = time.perf_counter()
+    per = state.perception
+    gripper = params.planner_gripper()
+    tip = per.outline_height if per.outline_height is not None else config.fingertip_height
+    height_room = params.finger_length + tip - 0.005
+    if per.height > height_room:
+        raise _PlanError(f"object {per.height * 1e3:.1f} mm tall: the palm would hit it (fingers reach "
+                         f"{height_room * 1e3:.1f} mm above the fingertips' grasp height)")
+    try:
+        report = analyze(per.finger_contour, gripper)
+    except ValueError as exc:           # PlannerError, ContourError
+        raise _PlanError(f"planner: {exc}") from None
+    if not report.grasps:
+        raise _PlanError(f"the planner found no immobilizing grasp of the perceived object for the {params.kind} "
+                         f"gripper (sigma_max {params.sigma_max * 1e3:.0f} mm)")
+    min_pers = config.min_persistence if config.min_persistence is not None else max(1e-3, 3 * per.fit_residual)
+    order = report.ranked(min_pers)
+    if not order:
+        n_unc = sum(not g.certified for g in report.grasps)
+        raise _PlanError(f"no certified grasp of the perceived object has a cage deeper than {min_pers * 1e3:.2f} mm "
+                         f"({len(report.grasps)} grasp(s), {n_unc} uncertified)")
+    mod = _target_module(config.target)
+    contour = report.contour
+    reasons = []
+    tries = order[:_MAX_TARGET_TRIES]
+    if mod is not None:       # planner.target on every candidate grasp first
+        for k in tries:
+            g = report.grasps[k]
+            try:
+                ext = mod.plan_target(report, k)
+            except ValueError as exc:   # TargetError: try the next grasp
+                reasons.append(f"grasp {k}: {exc}")
+                log.info("planner.target gave no target for grasp %d: %s", k, exc)
+                continue
+            atol = grasp_angle_tolerance(report, g, config.sigma_tolerance)
+            return PickPlan(k, g, tuple(float(v) for v in ext.pose), float(ext.sigma_t), g.sigma0, g.sigma1,
+                            float(ext.clearance), float(ext.tolerance), atol, "planner.target", report, ext,
+                            time.perf_counter() - t0, accept=frozenset(int(i) for i in ext.success))
+        if config.target == "planner":
+            raise _PlanError("no usable caging target: " + "; ".join(reasons))
+    # the midpoint rule (config.target 'midpoint', or 'auto' when planner.target found no target)
+    for k in tries:
+        g = report.grasps[k]
+        atol = grasp_angle_tolerance(report, g, config.sigma_tolerance)
+        s1 = g.death_sigma if g.death_sigma is not None else gripper.sigma_max
+        sig_t = min(g.sigma0 + 0.5 * (s1 - g.sigma0), gripper.sigma_max - config.sigma_margin)
+        if sig_t <= g.sigma0:
+            reasons.append(f"grasp {k}: sigma_0 {g.sigma0 * 1e3:.1f} mm leaves no room below sigma_max")
+            continue
+        clr = _clearance(contour, gripper, g.grasp.pose, sig_t)
+        if clr <= 2e-4:
+            reasons.append(f"grasp {k}: fingers only {clr * 1e3:.2f} mm clear of the object at the target")
+            continue
+        return PickPlan(k, g, tuple(float(v) for v in g.grasp.pose), float(sig_t), g.sigma0, g.sigma1, clr,
+                        float("nan"), atol, "midpoint", report, None, time.perf_counter() - t0)
+    raise _PlanError("no usable caging target: " + "; ".join(reasons))
+
+
+
+

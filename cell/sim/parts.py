@@ -1,0 +1,755 @@
+"""A user's own part in the cell: OBJ, STL or URDF files and a library of the meshes shipped in
+pybullet_data, made into a dynamic rigid body that rests on the table.
+
+Part specs (the strings ``PickConfig.object``, ``ObjectSpec.object`` and the scenario keys carry):
+
+* a library name: ``duck``, ``teddy``, ``mug``, ``lego``, ``domino`` or ``random_urdfs/NNN``
+  (NNN = 000..999), the meshes of ``pybullet_data`` at a scale that fits the gripper (:data:`LIBRARY`);
+* a file path ending in ``.obj``, ``.stl`` or ``.urdf``.
+
+Either may carry parameters after a ``?``: ``part.stl?scale=0.001&density=1200``. ``scale``: the file's
+units times scale = metres (default 1 for files, the library's own scale for library names; a URDF's own
+``<mesh scale>`` applies first, then this factor). ``density`` (kg/m^3): the part's mass is density x its
+volume instead of the configured mass. :func:`part_spec` builds such a string, :func:`parse_spec` reads it.
+
+What :func:`load_part` makes of a file (every step logged; the result is cached on disk):
+
+1. The mesh in metres. A mesh that is not watertight is repaired (vertices merged, holes filled,
+   normals fixed) and the repair logged; if it stays open, its volume and mass properties are taken from
+   its convex decomposition (logged as the stated repair). A part that encloses no volume, or is smaller
+   than 5 mm or larger than 0.5 m after the scale, is an error (:class:`PartError`, one line).
+2. The collision shape: convex pieces. A mesh made of convex bodies (the V-HACD hulls shipped with
+   pybullet_data, the random URDFs' blocks) keeps them; its other bodies get an approximate convex
+   decomposition by CoACD (``coacd``, seeded: deterministic, offline; concavity threshold
+   :data:`COACD_PARAMS`), or by PyBullet's V-HACD (``p.vhacd``) where coacd is not installed. The pieces are written as one OBJ with one
+   ``o partK`` group per piece (a dynamic concave GEOM_MESH would have no inertia and pass through other
+   bodies); the same OBJ is the part's visual shape, so the overhead camera sees what the fingers touch.
+3. Mass properties (volume, centre of mass, inertia per unit density) from the watertight mesh
+   (trimesh), or from the convex pieces (overlaps count twice) when the mesh is open or made of several
+   overlapping bodies.
+4. The resting pose: trimesh's ``compute_stable_poses`` on the convex hull (the most probable pose, or the
+   library's intended orientation's nearest stable pose), then settled in a private PyBullet simulation
+   (a table plane, 1 s). A part that is still moving after that (it rolls) is an error; one that settles
+   more than 2 degrees away from the computed pose rests in the settled pose (logged).
+
+The rest frame (the part's link frame in the cell): z up, z = 0 at the part's lowest point, the origin
+over the centre of mass, x and y axes of the stable pose. A part at pose (x, y, theta) on the table has
+its rest frame turned by theta about z with the origin at (x, y, table top).
+
+Cache: ``<mesh dir>/part_<key>.obj`` (the convex pieces in the rest frame, metres) and
+``part_<key>.json`` (everything else), key = SHA-256 of the file contents (a URDF's meshes included),
+the scale, the decomposer and its parameters and :data:`CACHE_VERSION`; the mesh dir is
+:func:`cell.sim.objects.default_mesh_dir` (``$CELL_MESH_DIR`` or ``<tmp>/cell_meshes``).
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import logging
+import math
+import os
+import re
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["PartError", "Part", "LIBRARY", "MESH_SUFFIXES", "load_part", "parse_spec", "part_spec",
+           "is_part_spec", "check_spec", "library_names", "library_path", "COACD_PARAMS", "VHACD_PARAMS", "CACHE_VERSION",
+           "slab_mask", "slab_outline_points", "slab_contour"]
+
+log = logging.getLogger(__name__)
+
+#: bump when the cached content's meaning changes
+CACHE_VERSION = "parts-1"
+#: file suffixes accepted as parts
+MESH_SUFFIXES = (".obj", ".stl", ".urdf")
+#: CoACD parameters of the decomposition (part of the cache key): concavity threshold (relative), seed
+COACD_PARAMS = {"threshold": 0.05, "seed": 0, "max_ch_vertex": 64}
+#: V-HACD parameters of the fallback decomposition when coacd is not installed (part of the cache key)
+VHACD_PARAMS = {"resolution": 100000, "concavity": 0.0025, "maxNumVerticesPerCH": 64, "minVolumePerCH": 1e-4}
+#: size bounds (m) of a part after its scale
+MIN_SIZE, MAX_SIZE = 0.005, 0.5
+
+
+class PartError(ValueError):
+    """A part that cannot be made (message: one line naming the file and the problem)."""
+
+
+# ------------------------------------------------------------------------------------------ the library
+def _pybullet_data() -> Path:
+    import pybullet_data
+
+    return Path(pybullet_data.getDataPath())
+
+
+_S45 = math.sin(math.pi / 4)
+#: name -> file in pybullet_data, scale (file units -> m; URDFs: on top of their own mesh scale), intended
+#: orientation (x, y, z, w quaternion applied to the file frame before the nearest stable pose is taken;
+#: None = the most probable stable pose, "flat" = the lowest-profile one) and a short description
+LIBRARY: dict[str, dict[str, Any]] = {
+    "teddy": {"file": "teddy2_VHACD_CHs.obj", "scale": 0.1, "orient": None,
+              "about": "teddy bear in its most probable stable pose (its 15 V-HACD hulls)"},
+    "mug": {"file": "objects/mug_col.obj", "scale": 0.6, "orient": (0.0, 0.0, 0.0, 1.0),
+            "about": "mug standing on its base, handle at mid-height, 60 mm tall"},
+    "lego": {"file": "lego/lego.urdf", "scale": 1.5, "orient": None, "about": "a lego brick (URDF box)"},
+    "domino": {"file": "domino/domino.urdf", "scale": 1.5, "orient": None, "about": "a domino lying flat (URDF box)"},
+}
+_RANDOM = re.compile(r"random_urdfs/(\d{3})")
+#: the random URDFs' scale on top of their own (0.015): 70-120 mm parts, laid in their flattest stable pose
+RANDOM_SCALE = 0.8
+
+
+def library_names() -> list[str]:
+    """The library's names for messages (``duck`` is cell.sim.objects' own mesh entry)."""
+    return ["duck", *LIBRARY, "random_urdfs/NNN"]
+
+
+def library_path(name: str) -> tuple[Path, float, Any]:
+    """(file, scale, orientation) of a library name (PartError if unknown)."""
+    if name in LIBRARY:
+        e = LIBRARY[name]
+        return _pybullet_data() / e["file"], float(e["scale"]), e["orient"]
+    m = _RANDOM.fullmatch(name)
+    if m:
+        path = _pybullet_data() / "random_urdfs" / m.group(1) / f"{m.group(1)}.urdf"
+        if not path.is_file():
+            raise PartError(f"unknown library part {name!r}: {path} does not exist")
+        return path, RANDOM_SCALE, "flat"
+    raise PartError(f"unknown part {name!r} (library: {', '.join(library_names())}; or an .obj, .stl or "
+                    f".urdf file)")
+
+
+# ------------------------------------------------------------------------------------------ specs
+def parse_spec(spec: str) -> tuple[str, dict[str, float]]:
+    """(source, params) of a part spec ``SOURCE[?key=value&...]``; keys: scale, density (PartError if bad)."""
+    spec = str(spec)
+    src, _, q = spec.partition("?")
+    params: dict[str, float] = {}
+    if q:
+        for item in q.split("&"):
+            k, eq, v = item.partition("=")
+            if not eq or k not in ("scale", "density"):
+                raise PartError(f"part spec {spec!r}: parameter {item!r} is not scale=NUMBER or density=NUMBER")
+            try:
+                x = float(v)
+            except ValueError:
+                raise PartError(f"part spec {spec!r}: {k} must be a number, got {v!r}") from None
+            if not (math.isfinite(x) and x > 0):
+                raise PartError(f"part spec {spec!r}: {k} must be a positive number, got {v}")
+            params[k] = x
+    return src, params
+
+
+def part_spec(source: str | os.PathLike, scale: float | None = None, density: float | None = None) -> str:
+    """The spec string of a part file or library name with an optional scale (file units -> m) and density
+    (kg/m^3)."""
+    src, params = parse_spec(str(source))
+    if scale is not None:
+        params["scale"] = float(scale)
+    if density is not None:
+        params["density"] = float(density)
+    for k, v in params.items():
+        if not (math.isfinite(v) and v > 0):
+            raise PartError(f"{k} must be a positive number, got {v:g}")
+    q = "&".join(f"{k}={params[k]:.12g}" for k in ("scale", "density") if k in params)
+    return f"{src}?{q}" if q else src
+
+
+def is_part_spec(spec) -> bool:
+    """Whether ``spec`` names a part of this module (library name or a mesh / URDF file path), by its form
+    only (the file need not exist)."""
+    if not isinstance(spec, (str, os.PathLike)):
+        return False
+    src = str(spec).partition("?")[0]
+    return src in LIBRARY or src == "duck" or bool(_RANDOM.fullmatch(src)) or src.lower().endswith(MESH_SUFFIXES)
+
+
+def check_spec(spec: str) -> str:
+    """Validate a part spec cheaply (parameters, the file exists and has a known suffix) and return it in
+    canonical form (an absolute file path, parameters in a fixed order); PartError (one line) if not. The
+    mesh itself is read by :func:`load_part`."""
+    src, params = parse_spec(spec)
+    if src == "duck" or src in LIBRARY or _RANDOM.fullmatch(src):
+        if src != "duck":
+            library_path(src)
+        elif "scale" in params:
+            raise PartError("the duck has a fixed scale (0.05); give no scale for it")
+        return part_spec(src, params.get("scale"), params.get("density"))
+    path = Path(src).expanduser()
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise PartError(f"{src}: not a part file (known suffixes: {', '.join(MESH_SUFFIXES)})")
+    if not path.is_file():
+        raise PartError(f"part file not found: {src}")
+    return part_spec(str(path.resolve()), params.get("scale"), params.get("density"))
+
+
+# ------------------------------------------------------------------------------------------ the part
+@dataclass(frozen=True, eq=False)
+class Part:
+    """A part ready to spawn (SI units, rest frame: see the module doc).
+
+    spec: its canonical spec. source: the file read. scale: file units -> m. pieces: convex pieces, each
+    an (k, 3) vertex array in the rest frame (m). collision_obj: the cached OBJ of the pieces (one
+    ``o partK`` group each; also the visual shape). volume (m^3), com (3,) rest frame (m, x = y = 0),
+    inertia_unit: (3, 3) inertia tensor about the COM per unit density (m^5). height: the resting part's
+    height (m). size: (3,) extents in the rest frame (m). watertight: the mesh enclosed a volume (else
+    the mass properties come from the pieces). method: 'convex bodies', 'coacd' or 'vhacd' (+ the convex
+    bodies kept). repairs: what was
+    repaired (logged). rest_rotation: (3, 3) rotation file frame -> rest frame. stable_probability: the
+    chosen stable pose's probability (trimesh). settle_tilt_deg: how far the simulator settled it from
+    the computed pose. density: the spec's density (kg/m^3) or None. cache_hit: loaded from the cache.
+    import_s: wall seconds of this load (decomposition and settling included on a miss)."""
+
+    spec: str
+    source: str
+    scale: float
+    pieces: list
+    collision_obj: Path
+    volume: float
+    com: np.ndarray
+    inertia_unit: np.ndarray
+    height: float
+    size: np.ndarray
+    watertight: bool
+    method: str
+    repairs: tuple = ()
+    rest_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    stable_probability: float = 1.0
+    settle_tilt_deg: float = 0.0
+    density: float | None = None
+    cache_hit: bool = False
+    import_s: float = 0.0
+    key: str = ""
+
+    def mass_properties(self, mass: float | None = None) -> tuple[float, np.ndarray, np.ndarray]:
+        """(mass kg, centre of mass (3,) m, inertia (3, 3) kg m^2 about it) in the rest frame: the spec's
+        density x volume if it has one, else ``mass`` (kg)."""
+        if self.density is not None:
+            m = self.density * self.volume
+        elif mass is not None:
+            m = float(mass)
+        else:
+            raise PartError(f"{self.spec}: give a mass or a density")
+        if not (m > 0 and math.isfinite(m)):
+            raise PartError(f"{self.spec}: mass must be positive, got {m}")
+        return m, self.com.copy(), self.inertia_unit * (m / self.volume)
+
+
+# ------------------------------------------------------------------------------------------ reading files
+@contextlib.contextmanager
+def _quiet_fds():
+    """Silence file descriptors 1 and 2 (V-HACD prints its progress there)."""
+    import sys
+
+    saved = []
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        for fd in (1, 2):
+            saved.append((fd, os.dup(fd)))
+            os.dup2(devnull, fd)
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
+    try:
+        yield
+    finally:
+        for fd, s in saved:
+            os.dup2(s, fd)
+            os.close(s)
+
+
+def _pybullet():
+    """The pybullet module, imported with its build banner silenced (cell.sim.bullet)."""
+    from cell.sim.bullet import import_pybullet
+
+    return import_pybullet()
+
+
+def _load_trimesh(path: Path):
+    import trimesh
+
+    logging.getLogger("trimesh").setLevel(logging.ERROR)
+    try:
+        m = trimesh.load(str(path), force="mesh", process=True)
+    except Exception as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise PartError(f"{path}: cannot read the mesh ({msg})") from None
+    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+        raise PartError(f"{path}: the file holds no triangles")
+    return m
+
+
+def _urdf_meshes(path: Path) -> tuple[list, list[Path]]:
+    """The collision geometry of a one-link URDF as trimeshes in the link frame (URDF mesh scales and
+    origins applied), and the mesh files it read (for the cache key)."""
+    import trimesh
+    import yourdfpy
+
+    try:
+        with _quiet_fds():
+            u = yourdfpy.URDF.load(str(path), load_meshes=False, build_scene_graph=False)
+    except Exception as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise PartError(f"{path}: not a readable URDF ({msg})") from None
+    links = [lk for lk in u.robot.links if lk.collisions or lk.visuals]
+    if len(links) != 1 or u.robot.joints and any(j.type != "fixed" for j in u.robot.joints):
+        raise PartError(f"{path}: a part URDF must have exactly one link with geometry and no moving joints "
+                        f"(found {len(links)} link(s) with geometry)")
+    link = links[0]
+    geoms = link.collisions or link.visuals
+    out, files = [], []
+    for g in geoms:
+        T = np.eye(4) if g.origin is None else np.asarray(g.origin, dtype=float)
+        geo = g.geometry
+        if geo.mesh is not None:
+            fn = geo.mesh.filename
+            fn = re.sub(r"^(package|file)://", "", fn)
+            mp = (path.parent / fn) if not os.path.isabs(fn) else Path(fn)
+            if not mp.is_file():
+                raise PartError(f"{path}: mesh file {fn} not found (looked at {mp})")
+            m = _load_trimesh(mp)
+            sc = geo.mesh.scale
+            if sc is not None:
+                m.apply_scale(np.broadcast_to(np.asarray(sc, dtype=float), (3,)))
+            files.append(mp)
+        elif geo.box is not None:
+            m = trimesh.creation.box(extents=np.asarray(geo.box.size, dtype=float))
+        elif geo.cylinder is not None:
+            m = trimesh.creation.cylinder(radius=float(geo.cylinder.radius), height=float(geo.cylinder.length),
+                                          sections=48)
+        elif geo.sphere is not None:
+            m = trimesh.creation.icosphere(subdivisions=3, radius=float(geo.sphere.radius))
+        else:
+            raise PartError(f"{path}: unsupported geometry in link {link.name!r}")
+        m.apply_transform(T)
+        out.append(m)
+    return out, files
+
+
+def _content_key(path: Path, extra_files: list[Path], scale: float, orient) -> str:
+    h = hashlib.sha256()
+    h.update(CACHE_VERSION.encode())
+    for f in [path, *extra_files]:
+        h.update(f.read_bytes())
+    h.update(json.dumps({"scale": scale, "orient": orient, "decomposer": _decomposer(),
+                         "coacd": COACD_PARAMS, "vhacd": VHACD_PARAMS}, sort_keys=True).encode())
+    return h.hexdigest()[:24]
+
+
+def _is_convex(m, tol: float = 0.01) -> bool:
+    try:
+        return bool(m.is_watertight and m.volume > 0 and m.volume >= (1 - tol) * m.convex_hull.volume)
+    except Exception:
+        return False
+
+
+def _decomposer() -> str:
+    """'coacd' when the coacd package is installed (preferred: tight, seeded), else PyBullet's 'vhacd'."""
+    try:
+        import coacd  # noqa: F401
+    except ImportError:
+        return "vhacd"
+    return "coacd"
+
+
+def _coacd(m) -> list[np.ndarray]:
+    """Convex pieces (vertex arrays, the mesh's frame) of a trimesh by CoACD (deterministic for its seed)."""
+    import coacd
+
+    coacd.set_log_level("error")
+    with _quiet_fds():
+        out = coacd.run_coacd(coacd.Mesh(np.asarray(m.vertices, dtype=float), np.asarray(m.faces, dtype=int)),
+                              **COACD_PARAMS)
+    pieces = [np.asarray(v, dtype=float) for v, _ in out if len(v) >= 4]
+    if not pieces:
+        raise PartError("CoACD found no convex piece")
+    return pieces
+
+
+def _decompose(m, workdir: Path) -> list[np.ndarray]:
+    return _coacd(m) if _decomposer() == "coacd" else _vhacd(m, workdir)
+
+
+def _vhacd(m, workdir: Path) -> list[np.ndarray]:
+    """Convex pieces (vertex arrays, the mesh's frame) of a trimesh by PyBullet's V-HACD."""
+    p = _pybullet()
+
+    src = workdir / "vhacd_in.obj"
+    out = workdir / "vhacd_out.obj"
+    m.export(str(src))
+    with _quiet_fds():
+        p.vhacd(str(src), str(out), str(workdir / "vhacd.log"), **VHACD_PARAMS)
+    if not out.is_file():
+        raise PartError("V-HACD wrote no decomposition")
+    from cell.sim.objects import obj_parts
+
+    pieces = [V for V in obj_parts(str(out)) if len(V) >= 4]
+    if not pieces:
+        raise PartError("V-HACD found no convex piece")
+    return pieces
+
+
+def _hull_faces(V: np.ndarray) -> np.ndarray:
+    """Outward-oriented triangles of the convex hull of the points V (k, 3)."""
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(V)
+    c = V[hull.vertices].mean(axis=0)
+    F = []
+    for simplex, eq in zip(hull.simplices, hull.equations):
+        a, b, cc = V[simplex]
+        if np.dot(np.cross(b - a, cc - a), eq[:3]) < 0:
+            simplex = simplex[[0, 2, 1]]
+        F.append(simplex)
+    return np.array(F, dtype=int), hull.vertices
+
+
+def _write_pieces_obj(pieces: list[np.ndarray], path: Path) -> None:
+    lines = ["# convex pieces of a part (rest frame, metres); one group per piece"]
+    base = 0
+    for k, V in enumerate(pieces):
+        F, used = _hull_faces(V)
+        idx = {int(i): j for j, i in enumerate(used)}
+        lines.append(f"o part{k}")
+        for i in used:
+            lines.append("v " + " ".join(f"{float(a):.9g}" for a in V[i]))
+        for f in F:
+            lines.append("f " + " ".join(str(base + idx[int(i)] + 1) for i in f))
+        base += len(used)
+    tmp = path.with_suffix(f".tmp{os.getpid()}")
+    tmp.write_text("\n".join(lines) + "\n")
+    os.replace(tmp, path)
+
+
+def _quat_matrix(q) -> np.ndarray:
+    x, y, z, w = (float(a) for a in q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def _stable_rotation(hull, com: np.ndarray, orient, name: str) -> tuple[np.ndarray, float]:
+    """Rotation (3, 3) of the chosen stable pose and its probability: the most probable pose, or with an
+    intended orientation the stable pose whose down direction is nearest to the orientation's."""
+    import trimesh
+
+    try:
+        Ts, probs = trimesh.poses.compute_stable_poses(hull, center_mass=com, sigma=0.0, n_samples=1)
+    except Exception as exc:
+        raise PartError(f"{name}: no stable resting pose found ({str(exc).splitlines()[0] if str(exc) else exc})") \
+            from None
+    if len(Ts) == 0:
+        raise PartError(f"{name}: the part has no stable resting pose on a table")
+    Rs = [np.asarray(T)[:3, :3] for T in Ts]
+    if orient is None:
+        k = int(np.argmax(probs))
+    elif orient == "flat":                 # the lowest-profile stable pose (ties: the more probable)
+        hz = [float(np.ptp(hull.vertices @ R.T, axis=0)[2]) for R in Rs]
+        k = int(min(range(len(Rs)), key=lambda i: (round(hz[i], 4), -probs[i])))
+    else:
+        down = _quat_matrix(orient).T @ np.array([0.0, 0.0, -1.0])     # file-frame direction meant to point down
+        k = int(np.argmax([(R.T @ np.array([0.0, 0.0, -1.0])) @ down for R in Rs]))
+        R0 = _quat_matrix(orient)
+        # keep the intended yaw: the stable pose's rotation composed so that it is nearest to R0
+        Rk = Rs[k]
+        M = R0 @ Rk.T
+        yaw = math.atan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1])
+        c, s = math.cos(yaw), math.sin(yaw)
+        Rs[k] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ Rk
+    return Rs[k], float(probs[k])
+
+
+def _settle(collision_obj: Path, com: np.ndarray, inertia: np.ndarray, seconds: float = 1.0) -> tuple[np.ndarray, float, float]:
+    """Drop the part (rest frame, 0.5 mm above a plane) in a private PyBullet client and let it settle.
+    ``inertia``: the inertia tensor about the COM (kg m^2) for a mass of 0.1 kg. Returns (R, speed, spin):
+    the settled rotation of the rest frame (3, 3) and the final linear (m/s) and angular (rad/s) speeds."""
+    p = _pybullet()
+
+    from cell.sim.objects import quat_from_matrix
+
+    cid = p.connect(p.DIRECT)
+    try:
+        p.setPhysicsEngineParameter(fixedTimeStep=1 / 240, numSolverIterations=50, numSubSteps=0,
+                                    deterministicOverlappingPairs=1, physicsClientId=cid)
+        p.setGravity(0, 0, -9.81, physicsClientId=cid)
+        plane = p.createMultiBody(0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid), physicsClientId=cid)
+        p.changeDynamics(plane, -1, lateralFriction=0.4, collisionMargin=1e-4, physicsClientId=cid)
+        cs = p.createCollisionShape(p.GEOM_MESH, fileName=str(collision_obj), physicsClientId=cid)
+        from cell.sim.objects import principal_axes_near
+
+        moments, axes = principal_axes_near(inertia)
+        body = p.createMultiBody(0.1, cs, -1, [0, 0, 5e-4], [0, 0, 0, 1], baseInertialFramePosition=com.tolist(),
+                                 baseInertialFrameOrientation=quat_from_matrix(axes), physicsClientId=cid)
+        p.changeDynamics(body, -1, lateralFriction=1.0, spinningFriction=0.0, rollingFriction=0.0, restitution=0.0,
+                         localInertiaDiagonal=moments.tolist(), collisionMargin=1e-4, physicsClientId=cid)
+        for _ in range(int(round(seconds * 240))):
+            p.stepSimulation(physicsClientId=cid)
+        pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=cid)
+        info = p.getDynamicsInfo(body, -1, physicsClientId=cid)
+        _, lorn = p.multiplyTransforms(pos, orn, *p.invertTransform(info[3], info[4]))
+        v, w = p.getBaseVelocity(body, physicsClientId=cid)
+        R = np.array(p.getMatrixFromQuaternion(lorn)).reshape(3, 3)
+        return R, float(np.linalg.norm(v)), float(np.linalg.norm(w))
+    finally:
+        p.disconnect(cid)
+
+
+def _pieces_mass_properties(pieces: list[np.ndarray]) -> tuple[float, np.ndarray, np.ndarray]:
+    """(volume, com, inertia per unit density) of the union of convex pieces (overlaps count twice)."""
+    from cell.sim.objects import convex_parts_mass_properties
+    from scipy.spatial import ConvexHull
+
+    vol = float(sum(ConvexHull(V).volume for V in pieces))
+    com, I = convex_parts_mass_properties(pieces, vol)          # mass = volume: density 1
+    return vol, com, I
+
+
+def _frame_pieces(pieces, R: np.ndarray, com: np.ndarray):
+    """Pieces rotated by R, shifted so the lowest point is at z = 0 and the COM over the origin; the
+    rotated-shifted COM."""
+    rot = [V @ R.T for V in pieces]
+    c = R @ com
+    zmin = min(float(V[:, 2].min()) for V in rot)
+    shift = np.array([-c[0], -c[1], -zmin])
+    return [V + shift for V in rot], c + shift
+
+
+# ------------------------------------------------------------------------------------------ loading
+def load_part(spec: str, mesh_dir: str | os.PathLike | None = None) -> Part:
+    """The part of ``spec`` (module doc): from the cache when its key is there, else imported,
+    decomposed, posed, settled and cached. PartError (one line) when the part cannot be made."""
+    from cell.sim.objects import default_mesh_dir
+
+    t0 = time.perf_counter()
+    src, params = parse_spec(spec)
+    if src == "duck":
+        raise PartError("the duck is cell.sim.objects' own mesh entry (spawn_mesh), not a file part")
+    if src in LIBRARY or _RANDOM.fullmatch(src):
+        path, lib_scale, orient = library_path(src)
+        name = src
+    else:
+        path, lib_scale, orient = Path(src).expanduser(), 1.0, None
+        name = str(path)
+        if path.suffix.lower() not in MESH_SUFFIXES:
+            raise PartError(f"{src}: not a part file (known suffixes: {', '.join(MESH_SUFFIXES)})")
+        if not path.is_file():
+            raise PartError(f"part file not found: {src}")
+    scale = float(params.get("scale", lib_scale))
+    density = params.get("density")
+    canon = part_spec(src, params.get("scale"), density)
+    is_urdf = path.suffix.lower() == ".urdf"
+    if is_urdf:
+        meshes, extra = _urdf_meshes(path)
+    else:
+        meshes, extra = None, []
+    key = _content_key(path, extra, scale, orient)
+    cache = Path(mesh_dir) if mesh_dir is not None else default_mesh_dir()
+    obj_path, meta_path = cache / f"part_{key}.obj", cache / f"part_{key}.json"
+    if obj_path.is_file() and meta_path.is_file():
+        try:
+            meta = json.loads(meta_path.read_text())
+            from cell.sim.objects import obj_parts
+
+            pieces = obj_parts(str(obj_path))
+            part = Part(canon, str(path), scale, pieces, obj_path, float(meta["volume"]), np.array(meta["com"]),
+                        np.array(meta["inertia_unit"]), float(meta["height"]), np.array(meta["size"]),
+                        bool(meta["watertight"]), meta["method"], tuple(meta["repairs"]),
+                        np.array(meta["rest_rotation"]), float(meta["stable_probability"]),
+                        float(meta["settle_tilt_deg"]), density, True, time.perf_counter() - t0, key)
+            log.debug("part %s: from the cache %s", name, obj_path.name)
+            return part
+        except (OSError, KeyError, ValueError, TypeError) as exc:
+            log.warning("part %s: cache entry %s unreadable (%s): importing again", name, meta_path.name, exc)
+
+    import trimesh
+
+    if is_urdf:
+        mesh = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
+    else:
+        mesh = _load_trimesh(path)
+    mesh.apply_scale(scale)
+    ext = float(np.max(mesh.extents))
+    if not (MIN_SIZE <= ext <= MAX_SIZE):
+        raise PartError(f"{name}: the part is {ext:.4g} m across after scale {scale:g} (allowed "
+                        f"{MIN_SIZE:g}..{MAX_SIZE:g} m): the file's units x scale must be metres (e.g. scale 0.001 "
+                        f"for a file in millimetres)")
+    thin = float(np.min(mesh.extents))
+    if thin < 1e-4:
+        raise PartError(f"{name}: the part is flat ({thin * 1e3:.3g} mm thick after scale {scale:g}): it encloses no "
+                        f"volume and cannot be a solid part")
+    repairs: list[str] = []
+    if not mesh.is_watertight:
+        mesh.merge_vertices()
+        trimesh.repair.fix_normals(mesh)
+        trimesh.repair.fill_holes(mesh)
+        if mesh.is_watertight:
+            repairs.append("holes filled, normals fixed (the mesh was not watertight)")
+            log.warning("part %s: the mesh was not watertight; repaired (holes filled, normals fixed)", name)
+    watertight = bool(mesh.is_watertight and mesh.volume > 0)
+    # convex pieces: the mesh's own convex bodies, else V-HACD
+    bodies = mesh.split(only_watertight=False) if len(mesh.faces) < 200000 else [mesh]
+    cache.mkdir(parents=True, exist_ok=True)
+    convex = [_is_convex(b) for b in bodies]
+    if bodies and all(convex):
+        pieces = [np.asarray(b.vertices, dtype=float) for b in bodies]
+        method = "convex bodies"
+    else:
+        # convex bodies are kept, the others decomposed (each watertight one alone, the rest together)
+        keep = [np.asarray(b.vertices, dtype=float) for b, c in zip(bodies, convex) if c]
+        todo = [b for b, c in zip(bodies, convex) if not c and b.is_watertight]
+        rest = [b for b, c in zip(bodies, convex) if not c and not b.is_watertight]
+        if rest:
+            todo.append(trimesh.util.concatenate(rest) if len(rest) > 1 else rest[0])
+        if not watertight and not keep:
+            todo = [mesh]
+        pieces = list(keep)
+        with tempfile.TemporaryDirectory(dir=cache) as wd:
+            for b in todo:
+                try:
+                    pieces += _decompose(b, Path(wd))
+                except PartError as exc:
+                    raise PartError(f"{name}: convex decomposition failed: {exc}") from None
+        method = _decomposer() + (f" + {len(keep)} convex bodies" if keep else "")
+    if watertight and len(bodies) == 1:
+        vol = float(mesh.volume)
+        com = np.asarray(mesh.center_mass, dtype=float)
+        I = _unit_inertia(mesh)
+    else:
+        if not watertight:
+            repairs.append("not watertight: volume and mass properties from its convex decomposition")
+            log.warning("part %s: the mesh is not watertight (not repairable); its volume and mass properties "
+                        "come from its %d convex pieces", name, len(pieces))
+        vol, com, I = _pieces_mass_properties(pieces)
+    if not (vol > 1e-9):
+        raise PartError(f"{name}: the part encloses no volume ({vol:.3g} m^3): it cannot be a solid part")
+    hull = trimesh.Trimesh(np.vstack(pieces)).convex_hull
+    R, prob = _stable_rotation(hull, com, orient, name)
+    posed, com_r = _frame_pieces(pieces, R, com)
+    I_r = R @ I @ R.T
+    _write_pieces_obj(posed, obj_path)
+    Rs, speed, spin = _settle(obj_path, com_r, I_r * (0.1 / vol))
+    tilt = math.degrees(math.acos(float(np.clip(Rs[2, 2], -1.0, 1.0))))
+    if speed > 5e-3 or spin > 0.1:
+        obj_path.unlink(missing_ok=True)
+        raise PartError(f"{name}: the part does not come to rest on the table (still moving at {speed * 1e3:.1f} mm/s, "
+                        f"{spin:.2f} rad/s after 1 s: it rolls)")
+    if tilt > 2.0:
+        # rest in the settled pose: strip its yaw so the rest frame keeps the stable pose's heading
+        yaw = math.atan2(Rs[1, 0], Rs[0, 0])
+        c, s = math.cos(-yaw), math.sin(-yaw)
+        Rt = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ Rs
+        repairs.append(f"settled {tilt:.1f} deg away from the computed stable pose: rests in the settled pose")
+        log.warning("part %s: settled %.1f deg away from the computed stable pose; it rests in the settled pose",
+                    name, tilt)
+        R = Rt @ R
+        posed, com_r = _frame_pieces(pieces, R, com)
+        I_r = R @ I @ R.T
+        _write_pieces_obj(posed, obj_path)
+    allv = np.vstack(posed)
+    size = np.ptp(allv, axis=0)
+    meta = {"spec": canon, "source": str(path), "scale": scale, "volume": vol, "com": com_r.tolist(),
+            "inertia_unit": I_r.tolist(), "height": float(size[2]), "size": size.tolist(), "watertight": watertight,
+            "method": method, "repairs": repairs, "rest_rotation": R.tolist(), "stable_probability": prob,
+            "settle_tilt_deg": tilt, "n_pieces": len(posed), "key": key, "version": CACHE_VERSION,
+            "import_s": time.perf_counter() - t0}
+    tmp = meta_path.with_suffix(f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(meta, indent=1) + "\n")
+    os.replace(tmp, meta_path)
+    log.info("part %s: %d convex piece(s) (%s), volume %.4g m^3, %.1f x %.1f x %.1f mm, imported in %.2f s",
+             name, len(posed), method, vol, *(size * 1e3), meta["import_s"])
+    return Part(canon, str(path), scale, posed, obj_path, vol, com_r, I_r, float(size[2]), size, watertight, method,
+                tuple(repairs), R, prob, tilt, density, False, time.perf_counter() - t0, key)
+
+
+def _unit_inertia(mesh) -> np.ndarray:
+    """Inertia tensor about the centre of mass per unit density (m^5) of a watertight trimesh."""
+    return np.asarray(mesh.moment_inertia, dtype=float) / float(getattr(mesh, "density", 1.0) or 1.0)
+
+
+# ------------------------------------------------------------------------------------------ slab outline
+def _clip_above(V: np.ndarray, z0: float) -> np.ndarray:
+    """Vertices (k, 3) of the convex hull of V cut by the half-space z >= z0 (empty (0, 3) if none):
+    the points of V above z0 and the hull edges' crossings of the plane (all vertex pairs: the convex
+    hull of the result is the cut hull)."""
+    above = V[V[:, 2] >= z0]
+    below = V[V[:, 2] < z0]
+    if len(above) == 0:
+        return np.zeros((0, 3))
+    if len(below) == 0:
+        return above
+    A, B = above[:, None, :], below[None, :, :]
+    t = (A[..., 2] - z0) / (A[..., 2] - B[..., 2])
+    X = A + t[..., None] * (B - A)
+    return np.vstack([above, X.reshape(-1, 3)])
+
+
+def slab_mask(part: Part, outline_height: float, pixel: float = 1.5e-4) -> tuple[np.ndarray, np.ndarray]:
+    """Raster (H, W) uint8 of the projection onto the table of the part's slab above ``outline_height``
+    (m above its lowest point, rest frame) at ``pixel`` m per pixel, and the table (x, y) of pixel (0, 0)'s
+    centre; rows run along +y, columns along +x. PartError if nothing of the part is that high."""
+    import cv2
+    from scipy.spatial import ConvexHull, QhullError
+
+    polys = []
+    for V in part.pieces:
+        C = _clip_above(np.asarray(V, dtype=float), outline_height)
+        if len(C) < 3:
+            continue
+        try:
+            hull = ConvexHull(C[:, :2])
+        except (QhullError, ValueError):
+            continue
+        polys.append(C[hull.vertices, :2])
+    if not polys:
+        raise PartError(f"{part.spec}: no part of it is higher than {outline_height * 1e3:.1f} mm "
+                        f"(it is {part.height * 1e3:.1f} mm tall)")
+    allp = np.vstack(polys)
+    lo = allp.min(axis=0) - 6 * pixel
+    W, H = (np.ptp(allp, axis=0) / pixel).astype(int) + 13
+    img = np.zeros((H, W), np.uint8)
+    for P in polys:
+        q = np.round((P - lo) / pixel * 16).astype(np.int32)      # cv2 fixed point, 4 fractional bits
+        cv2.fillConvexPoly(img, q, 1, lineType=cv2.LINE_8, shift=4)
+    return img, lo
+
+
+def slab_outline_points(part: Part, outline_height: float, pixel: float = 1.5e-4) -> np.ndarray:
+    """Outline (k, 2) (m, rest frame, CCW) of the slab silhouette above ``outline_height`` (see
+    :func:`slab_mask`): the outer boundary of its largest region (holes, e.g. inside a mug's handle, are
+    filled: the planner treats the outline's inside as solid)."""
+    import cv2
+
+    img, lo = slab_mask(part, outline_height, pixel)
+    cs, _ = cv2.findContours(img, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    c = max(cs, key=cv2.contourArea).reshape(-1, 2).astype(float)
+    X = lo + c * pixel
+    x, y = X[:, 0], X[:, 1]
+    if np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) < 0:
+        X = X[::-1]
+    return X
+
+
+def slab_contour(part: Part, outline_height: float, pixel: float = 1.5e-4, tol: float = 2.5e-4):
+    """The point-finger contour (planner.contour.Contour, rest frame, m) of the slab silhouette above
+    ``outline_height`` (m above the part's lowest point): the outline a cell's planner sees for this part
+    (without perspective or depth noise), fitted by planner.fit.fit_outline after a light smoothing."""
+    from planner.fit import fit_outline
+
+    X = slab_outline_points(part, outline_height, pixel)
+    k = X.shape[0]
+    F = np.fft.rfft(X, axis=0)
+    g = np.exp(-0.5 * (2.0 * np.pi * np.fft.rfftfreq(k) * 1.5) ** 2)
+    Xs = np.fft.irfft(F * (1.0 - (1.0 - g) ** 2)[:, None], n=k, axis=0)
+    step = max(1, k // 1200)
+    try:
+        return fit_outline(Xs[::step], tol=tol).contour
+    except ValueError as exc:
+        raise PartError(f"{part.spec}: the slab outline above {outline_height * 1e3:.1f} mm cannot be fitted: "
+                        f"{str(exc).splitlines()[0]}") from None

@@ -1,0 +1,148 @@
+"""A small simulator facade: one PyBullet client per instance, deterministic settings, no global state.
+
+Every PyBullet call in ``cell/`` passes ``physicsClientId=sim.client``; several simulators can live in
+one process (and run in parallel workers) without sharing anything.
+
+World frame (metres): z up, the table top at z = 0 (``TABLE_TOP_Z``) centred at ``TABLE_CENTRE``;
+the robot base at ``ROBOT_BASE`` (on a pedestal at table height, not modelled), beside the table on
+its -x side; the camera mount behind the table on its +x side, its bar reaching over the table.
+With the default gripper the tool-down workspace of the tcp (every yaw) is about x in [0.40, 0.70],
+|y| <= 0.3, z in [0.01, 0.25] (see tests/cell/test_motion.py).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+from typing import Sequence
+
+import numpy as np
+import pybullet_data
+
+from cell.core.config import CAMERA_MOUNT_BASE, ROBOT_BASE, TABLE_CENTRE, TABLE_TOP_Z
+from cell.core.frames import yaw_quaternion
+from cell.sim.bullet import import_pybullet
+
+p = import_pybullet()   # PyBullet with its build banner silenced: see cell.sim.bullet
+
+__all__ = ["Simulator", "SimulatorError", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
+           "yaw_quaternion"]
+
+log = logging.getLogger(__name__)
+
+# the layout constants are defined (pure data) in cell.config; CAMERA_MOUNT_BASE is the foot of the
+# camera-mount post: with yaw pi its bar points along -x, over the table centre
+
+
+class SimulatorError(RuntimeError):
+    """A simulator that cannot be created or used (bad settings, closed client, missing file)."""
+
+
+class Simulator:
+    """One PyBullet physics client with deterministic settings.
+
+    gui: open the GUI instead of DIRECT (only one GUI per process).
+    time_step: fixed physics step (s). seed: seeds ``self.rng`` (numpy Generator), the only source of
+    randomness other modules should draw from. solver_iterations: constraint solver iterations.
+    gravity: (m/s^2, world frame).
+    """
+
+    def __init__(self, gui: bool = False, time_step: float = 1.0 / 240.0, seed: int = 0,
+                 solver_iterations: int = 50, gravity: Sequence[float] = (0.0, 0.0, -9.81)):
+        if not (isinstance(time_step, (int, float)) and math.isfinite(time_step) and 0 < time_step <= 0.1):
+            raise SimulatorError(f"time_step must be in (0, 0.1] s, got {time_step!r}")
+        if not (isinstance(solver_iterations, int) and solver_iterations > 0):
+            raise SimulatorError(f"solver_iterations must be a positive int, got {solver_iterations!r}")
+        if len(gravity) != 3:
+            raise SimulatorError(f"gravity must be a 3-vector, got {gravity!r}")
+        self.time_step = float(time_step)
+        self.solver_iterations = solver_iterations
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self.client = p.connect(p.GUI if gui else p.DIRECT)
+        if self.client < 0:
+            raise SimulatorError("could not connect to PyBullet (is another GUI already open?)")
+        self._closed = False
+        c = self.client
+        p.resetSimulation(physicsClientId=c)
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
+        p.setPhysicsEngineParameter(fixedTimeStep=self.time_step, numSolverIterations=solver_iterations,
+                                    numSubSteps=0, deterministicOverlappingPairs=1, physicsClientId=c)
+        p.setGravity(*map(float, gravity), physicsClientId=c)
+        self.steps = 0
+        log.debug("simulator client %d: dt=%g s, %d solver iterations, seed %s", c, self.time_step,
+                  solver_iterations, seed)
+
+    # ------------------------------------------------------------------ time
+    @property
+    def time(self) -> float:
+        """Simulated time since creation (s): steps * time_step."""
+        return self.steps * self.time_step
+
+    def step(self, n: int = 1) -> None:
+        """Advance the physics by ``n`` fixed steps."""
+        self._check_open()
+        for _ in range(int(n)):
+            p.stepSimulation(physicsClientId=self.client)
+        self.steps += int(n)
+
+    # ------------------------------------------------------------------ loading
+    def load_urdf(self, path: str | os.PathLike, position: Sequence[float] = (0.0, 0.0, 0.0),
+                  orientation: Sequence[float] = (0.0, 0.0, 0.0, 1.0), fixed_base: bool = False,
+                  flags: int = 0) -> int:
+        """Load a URDF file (absolute, or relative to pybullet_data) at a world pose; returns the body id.
+        orientation is a quaternion (x, y, z, w)."""
+        self._check_open()
+        path = os.fspath(path)
+        if os.path.isabs(path) and not os.path.exists(path):
+            raise SimulatorError(f"URDF file not found: {path}")
+        try:
+            return p.loadURDF(path, basePosition=list(position), baseOrientation=list(orientation),
+                              useFixedBase=bool(fixed_base), flags=flags, physicsClientId=self.client)
+        except p.error as exc:
+            raise SimulatorError(f"PyBullet could not load {path}: {exc}") from None
+
+    def load_table(self, params=None, position: Sequence[float] = (*TABLE_CENTRE, TABLE_TOP_Z),
+                   lateral_friction: float = 0.5) -> int:
+        """A static box table (cell.core.gripper_params.TableParams) with its top face centre at ``position``."""
+        from cell.core.gripper_params import TableParams
+        from cell.sim.gripper_model import build_table, cached_urdf
+
+        body = self.load_urdf(cached_urdf(build_table(params or TableParams())), position, fixed_base=True)
+        p.changeDynamics(body, -1, lateralFriction=float(lateral_friction), physicsClientId=self.client)
+        return body
+
+    def load_camera_mount(self, params=None, position: Sequence[float] = CAMERA_MOUNT_BASE,
+                          yaw: float = math.pi) -> int:
+        """A static camera post and bar (cell.core.gripper_params.CameraMountParams), foot at ``position``."""
+        from cell.core.gripper_params import CameraMountParams
+        from cell.sim.gripper_model import build_camera_mount, cached_urdf
+
+        path = cached_urdf(build_camera_mount(params or CameraMountParams()))
+        return self.load_urdf(path, position, yaw_quaternion(yaw), fixed_base=True)
+
+    # ------------------------------------------------------------------ lifetime
+    def _check_open(self) -> None:
+        if self._closed:
+            raise SimulatorError("the simulator is closed")
+
+    def close(self) -> None:
+        """Disconnect the client (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            try:
+                p.disconnect(physicsClientId=self.client)
+            except p.error:  # pragma: no cover - already gone
+                pass
+
+    def __enter__(self) -> "Simulator":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):  # pragma: no cover - best effort at interpreter teardown
+        try:
+            self.close()
+        except Exception:
+            pass

@@ -1,0 +1,91 @@
+"""The package layering of cell/: cell.core (pure data) and cell.pipeline (the hardware-independent stages)
+import neither PyBullet nor the URDF library (yourdfpy, lxml) — checked in a fresh interpreter, like the fake
+cell's test in test_pipeline_fake.py; no module imports another module's private name; no import circle
+between cell's modules at import time (module-level imports)."""
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+CELL = ROOT / "cell"
+HEAVY = ("pybullet", "pybullet_data", "pybullet_utils", "yourdfpy", "lxml")
+
+
+def _module(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def test_core_and_pipeline_import_no_simulator_and_no_urdf_library():
+    code = textwrap.dedent("""
+        import importlib, json, pkgutil, sys
+        import cell.core, cell.pipeline
+        for pkg in (cell.core, cell.pipeline):
+            for m in pkgutil.iter_modules(pkg.__path__):
+                importlib.import_module(f"{pkg.__name__}.{m.name}")
+        print(json.dumps({"loaded": sorted(m for m in sys.modules if m.startswith("cell.")),
+                          "heavy": [m for m in %r if m in sys.modules]}))
+    """ % (HEAVY,))
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["heavy"] == []
+    assert {"cell.core.config", "cell.core.gripper_params", "cell.pipeline.run", "cell.pipeline.perception"} <= set(
+        res["loaded"])
+    assert not [m for m in res["loaded"] if m.startswith(("cell.sim", "cell.bench", "cell.experiments"))]
+
+
+def _imports(path: Path):
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            mod = node.module if node.level == 0 else "planner" if "planner" in path.parts else "cell"
+            yield node, mod, [a.name for a in node.names]
+
+
+def test_no_private_name_imported_across_modules():
+    bad = []
+    for f in list(CELL.rglob("*.py")) + list((ROOT / "planner").rglob("*.py")):
+        for node, mod, names in _imports(f):
+            if mod.split(".")[0] in ("cell", "planner"):
+                bad += [f"{f.relative_to(ROOT)}:{node.lineno}: {mod}.{n}" for n in names if n.startswith("_")]
+    assert not bad, bad
+
+
+def test_no_import_circle_between_cell_modules():
+    """Module-level imports only (function-level imports are deliberate late bindings)."""
+    graph: dict[str, set[str]] = {}
+    mods = {_module(f): f for f in CELL.rglob("*.py") if "share" not in f.parts}
+    for m, f in mods.items():
+        deps = set()
+        for node in ast.parse(f.read_text()).body:
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module and node.module.startswith("cell"):
+                deps.add(node.module)
+                deps |= {f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in mods}
+            elif isinstance(node, ast.Import):
+                deps |= {a.name for a in node.names if a.name.startswith("cell")}
+        graph[m] = {d for d in deps if d in mods and d != m}
+    # a package's __init__ re-exporting its own modules is not a circle through the package
+    state: dict[str, int] = {}
+    cycles = []
+
+    def visit(m, stack):
+        state[m] = 1
+        for d in graph.get(m, ()):
+            if m.startswith(d + "."):      # a module importing its own package's __init__
+                continue
+            if state.get(d) == 1:
+                cycles.append(stack[stack.index(d):] + [d])
+            elif d not in state:
+                visit(d, stack + [d])
+        state[m] = 2
+
+    for m in graph:
+        if m not in state:
+            visit(m, [m])
+    assert not cycles, cycles
