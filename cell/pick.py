@@ -3,16 +3,29 @@
 A facade: the names below live in cell.core.config (the configuration and outcomes), cell.pipeline (the
 hardware-independent stages) and cell.sim (the PyBullet cell and :func:`run_pick`).
 """
-from cell.core.config import (CellLayout, ConfigError, Fault, GRIPPER_DEFAULTS, MESH_MARGIN, ObjectSpec, Outcome,
-                              PARK_Q, PickConfig, SETUP_FAILURES, Vibration, gui_available, make_gripper_params,
-                              object_contour)
-from cell.pipeline.plan import PerceptionState, PickPlan, PlanError, grasp_angle_tolerance, perceive_object, plan_pick
-from cell.pipeline.execute import ClosingLog, MotionPlan, approach, close_gripper, plan_motion
+from cell.core.config import (
+                              GRIPPER_DEFAULTS,
+                              MESH_MARGIN,
+                              PARK_Q,
+                              SETUP_FAILURES,
+                              CellLayout,
+                              ConfigError,
+                              Fault,
+                              ObjectSpec,
+                              Outcome,
+                              PickConfig,
+                              Vibration,
+                              gui_available,
+                              make_gripper_params,
+                              object_contour,
+)
 from cell.pipeline.evaluate import GraspEvaluation, LiftCheck, classify, evaluate_grasp, lift_object
+from cell.pipeline.execute import ClosingLog, MotionPlan, approach, close_gripper, plan_motion
+from cell.pipeline.plan import PerceptionState, PickPlan, PlanError, grasp_angle_tolerance, perceive_object, plan_pick
 from cell.pipeline.run import PickResult
 from cell.sim.cell import Cell, apply_displacement, build_cell
-from cell.sim.runner import run_pick
 from cell.sim.devices import CONTACT_CHANNELS, SimArm, SimCamera, SimClock, SimGripperDevice, SimTruth
+from cell.sim.runner import run_pick
 
 __all__ = [
     "Outcome", "Vibration", "PickConfig", "CellLayout", "ObjectSpec", "ConfigError", "PlanError", "Fault",

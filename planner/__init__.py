@@ -6,8 +6,7 @@ Typical use::
     report = analyze(load_contour("pear.contour.json"), gripper_from_dict({"type": "equilateral", "sigma_max": 0.12}))
 """
 from .contour import Contour, ContourError
-from .grippers import (EquilateralGripper, Gripper, GripperError, ParallelJawGripper, TwoFingerGripper,
-                       gripper_from_dict)
+from .grippers import EquilateralGripper, Gripper, GripperError, ParallelJawGripper, TwoFingerGripper, gripper_from_dict
 from .io import load_contour, load_gripper, report_to_dict
 from .types import CagingReport, ContactChain, CriticalPoint, Grasp
 

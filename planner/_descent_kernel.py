@@ -370,8 +370,8 @@ def _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, window, active_t
     fn = np.empty((MAX_FEET + 2, 2))
     fr = np.empty((MAX_FEET + 2, 2))
     m = 0
-    c = math.cos(q[2])
-    s = math.sin(q[2])
+    _c = math.cos(q[2])
+    _s = math.sin(q[2])
     for f in range(k):
         nf = feet(F[f, 0], F[f, 1], A, B, C, boxes, window, fs, fd, fn, fr)
         gaps[f] = fd[0]
@@ -516,7 +516,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
     # start: restore contacts the caller placed on the curve (tiny violations)
     m = _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
                      gaps, gap_s, F, Fs)
-    for it in range(6):
+    for _it in range(6):
         worst = 0.0
         for f in range(k):
             worst = min(worst, gaps[f])

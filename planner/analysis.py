@@ -15,10 +15,10 @@ from dataclasses import replace
 import numpy as np
 
 from .contour import Contour
+from .descent import warm_up
 from .grippers import Gripper
 from .strata2 import two_finger_critical_points
 from .stratum3 import three_finger_critical_points, three_finger_stratum
-from .descent import warm_up
 from .topology import assign_punctures
 from .types import CagingReport, CriticalPoint, Grasp
 

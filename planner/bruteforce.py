@@ -80,8 +80,8 @@ import dataclasses
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, Optional
 
 import cv2
 import numpy as np
@@ -126,7 +126,7 @@ class GridSpec:
     sigma_layers: int
     raster_factor: int = 16
     theta_min: float = 0.0
-    theta_count: Optional[int] = None
+    theta_count: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("xy_step", "theta_period", "sigma_min", "sigma_step"):
@@ -183,7 +183,7 @@ class GridSpec:
     def n_cells(self) -> int:
         return self.nx * self.ny * self.n_theta * self.sigma_layers
 
-    def refined(self, factor: int = 2) -> "GridSpec":
+    def refined(self, factor: int = 2) -> GridSpec:
         """The same box and sigma range with every step divided by ``factor`` (periodic grids only)."""
         f = int(factor)
         if f < 1 or f != factor:
@@ -197,10 +197,10 @@ class GridSpec:
             sigma_layers=(self.sigma_layers - 1) * f + 1, raster_factor=self.raster_factor)
 
     @classmethod
-    def auto(cls, contour, gripper, xy_step: Optional[float] = None, theta_steps: Optional[int] = None,
-             sigma_step: Optional[float] = None, sigma_top: Optional[float] = None, *,
-             margin: Optional[float] = None, sigma_bottom: Optional[float] = None,
-             raster_factor: int = 16) -> "GridSpec":
+    def auto(cls, contour, gripper, xy_step: float | None = None, theta_steps: int | None = None,
+             sigma_step: float | None = None, sigma_top: float | None = None, *,
+             margin: float | None = None, sigma_bottom: float | None = None,
+             raster_factor: int = 16) -> GridSpec:
         """A grid for ``contour`` and ``gripper`` (lengths in m). Defaults, with L the larger side of the
         contour's bounding box (about 0.1 m for the test shapes):
 
@@ -305,7 +305,7 @@ class CageEvent:
 
     birth_sigma: float
     birth_pose: tuple[float, float, float]
-    death_sigma: Optional[float]
+    death_sigma: float | None
     merged_with: str
     label: int = 0
     boundary_death: bool = False
@@ -316,7 +316,7 @@ class CageEvent:
     polished: bool = False
 
     @property
-    def depth(self) -> Optional[float]:
+    def depth(self) -> float | None:
         """death_sigma - birth_sigma (m), None when it never dies below the top."""
         return None if self.death_sigma is None else self.death_sigma - self.birth_sigma
 
@@ -384,7 +384,7 @@ class BruteForceResult:
 
 
 # ---------------------------------------------------------------------------------------------- geometry
-def _dense_polygon(contour, spacing: Optional[float] = None) -> np.ndarray:
+def _dense_polygon(contour, spacing: float | None = None) -> np.ndarray:
     """Dense counter-clockwise polygon of the contour (m), vertices about ``spacing`` apart."""
     _, p = contour.sample(16)
     if spacing is not None:
@@ -895,7 +895,7 @@ def _sweep(S: GridSpec, gripper, rast: _Raster, min_persistence: float, refine_i
                 t_sweep=time.perf_counter() - t0 - t_refine, t_refine=t_refine, thr=thr)
 
 
-def _birth_spec(S: GridSpec, rec: dict, err: float, f: int, pad: int, radius=None) -> Optional[GridSpec]:
+def _birth_spec(S: GridSpec, rec: dict, err: float, f: int, pad: int, radius=None) -> GridSpec | None:
     """A grid ``f`` times finer in x, y, theta and sigma around the birth cell of ``rec`` (``pad`` coarse
     cells each way in x and y, and in theta as many steps as move the farthest finger by ``pad`` xy steps
     (``radius``: its distance coefficients), at least ``pad``; its edges count as outside) over sigma in
@@ -919,7 +919,7 @@ def _birth_spec(S: GridSpec, rec: dict, err: float, f: int, pad: int, radius=Non
 
 
 def _death_spec(S: GridSpec, rec: dict, err: float, f: int, max_cells: float, pad: int = _DEATH_PAD,
-                pad_t: Optional[int] = None) -> Optional[GridSpec]:
+                pad_t: int | None = None) -> GridSpec | None:
     """A grid ``f`` times finer around the whole cage of ``rec`` (its extent just before it dies, plus
     ``pad`` coarse cells in x and y and ``pad_t`` (default ``pad``) in theta; the edges count as outside)
     over sigma in [birth - 2 err - step, death + 2 err + step]; None when that holds more than ``max_cells``
@@ -1158,9 +1158,9 @@ def _merge_duplicates(events: list, period: float, radius, tol_sigma: float = 1e
     return keep, dropped
 
 
-def brute_force_cages(contour, gripper, spec: Optional[GridSpec] = None, *, min_persistence: float = 2.0,
+def brute_force_cages(contour, gripper, spec: GridSpec | None = None, *, min_persistence: float = 2.0,
                       refine_factor: int = 4, death_factor: int = 2, death_max_cells: float = 2.5e7,
-                      refine_iterations: int = 7, polish: bool = True, relative_error: Optional[float] = None,
+                      refine_iterations: int = 7, polish: bool = True, relative_error: float | None = None,
                       max_factor: int = 16) -> BruteForceResult:
     """Sweep the sublevel sets F_c of free space (see the module docstring) and return the persistent cages.
 

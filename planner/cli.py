@@ -162,8 +162,8 @@ def _prepare(args):
     gripper = load_gripper(args.gripper)
     check_scale(contour, gripper, where=str(args.contour))
     if args.finger_radius > 0:
-        from .offset import offset_contour
         from .analysis import prepare_contour
+        from .offset import offset_contour
         with _step(f"growing the outline by the finger radius {args.finger_radius * 1e3:.1f} mm"):
             contour = offset_contour(prepare_contour(contour), args.finger_radius)
     work = args.samples_per_span * contour.n ** 3
@@ -251,7 +251,7 @@ def ranking_lines(report, rows, chosen, note_width: int = NOTE_WIDTH) -> list[st
 
 
 def cmd_target(args) -> int:
-    from .target import rank_grasps, plan_target, TargetError
+    from .target import TargetError, plan_target, rank_grasps
     contour, gripper = _prepare(args)
     report = _analyze(contour, gripper, args)
     if not report.grasps:

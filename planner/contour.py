@@ -195,7 +195,7 @@ class Contour:
         s = (np.arange(self.n)[:, None] + u[None, :])
         return float(np.sum(np.linalg.norm(self.d1(s), axis=-1) * 0.5 * w))
 
-    def reversed(self) -> "Contour":
+    def reversed(self) -> Contour:
         """The same curve traversed the other way (control points reversed)."""
         return Contour(self.control_points[::-1].copy())
 
@@ -406,7 +406,7 @@ class Contour:
         if self.area < 1e-6 * scale * scale:
             raise ContourError("contour is degenerate: it encloses no area")
 
-    def oriented(self) -> tuple["Contour", bool]:
+    def oriented(self) -> tuple[Contour, bool]:
         """A counter-clockwise copy and whether a reversal was needed."""
         if self.is_ccw:
             return self, False

@@ -24,7 +24,8 @@ stratum", and it cannot leave the curve:
 
 The descent ends when the gripper has closed to a tiny opening (min(1e-3 L, sigma_0 / 2 of the smallest
 known grasp): OUTSIDE, the component reaches the outside; it does not stop at the smallest known sigma_0,
-so a minimum the enumeration missed below it is still found), when it enters the tiny sublevel neighbourhood of a known grasp, or at a stationary point (a
+so a minimum the enumeration missed below it is still found), when it enters the tiny sublevel neighbourhood of a
+known grasp, or at a stationary point (a
 local minimum of sigma in free space; if it matches no known grasp the caller learns where it is, with
 its multipliers, so it can be certified and added as a grasp). The kernel is compiled with numba
 (``cache=True``: compiled once per machine, kept on disk); see :func:`warm_up` for the compile time.

@@ -26,8 +26,8 @@ original's control points are evenly spaced along the curve the refit recovers i
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from scipy import sparse
@@ -570,14 +570,14 @@ def fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_cont
         prob, note = usable(cand.c, cand.t, cand.pinned)
         if prob is not None and ("folds back" in prob or "self-intersecting" in prob):
             spans = _problem_spans(cand.c, cand.pinned)
-            cur_c, cur_t, all_spans = cand.c, cand.t, set(spans.tolist())
+            _cur_c, cur_t, all_spans = cand.c, cand.t, set(spans.tolist())
             for w in (None, None, None, 1e2, 1e3):
                 if w is None:  # re-space: even foot parameters over the data around each fold, re-solve
                     t_new = _respace(X, cur_t, np.array(sorted(all_spans)), cand.m)
                     setup = _Setup(X, cand.m, cor, cand.gamma)
                     start = (Contour(setup.solve_linear(t_new)), t_new)
                     c2, t2 = _fit_fixed(X, cand.m, max(iterations, 4), cor, cand.gamma, None, start)
-                    cur_c, cur_t = c2, t2
+                    _cur_c, cur_t = c2, t2
                 else:
                     boost = np.ones(cand.m)
                     for sp in spans:

@@ -176,7 +176,8 @@ def offset_contour(contour: Contour, rho: float, tol: float = 1e-4, n_control: i
     object with a disc of radius rho, refit as a closed quadratic B-spline (CCW, simple, validated).
 
     With ``n_control`` None the number of control points is searched upward from the input's n plus two
-    per concave corner (x1.3 steps, at most ``max_control``, default max(96, 2 n + 4 corners)) until every raw boundary point is within the tolerance of
+    per concave corner (x1.3 steps, at most ``max_control``, default max(96, 2 n + 4 corners)) until every raw
+    boundary point is within the tolerance of
     the fit, no point of the fit comes closer than rho - tolerance to the object and the object lies
     inside it; sharp concave corners are pinned (see the module docstring). The tolerance is
     ``max(tol, input_error / 2)``: ``input_error`` (m) is how well ``contour`` itself is known (e.g. the

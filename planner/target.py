@@ -31,8 +31,8 @@ import numpy as np
 from scipy import ndimage
 
 from .contour import Contour
-from .grippers import Gripper
 from .descent import Descender
+from .grippers import Gripper
 from .topology import OUTSIDE, UNKNOWN
 from .types import CagingReport, Grasp
 
@@ -414,7 +414,8 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     (:func:`cage_top`: the grasp's component, younger absorbed grasps included; closing into any of them
     counts, see ``Plan.success``), and at most
     sigma_max - sigma_max_margin. Candidates: ``n_sigma`` openings in (sigma_0, that bound]; at each, the
-    ``candidates_per_sigma`` cells of the cage slice deepest in the (x, y, L_c theta) metric that clear the margin; the winner has the largest
+    ``candidates_per_sigma`` cells of the cage slice deepest in the (x, y, L_c theta) metric that clear the margin;
+    the winner has the largest
     displacement tolerance (smallest first-exit radius over 226 directions)."""
     g = _check_grasp(report, grasp_index)
     contour, gripper = report.contour, report.gripper

@@ -32,7 +32,7 @@ from .contour import Contour
 from .descent import OUTSIDE, UNKNOWN, Descender, DescentResult, descend
 from .families import is_flat, walk_family
 from .grippers import Gripper
-from .types import TWO_FINGER, THREE_FINGER, CriticalPoint, ContactChain
+from .types import THREE_FINGER, TWO_FINGER, ContactChain, CriticalPoint
 
 log = logging.getLogger(__name__)
 

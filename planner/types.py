@@ -7,7 +7,6 @@ contacts are curve parameters ``s`` in ``[0, n)`` of the contour.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
 
 import numpy as np
 
@@ -50,8 +49,8 @@ class CriticalPoint:
     hessian_eigs: tuple[float, ...] = ()
     descent_directions: tuple[tuple[float, ...], ...] = ()
     degenerate: bool = False
-    chain: Optional[int] = None        # three-finger: index of the ContactChain it lies on
-    chain_position: Optional[float] = None  # three-finger: fractional index along that chain
+    chain: int | None = None        # three-finger: index of the ContactChain it lies on
+    chain_position: float | None = None  # three-finger: fractional index along that chain
 
     @property
     def role(self) -> str:
@@ -112,13 +111,13 @@ class Grasp:
     """
 
     grasp: CriticalPoint
-    puncture: Optional[CriticalPoint]
+    puncture: CriticalPoint | None
     copies: int = 1
     family_size: int = 1   # > 1 on degenerate shapes: grasps of one continuous family merged into this one
-    escape: Optional[CriticalPoint] = None
-    death_sigma: Optional[float] = None
+    escape: CriticalPoint | None = None
+    death_sigma: float | None = None
     certified: bool = True
-    uncertified_reason: Optional[str] = None
+    uncertified_reason: str | None = None
     found_by_descent: bool = False
 
     @property
@@ -128,7 +127,7 @@ class Grasp:
         return float("inf") if self.death_sigma is None else self.death_sigma - self.sigma0
 
     @property
-    def escape_sigma(self) -> Optional[float]:
+    def escape_sigma(self) -> float | None:
         """Opening (m) at which this grasp's component, with any grasps it merged with, joins the outside;
         None when that does not happen below sigma_max. Equals sigma1 when the puncture opens to the outside."""
         return None if self.escape is None else self.escape.sigma
@@ -138,7 +137,7 @@ class Grasp:
         return self.grasp.sigma
 
     @property
-    def sigma1(self) -> Optional[float]:
+    def sigma1(self) -> float | None:
         return None if self.puncture is None else self.puncture.sigma
 
     @property

@@ -17,12 +17,11 @@ from pathlib import Path
 import numpy as np
 
 from cell.core.camera import default_overhead_camera, render
-from cell.sim.objects import spawn_prism
+from cell.core.config import TABLE_CENTRE, PickConfig
 from cell.pipeline.perception import perceive
-from cell.core.config import PickConfig
-from cell.sim.runner import run_pick
+from cell.sim.objects import spawn_prism
 from cell.sim.robot import Robot
-from cell.core.config import TABLE_CENTRE
+from cell.sim.runner import run_pick
 from cell.sim.simulator import Simulator
 from planner.shapes import pear
 

@@ -30,10 +30,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     root = Path(__file__).resolve().parents[1]
 
-    from cell.core.config import PickConfig
-    from cell.sim.runner import run_pick
     from cell.bench.recording import RunLog, compare_runs
     from cell.bench.replay import replan
+    from cell.core.config import PickConfig
+    from cell.sim.runner import run_pick
 
     plain, rec, sizes = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
@@ -59,8 +59,8 @@ def main(argv=None) -> int:
     print(f"run log load {t_load * 1e3:.0f} ms, replan from the recorded frame {t_replan:.2f} s, "
           f"compare_runs {t_cmp * 1e3:.0f} ms")
 
-    from cell.sim.cell import build_cell
     from cell.pipeline.plan import perceive_object, plan_pick
+    from cell.sim.cell import build_cell
 
     for obj in ("tapered-l", "star"):
         cfg = PickConfig(object=obj)
@@ -75,10 +75,10 @@ def main(argv=None) -> int:
         print(f"planning on the perceived {obj} ({st.perception.finger_contour.n} control points): plan_pick median "
               f"{statistics.median(ts):.2f} s, tolerance {plan.tolerance * 1e3:.2f} mm")
 
-    from planner import shapes
     from cell.core.config import PickConfig as PC
     from cell.fake import FakeCell
     from cell.pipeline.run import run_pipeline
+    from planner import shapes
 
     fake = []
     for _ in range(args.repeats):
@@ -89,10 +89,10 @@ def main(argv=None) -> int:
     print(f"fake cell (no simulator) full pick: median {statistics.median(fake):.2f} s ({res.outcome.value}; "
           f"planning {res.timings['planning_s']:.2f} s of it)")
 
-    from cell.sim.kinematics import UrdfKinematics
     from cell.core.gripper_params import HOME_Q, GripperParams
-    from cell.sim.gripper_model import build_robot, cached_urdf
     from cell.pipeline.motion import IKSolver
+    from cell.sim.gripper_model import build_robot, cached_urdf
+    from cell.sim.kinematics import UrdfKinematics
     from cell.sim.robot import Kinematics
 
     ours = UrdfKinematics.for_gripper(GripperParams())

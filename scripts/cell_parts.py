@@ -39,8 +39,8 @@ def run_one(spec: str, gripper: str, seed: int, mesh_dir: str, fraction: float |
     logging.basicConfig(level=logging.ERROR)
     os.environ["CELL_MESH_DIR"] = mesh_dir
     import cell.core.config
-    from cell.sim.parts import PartError, load_part, parse_spec
     from cell.core.config import PickConfig
+    from cell.sim.parts import PartError, load_part, parse_spec
     from cell.sim.runner import run_pick
 
     if fraction is not None:      # a measurement knob: the default rule's fraction of the part's height

@@ -91,13 +91,13 @@ def test_target_fields_documented(planner_outputs):
 def test_cell_fields_documented():
     """The cell's file fields, from the code that defines them (no simulator run)."""
     from cell.bench.commissioning import CHECK_NAMES, Check
-    from cell.core.config import CellLayout, PickConfig, Vibration
-    from cell.experiments.spec import OBSERVED_CLASSES, TrialSpec
-    from cell.experiments.results import headline, summarize
-    from cell.experiments.trial import run_trial
-    from cell.core.gripper_params import GripperParams
     from cell.bench.recording import CHANNELS, PHASES
     from cell.bench.scenario import SECTIONS
+    from cell.core.config import CellLayout, PickConfig, Vibration
+    from cell.core.gripper_params import GripperParams
+    from cell.experiments.results import headline, summarize
+    from cell.experiments.spec import OBSERVED_CLASSES, TrialSpec
+    from cell.experiments.trial import run_trial
 
     names: set[str] = set()
     for cls in (PickConfig, GripperParams, CellLayout, Vibration, TrialSpec):

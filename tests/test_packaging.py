@@ -153,7 +153,7 @@ def test_planner_usage_names_the_entry_point():
 
 # -------------------------------------------------------------------------------------------------- scripts
 def test_scripts_are_thin_wrappers():
-    for ep, (mod, fn, script) in ENTRY_POINTS.items():
+    for ep, (_mod, _fn, script) in ENTRY_POINTS.items():
         if script is None:
             continue
         text = (ROOT / "scripts" / script).read_text()

@@ -30,13 +30,15 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from cell.pipeline.motion import JointLimits
 from cell.bench.recording import RunLog
+from cell.core.config import LIFT_RATIO
+from cell.pipeline.motion import JointLimits
 
 __all__ = ["ArmLimits", "Check", "CHECK_NAMES", "EXPECT_KEYS", "run_checks", "format_checks", "checks_ok"]
 
@@ -64,14 +66,14 @@ class ArmLimits(JointLimits):
         return int(self.lower.size)
 
     @classmethod
-    def from_mapping(cls, m: Mapping) -> "ArmLimits":
+    def from_mapping(cls, m: Mapping) -> ArmLimits:
         missing = [k for k in ("lower", "upper", "velocity", "acceleration", "jerk") if k not in m]
         if missing:
             raise ValueError(f"arm limits lack {', '.join(missing)}")
         return cls(*(m[k] for k in ("lower", "upper", "velocity", "acceleration", "jerk")))
 
     @classmethod
-    def coerce(cls, obj) -> "ArmLimits":
+    def coerce(cls, obj) -> ArmLimits:
         """ArmLimits from an ArmLimits, a mapping of lists or an object with the five attributes."""
         if isinstance(obj, ArmLimits):
             return obj
@@ -406,7 +408,7 @@ def run_checks(log: RunLog, limits: ArmLimits | Mapping | Any | None = None,
         checks.append(Check("joint-velocity-measured", None, None, _MEASURED_FACTOR, "ratio", "no ticks"))
     checks.append(_collision_check(log, allowed))
     checks.append(_landed_check(log))
-    checks.append(_lift_check(log, float(expect.get("min_lift_ratio", 0.8))))
+    checks.append(_lift_check(log, float(expect.get("min_lift_ratio", LIFT_RATIO))))
     checks.append(_grasp_check(log, float(expect.get("max_finger_error_mm", 2.0))))
     mc = expect.get("max_cycle_time_s")
     checks.append(_cycle_check(log, None if mc is None else float(mc)))

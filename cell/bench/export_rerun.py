@@ -213,8 +213,8 @@ def _derive(run: RunLog, replay_perception: bool) -> _Derived:
 
     if replay_perception and "perception" in run.frames and "calibration" in run.frames["perception"]:
         try:
-            from cell.pipeline.plan import perceive_object
             from cell.bench.replay import ReplayCamera
+            from cell.pipeline.plan import perceive_object
 
             hw = SimpleNamespace(camera=ReplayCamera(run.frames["perception"]), gripper=SimpleNamespace(params=params),
                                  truth=None)

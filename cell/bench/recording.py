@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import enum
 import json
 import logging
 import math
@@ -34,11 +33,14 @@ import os
 import tempfile
 import zipfile
 import zlib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
+
+from cell.core.interfaces import PHASES
+from cell.core.util import to_jsonable
 
 __all__ = [
     "FORMAT_VERSION", "PHASES", "CHANNELS", "REQUIRED_CHANNELS", "DEFAULT_CONTACTS", "RunLogError",
@@ -52,7 +54,6 @@ log = logging.getLogger(__name__)
 FORMAT_VERSION = 1
 
 #: the phases of a pick, in order; the ``phase`` channel holds an int8 index into this tuple
-PHASES = ("settle", "perception", "transfer", "descent", "closing", "grasp-settle", "lift", "hold")
 
 #: the usual contact channels (the simulator chooses the names; "fingers-workpiece" is the only wanted contact)
 DEFAULT_CONTACTS = ("arm-table", "gripper-table", "arm-mount", "gripper-mount", "robot-other-objects",
@@ -89,28 +90,6 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(f"{type(exc).__name__}: {exc}".split())
 
 
-def _jsonable(v, strict: bool = False):
-    """JSON-ready copy of ``v``: numpy scalars/arrays, tuples, enums, paths and dataclasses converted;
-    ``strict``: non-finite floats become None (standard JSON)."""
-    if isinstance(v, Mapping):
-        return {str(k): _jsonable(x, strict) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x, strict) for x in v]
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist(), strict)
-    if isinstance(v, np.generic):
-        return _jsonable(v.item(), strict)
-    if isinstance(v, enum.Enum):
-        return _jsonable(v.value, strict)
-    if isinstance(v, Path):
-        return str(v)
-    if dataclasses.is_dataclass(v) and not isinstance(v, type):
-        return _jsonable(dataclasses.asdict(v), strict)
-    if isinstance(v, float) and strict and not math.isfinite(v):
-        return None
-    if v is None or isinstance(v, (bool, int, float, str)):
-        return v
-    raise TypeError(f"meta value of type {type(v).__name__} is not JSON-able: {v!r}")
 
 
 # =========================================================================================== buffer
@@ -285,7 +264,7 @@ def _short(v, n: int = 60) -> str:
 
 # =========================================================================================== run log
 def _member_json(obj) -> np.ndarray:
-    return np.frombuffer(json.dumps(_jsonable(obj)).encode("utf-8"), dtype=np.uint8)
+    return np.frombuffer(json.dumps(to_jsonable(obj, strict=False)).encode("utf-8"), dtype=np.uint8)
 
 
 @dataclass(eq=False)
@@ -315,7 +294,7 @@ class RunLog:
     # ------------------------------------------------------------------ construction and checks
     @classmethod
     def from_buffer(cls, buffer: TelemetryBuffer, meta: Mapping, frames: Mapping[str, Mapping] | None = None
-                    ) -> "RunLog":
+                    ) -> RunLog:
         """A run log of the buffer's ticks with ``meta`` (contact names, phases, n_joints, n_fingers and, when
         missing, dt (median tick spacing) filled in) and ``frames``."""
         ch = buffer.arrays()
@@ -498,7 +477,7 @@ class RunLog:
         return path
 
     @classmethod
-    def load(cls, path) -> "RunLog":
+    def load(cls, path) -> RunLog:
         """Read a log written by :meth:`save`; RunLogError (one line naming the file) if the file is missing,
         not a run log, of another format version, misses channels or has inconsistent lengths."""
         path = Path(path)
@@ -589,7 +568,7 @@ class Departure:
     detail: str
 
     def to_dict(self) -> dict:
-        return _jsonable(dataclasses.asdict(self), strict=True)
+        return to_jsonable(dataclasses.asdict(self), strict=True)
 
     def line(self) -> str:
         where = f"{self.phase:<12s} " if self.phase else f"{'(run)':<12s} "
@@ -619,9 +598,9 @@ class Comparison:
         return "\n".join([head + f"{len(self.departures)} departure(s)"] + [d.line() for d in self.departures])
 
     def to_dict(self) -> dict:
-        return _jsonable({"ok": self.ok, "golden": self.golden, "new": self.new,
-                          "tolerances": dataclasses.asdict(self.tolerances),
-                          "departures": [d.to_dict() for d in self.departures], "max_diffs": self.max_diffs},
+        return to_jsonable({"ok": self.ok, "golden": self.golden, "new": self.new,
+                           "tolerances": dataclasses.asdict(self.tolerances),
+                           "departures": [d.to_dict() for d in self.departures], "max_diffs": self.max_diffs},
                          strict=True)
 
 

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from cell.bench.recording import RunLog, RunLogError
 from cell.core.camera import CameraCalibration, Frame
 from cell.core.config import PickConfig
-from cell.bench.recording import RunLog, RunLogError
 
 __all__ = ["ReplayCamera", "replan", "plan_departures", "playback_gif"]
 
@@ -116,10 +116,10 @@ def playback_gif(run_log: RunLog, path, fps: float = 10.0, width: int = 320, hei
     a viewing camera over the object into a GIF at ``fps`` frames per recorded second."""
     import pybullet as p
 
-    from cell.sim.objects import spawn_mesh, spawn_prism
-    from cell.core.meshes import MESHES
-    from cell.core.config import TABLE_TOP_Z, object_contour
     from cell.core.camera import render as render_view
+    from cell.core.config import TABLE_TOP_Z, object_contour
+    from cell.core.meshes import MESHES
+    from cell.sim.objects import spawn_mesh, spawn_prism
     from cell.sim.render import save_gif, viewing_camera
     from cell.sim.robot import Robot
     from cell.sim.simulator import Simulator

@@ -86,21 +86,32 @@ import logging
 import math
 import os
 import tomllib
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from planner import shapes
-
-from cell.core.camera import CameraCalibration, CameraError, look_at_rotation
 from cell.bench.commissioning import CHECK_NAMES
-from cell.core.config import (CAMERA_MOUNT_BASE, GRIPPER_DEFAULTS, CellLayout, ConfigError, ObjectSpec, Outcome,
-                              PickConfig, Vibration, make_gripper_params, object_contour)
+from cell.core.camera import CameraCalibration, CameraError, look_at_rotation
+from cell.core.config import (
+    CAMERA_MOUNT_BASE,
+    GRIPPER_DEFAULTS,
+    CellLayout,
+    ConfigError,
+    ObjectSpec,
+    Outcome,
+    PickConfig,
+    Vibration,
+    make_gripper_params,
+    object_contour,
+)
 from cell.core.gripper_params import GripperParams
 from cell.core.layout_checks import check_layout
 from cell.core.meshes import MESHES
+from cell.core.util import first_line
+from planner import shapes
 
 __all__ = ["ScenarioError", "Expectation", "Scenario", "ScenarioResult", "SECTIONS", "GRASP_OUTCOMES",
            "STRATEGIES", "load_scenario", "parse_scenario", "discover", "check_expectation", "run_scenario"]
@@ -143,9 +154,6 @@ class ScenarioError(ValueError):
     """An invalid scenario file (one line naming the file and the key)."""
 
 
-def _first_line(exc: BaseException) -> str:
-    s = str(exc)
-    return s.splitlines()[0] if s else type(exc).__name__
 
 
 # =========================================================================================== value types
@@ -236,7 +244,7 @@ class _Table:
     def cause(self, key: str | None, exc: BaseException) -> ScenarioError:
         """A ScenarioError for ``key`` carrying a library error's first line."""
         tag = self.label if key is None else f"{self.label}.{key}"
-        msg = _first_line(exc)
+        msg = first_line(exc)
         if self.label == "[gripper]":
             msg = msg.removeprefix("gripper: ")          # make_gripper_params' own prefix
         return ScenarioError(f"{self.where}{tag}: {msg}")
@@ -334,11 +342,11 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
     except FileNotFoundError:
         raise ScenarioError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or _first_line(exc)})") from None
+        raise ScenarioError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or first_line(exc)})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:   # its message ends with "(at line L, column C)"
-        raise ScenarioError(f"{path}: not valid TOML: {_first_line(exc)}") from None
+        raise ScenarioError(f"{path}: not valid TOML: {first_line(exc)}") from None
     return parse_scenario(data, path)
 
 
@@ -430,7 +438,7 @@ def parse_scenario(data: Mapping, path: str | os.PathLike | None = None, *,
     try:
         layout = CellLayout(**lay)
     except ConfigError as exc:
-        raise ScenarioError(f"{where}[cell]/[table]/[camera_mount]: {_first_line(exc)}") from None
+        raise ScenarioError(f"{where}[cell]/[table]/[camera_mount]: {first_line(exc)}") from None
 
     # ---- [gripper]
     gr = table("gripper")
@@ -518,7 +526,7 @@ def parse_scenario(data: Mapping, path: str | os.PathLike | None = None, *,
                             extra_objects=tuple(ObjectSpec(o["spec"], o["pose"], o["height"], o["mass"], o["name"])
                                                 for o in others), **pick)
     except ConfigError as exc:
-        raise ScenarioError(f"{where}{_first_line(exc)}") from None
+        raise ScenarioError(f"{where}{first_line(exc)}") from None
     check_layout(where, data, config, objects, error=ScenarioError)   # cell geometry (cell.core.layout_checks)
     return Scenario(name=name, description=description, path=path, config=config, expect=expect,
                     object_names=tuple(o["name"] for o in objects), pick_index=pick_index)

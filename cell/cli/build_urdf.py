@@ -16,8 +16,8 @@ import logging
 import sys
 from pathlib import Path
 
-from cell.sim.gripper_model import URDFCheckError, default_models, urdf_xml, write_urdf
 from cell.core.resources import checkout_root
+from cell.sim.gripper_model import URDFCheckError, default_models, urdf_xml, write_urdf
 
 #: the checkout's root (None for an installed package: then urdf/ in the working directory)
 ROOT = checkout_root()

@@ -71,10 +71,10 @@ def main(argv=None) -> int:
             sys.stderr.write(f"error: {name} must be a positive number, got {v:g}\n")
             return 2
 
-    from planner.io import save_contour
     from cell.core import resources
     from cell.core.config import MIN_SLAB, PART_OUTLINE_FRACTION
     from cell.sim.parts import PartError, check_spec, load_part, part_spec, slab_contour
+    from planner.io import save_contour
 
     try:
         spec = check_spec(part_spec(resources.resolve(args.part), args.scale))

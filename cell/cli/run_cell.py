@@ -33,7 +33,6 @@ import sys
 from pathlib import Path
 
 
-
 @contextlib.contextmanager
 def _quiet_stderr():
     """Silence file descriptor 2 (pybullet prints its build time there at import), so that stderr carries
@@ -57,10 +56,10 @@ def _quiet_stderr():
 with _quiet_stderr():
     import pybullet  # noqa: E402,F401
 
+from cell.bench.scenario import ScenarioError, load_scenario, run_scenario
 from cell.core import resources
 from cell.core.config import ConfigError, PickConfig, Vibration, gui_available
 from cell.sim.runner import run_pick
-from cell.bench.scenario import ScenarioError, load_scenario, run_scenario
 
 #: options that set PickConfig fields (not allowed with --scenario); their defaults are applied below
 _FIELD_OPTIONS = ("object", "object_scale", "object_density", "object_mass", "outline_height", "pose", "height",

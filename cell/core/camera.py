@@ -113,7 +113,7 @@ class CameraCalibration:
     @classmethod
     def look_at(cls, eye, target, up=(0.0, 1.0, 0.0), *, width: int = 640, height: int = 480,
                 fx: float, fy: float | None = None, cx: float | None = None, cy: float | None = None,
-                near: float = 0.1, far: float = 2.0) -> "CameraCalibration":
+                near: float = 0.1, far: float = 2.0) -> CameraCalibration:
         """A camera at ``eye`` (m) looking at ``target`` (m), ``up`` = world direction shown up in the
         image. The principal point defaults to the image centre ``((W-1)/2, (H-1)/2)``."""
         fy = fx if fy is None else fy
@@ -234,7 +234,7 @@ class CameraCalibration:
 
     # ------------------------------------------------------------------ calibration error
     def perturbed(self, rng: np.random.Generator, position_sigma: float = 0.0, rotation_sigma: float = 0.0,
-                  focal_sigma: float = 0.0, principal_sigma: float = 0.0) -> "CameraCalibration":
+                  focal_sigma: float = 0.0, principal_sigma: float = 0.0) -> CameraCalibration:
         """A calibration with seeded Gaussian errors: position (m, per axis), rotation (rad, a random
         rotation vector with this per-axis sigma, applied in the camera frame), focal length
         (relative, e.g. 0.002 = 0.2 %) and principal point (pixels, per axis). Use it to back-project

@@ -11,25 +11,27 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
-
-from planner import shapes
-from planner.contour import Contour
-from planner.io import load_contour
 
 from cell.core.camera import CameraCalibration
 from cell.core.gripper_params import HOME_Q, GripperParams
 from cell.core.meshes import MESHES
+from cell.core.util import report_jsonable
+from planner import shapes
+from planner.contour import Contour
+from planner.io import load_contour
 
 __all__ = [
     "Outcome", "SETUP_FAILURES", "Fault", "ConfigError", "Vibration", "PickConfig", "ObjectSpec", "CellLayout",
-    "GRIPPER_DEFAULTS", "PARK_Q", "IIWA_VELOCITY_LIMITS", "MESH_MARGIN", "PART_MARGIN", "PART_OUTLINE_FRACTION", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
-    "make_gripper_params", "object_contour", "gui_available", "jsonable",
+    "GRIPPER_DEFAULTS", "PARK_Q", "IIWA_VELOCITY_LIMITS", "MESH_MARGIN", "LIFT_RATIO", "PART_MARGIN", "PART_OUTLINE_FRACTION",
+    "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
+    "make_gripper_params", "object_contour", "gui_available",
 ]
 
 #: table top height in the table frame (m): the convention of the whole cell
@@ -76,6 +78,9 @@ IIWA_VELOCITY_LIMITS = tuple(round(math.radians(v), 4) for v in (98, 98, 100, 13
 #: default growth (m) of the duck's perceived outline: its convex (V-HACD) collision parts stand out of
 #: the rendered surface the camera sees
 MESH_MARGIN = 0.002
+
+#: a lift holds when the object rose at least this fraction of the tcp's rise (pipeline and commissioning)
+LIFT_RATIO = 0.8
 #: default growth (m) of a mesh part's perceived outline (cell.sim.parts: the camera sees its convex pieces,
 #: the collision shape itself; this covers their 0.1 mm collision margin). Measured on 19 library parts:
 #: 0.5 mm left the final sigma 0.3-1.4 mm below sigma_0, 0.1 mm within +-0.45 mm.
@@ -477,7 +482,7 @@ class PickConfig:
         return self.gripper
 
     @classmethod
-    def from_dict(cls, d: Mapping) -> "PickConfig":
+    def from_dict(cls, d: Mapping) -> PickConfig:
         """The PickConfig of a :meth:`to_dict` dict (e.g. a run log's meta["config"])."""
         d = dict(d)
         unknown = sorted(set(d) - {f.name for f in dataclasses.fields(cls)})
@@ -515,27 +520,9 @@ class PickConfig:
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
-        return jsonable(d)
+        return report_jsonable(d)
 
 
-def jsonable(v):
-    if isinstance(v, dict):
-        return {str(k): jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return jsonable(v.tolist())
-    if isinstance(v, (np.floating,)):
-        return float(v)
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, (np.bool_,)):
-        return bool(v)
-    if isinstance(v, Enum):
-        return v.value
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
 
 
 def gui_available() -> bool:

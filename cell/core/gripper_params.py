@@ -4,8 +4,9 @@ the home configuration, :class:`GripperParams` (planner gripper + physical finge
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -121,7 +122,7 @@ class GripperParams:
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def from_planner(cls, gripper: Gripper | Mapping[str, Any], **kwargs) -> "GripperParams":
+    def from_planner(cls, gripper: Gripper | Mapping[str, Any], **kwargs) -> GripperParams:
         """From a planner gripper or its gripper-file dict (docs/formats.md: ``{"type": ..., "sigma_max": ..., "c": ...}``);
         keyword arguments set the physical fields (finger_radius, ...)."""
         g = gripper_from_dict(gripper) if isinstance(gripper, Mapping) else gripper

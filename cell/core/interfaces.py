@@ -6,8 +6,8 @@ pipeline with a fake cell that never imports PyBullet (tests/cell/test_pipeline_
 
 * :class:`Camera`: an RGB-D camera: ``calibration`` (intrinsics + pose, cell.core.camera.CameraCalibration)
   and ``capture() -> Frame`` (rgb (H, W, 3) uint8, depth (H, W) metres along the optical axis).
-* :class:`Arm`: the arm: joint state, limits (position, velocity, acceleration, jerk), a kinematic model, ``execute(trajectory)`` of a timed
-  joint trajectory (one sample per control period) and the measured tcp pose.
+* :class:`Arm`: the arm: joint state, limits (position, velocity, acceleration, jerk), a kinematic model,
+  ``execute(trajectory)`` of a timed joint trajectory (one sample per control period) and the measured tcp pose.
 * :class:`Gripper`: the one-parameter gripper: read / command the opening sigma at a speed with a
   force limit, the finger state (positions, contacts with the workpiece).
 * :class:`Clock`: the cell's control period and ``tick()`` / ``wait(s)`` (a simulator steps, hardware
@@ -25,8 +25,9 @@ Frames and units: the table frame (z up, table top z = 0), metres, radians, seco
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol, Sequence, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 

@@ -18,7 +18,8 @@ Checked (units: m, rad, s; table frame, table top at z = 0):
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 

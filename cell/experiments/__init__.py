@@ -47,14 +47,25 @@ client each) or on Ray, appending each record to ``results.jsonl`` (flush + fsyn
 Frames and units: the table frame (= the perceived contour's frame), metres, radians, seconds.
 """
 
-from cell.experiments.spec import (ExperimentError, METRICS_FILE, OBSERVED_CLASSES, PLANS_DIR, PREDICTED_CLASSES,
-                                   RESULTS_FILE, STRATEGIES, SUMMARY_FILE, TrialSpec, calibration_bias,
-                                   effective_displacement, trial_id)
-from cell.experiments.trial import observed_class, run_trial
-from cell.experiments.schema import Experiment, load_experiment, parse_experiment
 from cell.experiments.backends import read_results
-from cell.experiments.runner import RunResult, run_experiment
 from cell.experiments.results import headline, is_error, summarize, wilson_interval, write_summary
+from cell.experiments.runner import RunResult, run_experiment
+from cell.experiments.schema import Experiment, load_experiment, parse_experiment
+from cell.experiments.spec import (
+                                   METRICS_FILE,
+                                   OBSERVED_CLASSES,
+                                   PLANS_DIR,
+                                   PREDICTED_CLASSES,
+                                   RESULTS_FILE,
+                                   STRATEGIES,
+                                   SUMMARY_FILE,
+                                   ExperimentError,
+                                   TrialSpec,
+                                   calibration_bias,
+                                   effective_displacement,
+                                   trial_id,
+)
+from cell.experiments.trial import observed_class, run_trial
 
 __all__ = [
     "STRATEGIES", "OBSERVED_CLASSES", "PREDICTED_CLASSES", "ExperimentError", "TrialSpec", "trial_id",

@@ -9,12 +9,12 @@ import logging
 import os
 import time
 from collections import deque
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
-from cell.experiments.spec import ExperimentError, WORKER_ENV
-from cell.experiments.trial import crash_record, execute_trial, first_line
 
-
+from cell.core.util import first_line
+from cell.experiments.spec import WORKER_ENV, ExperimentError
+from cell.experiments.trial import crash_record, execute_trial
 
 log = logging.getLogger(__name__)
 
@@ -239,7 +239,7 @@ def ray_backend(tasks: list, workers: int | None, trial_fn_path: str | None, tim
                 try:
                     yield ray.get(ref)
                 except Exception as exc:  # RayTaskError, WorkerCrashedError, TaskCancelledError
-                    yield crash_record(spec, f"ray task failed: {type(exc).__name__}: {first_line(exc)}"), {}
+                    yield crash_record(spec, f"ray task failed: {type(exc).__name__}: {first_line(exc, empty='')}"), {}
             if timeout is not None:
                 now = time.monotonic()
                 for ref, (spec, t0) in list(flight.items()):

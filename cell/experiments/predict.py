@@ -12,8 +12,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from cell.experiments.spec import TrialSpec
 
+from cell.experiments.spec import TrialSpec
 
 log = logging.getLogger(__name__)
 
@@ -30,7 +30,7 @@ class Plans:
     maps: dict
 
 
-PLAN_CACHE: "OrderedDict[str, Plans | Exception]" = OrderedDict()
+PLAN_CACHE: OrderedDict[str, Plans | Exception] = OrderedDict()
 _PLAN_CACHE_SIZE = 8
 
 
@@ -78,8 +78,8 @@ def _remember(key, value) -> None:
 
 
 def _compute_plans(key: str, state, cfg, spec: TrialSpec) -> Plans:
-    from planner.target import cage_slice
     from cell.pipeline.plan import PickPlan, plan_pick
+    from planner.target import cage_slice
 
     caging = plan_pick(state, cfg.params, cfg)
     report, k, g = caging.report, caging.grasp_index, caging.grasp

@@ -8,12 +8,12 @@ import json
 import logging
 import math
 import os
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
-from cell.experiments.spec import EPS, OBSERVED_CLASSES, STRATEGIES
 
+from cell.experiments.spec import EPS, OBSERVED_CLASSES, STRATEGIES
 
 log = logging.getLogger(__name__)
 

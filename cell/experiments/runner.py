@@ -12,12 +12,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from cell.experiments.schema import Experiment, load_experiment
-from cell.experiments.spec import ExperimentError, METRICS_FILE, PLANS_DIR, RESULTS_FILE, SUMMARY_FILE, canonical
-from cell.experiments.backends import ResultsWriter, import_ray, local_backend, lock_results, ray_backend, read_results
-from cell.experiments.trial import first_line, import_callable
-from cell.experiments.results import headline, write_summary
 
+from cell.core.util import first_line
+from cell.experiments.backends import ResultsWriter, import_ray, local_backend, lock_results, ray_backend, read_results
+from cell.experiments.results import headline, write_summary
+from cell.experiments.schema import Experiment, load_experiment
+from cell.experiments.spec import METRICS_FILE, PLANS_DIR, RESULTS_FILE, SUMMARY_FILE, ExperimentError, canonical
+from cell.experiments.trial import import_callable
 
 log = logging.getLogger(__name__)
 
@@ -78,7 +79,7 @@ def run_experiment(experiment: Experiment | str | os.PathLike, out: str | os.Pat
         except ExperimentError:
             raise
         except Exception as exc:
-            raise ExperimentError(f"cannot import the trial function {trial_fn!r}: {first_line(exc)}") from None
+            raise ExperimentError(f"cannot import the trial function {trial_fn!r}: {first_line(exc, empty='')}") from None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     res_path = out / RESULTS_FILE

@@ -9,14 +9,14 @@ import logging
 import math
 import os
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
-from cell.experiments.spec import ExperimentError, STRATEGIES, TrialSpec
-from cell.experiments.trial import first_line
 
+from cell.core.util import first_line
+from cell.experiments.spec import STRATEGIES, ExperimentError, TrialSpec
 
 log = logging.getLogger(__name__)
 
@@ -105,7 +105,7 @@ def load_experiment(path: str | os.PathLike) -> Experiment:
     except OSError as exc:
         raise ExperimentError(f"{path}: cannot read ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ExperimentError(f"{path}: not valid TOML ({first_line(exc)})") from None
+        raise ExperimentError(f"{path}: not valid TOML ({first_line(exc, empty='')})") from None
     return parse_experiment(data, where=where, base_dir=path.parent, source=str(path))
 
 
@@ -210,9 +210,9 @@ def parse_experiment(data: Mapping, *, where: str = "", base_dir: str | os.PathL
             TrialSpec(object=obj, gripper=grip, finger_friction=fr, depth_noise=nz, vibration=vib,
                       pick=pick).pick_config()
         except ConfigError as exc:
-            raise _err(where, f"{_which(exc)}{first_line(exc)}") from None
+            raise _err(where, f"{_which(exc)}{first_line(exc, empty='')}") from None
         except TypeError as exc:
-            raise _err(where, f"pick: {first_line(exc)}") from None
+            raise _err(where, f"pick: {first_line(exc, empty='')}") from None
 
     trials = []
     seen = set()

@@ -8,11 +8,12 @@ import hashlib
 import json
 import logging
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Callable, Mapping
 
 import numpy as np
 
+from cell.core.util import to_jsonable
 
 log = logging.getLogger(__name__)
 
@@ -50,21 +51,9 @@ def _f(x) -> float:
 
 
 def canonical(v):
-    """Canonical JSON-able value: tuples -> lists, numpy scalars -> Python, ints kept, dict keys sorted."""
-    if isinstance(v, Mapping):
-        return {str(k): canonical(v[k]) for k in sorted(v)}
-    if isinstance(v, (list, tuple)):
-        return [canonical(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return canonical(v.tolist())
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        v = float(v)
-        return v if math.isfinite(v) else None
-    return v
+    """Canonical JSON-able value: tuples -> lists, numpy scalars -> Python, ints kept, dict keys sorted, non-finite
+    floats -> None (cell.core.util.to_jsonable)."""
+    return to_jsonable(v, deep=False, sort_keys=True)
 
 
 @dataclass(frozen=True)
@@ -122,7 +111,7 @@ class TrialSpec:
         return canonical({f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
 
     @classmethod
-    def from_dict(cls, d: Mapping) -> "TrialSpec":
+    def from_dict(cls, d: Mapping) -> TrialSpec:
         names = {f.name for f in dataclasses.fields(cls)}
         extra = set(d) - names
         if extra:

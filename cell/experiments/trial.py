@@ -10,12 +10,29 @@ import math
 import os
 import time
 import traceback
-from typing import Callable, Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
-from cell.experiments.spec import ExperimentError, OBSERVED_MAP, TrialSpec, calibration_bias, canonical, effective_displacement, tolerance_metric, trial_id
-from cell.experiments.predict import PLAN_CACHE, Plans, disturbance_envelope, get_plans, plan_failure_types, predict_outcome
 
+from cell.core.util import first_line
+from cell.experiments.predict import (
+    PLAN_CACHE,
+    Plans,
+    disturbance_envelope,
+    get_plans,
+    plan_failure_types,
+    predict_outcome,
+)
+from cell.experiments.spec import (
+    OBSERVED_MAP,
+    ExperimentError,
+    TrialSpec,
+    calibration_bias,
+    canonical,
+    effective_displacement,
+    tolerance_metric,
+    trial_id,
+)
 
 log = logging.getLogger(__name__)
 
@@ -78,9 +95,9 @@ def _trial_body(spec: TrialSpec) -> dict:
     from the per-process plan cache), its perception bias (a camera seen through the believed
     calibration) and, after planning, its prediction and the displacement."""
     from cell.core.interfaces import CellHardware
-    from cell.sim.cell import apply_displacement, build_cell
     from cell.pipeline.plan import PlanError
     from cell.pipeline.run import run_pipeline
+    from cell.sim.cell import apply_displacement, build_cell
 
     cfg = spec.pick_config()
     camera_xy = cfg.camera_center if cfg.camera_center is not None else _table_centre()
@@ -216,15 +233,12 @@ def run_trial(spec: TrialSpec | Mapping, trial_fn: Callable[[TrialSpec], dict] |
         rec = {**base, **canonical(body), "error": None}
     except Exception as exc:
         timings = {}
-        rec = error_record(base, f"{type(exc).__name__}: {first_line(exc)}",
+        rec = error_record(base, f"{type(exc).__name__}: {first_line(exc, empty='')}",
                             "".join(traceback.format_exception(exc)[-6:]))
     rec["timing"] = {"wall_s": time.perf_counter() - t0, "phases": canonical(timings), "worker": os.getpid()}
     return rec
 
 
-def first_line(exc: BaseException) -> str:
-    s = str(exc)
-    return s.splitlines()[0] if s else ""
 
 
 def error_record(base: Mapping, error: str, tb: str | None = None) -> dict:
@@ -243,7 +257,7 @@ def execute_trial(spec_dict: dict, trial_fn_path: str | None = None, have: froze
         fn = import_callable(trial_fn_path) if trial_fn_path else None
     except Exception as exc:   # an unimportable trial function fails its trials, not the worker
         return crash_record(spec_dict, f"cannot import the trial function {trial_fn_path!r}: {type(exc).__name__}: "
-                                 f"{first_line(exc)}"), {}
+                                 f"{first_line(exc, empty='')}"), {}
     rec = run_trial(spec_dict, fn)
     extras = {}
     key = rec.get("plan_key")

@@ -26,17 +26,18 @@ import math
 
 import numpy as np
 
-from planner import analyze
-from planner.contour import Contour
-from planner.offset import offset_contour
-from planner.descent import Descender
-
 from cell.core.camera import CameraCalibration, Frame, default_overhead_camera
 from cell.core.config import PARK_Q, TABLE_CENTRE, TABLE_TOP_Z, Fault, Outcome
+from cell.core.frames import planar_compose as _compose
+from cell.core.frames import planar_inverse as _inverse
+from cell.core.frames import planar_rot as _rot
+from cell.core.frames import pose_xyz_yaw, yaw_quaternion
 from cell.core.gripper_params import GripperParams
 from cell.core.interfaces import CellHardware, FingerContact, JointState
-from cell.core.frames import (planar_compose as _compose, planar_inverse as _inverse, planar_rot as _rot,
-                              pose_xyz_yaw, yaw_quaternion)
+from planner import analyze
+from planner.contour import Contour
+from planner.descent import Descender
+from planner.offset import offset_contour
 
 __all__ = ["FakeCamera", "FakeArm", "FakeGripper", "FakeClock", "FakeTruth", "FakeCell"]
 
@@ -111,7 +112,7 @@ class FakeCamera:
 class FakeGripper:
     """The one-parameter gripper of ``params``; see the module doc for the closing."""
 
-    def __init__(self, params: GripperParams, clock: FakeClock, cell: "FakeCell"):
+    def __init__(self, params: GripperParams, clock: FakeClock, cell: FakeCell):
         self._params = params
         self.planner = params.planner_gripper()
         self._clock = clock
@@ -175,7 +176,7 @@ class FakeGripper:
 class FakeArm:
     """Perfect-tracking arm over a numpy kinematic model (see the module doc)."""
 
-    def __init__(self, kinematics, clock: FakeClock, cell: "FakeCell", q0=PARK_Q):
+    def __init__(self, kinematics, clock: FakeClock, cell: FakeCell, q0=PARK_Q):
         self._kin = kinematics
         self._clock = clock
         self._cell = cell

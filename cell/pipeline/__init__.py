@@ -17,10 +17,17 @@ quantities to the current world.
 Outcomes: see cell.core.config.Outcome (the strings are the reported values).
 """
 
-from cell.pipeline.plan import (PerceptionState, PickPlan, PlanError, STAGES, grasp_angle_tolerance, perceive_object,
-                                plan_pick)
-from cell.pipeline.execute import ClosingLog, MotionPlan, approach, close_gripper, motion_limits, plan_motion
 from cell.pipeline.evaluate import GraspEvaluation, LiftCheck, classify, evaluate_grasp, lift_object
+from cell.pipeline.execute import ClosingLog, MotionPlan, approach, close_gripper, motion_limits, plan_motion
+from cell.pipeline.plan import (
+                                STAGES,
+                                PerceptionState,
+                                PickPlan,
+                                PlanError,
+                                grasp_angle_tolerance,
+                                perceive_object,
+                                plan_pick,
+)
 from cell.pipeline.run import PickResult, PipelineRun, run_pipeline
 
 __all__ = [

@@ -9,14 +9,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.grippers import Gripper
-
-from cell.core.config import Fault, Outcome, PickConfig, jsonable
-from cell.core.interfaces import CellHardware
+from cell.core.config import LIFT_RATIO, Fault, Outcome, PickConfig
 from cell.core.frames import planar_apply, planar_compose, planar_inverse, planar_rot, pose_xyz_yaw, wrap_angle
+from cell.core.interfaces import CellHardware
+from cell.core.util import report_jsonable
 from cell.pipeline.execute import ClosingLog, MotionPlan
 from cell.pipeline.plan import PerceptionState, PickPlan
-
+from planner.grippers import Gripper
 
 log = logging.getLogger(__name__)
 
@@ -24,7 +23,7 @@ __all__ = [
     "GraspEvaluation", "LiftCheck", "evaluate_grasp", "lift_object", "classify",
 ]
 
-_jsonable = jsonable
+_jsonable = report_jsonable
 _Fault = Fault
 
 # 2D rigid motions (x, y, theta) of cell.core.frames, by their short names here
@@ -234,7 +233,7 @@ def lift_object(hw: CellHardware, motion: MotionPlan, state: PerceptionState, co
     M = motion_since_perception(hw, state)
     mid = _apply(_inverse(M), np.asarray(g.finger_positions())[:, :2].mean(axis=0)[None])   # perception frame
     between = bool(state.perception.contour.contains(mid)[0])
-    held = obj_rise >= 0.8 * tcp_rise and n_touch >= 2
+    held = obj_rise >= LIFT_RATIO * tcp_rise and n_touch >= 2
     return LiftCheck(tcp_rise, obj_rise, slip * 1e3, tilt, bool(between), int(n_touch), bool(held))
 
 
@@ -246,7 +245,7 @@ def classify(plan: PickPlan, ev: GraspEvaluation, lift: LiftCheck, closing: Clos
         return Outcome.LOST, "the fingers closed to the stroke limit on nothing"
     if not lift.held:
         why = []
-        if lift.object_rise < 0.8 * lift.tcp_rise:
+        if lift.object_rise < LIFT_RATIO * lift.tcp_rise:
             why.append(f"object rose {lift.object_rise * 1e3:.1f} of {lift.tcp_rise * 1e3:.1f} mm")
         if lift.fingers_in_contact < 2:
             why.append(f"{lift.fingers_in_contact} finger(s) in contact")

@@ -8,14 +8,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
-from cell.core.config import Fault, PickConfig, jsonable
+from cell.core.config import Fault, PickConfig
+from cell.core.frames import planar_apply, planar_compose, planar_inverse, planar_rot, wrap_angle
 from cell.core.gripper_params import HOME_Q
 from cell.core.interfaces import CellHardware
+from cell.core.util import report_jsonable
 from cell.pipeline.motion import IKError, IKSolver, JointLimits, JointTrajectory, TrajectoryError, chain, plan_segment
-from cell.core.frames import planar_apply, planar_compose, planar_inverse, planar_rot, wrap_angle
 from cell.pipeline.plan import PickPlan
-
 
 log = logging.getLogger(__name__)
 
@@ -23,7 +22,7 @@ __all__ = [
     "MotionPlan", "ClosingLog", "plan_motion", "approach", "close_gripper", "motion_limits",
 ]
 
-_jsonable = jsonable
+_jsonable = report_jsonable
 _Fault = Fault
 
 # 2D rigid motions (x, y, theta) of cell.core.frames, by their short names here

@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
-from ruckig import (DurationDiscretization, InputParameter, Result, Ruckig, RuckigError, Synchronization,
-                    Trajectory)
+from ruckig import DurationDiscretization, InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
 from scipy.spatial.transform import Rotation
 
 from cell.core.frames import pose_xyz_yaw, yaw_quaternion

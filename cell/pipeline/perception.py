@@ -52,11 +52,10 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from cell.core.camera import CameraCalibration, Frame
 from planner.contour import Contour
 from planner.fit import fit_outline
 from planner.offset import offset_contour
-
-from cell.core.camera import CameraCalibration, Frame
 
 __all__ = ["Perception", "PerceptionError", "perceive", "segment", "outline_points", "slab_mask", "Segmentation",
            "estimate_depth_noise"]

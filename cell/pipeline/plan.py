@@ -12,18 +12,17 @@ from typing import Any
 
 import numpy as np
 
+from cell.core.camera import Frame
+from cell.core.config import TABLE_TOP_Z, Fault, PickConfig
+from cell.core.frames import planar_apply, planar_compose, planar_inverse, planar_rot, wrap_angle
+from cell.core.gripper_params import GripperParams
+from cell.core.interfaces import CellHardware
+from cell.core.util import report_jsonable
+from cell.pipeline.perception import Perception, perceive
 from planner import analyze
 from planner.contour import Contour
 from planner.grippers import Gripper
 from planner.types import CagingReport, Grasp
-
-from cell.core.camera import Frame
-from cell.core.config import TABLE_TOP_Z, Fault, PickConfig, jsonable
-from cell.core.gripper_params import GripperParams
-from cell.core.interfaces import CellHardware
-from cell.core.frames import planar_apply, planar_compose, planar_inverse, planar_rot, wrap_angle
-from cell.pipeline.perception import Perception, perceive
-
 
 log = logging.getLogger(__name__)
 
@@ -31,7 +30,7 @@ __all__ = [
     "PerceptionState", "PickPlan", "PlanError", "perceive_object", "plan_pick", "grasp_angle_tolerance", "STAGES",
 ]
 
-_jsonable = jsonable
+_jsonable = report_jsonable
 _Fault = Fault
 
 # 2D rigid motions (x, y, theta) of cell.core.frames, by their short names here

@@ -8,21 +8,20 @@ import importlib
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
-
-
-from cell.core.config import SETUP_FAILURES, ConfigError, Fault, Outcome, PickConfig, jsonable
+from cell.core.config import SETUP_FAILURES, ConfigError, Fault, Outcome, PickConfig
+from cell.core.frames import planar_apply, planar_compose, planar_inverse, planar_rot, wrap_angle
 from cell.core.gripper_params import GripperParams
 from cell.core.interfaces import CellHardware
-from cell.pipeline.motion import IKError, TrajectoryError
-from cell.core.frames import planar_apply, planar_compose, planar_inverse, planar_rot, wrap_angle
-from cell.pipeline.perception import PerceptionError
-from cell.pipeline.execute import ClosingLog, MotionPlan, approach, close_gripper, plan_motion
+from cell.core.util import report_jsonable
 from cell.pipeline.evaluate import GraspEvaluation, LiftCheck, classify, evaluate_grasp, lift_object
+from cell.pipeline.execute import ClosingLog, MotionPlan, approach, close_gripper, plan_motion
+from cell.pipeline.motion import IKError, TrajectoryError
+from cell.pipeline.perception import PerceptionError
 from cell.pipeline.plan import PerceptionState, PickPlan, PlanError, perceive_object, plan_pick
-
 
 log = logging.getLogger(__name__)
 
@@ -30,7 +29,7 @@ __all__ = [
     "PickResult", "run_pipeline", "PipelineRun",
 ]
 
-_jsonable = jsonable
+_jsonable = report_jsonable
 _Fault = Fault
 
 # 2D rigid motions (x, y, theta) of cell.core.frames, by their short names here

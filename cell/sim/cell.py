@@ -7,17 +7,30 @@ import math
 import numpy as np
 
 from cell.core.camera import CameraCalibration, Frame, default_overhead_camera
-from cell.core.config import (PARK_Q, TABLE_TOP_Z,
-                              CellLayout, Fault, ObjectSpec, Outcome, PickConfig, object_contour)
-from cell.core.gripper_params import GripperParams, TableParams, CameraMountParams
+from cell.core.config import PARK_Q, TABLE_TOP_Z, CellLayout, Fault, ObjectSpec, Outcome, PickConfig, object_contour
+from cell.core.frames import planar_rot as _rot
+from cell.core.gripper_params import CameraMountParams, GripperParams, TableParams
 from cell.core.interfaces import CellHardware
 from cell.core.meshes import MESHES
+from cell.sim.bullet import import_pybullet
+from cell.sim.devices import (
+    CONTACT_CHANNELS,
+    MAX_HEIGHT,
+    MAX_SPEED,
+    MAX_SPIN,
+    MIN_HEIGHT,
+    TOUCH_DISTANCE,
+    ShakeTable,
+    SimArm,
+    SimCamera,
+    SimClock,
+    SimGripperDevice,
+    SimTruth,
+    touching_point,
+)
 from cell.sim.objects import object_pose, spawn_mesh, spawn_prism
-from cell.core.frames import planar_rot as _rot
 from cell.sim.robot import Robot, joint_maps
 from cell.sim.simulator import Simulator
-from cell.sim.bullet import import_pybullet
-from cell.sim.devices import CONTACT_CHANNELS, MAX_HEIGHT, MAX_SPEED, MAX_SPIN, MIN_HEIGHT, ShakeTable, SimArm, SimCamera, SimClock, SimGripperDevice, SimTruth, TOUCH_DISTANCE, touching_point
 
 p = import_pybullet()   # the build banner silenced (cell.sim.bullet)
 

@@ -3,19 +3,18 @@
 """
 
 import logging
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from cell.core.camera import CameraCalibration, CameraNoise, Frame, render
-from cell.core.config import (TABLE_CENTRE, TABLE_TOP_Z,
-                              Fault)
+from cell.core.config import TABLE_CENTRE, TABLE_TOP_Z, Fault
 from cell.core.gripper_params import GripperParams, TableParams
 from cell.core.interfaces import FingerContact, JointState
 from cell.pipeline.motion import JointLimits, JointTrajectory, TrajectoryError
+from cell.sim.bullet import import_pybullet
 from cell.sim.robot import Robot
 from cell.sim.simulator import Simulator
-from cell.sim.bullet import import_pybullet
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from cell.sim.cell import Cell

@@ -49,9 +49,9 @@ Units: m, s, kg, N, rad (world = table frame); the record's ``*_mm`` fields are 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Mapping
 
 import numpy as np
 

@@ -43,14 +43,35 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import yourdfpy
 from lxml import etree
 from scipy.spatial.transform import Rotation
+from yourdfpy.urdf import (
+    Box,
+    Collision,
+    Color,
+    Cylinder,
+    Dynamics,
+    Geometry,
+    Inertial,
+    Joint,
+    Limit,
+    Link,
+    Material,
+    Mimic,
+    Robot,
+    Visual,
+)
 
-import yourdfpy
-from yourdfpy.urdf import (Box, Collision, Color, Cylinder, Dynamics, Geometry, Inertial, Joint, Limit, Link,
-                           Material, Mimic, Robot, Visual)
-from cell.core.gripper_params import ARM_MESH_DIR, ARM_URDF, CameraMountParams, FLANGE_LINK, FLANGE_OFFSET, GripperParams, TableParams
-
+from cell.core.gripper_params import (
+    ARM_MESH_DIR,
+    ARM_URDF,
+    FLANGE_LINK,
+    FLANGE_OFFSET,
+    CameraMountParams,
+    GripperParams,
+    TableParams,
+)
 
 __all__ = [
     "URDFCheckError", "build_robot", "build_gripper", "build_table", "build_camera_mount", "check_robot",

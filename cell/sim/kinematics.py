@@ -23,10 +23,9 @@ from __future__ import annotations
 import logging
 import math
 import os
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
-
 import yourdfpy
 from yourdfpy.urdf import Robot as _URDFRobot
 
@@ -272,7 +271,7 @@ class UrdfKinematics:
 
     @classmethod
     def for_gripper(cls, params: GripperParams | None = None, base_position: Sequence[float] = (0.0, 0.0, 0.0),
-                    base_yaw: float = 0.0, link: str = TCP_LINK) -> "UrdfKinematics":
+                    base_yaw: float = 0.0, link: str = TCP_LINK) -> UrdfKinematics:
         """The iiwa + gripper robot (URDF built and cached by :mod:`cell.sim.gripper_model`) with its base at
         ``base_position`` (m, default the simulation's ``ROBOT_BASE``) turned by ``base_yaw`` (rad) about z."""
         path = cached_urdf(build_robot(params if params is not None else GripperParams()))

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.contour import Contour
 from cell.core.meshes import DUCK, MESHES
+from planner.contour import Contour
 
 __all__ = [
     "ObjectError", "PrismMesh", "prism_mesh", "contour_polygon", "convex_decomposition", "triangulate_polygon",

@@ -21,7 +21,8 @@ What :func:`load_part` makes of a file (every step logged; the result is cached 
 2. The collision shape: convex pieces. A mesh made of convex bodies (the V-HACD hulls shipped with
    pybullet_data, the random URDFs' blocks) keeps them; its other bodies get an approximate convex
    decomposition by CoACD (``coacd``, seeded: deterministic, offline; concavity threshold
-   :data:`COACD_PARAMS`), or by PyBullet's V-HACD (``p.vhacd``) where coacd is not installed. The pieces are written as one OBJ with one
+   :data:`COACD_PARAMS`), or by PyBullet's V-HACD (``p.vhacd``) where coacd is not installed. The pieces are written
+   as one OBJ with one
    ``o partK`` group per piece (a dynamic concave GEOM_MESH would have no inertia and pass through other
    bodies); the same OBJ is the part's visual shape, so the overhead camera sees what the fingers touch.
 3. Mass properties (volume, centre of mass, inertia per unit density) from the watertight mesh
@@ -401,7 +402,6 @@ def _hull_faces(V: np.ndarray) -> np.ndarray:
     from scipy.spatial import ConvexHull
 
     hull = ConvexHull(V)
-    c = V[hull.vertices].mean(axis=0)
     F = []
     for simplex, eq in zip(hull.simplices, hull.equations):
         a, b, cc = V[simplex]
@@ -503,8 +503,9 @@ def _settle(collision_obj: Path, com: np.ndarray, inertia: np.ndarray, seconds: 
 
 def _pieces_mass_properties(pieces: list[np.ndarray]) -> tuple[float, np.ndarray, np.ndarray]:
     """(volume, com, inertia per unit density) of the union of convex pieces (overlaps count twice)."""
-    from cell.sim.objects import convex_parts_mass_properties
     from scipy.spatial import ConvexHull
+
+    from cell.sim.objects import convex_parts_mass_properties
 
     vol = float(sum(ConvexHull(V).volume for V in pieces))
     com, I = convex_parts_mass_properties(pieces, vol)          # mass = volume: density 1

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Sequence
 
 import cv2
 import numpy as np
@@ -19,8 +19,8 @@ import numpy as np
 from cell.core.camera import CameraCalibration, render
 from cell.core.config import TABLE_CENTRE
 
-__all__ = ["viewing_camera", "run_camera", "overlay_height", "RUN_VIEW_SIZE", "project_table_points", "draw_outline", "draw_discs", "draw_crosses",
-           "draw_legend", "zoom", "save_png", "FrameRecorder", "save_gif"]
+__all__ = ["viewing_camera", "run_camera", "overlay_height", "RUN_VIEW_SIZE", "project_table_points", "draw_outline",
+           "draw_discs", "draw_crosses", "draw_legend", "zoom", "save_png", "FrameRecorder", "save_gif"]
 
 log = logging.getLogger(__name__)
 

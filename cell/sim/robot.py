@@ -20,24 +20,23 @@ from __future__ import annotations
 import logging
 import math
 import weakref
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import pybullet_data
 from scipy.spatial.transform import Rotation
 
-from cell.core.gripper_params import ARM_JOINTS, HOME_Q, PALM_LINK, TCP_LINK, GripperParams
-from cell.sim.gripper_model import build_gripper, build_robot, cached_urdf
-from cell.core.frames import pose_xyz_yaw
 from cell.core.config import ROBOT_BASE
-from cell.sim.simulator import Simulator
-from cell.core.frames import yaw_quaternion
+from cell.core.frames import pose_xyz_yaw, yaw_quaternion
+from cell.core.gripper_params import ARM_JOINTS, HOME_Q, PALM_LINK, TCP_LINK, GripperParams
 from cell.sim.bullet import import_pybullet
+from cell.sim.gripper_model import build_gripper, build_robot, cached_urdf
+from cell.sim.simulator import Simulator
 
 p = import_pybullet()   # the build banner silenced (cell.sim.bullet)
 
-__all__ = ["SimGripper", "Robot", "Kinematics", "FingerContact", "load_gripper", "HOME_Q", "joint_maps",
+__all__ = ["SimGripper", "Robot", "Kinematics", "ContactPoint", "load_gripper", "HOME_Q", "joint_maps",
            "pose_xyz_yaw", "TCP_LINK", "PALM_LINK", "FINGER_CONTACT_STIFFNESS", "FINGER_CONTACT_ERP"]
 
 log = logging.getLogger(__name__)
@@ -61,7 +60,7 @@ def joint_maps(client: int, body: int) -> tuple[dict[str, int], dict[str, int]]:
 
 
 @dataclass(frozen=True)
-class FingerContact:
+class ContactPoint:
     """One contact point of a finger (0-based) with another body.
 
     position: on the other body (world, m). normal: unit, from the other body toward the finger.
@@ -230,14 +229,14 @@ class SimGripper:
             local[:, 2] -= self.params.finger_length
         return local
 
-    def contacts(self) -> list[FingerContact]:
+    def contacts(self) -> list[ContactPoint]:
         """Finger contacts found in the last step, finger by finger."""
         out = []
         for k, link in enumerate(self.finger_links):
             for cp in p.getContactPoints(bodyA=self.body, linkIndexA=link, physicsClientId=self.sim.client):
                 if cp[2] == self.body:
                     continue
-                out.append(FingerContact(k, cp[2], cp[4], tuple(cp[6]), tuple(cp[7]), float(cp[8]), float(cp[9])))
+                out.append(ContactPoint(k, cp[2], cp[4], tuple(cp[6]), tuple(cp[7]), float(cp[8]), float(cp[9])))
         return out
 
     def finger_forces(self) -> np.ndarray:

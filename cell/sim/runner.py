@@ -46,18 +46,17 @@ from pathlib import Path
 
 import numpy as np
 
-from cell.core import config as _config
 from cell.core.camera import CameraCalibration, render
-from cell.core.config import (TABLE_TOP_Z,
-                              Fault, Outcome, PickConfig)
-from cell.core.interfaces import PHASES
-from cell.pipeline.evaluate import (GraspEvaluation, motion_since_perception)
+from cell.core.config import TABLE_TOP_Z, Fault, Outcome, PickConfig
 from cell.core.frames import planar_apply as _apply
+from cell.core.interfaces import PHASES
+from cell.core.util import report_jsonable
+from cell.pipeline.evaluate import GraspEvaluation, motion_since_perception
 from cell.pipeline.plan import PerceptionState, PickPlan
 from cell.pipeline.run import PickResult, PipelineRun, run_pipeline
 from cell.sim.bullet import import_pybullet
-from cell.sim.devices import CONTACT_CHANNELS
 from cell.sim.cell import Cell, apply_displacement, build_cell
+from cell.sim.devices import CONTACT_CHANNELS
 
 p = import_pybullet()   # the build banner silenced (cell.sim.bullet)
 
@@ -128,7 +127,6 @@ def _grasp_image(cell: Cell, state: PerceptionState, plan: PickPlan, ev: GraspEv
 def _run_log(cell: Cell, result: PickResult):
     """The recorded run (cell.bench.recording.RunLog) of a finished pick."""
     from cell.bench.recording import RunLog
-
     from cell.core.gripper_params import ARM_JOINTS
 
     lim = cell.arm.limits
@@ -136,18 +134,18 @@ def _run_log(cell: Cell, result: PickResult):
         "config": result.config.to_dict(), "seed": result.config.seed, "outcome": result.outcome.value,
         "reason": result.reason, "plan": result.plan.to_dict() if result.plan is not None else None,
         "evaluation": result.evaluation.to_dict() if result.evaluation is not None else None,
-        "lift": _config.jsonable(vars(result.lift)) if result.lift is not None else None,
-        "closing": _config.jsonable(vars(result.closing)) if result.closing is not None else None,
+        "lift": report_jsonable(vars(result.lift)) if result.lift is not None else None,
+        "closing": report_jsonable(vars(result.closing)) if result.closing is not None else None,
         "motion": result.to_dict(timings=False)["motion"], "predicted_outcome": result.predicted_outcome,
         "dt": cell.sim.time_step, "phases": list(PHASES), "contact_names": list(CONTACT_CHANNELS),
-        "joint_names": list(ARM_JOINTS), "object_poses": _config.jsonable(result.object_poses),
+        "joint_names": list(ARM_JOINTS), "object_poses": report_jsonable(result.object_poses),
         "limits": {"lower": cell.robot.lower.tolist(), "upper": cell.robot.upper.tolist(),
                    "velocity": lim.velocity.tolist(), "acceleration": lim.acceleration.tolist(),
                    "jerk": lim.jerk.tolist()},
     }
     frames = {}
     st = result.run.state if result.run is not None else None
-    cal = _config.jsonable(_calibration_dict(cell.calibration))
+    cal = report_jsonable(_calibration_dict(cell.calibration))
     for name, frame in (("perception", st.frame if st is not None else cell.last_frame),
                         ("closed", getattr(cell, "closed_frame", None))):
         if frame is not None:

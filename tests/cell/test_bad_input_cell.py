@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 import cell.experiments as ex
-from cell.core.layout_checks import JOINT_RANGES, joint_limit_problems, min_move_time
 from cell.bench.recording import RunLog, RunLogError, compare_runs
 from cell.bench.scenario import ScenarioError, load_scenario
+from cell.core.layout_checks import JOINT_RANGES, joint_limit_problems, min_move_time
 from tests.cell.test_recording import make_run
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -167,7 +167,8 @@ def test_good_logs_still_load_and_compare(golden_path, tmp_path):
 def _rec(strategy, mag, observed, predicted, seed=0, error=None):
     rec = {"id": f"{strategy}{mag}{seed}{observed}{error}", "strategy": strategy, "seed": seed,
            "observed": observed, "observed_class": ex.observed_class(observed),
-           "prediction": {"predicted": predicted, "predicted_basis": "cage-slice"}, "agree": ex.observed_class(observed) == predicted, "error": None,
+           "prediction": {"predicted": predicted, "predicted_basis": "cage-slice"},
+           "agree": ex.observed_class(observed) == predicted, "error": None,
            "disturbance": {"magnitude_rel": mag}, "timing": {"wall_s": 1.0},
            "spec": ex.TrialSpec(strategy=strategy, seed=seed, displacement=(mag, 0, 0), unit="tolerance").to_dict()}
     if error:   # as cell.experiments writes a crashed trial

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from cell.bench.commissioning import CHECK_NAMES, ArmLimits, Check, checks_ok, format_checks, run_checks
-from cell.pipeline.motion import chain, plan_segment
 from cell.bench.recording import RunLog
+from cell.pipeline.motion import chain, plan_segment
 from tests.cell.test_recording import DT, LIMITS, N_J, Q_HOVER, Q_PARK, copy_run, make_run
 
 

@@ -19,14 +19,12 @@ import numpy as np
 import pytest
 
 from cell import experiments as ex
-from cell.experiments.runner import save_maps
-from cell.experiments.trial import execute_trial, perceive_trial
-from cell.experiments.spec import ExperimentError, TrialSpec, calibration_bias, effective_displacement, trial_id
-from cell.experiments.schema import load_experiment, parse_experiment
 from cell.experiments.backends import read_results
-from cell.experiments.runner import run_experiment
-from cell.experiments.trial import run_trial
 from cell.experiments.results import summarize, write_summary
+from cell.experiments.runner import run_experiment, save_maps
+from cell.experiments.schema import load_experiment, parse_experiment
+from cell.experiments.spec import ExperimentError, TrialSpec, calibration_bias, effective_displacement, trial_id
+from cell.experiments.trial import execute_trial, perceive_trial, run_trial
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "tolerance_experiment.py"
@@ -217,8 +215,8 @@ def test_effective_displacement_composes_the_calibration_bias_analytically():
 
 
 def test_calibration_error_biases_the_perception_as_predicted():
-    from cell.sim.cell import build_cell
     from cell.pipeline.plan import perceive_object
+    from cell.sim.cell import build_cell
 
     spec = TrialSpec(calibration_error=(0.002, -0.001, 0.0))
     cfg = spec.pick_config()

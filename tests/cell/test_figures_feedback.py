@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 import cell.experiments as ex
-from cell.experiments.spec import TrialSpec
-from cell.experiments.runner import run_experiment
 from cell.experiments.results import write_summary
+from cell.experiments.runner import run_experiment
+from cell.experiments.spec import TrialSpec
 
 ROOT = Path(__file__).resolve().parents[2]
 FAKE = "tests.cell.test_experiment:fake_trial"

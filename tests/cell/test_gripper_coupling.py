@@ -6,8 +6,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from cell.core.gripper_params import GripperParams
-from cell.core.gripper_params import HOME_Q
+from cell.core.gripper_params import HOME_Q, GripperParams
 from cell.sim.robot import Robot, load_gripper
 from cell.sim.simulator import Simulator
 

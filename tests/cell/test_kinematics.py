@@ -14,11 +14,11 @@ import yourdfpy
 from scipy.spatial.transform import Rotation
 from yourdfpy.urdf import Inertial, Joint, Limit, Link, Robot
 
-from cell.sim import robot as cell_robot
 from cell.core.gripper_params import ARM_JOINTS, HOME_Q, GripperParams
+from cell.pipeline.motion import IKSolver, tcp_down_quaternion
+from cell.sim import robot as cell_robot
 from cell.sim.gripper_model import build_robot, cached_urdf
 from cell.sim.kinematics import TCP_LINK, UrdfKinematics, matrix_to_quaternion, quaternion_to_matrix
-from cell.pipeline.motion import IKSolver, tcp_down_quaternion
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -8,13 +8,22 @@ import pytest
 import yourdfpy
 from scipy.spatial.transform import Rotation
 
-from cell.core.gripper_params import GripperParams
-from cell.sim.gripper_model import build_robot
-from cell.pipeline.motion import (IKError, IKSolver, JointLimits, TrajectoryError, chain, execute, plan_path,
-                                  plan_segment, plan_to_tcp_pose, tcp_down_quaternion)
-from cell.core.gripper_params import HOME_Q
-from cell.sim.robot import Robot
 from cell.core.frames import pose_xyz_yaw
+from cell.core.gripper_params import HOME_Q, GripperParams
+from cell.pipeline.motion import (
+    IKError,
+    IKSolver,
+    JointLimits,
+    TrajectoryError,
+    chain,
+    execute,
+    plan_path,
+    plan_segment,
+    plan_to_tcp_pose,
+    tcp_down_quaternion,
+)
+from cell.sim.gripper_model import build_robot
+from cell.sim.robot import Robot
 from cell.sim.simulator import Simulator, SimulatorError
 
 DT = 1.0 / 240.0

@@ -8,11 +8,20 @@ import pybullet as p
 import pybullet_data
 import pytest
 
+from cell.sim import objects as ob
+from cell.sim.objects import (
+    ObjectError,
+    contour_polygon,
+    convex_decomposition,
+    convex_parts_mass_properties,
+    object_pose,
+    prism_mesh,
+    spawn_mesh,
+    spawn_prism,
+    triangulate_polygon,
+)
 from planner import shapes
 from planner.contour import Contour
-from cell.sim import objects as ob
-from cell.sim.objects import (ObjectError, contour_polygon, convex_decomposition, convex_parts_mass_properties,
-                              object_pose, prism_mesh, spawn_mesh, spawn_prism, triangulate_polygon)
 
 TABLE_Z = 0.0
 

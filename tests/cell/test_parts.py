@@ -13,9 +13,9 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from cell.sim import parts
 from cell.core.config import ConfigError, PickConfig
 from cell.core.meshes import MESHES
+from cell.sim import parts
 from cell.sim.objects import object_pose, spawn_mesh
 from cell.sim.parts import PartError, check_spec, load_part, part_spec
 
@@ -129,7 +129,7 @@ def test_urdf_part_matches_its_mesh(mesh_dir):
 # ------------------------------------------------------------------------------------------ resting
 @pytest.mark.parametrize("spec", [f"{BRACKET}?scale=0.001", "random_urdfs/001", "mug"])
 def test_part_rests_in_its_stable_pose(client, mesh_dir, spec):
-    part = load_part(spec)
+    load_part(spec)
     body = spawn_mesh(client, spec, (0.1, -0.05, 0.7), table_z=0.0, mass=0.1, friction=1.0)
     for _ in range(360):
         p.stepSimulation(physicsClientId=client)

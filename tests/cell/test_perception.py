@@ -16,11 +16,11 @@ import numpy as np
 import pybullet as p
 import pytest
 
+from cell.core.camera import CameraCalibration, CameraError, CameraNoise, Frame, default_overhead_camera, render
+from cell.pipeline.perception import PerceptionError, outline_points, perceive, segment
+from cell.sim.objects import spawn_mesh, spawn_prism
 from planner import shapes
 from planner.contour import Contour
-from cell.core.camera import CameraCalibration, CameraError, CameraNoise, Frame, default_overhead_camera, render
-from cell.sim.objects import spawn_mesh, spawn_prism
-from cell.pipeline.perception import PerceptionError, outline_points, perceive, segment
 
 TABLE_Z = 0.0
 HEIGHT = 0.03

@@ -17,12 +17,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import shapes
-from planner.contour import Contour
 from cell.core.config import ConfigError, Outcome, PickConfig, Vibration
-from cell.core.frames import planar_apply as _apply, planar_compose as _compose, planar_inverse as _inverse
+from cell.core.frames import planar_apply as _apply
+from cell.core.frames import planar_compose as _compose
+from cell.core.frames import planar_inverse as _inverse
 from cell.pipeline.plan import grasp_angle_tolerance
 from cell.sim.runner import run_pick
+from planner import shapes
+from planner.contour import Contour
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "run_cell.py"
@@ -214,9 +216,9 @@ def test_planar_rigid_motion_helpers():
 
 
 def test_angle_tolerance_grows_with_the_sigma_tolerance():
+    from cell.core.gripper_params import GripperParams
     from planner import analyze
     from planner.offset import offset_contour
-    from cell.core.gripper_params import GripperParams
 
     rep = analyze(offset_contour(shapes.pear(), RHO), GripperParams().planner_gripper())
     g = rep.grasps[0]

@@ -85,8 +85,8 @@ def test_fake_and_pybullet_perception_give_the_same_plan(pear_run):
     """Same object, same camera: the plan from the fake's ray-cast image and from PyBullet's rendering
     agree (target within 1 mm / 1 deg, same grasp)."""
     from cell.core.config import PickConfig
-    from cell.sim.cell import build_cell
     from cell.pipeline.plan import perceive_object, plan_pick
+    from cell.sim.cell import build_cell
 
     _, r = pear_run
     cfg = PickConfig(object="pear", object_pose=POSE, depth_noise=0.0)
@@ -124,8 +124,8 @@ def test_an_object_too_large_is_a_plan_failure():
 
 
 def test_cell_hardware_rejects_an_incomplete_device():
-    from cell.fake import FakeCell
     from cell.core.interfaces import CellHardware
+    from cell.fake import FakeCell
 
     fc = FakeCell(shapes.pear())
 

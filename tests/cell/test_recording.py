@@ -14,9 +14,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cell.bench.recording import (
+    CHANNELS,
+    DEFAULT_CONTACTS,
+    FORMAT_VERSION,
+    PHASES,
+    RunLog,
+    RunLogError,
+    TelemetryBuffer,
+    Tolerances,
+    compare_runs,
+    plot_timeline,
+)
 from cell.pipeline.motion import JointLimits, plan_segment
-from cell.bench.recording import (CHANNELS, DEFAULT_CONTACTS, FORMAT_VERSION, PHASES, RunLog, RunLogError,
-                                  TelemetryBuffer, Tolerances, compare_runs, plot_timeline)
 
 ROOT = Path(__file__).resolve().parents[2]
 DT = 1.0 / 240.0

@@ -2,7 +2,6 @@
 the replay of the recorded camera frame through perception and planning."""
 from __future__ import annotations
 
-import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -10,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cell.bench.recording import RunLog, compare_runs
 from cell.core.config import PickConfig
 from cell.sim.runner import run_pick
-from cell.bench.recording import RunLog, compare_runs
 
 ROOT = Path(__file__).resolve().parents[2]
 

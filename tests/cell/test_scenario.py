@@ -14,11 +14,20 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from cell.core.camera import CameraCalibration
 from cell.bench.commissioning import CHECK_NAMES, Check
+from cell.bench.scenario import (
+    SECTIONS,
+    Expectation,
+    Scenario,
+    ScenarioError,
+    check_expectation,
+    discover,
+    load_scenario,
+    parse_scenario,
+    run_scenario,
+)
+from cell.core.camera import CameraCalibration
 from cell.core.config import CAMERA_MOUNT_BASE, CellLayout, Outcome, PickConfig
-from cell.bench.scenario import (SECTIONS, Expectation, Scenario, ScenarioError, check_expectation, discover,
-                                 load_scenario, parse_scenario, run_scenario)
 from planner import shapes
 from planner.io import save_contour
 

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 
 from cell.bench.commissioning import CHECK_NAMES
-from cell.core.config import Outcome
 from cell.bench.pytest_plugin import DEFAULT_SCENARIOS, check_scenario, collect_params
+from cell.core.config import Outcome
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT / "scenarios"

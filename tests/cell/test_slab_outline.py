@@ -11,16 +11,15 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pybullet as p
 import pytest
 
-from planner.contour import Contour
-from planner.io import load_contour
 from cell.core.camera import default_overhead_camera, render
 from cell.core.config import PickConfig
+from cell.pipeline.perception import perceive
 from cell.sim.objects import spawn_mesh
 from cell.sim.parts import load_part, slab_contour, slab_mask
-from cell.pipeline.perception import perceive
+from planner.contour import Contour
+from planner.io import load_contour
 
 ROOT = Path(__file__).resolve().parents[2]
 CAM = default_overhead_camera(0.0)

@@ -11,10 +11,16 @@ import pytest
 import yourdfpy
 from yourdfpy.urdf import Inertial, Joint, Limit, Link, Mimic, Robot
 
-from cell.sim import gripper_model as gm
 from cell.core.gripper_params import ARM_JOINTS, CameraMountParams, GripperParams, TableParams
-from cell.sim.gripper_model import (URDFCheckError, build_camera_mount, build_gripper, build_robot, build_table,
-                                    check_robot)
+from cell.sim import gripper_model as gm
+from cell.sim.gripper_model import (
+    URDFCheckError,
+    build_camera_mount,
+    build_gripper,
+    build_robot,
+    build_table,
+    check_robot,
+)
 from cell.sim.simulator import Simulator
 from planner.grippers import EquilateralGripper, ParallelJawGripper, gripper_from_dict
 

@@ -9,8 +9,15 @@ import numpy as np
 import pytest
 
 from cell.core.config import Vibration
-from cell.sim.disturbance import (G, envelope, poisson_quantile, push_excursion, set_offsets, shake_excursion,
-                                  sim_table_gain)
+from cell.sim.disturbance import (
+    G,
+    envelope,
+    poisson_quantile,
+    push_excursion,
+    set_offsets,
+    shake_excursion,
+    sim_table_gain,
+)
 
 MU, MASS = 0.4, 0.1
 
@@ -121,10 +128,9 @@ def test_envelope_covers_are_nested_as_the_envelope_grows():
 @pytest.fixture(scope="module")
 def pear_plans():
     """A caging plan of the pear (planner only, no cell) in the shape cell.experiments.predict.predict_outcome reads."""
+    from cell.core.resources import data_dir
     from planner import analyze, gripper_from_dict, load_contour
     from planner.target import plan_target
-
-    from cell.core.resources import data_dir
 
     report = analyze(load_contour(data_dir() / "contours" / "pear.contour.json"),
                      gripper_from_dict({"type": "equilateral", "sigma_max": 0.12}))
@@ -141,9 +147,8 @@ def _shake(A, direction=None):
 
 
 def test_zero_envelope_leaves_the_old_prediction_unchanged(pear_plans):
-    from planner.target import OUTCOME_NAMES, predict
-
     from cell.experiments.predict import predict_outcome
+    from planner.target import OUTCOME_NAMES, predict
 
     plans, plan = pear_plans
     t = plan.tolerance
@@ -175,9 +180,8 @@ def test_a_larger_amplitude_never_predicts_success_where_a_smaller_one_does_not(
 
 
 def test_the_envelope_prediction_is_the_set_test_on_the_cage_slice(pear_plans):
-    from planner.target import predict
-
     from cell.experiments.predict import predict_outcome
+    from planner.target import predict
 
     plans, plan = pear_plans
     # a shake far inside the cage: success, guaranteed; a shake beyond the finger clearance along the
@@ -195,9 +199,8 @@ def test_the_envelope_prediction_is_the_set_test_on_the_cage_slice(pear_plans):
     if 0 < fr < 1:
         assert p["uncertain"] and p["predicted_any_direction"] != "predicted-grasp"
     # a known axis: the slice lookups along its segment, every finger the planner's margin clear
-    from planner.target import displaced_gripper_poses
-
     from cell.experiments.predict import ENVELOPE_CLEARANCE, envelope_step
+    from planner.target import displaced_gripper_poses
 
     report = plans.caging.report
     for frac in (0.3, 0.6, 0.9):

@@ -19,8 +19,7 @@ import pytest
 from planner import shapes
 from planner.bruteforce import BruteForceResult, CageEvent, GridSpec, brute_force_cages
 from planner.contour import Contour
-from planner.grippers import (EquilateralGripper, ParallelJawGripper, ScaledTriangleGripper,
-                              TwoFingerGripper)
+from planner.grippers import EquilateralGripper, ParallelJawGripper, ScaledTriangleGripper, TwoFingerGripper
 
 OFFSET = np.array([0.0031, -0.0017])  # off-grid shift so that no grid point sits on a symmetry centre
 
@@ -280,7 +279,8 @@ def test_signed_distance_sign_at_sharp_corners():
     +2.86 mm and a false cage was born). Now from a point-in-polygon test: points nearest the reflex corner
     of an L, inside and outside, and nearest a convex corner from outside."""
     from matplotlib.path import Path
-    from planner.bruteforce import _Raster, _polyline_signed_distance
+
+    from planner.bruteforce import _polyline_signed_distance, _Raster
     dense = _dense_l()
     q = np.array([[1.05, 1.02], [0.9, 0.95], [0.98, 0.999], [1.5, 1.5], [2.1, 1.05], [2.05, -0.1]])
     d, sign = _polyline_signed_distance(dense, q)
@@ -342,7 +342,7 @@ def test_gridspec_theta_steps_parallel_jaw_reach():
     """The parallel jaw has no caging bound (its bar can be trapped at any opening), but above
     sqrt(D^2 - c^2/4) the thumb cannot touch the object together with a jaw finger: theta steps are sized for
     the thumb up to there (hand-derived reach), and for the bar's fingers above."""
-    from planner.bruteforce import _diameter, _dense_polygon, _reach_top
+    from planner.bruteforce import _dense_polygon, _diameter, _reach_top
     c = shapes.pear()
     g = ParallelJawGripper(c=0.03, sigma_max=0.15)
     D = _diameter(_dense_polygon(c))

@@ -4,8 +4,15 @@ import math
 import numpy as np
 import pytest
 
-from planner.grippers import (EquilateralGripper, Gripper, GripperError, ParallelJawGripper, TwoFingerGripper,
-                              gripper_from_dict, rotation)
+from planner.grippers import (
+    EquilateralGripper,
+    Gripper,
+    GripperError,
+    ParallelJawGripper,
+    TwoFingerGripper,
+    gripper_from_dict,
+    rotation,
+)
 
 GRIPPERS = [EquilateralGripper(0.12), ParallelJawGripper(0.03, 0.15), TwoFingerGripper(0.15)]
 

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from planner import analyze
+from planner.descent import Descender
 from planner.equilibrium import contact_multipliers
 from planner.grippers import EquilateralGripper, ParallelJawGripper, TwoFingerGripper
 from planner.io import load_contour, load_gripper
 from planner.shapes import circle, ellipse
-from planner.descent import Descender
 from planner.topology import assign_punctures
 
 DATA = Path(__file__).parent / "data" / "real"

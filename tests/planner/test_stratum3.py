@@ -13,11 +13,9 @@ from scipy.spatial import cKDTree
 from planner import shapes
 from planner.contour import Contour
 from planner.equilibrium import contact_multipliers
+from planner.grippers import EquilateralGripper, Gripper, ParallelJawGripper, ScaledTriangleGripper, TwoFingerGripper
 from planner.io import load_contour
-from planner.grippers import (EquilateralGripper, Gripper, ParallelJawGripper, ScaledTriangleGripper,
-                              TwoFingerGripper)
-from planner.stratum3 import (MULTIPLIER_TOL, three_finger_critical_points, three_finger_points,
-                              three_finger_stratum)
+from planner.stratum3 import MULTIPLIER_TOL, three_finger_critical_points, three_finger_points, three_finger_stratum
 
 TEST_SHAPES = ["pear", "peanut", "star", "ellipse", "rounded-l"]
 EQ = EquilateralGripper(sigma_max=0.12)

@@ -3,11 +3,21 @@ import numpy as np
 import pytest
 
 from planner import analyze
+from planner.descent import Descender
 from planner.grippers import EquilateralGripper, TwoFingerGripper
 from planner.shapes import peanut, pear, star
-from planner.target import (ESCAPES, FINGER_ON_OBJECT, PREDICTED, TargetError, _directions,
-                            displaced_gripper_poses, in_cage, plan_target, predict, rank_grasps)
-from planner.descent import Descender
+from planner.target import (
+    ESCAPES,
+    FINGER_ON_OBJECT,
+    PREDICTED,
+    TargetError,
+    _directions,
+    displaced_gripper_poses,
+    in_cage,
+    plan_target,
+    predict,
+    rank_grasps,
+)
 
 
 @pytest.fixture(scope="module")

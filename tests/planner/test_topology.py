@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from planner import analyze
+from planner.descent import Descender
 from planner.grippers import EquilateralGripper, ParallelJawGripper, TwoFingerGripper
 from planner.shapes import ellipse, peanut, pear, star
-from planner.descent import Descender
 from planner.topology import OUTSIDE, assign_punctures, side_starts
 
 
