@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from cell.core.camera import default_overhead_camera, render
+from cell.core.camera import default_overhead_camera
 from cell.core.config import TABLE_CENTRE, PickConfig
 from cell.pipeline.perception import perceive
 from cell.sim.objects import spawn_prism
+from cell.sim.render import render
 from cell.sim.robot import Robot
 from cell.sim.runner import run_pick
 from cell.sim.simulator import Simulator

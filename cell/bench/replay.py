@@ -114,12 +114,11 @@ def plan_departures(recorded: dict | None, plan, position_tol: float = 5e-4, ang
 def playback_gif(run_log: RunLog, path, fps: float = 10.0, width: int = 320, height: int = 240) -> Path:
     """Render the recorded run kinematically (measured arm joints and sigma, recorded object pose) from
     a viewing camera over the object into a GIF at ``fps`` frames per recorded second."""
-    import pybullet as p
 
-    from cell.core.camera import render as render_view
     from cell.core.config import TABLE_TOP_Z, object_contour
     from cell.core.meshes import MESHES
     from cell.sim.objects import spawn_mesh, spawn_prism
+    from cell.sim.render import render as render_view
     from cell.sim.render import save_gif, viewing_camera
     from cell.sim.robot import Robot
     from cell.sim.simulator import Simulator
@@ -149,7 +148,7 @@ def playback_gif(run_log: RunLog, path, fps: float = 10.0, width: int = 320, hei
                         rgba=(0.3, 0.5, 0.8, 1.0)) if o.object not in MESHES else spawn_mesh(sim.client, o.object,
                                                                                             o.pose, TABLE_TOP_Z)
         cam = viewing_camera(config.object_pose[:2], width, height)
-        info = p.getDynamicsInfo(body, -1, physicsClientId=sim.client)
+        info = sim.dynamics_info(body, -1)
         lpos, lorn = info[3], info[4]          # the body's inertial (base) frame in its link frame
         next_t = t[0] if len(t) else 0.0
         for k in range(len(t)):
@@ -161,8 +160,8 @@ def playback_gif(run_log: RunLog, path, fps: float = 10.0, width: int = 320, hei
             if np.all(np.isfinite(obj[k])):
                 x, y, th, z = (float(v) for v in obj[k])
                 # the recorded pose is the link frame's (yaw only): place the base frame accordingly
-                pos, orn = p.multiplyTransforms([x, y, z], [0, 0, math.sin(th / 2), math.cos(th / 2)], lpos, lorn)
-                p.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=sim.client)
+                pos, orn = sim.multiply_transforms([x, y, z], [0, 0, math.sin(th / 2), math.cos(th / 2)], lpos, lorn)
+                sim.reset_body(body, pos, orn)
             frames.append(render_view(sim.client, cam).rgb.copy())
         robot.close()
     return save_gif(path, frames, fps)

@@ -1,4 +1,4 @@
-"""Overhead RGB-D camera described as data, and rendering it in PyBullet.
+"""Overhead RGB-D camera described as data (the rendering in PyBullet: cell.sim.render.render).
 
 Frames and conventions
 ----------------------
@@ -16,14 +16,13 @@ Frames and conventions
 from __future__ import annotations
 
 import logging
-import time
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 __all__ = [
     "CameraCalibration", "CameraNoise", "Frame", "CameraError",
-    "default_overhead_camera", "render", "look_at_rotation",
+    "default_overhead_camera", "look_at_rotation",
 ]
 
 log = logging.getLogger(__name__)
@@ -313,30 +312,3 @@ class Frame:
     depth_m: np.ndarray
     seg: np.ndarray
     render_s: float = 0.0
-
-
-def render(client: int, calib: CameraCalibration, noise: CameraNoise | None = None,
-           rng: np.random.Generator | None = None, light_direction=(0.3, 0.2, 1.0)) -> Frame:
-    """Render ``calib`` in the PyBullet client ``client`` with ER_TINY_RENDERER.
-
-    With ``noise`` given, ``rng`` (a seeded numpy Generator) is required and the noise is applied to
-    the metric depth image (rgb and seg stay exact)."""
-    import pybullet as p
-
-    if noise is not None and not isinstance(rng, np.random.Generator):
-        raise CameraError("depth noise needs a seeded numpy.random.Generator (rng)")
-    t0 = time.perf_counter()
-    W, H = calib.width, calib.height
-    _, _, rgba, depth, seg = p.getCameraImage(
-        W, H, viewMatrix=calib.view_matrix(), projectionMatrix=calib.projection_matrix(),
-        renderer=p.ER_TINY_RENDERER, lightDirection=list(light_direction), shadow=0,
-        physicsClientId=client)
-    rgba = np.asarray(rgba, dtype=np.uint8).reshape(H, W, 4)
-    depth = np.asarray(depth, dtype=np.float64).reshape(H, W)
-    seg = np.asarray(seg, dtype=np.int32).reshape(H, W)
-    depth_m = calib.depth_to_metric(depth)
-    if noise is not None:
-        depth_m = noise.apply(depth_m, rng)
-    dt = time.perf_counter() - t0
-    log.debug("rendered %dx%d in %.3f s", W, H, dt)
-    return Frame(rgb=np.ascontiguousarray(rgba[..., :3]), depth_m=depth_m, seg=seg, render_s=dt)

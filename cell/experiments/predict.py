@@ -347,9 +347,7 @@ def disturbance_envelope(cfg, cell):
         return None
     mass = float(cfg.object_mass)
     try:
-        from cell.sim.bullet import import_pybullet
-
-        mass = float(import_pybullet().getDynamicsInfo(cell.object, -1, physicsClientId=cell.sim.client)[0])
+        mass = float(cell.sim.dynamics_info(cell.object, -1)[0])
     except Exception:                                   # a cell without a PyBullet body: the config's mass
         pass
     drawn = float(cell.shake_dir) if vib.shaking and vib.direction is None else None

@@ -12,7 +12,6 @@ from cell.core.frames import planar_rot as _rot
 from cell.core.gripper_params import CameraMountParams, GripperParams, TableParams
 from cell.core.interfaces import CellHardware
 from cell.core.meshes import MESHES
-from cell.sim.bullet import import_pybullet
 from cell.sim.devices import (
     CONTACT_CHANNELS,
     MAX_HEIGHT,
@@ -31,8 +30,6 @@ from cell.sim.devices import (
 from cell.sim.objects import object_pose, spawn_mesh, spawn_prism
 from cell.sim.robot import Robot, joint_maps
 from cell.sim.simulator import Simulator
-
-p = import_pybullet()   # the build banner silenced (cell.sim.bullet)
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +57,9 @@ class Cell:
         self.robot = None
         try:
             self._build(config)
+            # the disturbances before every physics step; telemetry, the physics watchdog, the contact watch and the
+            # GIF recorder after it (in this order)
+            self.sim.add_step_hook(before=self._before_step, after=self._after_step)
         except BaseException:
             self.close()
             raise
@@ -77,7 +77,7 @@ class Cell:
         else:
             self.shaker = None
             self.table = self.sim.load_table(table, top, lateral_friction=config.table_friction)
-            p.changeDynamics(self.table, -1, collisionMargin=1e-4, physicsClientId=c)
+            self.sim.change_dynamics(self.table, -1, collisionMargin=1e-4)
         self.mount = None
         if lay.camera_mount is not None:
             mx, my, myaw = lay.camera_mount
@@ -142,17 +142,20 @@ class Cell:
 
     # ------------------------------------------------------------------ stepping
     def step(self, n: int = 1) -> None:
-        for _ in range(int(n)):
-            if self.disturb or self._envelope > 0:
-                self._apply_disturbances()
-            self.sim.step()
-            if self.telemetry is not None:
-                self._sample()
-            self._check_physics()
-            if self.watch_contacts:
-                self._check_contacts()
-            if self.recorder is not None:
-                self.recorder.maybe_capture(self.sim.time)
+        self.sim.step(int(n))
+
+    def _before_step(self) -> None:
+        if self.disturb or self._envelope > 0:
+            self._apply_disturbances()
+
+    def _after_step(self) -> None:
+        if self.telemetry is not None:
+            self._sample()
+        self._check_physics()
+        if self.watch_contacts:
+            self._check_contacts()
+        if self.recorder is not None:
+            self.recorder.maybe_capture(self.sim.time)
 
     def _apply_disturbances(self) -> None:
         vib, dt = self.config.vibration, self.sim.time_step
@@ -172,15 +175,13 @@ class Cell:
                     self._push_vec = vib.push_force * np.array([math.cos(ang), math.sin(ang), 0.0])
                     self._push_left = max(1, int(round(vib.push_duration / dt)))
             if self._push_left > 0:
-                pos, _ = p.getBasePositionAndOrientation(self.object, physicsClientId=self.sim.client)
-                p.applyExternalForce(self.object, -1, self._push_vec.tolist(), list(pos), p.WORLD_FRAME,
-                                     physicsClientId=self.sim.client)
+                pos, _ = self.sim.body_pose(self.object)
+                self.sim.apply_force(self.object, self._push_vec.tolist(), list(pos))
                 self._push_left -= 1
 
     def _check_physics(self) -> None:
-        c = self.sim.client
-        pos, _ = p.getBasePositionAndOrientation(self.object, physicsClientId=c)
-        v, w = p.getBaseVelocity(self.object, physicsClientId=c)
+        pos, _ = self.sim.body_pose(self.object)
+        v, w = self.sim.body_velocity(self.object)
         speed, spin = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2), math.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2)
         self.max_speed_seen = max(self.max_speed_seen, speed) if math.isfinite(speed) else math.inf
         z = pos[2] - TABLE_TOP_Z
@@ -200,7 +201,6 @@ class Cell:
 
     def _sample(self) -> None:
         """Append one telemetry sample (after a physics step)."""
-        c = self.sim.client
         robot = self.robot
         q, dq = robot.state()
         ch = dict.fromkeys(CONTACT_CHANNELS, False)
@@ -208,7 +208,7 @@ class Cell:
         force = np.zeros(n_f)
         fingers = robot.gripper.finger_links
         others = set(self.others)
-        for cp in p.getContactPoints(bodyA=robot.body, physicsClientId=c):
+        for cp in self.sim.contact_points(robot.body):
             b, link = cp[2], cp[3]
             if b == robot.body or not touching_point(cp):
                 continue
@@ -230,7 +230,7 @@ class Cell:
                               self.gripper.sigma_cmd, robot.gripper.sigma(), force, tcp, self.object_pose(), ch)
 
     def _check_contacts(self) -> None:
-        pts = p.getContactPoints(bodyA=self.robot.body, bodyB=self.object, physicsClientId=self.sim.client)
+        pts = self.sim.contact_points(self.robot.body, self.object)
         cps = [cp for cp in pts if cp[8] <= TOUCH_DISTANCE or cp[9] > 0.0]
         if cps:
             link = cps[0][3]
@@ -238,7 +238,7 @@ class Cell:
             if link in fingers:
                 who = f"finger {fingers.index(link) + 1}"
             elif link >= 0:
-                who = p.getJointInfo(self.robot.body, link, physicsClientId=self.sim.client)[12].decode()
+                who = self.sim.link_name(self.robot.body, link)
             else:
                 who = "the arm's base"
             raise _Fault(Outcome.FINGER_ON_OBJECT,
@@ -287,7 +287,7 @@ def _spawn_object(sim: Simulator, config: PickConfig, other: ObjectSpec | None =
     else:
         body = spawn_prism(sim.client, object_contour(spec), height, pose, mass=mass, friction=1.0,
                            table_z=TABLE_TOP_Z, rgba=rgba)
-    p.changeDynamics(body, -1, spinningFriction=0.0, rollingFriction=0.0, physicsClientId=sim.client)
+    sim.change_dynamics(body, -1, spinningFriction=0.0, rollingFriction=0.0)
     return body
 
 
@@ -306,13 +306,11 @@ def apply_displacement(cell: Cell, centre_xy, displacement) -> None:
     dx, dy, dth = displacement
     if dx == 0 and dy == 0 and dth == 0:
         return
-    c = cell.sim.client
-    pos, orn = p.getBasePositionAndOrientation(cell.object, physicsClientId=c)
+    pos, orn = cell.sim.body_pose(cell.object)
     ctr = np.asarray(centre_xy, dtype=float)
     xy = ctr + _rot(dth) @ (np.asarray(pos[:2]) - ctr) + [dx, dy]
-    q = p.multiplyTransforms([0, 0, 0], [0, 0, math.sin(dth / 2), math.cos(dth / 2)], [0, 0, 0], orn)[1]
-    p.resetBasePositionAndOrientation(cell.object, [xy[0], xy[1], pos[2]], q, physicsClientId=c)
-    p.resetBaseVelocity(cell.object, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+    q = cell.sim.multiply_transforms([0, 0, 0], [0, 0, math.sin(dth / 2), math.cos(dth / 2)], [0, 0, 0], orn)[1]
+    cell.sim.reset_body(cell.object, [xy[0], xy[1], pos[2]], q, zero_velocity=True)
 
 
 def _start_recording(cell: Cell):

@@ -7,12 +7,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from cell.core.camera import CameraCalibration, CameraNoise, Frame, render
+from cell.core.camera import CameraCalibration, CameraNoise, Frame
 from cell.core.config import TABLE_CENTRE, TABLE_TOP_Z, Fault
 from cell.core.gripper_params import GripperParams, TableParams
 from cell.core.interfaces import FingerContact, JointState
 from cell.pipeline.motion import JointLimits, JointTrajectory, TrajectoryError
 from cell.sim.bullet import import_pybullet
+from cell.sim.render import render
 from cell.sim.robot import Robot
 from cell.sim.simulator import Simulator
 
@@ -201,7 +202,7 @@ class SimTruth:
         return self._cell.object_pose()
 
     def object_state(self) -> tuple[np.ndarray, np.ndarray]:
-        pos, orn = p.getBasePositionAndOrientation(self._cell.object, physicsClientId=self._cell.sim.client)
+        pos, orn = self._cell.sim.body_pose(self._cell.object)
         return np.array(pos), np.array(orn)
 
 

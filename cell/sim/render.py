@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import os
+import time
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -16,13 +17,40 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cell.core.camera import CameraCalibration, render
+from cell.core.camera import CameraCalibration, CameraError, CameraNoise, Frame
 from cell.core.config import TABLE_CENTRE
 
-__all__ = ["viewing_camera", "run_camera", "overlay_height", "RUN_VIEW_SIZE", "project_table_points", "draw_outline",
+__all__ = ["render", "viewing_camera", "run_camera", "overlay_height", "RUN_VIEW_SIZE", "project_table_points", "draw_outline",
            "draw_discs", "draw_crosses", "draw_legend", "zoom", "save_png", "FrameRecorder", "save_gif"]
 
 log = logging.getLogger(__name__)
+
+
+def render(client: int, calib: CameraCalibration, noise: CameraNoise | None = None,
+           rng: np.random.Generator | None = None, light_direction=(0.3, 0.2, 1.0)) -> Frame:
+    """Render ``calib`` in the PyBullet client ``client`` with ER_TINY_RENDERER.
+
+    With ``noise`` given, ``rng`` (a seeded numpy Generator) is required and the noise is applied to
+    the metric depth image (rgb and seg stay exact)."""
+    import pybullet as p
+
+    if noise is not None and not isinstance(rng, np.random.Generator):
+        raise CameraError("depth noise needs a seeded numpy.random.Generator (rng)")
+    t0 = time.perf_counter()
+    W, H = calib.width, calib.height
+    _, _, rgba, depth, seg = p.getCameraImage(
+        W, H, viewMatrix=calib.view_matrix(), projectionMatrix=calib.projection_matrix(),
+        renderer=p.ER_TINY_RENDERER, lightDirection=list(light_direction), shadow=0,
+        physicsClientId=client)
+    rgba = np.asarray(rgba, dtype=np.uint8).reshape(H, W, 4)
+    depth = np.asarray(depth, dtype=np.float64).reshape(H, W)
+    seg = np.asarray(seg, dtype=np.int32).reshape(H, W)
+    depth_m = calib.depth_to_metric(depth)
+    if noise is not None:
+        depth_m = noise.apply(depth_m, rng)
+    dt = time.perf_counter() - t0
+    log.debug("rendered %dx%d in %.3f s", W, H, dt)
+    return Frame(rgb=np.ascontiguousarray(rgba[..., :3]), depth_m=depth_m, seg=seg, render_s=dt)
 
 #: RGB colours used in the report images
 GREEN, BLUE, RED, YELLOW, WHITE = (40, 200, 60), (40, 110, 255), (235, 40, 40), (250, 220, 40), (255, 255, 255)

@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cell.core.camera import CameraCalibration, render
+from cell.core.camera import CameraCalibration
 from cell.core.config import TABLE_TOP_Z, Fault, Outcome, PickConfig
 from cell.core.frames import planar_apply as _apply
 from cell.core.interfaces import PHASES
@@ -57,6 +57,7 @@ from cell.pipeline.run import PickResult, PipelineRun, run_pipeline
 from cell.sim.bullet import import_pybullet
 from cell.sim.cell import Cell, apply_displacement, build_cell
 from cell.sim.devices import CONTACT_CHANNELS
+from cell.sim.render import render
 
 p = import_pybullet()   # the build banner silenced (cell.sim.bullet)
 

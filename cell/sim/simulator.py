@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import pybullet_data
@@ -63,6 +63,8 @@ class Simulator:
         if self.client < 0:
             raise SimulatorError("could not connect to PyBullet (is another GUI already open?)")
         self._closed = False
+        self._before: list[Callable[[], None]] = []
+        self._after: list[Callable[[], None]] = []
         c = self.client
         p.resetSimulation(physicsClientId=c)
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
@@ -80,11 +82,72 @@ class Simulator:
         return self.steps * self.time_step
 
     def step(self, n: int = 1) -> None:
-        """Advance the physics by ``n`` fixed steps."""
+        """Advance the physics by ``n`` fixed steps; each step runs the ``before`` hooks, one PyBullet step, then
+        the ``after`` hooks (in the order they were added; a hook that raises stops the stepping)."""
         self._check_open()
         for _ in range(int(n)):
+            for hook in self._before:
+                hook()
             p.stepSimulation(physicsClientId=self.client)
-        self.steps += int(n)
+            self.steps += 1
+            for hook in self._after:
+                hook()
+
+    def add_step_hook(self, before: Callable[[], None] | None = None, after: Callable[[], None] | None = None) -> None:
+        """Hang ``before`` / ``after`` (no-argument callables) on every physics step (disturbances, the physics
+        watchdog, the telemetry recorder, ...)."""
+        if before is not None:
+            self._before.append(before)
+        if after is not None:
+            self._after.append(after)
+
+    # ------------------------------------------------------------------ bodies (the PyBullet calls of the cell)
+    def body_pose(self, body: int) -> tuple[tuple, tuple]:
+        """(position, quaternion (x, y, z, w)) of ``body``'s base (inertial) frame."""
+        return p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+
+    def body_velocity(self, body: int) -> tuple[tuple, tuple]:
+        """(linear, angular) velocity of ``body``'s base."""
+        return p.getBaseVelocity(body, physicsClientId=self.client)
+
+    def reset_body(self, body: int, position, orientation, zero_velocity: bool = False) -> None:
+        """Teleport ``body``'s base; ``zero_velocity`` also stops it."""
+        p.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=self.client)
+        if zero_velocity:
+            p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+
+    def apply_force(self, body: int, force, position) -> None:
+        """A force (N, world frame) on ``body``'s base at ``position`` (world) for the next step."""
+        p.applyExternalForce(body, -1, force, position, p.WORLD_FRAME, physicsClientId=self.client)
+
+    def contact_points(self, body_a: int, body_b: int | None = None) -> tuple:
+        """PyBullet's contact points of ``body_a`` (with ``body_b`` only, if given)."""
+        if body_b is None:
+            return p.getContactPoints(bodyA=body_a, physicsClientId=self.client)
+        return p.getContactPoints(bodyA=body_a, bodyB=body_b, physicsClientId=self.client)
+
+    def link_name(self, body: int, link: int) -> str:
+        """The name of ``body``'s ``link`` (its joint's child link)."""
+        return p.getJointInfo(body, link, physicsClientId=self.client)[12].decode()
+
+    def change_dynamics(self, body: int, link: int = -1, **kwargs) -> None:
+        """``p.changeDynamics`` on this client (keyword arguments as PyBullet's)."""
+        p.changeDynamics(body, link, physicsClientId=self.client, **kwargs)
+
+    def dynamics_info(self, body: int, link: int = -1) -> tuple:
+        """``p.getDynamicsInfo``: mass, friction, inertia, inertial frame position and orientation, ..."""
+        return p.getDynamicsInfo(body, link, physicsClientId=self.client)
+
+    @staticmethod
+    def multiply_transforms(position_a, orientation_a, position_b, orientation_b) -> tuple[tuple, tuple]:
+        """PyBullet's pose composition (kept rather than scipy: the same last bits as the recorded runs)."""
+        return p.multiplyTransforms(position_a, orientation_a, position_b, orientation_b)
+
+    def camera_image(self, width: int, height: int, view_matrix, projection_matrix, light_direction) -> tuple:
+        """``p.getCameraImage`` with ER_TINY_RENDERER, no shadow: (w, h, rgba, depth, seg)."""
+        return p.getCameraImage(width, height, viewMatrix=view_matrix, projectionMatrix=projection_matrix,
+                                renderer=p.ER_TINY_RENDERER, lightDirection=list(light_direction), shadow=0,
+                                physicsClientId=self.client)
 
     # ------------------------------------------------------------------ loading
     def load_urdf(self, path: str | os.PathLike, position: Sequence[float] = (0.0, 0.0, 0.0),

@@ -16,9 +16,10 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from cell.core.camera import CameraCalibration, CameraError, CameraNoise, Frame, default_overhead_camera, render
+from cell.core.camera import CameraCalibration, CameraError, CameraNoise, Frame, default_overhead_camera
 from cell.pipeline.perception import PerceptionError, outline_points, perceive, segment
 from cell.sim.objects import spawn_mesh, spawn_prism
+from cell.sim.render import render
 from planner import shapes
 from planner.contour import Contour
 

@@ -13,11 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.core.camera import default_overhead_camera, render
+from cell.core.camera import default_overhead_camera
 from cell.core.config import PickConfig
 from cell.pipeline.perception import perceive
 from cell.sim.objects import spawn_mesh
 from cell.sim.parts import load_part, slab_contour, slab_mask
+from cell.sim.render import render
 from planner.contour import Contour
 from planner.io import load_contour
 
