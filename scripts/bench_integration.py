@@ -30,7 +30,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     root = Path(__file__).resolve().parents[1]
 
-    from cell.bench.recording import RunLog, compare_runs
+    from cell.bench.comparison import compare_runs
+    from cell.bench.recording import RunLog
     from cell.bench.replay import replan
     from cell.core.config import PickConfig
     from cell.sim.runner import run_pick

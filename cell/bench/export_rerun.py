@@ -37,6 +37,9 @@ The entity paths (see docs/viewer.md):
 Derived quantities (the outline, the fingers) need the run's recorded config; when something cannot be
 derived (an old or synthetic log, a perception that fails) it is left out with a warning in the log and
 the rest is exported.
+
+(Longer than 600 lines on purpose: one exporter; the entity paths of docs/viewer.md and their writers belong
+together.)
 """
 from __future__ import annotations
 

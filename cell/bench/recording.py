@@ -1,5 +1,5 @@
-"""Recorded runs of the cell: per-tick telemetry, a compact on-disk run log, golden-run comparison and a
-timeline figure. Pure numpy (+ matplotlib for the figure, imported lazily); no simulator import.
+"""Recorded runs of the cell: per-tick telemetry and a compact on-disk run log (the golden-run comparison:
+cell.bench.comparison; the timeline figure: cell.bench.timeline). Pure numpy; no simulator import.
 
 * :class:`TelemetryBuffer`: the simulator appends one row per control tick (one physics step of ``dt`` s);
   amortised O(1) (capacity doubles).
@@ -7,12 +7,12 @@ timeline figure. Pure numpy (+ matplotlib for the figure, imported lazily); no s
   and ``frames`` (decision-point camera frames). :meth:`RunLog.save` writes ONE compressed ``.npz``
   (float channels as float32 except ``t``, float64), atomically; :meth:`RunLog.load` checks the format
   version, the channels and their lengths and raises :class:`RunLogError` (one line naming the file).
-* :func:`compare_runs`: golden-run regression. The runs are aligned PHASE BY PHASE by the time since the
+* cell.bench.comparison.compare_runs: golden-run regression. The runs are aligned PHASE BY PHASE by the time since the
   phase start (the new run interpolated onto the golden's phase-relative tick times over the common
   duration); every channel/phase whose difference exceeds its :class:`Tolerances` entry becomes a
   :class:`Departure` (first time, max difference, component). Meta (outcome, plan) and the phase
   structure (phases present, durations) are compared too.
-* :func:`plot_timeline`: a PNG of the run (joints, velocities, sigma, finger forces, contacts, phases).
+* cell.bench.timeline.plot_timeline: a PNG of the run (joints, velocities, sigma, finger forces, contacts, phases).
 
 Units: s, m, rad, N; world (table) frame. Tick k at time ``t[k]`` holds the state after that tick's
 physics step and the command applied in it. In reports joints and fingers are numbered from 1 (as in
@@ -25,7 +25,6 @@ On-disk layout (``FORMAT_VERSION`` 1): members ``meta`` (UTF-8 JSON as uint8 byt
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import logging
 import math
@@ -44,8 +43,7 @@ from cell.core.util import to_jsonable
 
 __all__ = [
     "FORMAT_VERSION", "PHASES", "CHANNELS", "REQUIRED_CHANNELS", "DEFAULT_CONTACTS", "RunLogError",
-    "TelemetryBuffer", "RunLog", "Tolerances", "Departure", "Comparison", "compare_runs", "plot_timeline",
-    "CALIBRATION_FIELDS",
+    "TelemetryBuffer", "RunLog", "CALIBRATION_FIELDS",
 ]
 
 log = logging.getLogger(__name__)
@@ -76,7 +74,7 @@ CHANNELS: dict[str, tuple[str, str]] = {
 }
 REQUIRED_CHANNELS = tuple(CHANNELS)
 
-_UNITS = {"t": "s", "q_cmd": "rad", "dq_cmd": "rad/s", "q_meas": "rad", "dq_meas": "rad/s", "sigma_cmd": "m",
+UNITS = {"t": "s", "q_cmd": "rad", "dq_cmd": "rad/s", "q_meas": "rad", "dq_meas": "rad/s", "sigma_cmd": "m",
           "sigma_meas": "m", "finger_force": "N", "tcp": "m", "object_pose": "m", "contacts": "s"}
 _WIDTH = {"q_cmd": "J", "dq_cmd": "J", "q_meas": "J", "dq_meas": "J", "finger_force": "F", "tcp": 3,
           "object_pose": 4, "contacts": "C"}
@@ -520,377 +518,3 @@ class RunLog:
             if missing:
                 raise RunLogError(f"{path}: frame {name!r} lacks {', '.join(sorted(missing))}")
         return cls(meta, channels, frames, source=str(path))
-
-
-# =========================================================================================== comparison
-@dataclass(frozen=True)
-class Tolerances:
-    """Golden-run comparison tolerances (absolute): joint position (rad), joint velocity (rad/s), sigma (m),
-    tcp position per component (m), finger force (N), object position (m) and angle (rad), phase duration
-    (s), plan target position (m) and angle (rad), plan sigma_t (m), contact time (s: mismatched contact
-    time allowed per channel and phase; a contact present in one run and absent in the other is always a
-    departure). The outcome and the plan's grasp index must be equal."""
-
-    joint_position: float = 2e-3
-    joint_velocity: float = 2e-2
-    sigma: float = 5e-4
-    tcp_position: float = 1e-3
-    finger_force: float = 2.0
-    object_position: float = 1e-3
-    object_angle: float = 0.02
-    phase_duration: float = 0.05
-    target_position: float = 5e-4
-    target_angle: float = 1e-3
-    sigma_t: float = 5e-4
-    contact_time: float = 0.05
-
-    def __post_init__(self):
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"tolerance {f.name} must be a finite number >= 0, got {v!r}")
-
-
-@dataclass(frozen=True)
-class Departure:
-    """Where the new run departs from the golden one. channel: channel name or a meta item ("outcome",
-    "grasp_index", "target_pose", "sigma_t", "phases", "duration"); phase: phase name or None; t_first:
-    first time (s, golden timeline) the difference exceeds the tolerance (None for meta items); max_abs:
-    largest |difference| (channel unit; for contacts: mismatched seconds); tolerance; index: 0-based
-    column (joint/finger/component/contact) or None; detail: human-readable description."""
-
-    channel: str
-    phase: str | None
-    t_first: float | None
-    max_abs: float | None
-    tolerance: float | None
-    index: int | None
-    detail: str
-
-    def to_dict(self) -> dict:
-        return to_jsonable(dataclasses.asdict(self), strict=True)
-
-    def line(self) -> str:
-        where = f"{self.phase:<12s} " if self.phase else f"{'(run)':<12s} "
-        when = f"t={self.t_first:.4f} s  " if self.t_first is not None else ""
-        return f"DEPARTURE {where}{self.channel:<13s} {when}{self.detail}"
-
-
-@dataclass(frozen=True)
-class Comparison:
-    """Result of :func:`compare_runs`: departures (empty when ok) and, per phase and channel, the max
-    |difference| found over the aligned samples (reported even within tolerance)."""
-
-    departures: list[Departure]
-    tolerances: Tolerances
-    max_diffs: dict[str, dict[str, float]] = field(default_factory=dict)
-    golden: str = ""
-    new: str = ""
-
-    @property
-    def ok(self) -> bool:
-        return not self.departures
-
-    def summary(self) -> str:
-        head = f"compare {self.golden} (golden) vs {self.new} (new): "
-        if self.ok:
-            return head + "no departure beyond tolerance"
-        return "\n".join([head + f"{len(self.departures)} departure(s)"] + [d.line() for d in self.departures])
-
-    def to_dict(self) -> dict:
-        return to_jsonable({"ok": self.ok, "golden": self.golden, "new": self.new,
-                           "tolerances": dataclasses.asdict(self.tolerances),
-                           "departures": [d.to_dict() for d in self.departures], "max_diffs": self.max_diffs},
-                         strict=True)
-
-
-def _component_labels(channel: str, width: int, log_: RunLog) -> list[str]:
-    if channel in ("q_cmd", "dq_cmd", "q_meas", "dq_meas"):
-        names = log_.meta.get("joint_names")
-        return [f"joint {j + 1}" + (f" ({names[j]})" if names and len(names) == width else "")
-                for j in range(width)]
-    if channel == "finger_force":
-        return [f"finger {k + 1}" for k in range(width)]
-    if channel == "tcp":
-        return ["x", "y", "z"]
-    if channel == "object_pose":
-        return ["x", "y", "theta", "z"]
-    if channel == "contacts":
-        return list(log_.contact_names)
-    return [""] * width
-
-
-def _interp_rows(x_new: np.ndarray, x: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """Linear interpolation of the rows of Y (m, c) at x_new (within [x[0], x[-1]]); exact at the knots."""
-    if len(x) == 1:
-        return np.repeat(Y[:1], len(x_new), axis=0)
-    i = np.clip(np.searchsorted(x, x_new, side="right") - 1, 0, len(x) - 2)
-    w = np.clip((x_new - x[i]) / (x[i + 1] - x[i]), 0.0, 1.0)[:, None]
-    out = Y[i] + w * (Y[i + 1] - Y[i])
-    out = np.where(w == 0.0, Y[i], out)
-    return np.where(w == 1.0, Y[i + 1], out)
-
-
-def _wrap(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
-
-
-def _as2d(a: np.ndarray) -> np.ndarray:
-    a = np.asarray(a, dtype=float)
-    return a[:, None] if a.ndim == 1 else a
-
-
-#: continuous channels compared, with (column group, tolerance field, angle?) entries
-_COMPARED = {
-    "q_cmd": [(None, "joint_position", False)], "q_meas": [(None, "joint_position", False)],
-    "dq_cmd": [(None, "joint_velocity", False)], "dq_meas": [(None, "joint_velocity", False)],
-    "sigma_cmd": [(None, "sigma", False)], "sigma_meas": [(None, "sigma", False)],
-    "tcp": [(None, "tcp_position", False)], "finger_force": [(None, "finger_force", False)],
-    "object_pose": [((0, 1, 3), "object_position", False), ((2,), "object_angle", True)],
-}
-
-
-def _compare_phase(g: RunLog, n: RunLog, phase: str, tol: Tolerances, out: list[Departure],
-                   maxd: dict[str, float]) -> None:
-    ig, inn = np.flatnonzero(g.phase_mask(phase)), np.flatnonzero(n.phase_mask(phase))
-    tg, tn = g.t[ig], n.t[inn]
-    rg, rn = tg - tg[0], tn - tn[0]
-    common = min(rg[-1], rn[-1])
-    keep = rg <= common + 1e-9
-    rg_k, tg_k = rg[keep], tg[keep]
-    t_new0 = float(tn[0])
-    for ch, groups in _COMPARED.items():
-        G_all, N_all = _as2d(g.channels[ch])[ig][keep], _as2d(n.channels[ch])[inn]
-        if G_all.shape[1] != N_all.shape[1]:
-            out.append(Departure(ch, phase, float(tg[0]), None, None, None,
-                                 f"width differs: golden {G_all.shape[1]}, new {N_all.shape[1]} columns"))
-            continue
-        labels = _component_labels(ch, G_all.shape[1], g)
-        unit = _UNITS.get(ch, "")
-        for cols, tol_name, angle in groups:
-            cols = list(range(G_all.shape[1])) if cols is None else list(cols)
-            if not cols:
-                continue
-            G, Nn = G_all[:, cols], N_all[:, cols].copy()
-            if angle:
-                for c in range(Nn.shape[1]):
-                    fin = np.isfinite(Nn[:, c])
-                    Nn[fin, c] = np.unwrap(Nn[fin, c])
-            D = _interp_rows(rg_k, rn, Nn) - G
-            if angle:
-                D = _wrap(D)
-            A = np.abs(D)
-            key = ch if len(groups) == 1 else f"{ch}:{tol_name}"
-            finite = np.isfinite(A)
-            maxd[key] = float(A[finite].max()) if finite.any() else float("nan")
-            limit = float(getattr(tol, tol_name))
-            with np.errstate(invalid="ignore"):
-                exceed = A > limit
-            if not exceed.any():
-                continue
-            rows = np.flatnonzero(exceed.any(axis=1))
-            r0 = int(rows[0])
-            c0 = int(np.argmax(np.where(exceed[r0], A[r0], -np.inf)))
-            col_ex = np.flatnonzero(exceed.any(axis=0))
-            worst_c = int(col_ex[np.argmax(np.nanmax(np.where(exceed[:, col_ex], A[:, col_ex], np.nan), axis=0))])
-            max_abs = float(np.nanmax(A[:, col_ex]))
-            u = "rad" if angle else unit
-            comp = labels[cols[c0]]
-            which = f"[{comp}]" if comp else ""
-            others = [labels[cols[c]] for c in col_ex if c != c0]
-            detail = (f"{which} max |diff| {max_abs:.3e} {u}"
-                      + (f" (at {labels[cols[worst_c]]})" if worst_c != c0 and labels[cols[worst_c]] else "")
-                      + f" > tol {limit:.3e} {u}; new run t={t_new0 + rg_k[r0]:.4f} s"
-                      + (f"; also {', '.join(others)}" if others else ""))
-            out.append(Departure(ch, phase, float(tg_k[r0]), max_abs, limit, cols[c0], detail.strip()))
-    # contacts: sampled (previous-or-equal tick), mismatched time per channel
-    Cg, Cn = g.channels["contacts"][ig][keep], n.channels["contacts"][inn]
-    names_g, names_n = g.contact_names, n.contact_names
-    dur = np.diff(tg, append=tg[-1] + g.dt)[keep]
-    j = np.clip(np.searchsorted(rn, rg_k + 1e-9, side="right") - 1, 0, len(rn) - 1)
-    worst = 0.0
-    for ci, name in enumerate(names_g):
-        if name not in names_n:
-            if Cg[:, ci].any():
-                out.append(Departure("contacts", phase, float(tg_k[np.argmax(Cg[:, ci])]), None, None, ci,
-                                     f"[{name}] channel missing in the new run"))
-            continue
-        a, b = Cg[:, ci], Cn[:, names_n.index(name)]
-        mism = a != b[j]
-        sec = float(dur[mism].sum())
-        worst = max(worst, sec)
-        if not mism.any():
-            continue
-        only = (a.any() != b.any())
-        if sec > tol.contact_time or only:
-            why = ("present in " + ("golden" if a.any() else "new") + " run only") if only else "onset/offset shifted"
-            out.append(Departure("contacts", phase, float(tg_k[np.argmax(mism)]), sec, tol.contact_time, ci,
-                                 f"[{name}] differs for {sec:.4f} s ({why}) > tol {tol.contact_time:.3g} s"))
-    maxd["contacts"] = worst
-
-
-def _plan_item(meta: Mapping, key: str):
-    plan = meta.get("plan")
-    return plan.get(key) if isinstance(plan, Mapping) else None
-
-
-def _compare_meta(g: RunLog, n: RunLog, tol: Tolerances, out: list[Departure]) -> None:
-    og, on = g.meta.get("outcome"), n.meta.get("outcome")
-    if og != on:
-        out.append(Departure("outcome", None, None, None, None, None, f"golden {og!r}, new {on!r}"))
-    pg, pn = g.meta.get("plan"), n.meta.get("plan")
-    if isinstance(pg, Mapping) != isinstance(pn, Mapping):
-        out.append(Departure("plan", None, None, None, None, None,
-                             f"plan present in the {'golden' if isinstance(pg, Mapping) else 'new'} run only"))
-        return
-    if not isinstance(pg, Mapping):
-        return
-    if pg.get("grasp_index") != pn.get("grasp_index"):
-        out.append(Departure("grasp_index", None, None, None, None, None,
-                             f"golden {pg.get('grasp_index')!r}, new {pn.get('grasp_index')!r}"))
-    a, b = pg.get("pose"), pn.get("pose")
-    if a is not None or b is not None:
-        if a is None or b is None or len(a) != len(b) or len(a) < 2:
-            out.append(Departure("target_pose", None, None, None, None, None, f"golden {a!r}, new {b!r}"))
-        else:
-            a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-            dp = float(np.hypot(*(b[:2] - a[:2])))
-            if not dp <= tol.target_position:
-                out.append(Departure("target_pose", None, None, dp, tol.target_position, 0,
-                                     f"target position moved {dp:.3e} m > tol {tol.target_position:.3e} m"))
-            if len(a) > 2:
-                da = float(abs(_wrap(b[2] - a[2])))
-                if not da <= tol.target_angle:
-                    out.append(Departure("target_pose", None, None, da, tol.target_angle, 2,
-                                         f"target angle moved {da:.3e} rad > tol {tol.target_angle:.3e} rad"))
-    a, b = pg.get("sigma_t"), pn.get("sigma_t")
-    if a is not None or b is not None:
-        d = abs(float(b) - float(a)) if a is not None and b is not None else float("inf")
-        if not d <= tol.sigma_t:
-            out.append(Departure("sigma_t", None, None, d, tol.sigma_t, None,
-                                 f"golden {a!r} m, new {b!r} m (|diff| {d:.3e} > tol {tol.sigma_t:.3e} m)"))
-
-
-def compare_runs(golden: RunLog, new: RunLog, tol: Tolerances | None = None) -> Comparison:
-    """Golden-run regression of ``new`` against ``golden`` (see the module doc). The runs may differ in
-    tick count: each phase is compared over the shorter of the two phase durations, the new run linearly
-    interpolated at the golden's phase-relative tick times (contacts: the latest new tick at or before).
-    NaN samples (unknown object pose) are skipped."""
-    tol = Tolerances() if tol is None else tol
-    out: list[Departure] = []
-    _compare_meta(golden, new, tol, out)
-    pg, pn = golden.phases_present(), new.phases_present()
-    for p in pg:
-        if p not in pn:
-            out.append(Departure("phases", p, golden.phase_start(p), None, None, None,
-                                 f"phase {p!r} missing in the new run"))
-    for p in pn:
-        if p not in pg:
-            out.append(Departure("phases", p, None, None, None, None, f"phase {p!r} only in the new run"))
-    maxd: dict[str, dict[str, float]] = {}
-    for p in (p for p in PHASES if p in pg and p in pn):
-        dg, dn = golden.duration(p), new.duration(p)
-        if abs(dn - dg) > tol.phase_duration:
-            out.append(Departure("duration", p, golden.phase_start(p), abs(dn - dg), tol.phase_duration, None,
-                                 f"golden {dg:.4f} s, new {dn:.4f} s (|diff| {abs(dn - dg):.4f} > tol "
-                                 f"{tol.phase_duration:.3g} s)"))
-        maxd[p] = {"duration": abs(dn - dg)}
-        _compare_phase(golden, new, p, tol, out, maxd[p])
-    return Comparison(out, tol, maxd, golden.source, new.source)
-
-
-# =========================================================================================== figure
-_PHASE_COLOURS = ("#dddddd", "#fde0c5", "#cfe3f7", "#d8f0d2", "#f7d6e6", "#e8ddf5", "#fff3b0", "#d4f1f1")
-
-
-def plot_timeline(log_: RunLog, path, title: str | None = None, dpi: int = 110) -> Path:
-    """Write a PNG timeline of the run at ``path``: joint positions (commanded dashed, measured solid),
-    joint velocities, sigma (mm, commanded/measured), finger forces (N), the contact channels as a raster
-    (red: unwanted contact, green: fingers on the workpiece) and the phases as shaded, labelled bands."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    path = Path(path)
-    if not len(log_):
-        raise RunLogError(f"{log_.source}: the run log has no ticks to plot")
-    t = np.asarray(log_.t, dtype=float)
-    ch = log_.channels
-    fig = Figure(figsize=(13, 11.5))
-    FigureCanvasAgg(fig)
-    names = log_.contact_names
-    hr = [3, 2.2, 1.5, 1.5, max(0.9, 0.28 * len(names) + 0.3)]
-    axes = fig.subplots(5, 1, sharex=True, gridspec_kw={"height_ratios": hr, "hspace": 0.12})
-    colours = [f"C{j % 10}" for j in range(log_.n_joints)]
-    jn = log_.joint_names
-    ax = axes[0]
-    for j in range(log_.n_joints):
-        ax.plot(t, ch["q_meas"][:, j], color=colours[j], lw=1.3, label=jn[j])
-        ax.plot(t, ch["q_cmd"][:, j], color=colours[j], lw=1.0, ls=(0, (4, 3)))
-    ax.set_ylabel("joint position [rad]")
-    handles, labels = ax.get_legend_handles_labels()
-    from matplotlib.lines import Line2D
-    handles += [Line2D([], [], color="k", lw=1.3), Line2D([], [], color="k", lw=1.0, ls=(0, (4, 3)))]
-    labels += ["measured", "commanded"]
-    ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, frameon=False)
-    ax = axes[1]
-    for j in range(log_.n_joints):
-        ax.plot(t, ch["dq_meas"][:, j], color=colours[j], lw=1.3)
-        ax.plot(t, ch["dq_cmd"][:, j], color=colours[j], lw=1.0, ls=(0, (4, 3)))
-    lim = log_.meta.get("limits")
-    if isinstance(lim, Mapping) and lim.get("velocity") is not None:
-        v = np.asarray(lim["velocity"], dtype=float)
-        label = "velocity limit" if np.ptp(v) == 0 else "velocity limit (lowest joint)"
-        for s in (v.min(), -v.min()):
-            ax.axhline(s, color="0.3", lw=0.9, ls=":", label=label if s > 0 else None)
-        ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, frameon=False)
-    ax.set_ylabel("joint velocity [rad/s]")
-    ax = axes[2]
-    ax.plot(t, 1e3 * np.asarray(ch["sigma_meas"], float), color="C0", lw=1.4, label="measured")
-    ax.plot(t, 1e3 * np.asarray(ch["sigma_cmd"], float), color="C3", lw=1.0, ls=(0, (4, 3)), label="commanded")
-    st = _plan_item(log_.meta, "sigma_t")
-    if isinstance(st, (int, float)):
-        ax.axhline(1e3 * st, color="0.4", lw=0.8, ls=":", label="sigma_t (plan)")
-    ax.set_ylabel("sigma [mm]")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, frameon=False)
-    ax = axes[3]
-    for k in range(ch["finger_force"].shape[1]):
-        ax.plot(t, ch["finger_force"][:, k], lw=1.2, label=f"finger {k + 1}")
-    ax.set_ylabel("finger force [N]")
-    if ch["finger_force"].shape[1]:
-        ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, frameon=False)
-    ax = axes[4]
-    dur = np.diff(t, append=t[-1] + log_.dt) if len(t) else np.zeros(0)
-    for i, name in enumerate(names):
-        on = np.asarray(ch["contacts"][:, i], bool)
-        if on.any():
-            edges = np.flatnonzero(np.diff(np.r_[0, on.astype(np.int8), 0]))
-            bars = [(t[a], t[b - 1] + dur[b - 1] - t[a]) for a, b in zip(edges[::2], edges[1::2])]
-            ax.broken_barh(bars, (i - 0.38, 0.76), color="#2ca02c" if name == "fingers-workpiece" else "#d62728")
-    ax.set_yticks(range(len(names)), names, fontsize=8)
-    ax.set_ylim(len(names) - 0.5, -0.5)
-    ax.set_ylabel("contacts")
-    ax.set_xlabel("time [s]")
-    # phase bands on every axis, labels on top of the first
-    for p in log_.phases_present():
-        idx = np.flatnonzero(log_.phase_mask(p))
-        a, b = t[idx[0]], t[idx[-1]] + dur[idx[-1]]
-        col = _PHASE_COLOURS[log_.phases.index(p) % len(_PHASE_COLOURS)]
-        for axx in axes:
-            axx.axvspan(a, b, color=col, alpha=0.55, lw=0, zorder=0)
-            axx.axvline(a, color="0.55", lw=0.6, zorder=0.5)
-        axes[0].text(0.5 * (a + b), 1.01, p, transform=axes[0].get_xaxis_transform(), ha="center", va="bottom",
-                     fontsize=8, rotation=0 if (b - a) > 0.06 * max(log_.cycle_time, 1e-9) else 60)
-    for axx in axes:
-        axx.grid(True, lw=0.4, alpha=0.5)
-        axx.margins(x=0)
-    meta = log_.meta
-    head = title or " | ".join(str(x) for x in (
-        meta.get("scenario", Path(log_.source).name), f"outcome: {meta.get('outcome', '?')}",
-        f"seed {meta.get('seed')}" if meta.get("seed") is not None else None,
-        f"cycle {log_.cycle_time:.2f} s") if x)
-    fig.suptitle(head, fontsize=11, y=0.995)
-    fig.subplots_adjust(left=0.12, right=0.84, top=0.93, bottom=0.05)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
-    log.info("timeline figure %s", path)
-    return path

@@ -70,7 +70,7 @@ entries are numbered from 1 (``[[objects]][2]`` = the second object table).
     must pass; ``allowed_contacts`` (more contact channels the no-collision check tolerates) and
     ``min_lift_ratio`` (lift-held check), passed to cell.bench.commissioning.run_checks together with the two
     bounds above; ``golden`` = a recorded run (``.npz``, relative to the scenario file) the run must not
-    depart from beyond cell.bench.recording.Tolerances (golden-run regression; record it with
+    depart from beyond cell.bench.comparison.Tolerances (golden-run regression; record it with
     ``run_cell.py --scenario FILE --record PATH`` on the reference machine).
 
 Expectation semantics (:func:`check_expectation`): the outcome must be one of the accepted ones; the
@@ -78,6 +78,10 @@ reason must contain the substring; each given bound must hold (a bound on a run 
 gripper is unmet); ``checks = "all"`` requires every EVALUATED check (passed is not None) to pass, but
 only when a grasp outcome (grasped-predicted / grasped-other) is accepted: for an expected failure
 (plan-failure, lost, ...) no check is required. A listed check must have been evaluated and passed.
+
+(Longer than 600 lines on purpose for now: the scenario file's hand-written schema lives here whole until the
+scenario, experiment and pick-config validation move to one declarative schema — issue 12 step 4, not done yet;
+splitting the parser first would only be churn.)
 """
 from __future__ import annotations
 
@@ -110,6 +114,7 @@ from cell.core.config import (
 from cell.core.gripper_params import GripperParams
 from cell.core.layout_checks import check_layout
 from cell.core.meshes import MESHES
+from cell.core.strategies import SCENARIO_STRATEGIES
 from cell.core.util import first_line
 from planner import shapes
 
@@ -119,7 +124,8 @@ __all__ = ["ScenarioError", "Expectation", "Scenario", "ScenarioResult", "SECTIO
 log = logging.getLogger(__name__)
 
 #: [job].strategy -> PickConfig.target
-STRATEGIES = {"caging": "planner", "midpoint": "midpoint", "auto": "auto"}
+#: [job] strategy -> PickConfig.target (the one registry: cell.core.strategies)
+STRATEGIES = SCENARIO_STRATEGIES
 #: outcomes that mean the gripper closed on the object and lifted it
 GRASP_OUTCOMES = frozenset({Outcome.GRASPED_PREDICTED.value, Outcome.GRASPED_OTHER.value})
 
@@ -164,7 +170,7 @@ class Expectation:
     max_sigma_error_mm (mm, |sigma - sigma_0|), max_cycle_time_s (s, recorded run duration): None = no
     bound; checks: "all" or the names of the commissioning checks that must pass; allowed_contacts,
     min_lift_ratio: passed to cell.bench.commissioning.run_checks (None / () = its defaults); golden: a recorded
-    run (cell.bench.recording.RunLog .npz) the run must not depart from beyond cell.bench.recording.Tolerances."""
+    run (cell.bench.recording.RunLog .npz) the run must not depart from beyond cell.bench.comparison.Tolerances."""
 
     outcomes: tuple[str, ...] = (Outcome.GRASPED_PREDICTED.value,)
     reason: str | None = None
@@ -818,8 +824,9 @@ def check_expectation(scenario: Scenario, result) -> list[str]:
 
 
 def _golden_departures(golden_path: str, run_log, max_lines: int = 12) -> list[str]:
-    """One failure line per departure of the run from the golden run (cell.bench.recording.compare_runs)."""
-    from cell.bench.recording import RunLog, RunLogError, compare_runs
+    """One failure line per departure of the run from the golden run (cell.bench.comparison.compare_runs)."""
+    from cell.bench.comparison import compare_runs
+    from cell.bench.recording import RunLog, RunLogError
 
     if run_log is None:
         return ["golden: the run kept no log to compare"]

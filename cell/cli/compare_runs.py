@@ -6,7 +6,7 @@ command (``python scripts/compare_runs.py`` is the same command).
 
 Prints the summary (one line per departure, or "no departure beyond tolerance"); with --json the
 comparison as JSON instead. Exit status: 0 no departure, 1 departures, 2 an unreadable log or bad
-arguments (one line ``error: ...`` on stderr). The comparison lives in cell.bench.recording.compare_runs.
+arguments (one line ``error: ...`` on stderr). The comparison lives in cell.bench.comparison.compare_runs.
 """
 from __future__ import annotations
 
@@ -15,7 +15,8 @@ import json
 import logging
 import sys
 
-from cell.bench.recording import RunLog, RunLogError, Tolerances, compare_runs
+from cell.bench.comparison import Tolerances, compare_runs
+from cell.bench.recording import RunLog, RunLogError
 
 #: option -> (Tolerances field, help)
 _TOL_OPTIONS = {

@@ -5,7 +5,7 @@ finger forces, contacts and phases: the ``cell-plot-run`` command (``python scri
     cell-plot-run run.npz -o out/timeline.png
 
 Exit status: 0 written, 2 an unreadable log or bad arguments (one line ``error: ...`` on stderr).
-The figure is drawn by cell.bench.recording.plot_timeline.
+The figure is drawn by cell.bench.timeline.plot_timeline.
 """
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ import logging
 import sys
 from pathlib import Path
 
-from cell.bench.recording import RunLog, RunLogError, plot_timeline
+from cell.bench.recording import RunLog, RunLogError
+from cell.bench.timeline import plot_timeline
 
 
 class _Parser(argparse.ArgumentParser):

@@ -44,8 +44,9 @@ def main(argv=None) -> int:
             ap.error(f"{opt} {out}: " + ("is a folder, give a file name" if Path(out).is_dir()
                                          else f"folder {Path(out).parent} does not exist"))
 
-    from cell.bench.recording import RunLog, RunLogError, plot_timeline
+    from cell.bench.recording import RunLog, RunLogError
     from cell.bench.replay import plan_departures, playback_gif, replan
+    from cell.bench.timeline import plot_timeline
 
     try:
         run_log = RunLog.load(args.log)

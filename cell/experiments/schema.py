@@ -33,7 +33,8 @@ _DISP_KEYS = {"mode", "unit", "magnitudes", "directions", "direction_offset_deg"
 _STRATEGY_KEYS = {"direct_opening", "naive_margin"}
 _RUN_KEYS = {"workers", "trial_timeout"}
 _SUMMARY_KEYS = {"bins"}
-_VIBRATION_KEYS = {"amplitude", "frequency", "direction", "push_force", "push_rate", "push_duration", "ramp"}
+#: the vibration keys, as in scenario files (direction_deg in degrees; the trial spec holds ``direction`` in rad)
+_VIBRATION_KEYS = {"amplitude", "frequency", "direction_deg", "push_force", "push_rate", "push_duration", "ramp"}
 #: PickConfig fields an experiment sets itself (not allowed in [pick])
 _PICK_RESERVED = {"object", "gripper", "seed", "displacement", "vibration", "depth_noise", "finger_friction",
                   "sigma_max", "c", "images_dir", "gui"}
@@ -175,7 +176,11 @@ def parse_experiment(data: Mapping, *, where: str = "", base_dir: str | os.PathL
         for k in v:
             if k not in _VIBRATION_KEYS:
                 raise _err(where, f"unknown key {key}.{k} (known: {', '.join(sorted(_VIBRATION_KEYS))})")
-        vibs.append({k: _num(x, f"{key}.{k}", where) for k, x in v.items()})
+        vib = {k: _num(x, f"{key}.{k}", where) for k, x in v.items()}
+        if "direction_deg" in vib:
+            vib = {("direction" if k == "direction_deg" else k): (math.radians(x) if k == "direction_deg" else x)
+                   for k, x in vib.items()}
+        vibs.append(vib)
     cal_v = grid.get("calibration_error", [[0.0, 0.0, 0.0]])
     if isinstance(cal_v, list) and cal_v and not isinstance(cal_v[0], list):
         cal_v = [cal_v]

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cell.core.strategies import EXPERIMENT_STRATEGIES
 from cell.core.util import to_jsonable
 
 log = logging.getLogger(__name__)
@@ -22,7 +23,8 @@ __all__ = [
     "calibration_bias", "effective_displacement", "RESULTS_FILE", "SUMMARY_FILE", "METRICS_FILE", "PLANS_DIR",
 ]
 
-STRATEGIES = ("caging", "direct", "naive")
+#: the experiments' strategies (the one registry: cell.core.strategies)
+STRATEGIES = EXPERIMENT_STRATEGIES
 #: planner.target's outcome names, in code order (PREDICTED, OTHER_GRASP, ESCAPES, FINGER_ON_OBJECT)
 PREDICTED_CLASSES = ("predicted-grasp", "other-grasp", "escapes", "finger-on-object")
 #: observed outcomes mapped onto the prediction's classes, plus every run that did not end in one of them

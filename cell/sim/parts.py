@@ -41,6 +41,9 @@ Cache: ``<mesh dir>/part_<key>.obj`` (the convex pieces in the rest frame, metre
 ``part_<key>.json`` (everything else), key = SHA-256 of the file contents (a URDF's meshes included),
 the scale, the decomposer and its parameters and :data:`CACHE_VERSION`; the mesh dir is
 :func:`cell.sim.objects.default_mesh_dir` (``$CELL_MESH_DIR`` or ``<tmp>/cell_meshes``).
+
+(Longer than 600 lines on purpose: one path from a part spec to a spawnable, convex-decomposed, cached mesh with
+its mass properties and resting pose; the steps share the cache layout and the spec grammar.)
 """
 from __future__ import annotations
 

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 import cell.experiments as ex
-from cell.bench.recording import RunLog, RunLogError, compare_runs
+from cell.bench.comparison import compare_runs
+from cell.bench.recording import RunLog, RunLogError
 from cell.bench.scenario import ScenarioError, load_scenario
 from cell.core.layout_checks import JOINT_RANGES, joint_limit_problems, min_move_time
 from tests.cell.test_recording import make_run

@@ -162,6 +162,26 @@ def test_random_displacements_are_seeded():
     assert [t.displacement for t in a.trials] != [t.displacement for t in c.trials]
 
 
+def test_vibration_keys_are_the_scenario_vocabulary():
+    """grid.vibration takes direction_deg (degrees, as scenario files do); the trial spec holds it in rad."""
+    exp = parse_experiment({"grid": {"strategies": ["caging"], "vibration": [{"amplitude": 0.001, "frequency": 5.0,
+                                                                             "direction_deg": 90.0}]},
+                            "displacement": {"magnitudes": [0.0], "directions": 1}})
+    assert {t.vibration["direction"] for t in exp.trials} == {math.radians(90.0)}
+    with pytest.raises(ExperimentError) as e:
+        parse_experiment({"grid": {"vibration": [{"amplitude": 0.001, "frequency": 5.0, "direction": 1.0}]}})
+    msg = str(e.value)
+    assert "\n" not in msg and "grid.vibration[0].direction" in msg and "direction_deg" in msg
+
+
+def test_one_strategy_registry():
+    from cell.bench.scenario import STRATEGIES as SCENARIO
+    from cell.core.strategies import REGISTRY
+
+    assert ex.STRATEGIES == tuple(n for n, s in REGISTRY.items() if s.experiment) == ("caging", "direct", "naive")
+    assert SCENARIO == {n: s.target for n, s in REGISTRY.items() if s.scenario}
+
+
 # ------------------------------------------------------------------------------------------ ids
 def test_trial_ids_are_deterministic_and_canonical():
     a = TrialSpec(strategy="direct", seed=3, displacement=(1, 0, 0), unit="tolerance",

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cell.bench.comparison import Tolerances, compare_runs
 from cell.bench.recording import (
     CHANNELS,
     DEFAULT_CONTACTS,
@@ -22,10 +23,8 @@ from cell.bench.recording import (
     RunLog,
     RunLogError,
     TelemetryBuffer,
-    Tolerances,
-    compare_runs,
-    plot_timeline,
 )
+from cell.bench.timeline import plot_timeline
 from cell.pipeline.motion import JointLimits, plan_segment
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.bench.recording import RunLog, compare_runs
+from cell.bench.comparison import compare_runs
+from cell.bench.recording import RunLog
 from cell.core.config import PickConfig
 from cell.sim.runner import run_pick
 
