@@ -181,7 +181,7 @@ def _object_spec(spec) -> str:
         raise ConfigError(f"object must be a shape name, a contour file or a mesh name, got {spec!r}")
     spec = str(spec)
     if spec in MESHES:
-        from cell.sim.parts import PartError, check_spec
+        from cell.core.part_specs import PartError, check_spec
 
         try:
             return check_spec(spec)

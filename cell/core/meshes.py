@@ -21,7 +21,7 @@ class _Meshes(Mapping):
     lists the library names (with ``random_urdfs/NNN`` standing for the thousand random URDFs)."""
 
     def __contains__(self, spec) -> bool:
-        from cell.sim.parts import is_part_spec
+        from cell.core.part_specs import is_part_spec
 
         return is_part_spec(spec)
 
@@ -33,12 +33,12 @@ class _Meshes(Mapping):
         raise KeyError(spec)
 
     def __iter__(self):
-        from cell.sim.parts import library_names
+        from cell.core.part_specs import library_names
 
         return iter(library_names())
 
     def __len__(self) -> int:
-        from cell.sim.parts import library_names
+        from cell.core.part_specs import library_names
 
         return len(library_names())
 

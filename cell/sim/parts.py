@@ -58,9 +58,21 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+
+from cell.core.part_specs import (
+    LIBRARY,
+    MESH_SUFFIXES,
+    RANDOM_PART,
+    PartError,
+    check_spec,
+    is_part_spec,
+    library_names,
+    library_path,
+    parse_spec,
+    part_spec,
+)
 
 __all__ = ["PartError", "Part", "LIBRARY", "MESH_SUFFIXES", "load_part", "parse_spec", "part_spec",
            "is_part_spec", "check_spec", "library_names", "library_path", "COACD_PARAMS", "VHACD_PARAMS", "CACHE_VERSION",
@@ -71,125 +83,12 @@ log = logging.getLogger(__name__)
 #: bump when the cached content's meaning changes
 CACHE_VERSION = "parts-1"
 #: file suffixes accepted as parts
-MESH_SUFFIXES = (".obj", ".stl", ".urdf")
 #: CoACD parameters of the decomposition (part of the cache key): concavity threshold (relative), seed
 COACD_PARAMS = {"threshold": 0.05, "seed": 0, "max_ch_vertex": 64}
 #: V-HACD parameters of the fallback decomposition when coacd is not installed (part of the cache key)
 VHACD_PARAMS = {"resolution": 100000, "concavity": 0.0025, "maxNumVerticesPerCH": 64, "minVolumePerCH": 1e-4}
 #: size bounds (m) of a part after its scale
 MIN_SIZE, MAX_SIZE = 0.005, 0.5
-
-
-class PartError(ValueError):
-    """A part that cannot be made (message: one line naming the file and the problem)."""
-
-
-# ------------------------------------------------------------------------------------------ the library
-def _pybullet_data() -> Path:
-    import pybullet_data
-
-    return Path(pybullet_data.getDataPath())
-
-
-_S45 = math.sin(math.pi / 4)
-#: name -> file in pybullet_data, scale (file units -> m; URDFs: on top of their own mesh scale), intended
-#: orientation (x, y, z, w quaternion applied to the file frame before the nearest stable pose is taken;
-#: None = the most probable stable pose, "flat" = the lowest-profile one) and a short description
-LIBRARY: dict[str, dict[str, Any]] = {
-    "teddy": {"file": "teddy2_VHACD_CHs.obj", "scale": 0.1, "orient": None,
-              "about": "teddy bear in its most probable stable pose (its 15 V-HACD hulls)"},
-    "mug": {"file": "objects/mug_col.obj", "scale": 0.6, "orient": (0.0, 0.0, 0.0, 1.0),
-            "about": "mug standing on its base, handle at mid-height, 60 mm tall"},
-    "lego": {"file": "lego/lego.urdf", "scale": 1.5, "orient": None, "about": "a lego brick (URDF box)"},
-    "domino": {"file": "domino/domino.urdf", "scale": 1.5, "orient": None, "about": "a domino lying flat (URDF box)"},
-}
-_RANDOM = re.compile(r"random_urdfs/(\d{3})")
-#: the random URDFs' scale on top of their own (0.015): 70-120 mm parts, laid in their flattest stable pose
-RANDOM_SCALE = 0.8
-
-
-def library_names() -> list[str]:
-    """The library's names for messages (``duck`` is cell.sim.objects' own mesh entry)."""
-    return ["duck", *LIBRARY, "random_urdfs/NNN"]
-
-
-def library_path(name: str) -> tuple[Path, float, Any]:
-    """(file, scale, orientation) of a library name (PartError if unknown)."""
-    if name in LIBRARY:
-        e = LIBRARY[name]
-        return _pybullet_data() / e["file"], float(e["scale"]), e["orient"]
-    m = _RANDOM.fullmatch(name)
-    if m:
-        path = _pybullet_data() / "random_urdfs" / m.group(1) / f"{m.group(1)}.urdf"
-        if not path.is_file():
-            raise PartError(f"unknown library part {name!r}: {path} does not exist")
-        return path, RANDOM_SCALE, "flat"
-    raise PartError(f"unknown part {name!r} (library: {', '.join(library_names())}; or an .obj, .stl or "
-                    f".urdf file)")
-
-
-# ------------------------------------------------------------------------------------------ specs
-def parse_spec(spec: str) -> tuple[str, dict[str, float]]:
-    """(source, params) of a part spec ``SOURCE[?key=value&...]``; keys: scale, density (PartError if bad)."""
-    spec = str(spec)
-    src, _, q = spec.partition("?")
-    params: dict[str, float] = {}
-    if q:
-        for item in q.split("&"):
-            k, eq, v = item.partition("=")
-            if not eq or k not in ("scale", "density"):
-                raise PartError(f"part spec {spec!r}: parameter {item!r} is not scale=NUMBER or density=NUMBER")
-            try:
-                x = float(v)
-            except ValueError:
-                raise PartError(f"part spec {spec!r}: {k} must be a number, got {v!r}") from None
-            if not (math.isfinite(x) and x > 0):
-                raise PartError(f"part spec {spec!r}: {k} must be a positive number, got {v}")
-            params[k] = x
-    return src, params
-
-
-def part_spec(source: str | os.PathLike, scale: float | None = None, density: float | None = None) -> str:
-    """The spec string of a part file or library name with an optional scale (file units -> m) and density
-    (kg/m^3)."""
-    src, params = parse_spec(str(source))
-    if scale is not None:
-        params["scale"] = float(scale)
-    if density is not None:
-        params["density"] = float(density)
-    for k, v in params.items():
-        if not (math.isfinite(v) and v > 0):
-            raise PartError(f"{k} must be a positive number, got {v:g}")
-    q = "&".join(f"{k}={params[k]:.12g}" for k in ("scale", "density") if k in params)
-    return f"{src}?{q}" if q else src
-
-
-def is_part_spec(spec) -> bool:
-    """Whether ``spec`` names a part of this module (library name or a mesh / URDF file path), by its form
-    only (the file need not exist)."""
-    if not isinstance(spec, (str, os.PathLike)):
-        return False
-    src = str(spec).partition("?")[0]
-    return src in LIBRARY or src == "duck" or bool(_RANDOM.fullmatch(src)) or src.lower().endswith(MESH_SUFFIXES)
-
-
-def check_spec(spec: str) -> str:
-    """Validate a part spec cheaply (parameters, the file exists and has a known suffix) and return it in
-    canonical form (an absolute file path, parameters in a fixed order); PartError (one line) if not. The
-    mesh itself is read by :func:`load_part`."""
-    src, params = parse_spec(spec)
-    if src == "duck" or src in LIBRARY or _RANDOM.fullmatch(src):
-        if src != "duck":
-            library_path(src)
-        elif "scale" in params:
-            raise PartError("the duck has a fixed scale (0.05); give no scale for it")
-        return part_spec(src, params.get("scale"), params.get("density"))
-    path = Path(src).expanduser()
-    if path.suffix.lower() not in MESH_SUFFIXES:
-        raise PartError(f"{src}: not a part file (known suffixes: {', '.join(MESH_SUFFIXES)})")
-    if not path.is_file():
-        raise PartError(f"part file not found: {src}")
-    return part_spec(str(path.resolve()), params.get("scale"), params.get("density"))
 
 
 # ------------------------------------------------------------------------------------------ the part
@@ -535,7 +434,7 @@ def load_part(spec: str, mesh_dir: str | os.PathLike | None = None) -> Part:
     src, params = parse_spec(spec)
     if src == "duck":
         raise PartError("the duck is cell.sim.objects' own mesh entry (spawn_mesh), not a file part")
-    if src in LIBRARY or _RANDOM.fullmatch(src):
+    if src in LIBRARY or RANDOM_PART.fullmatch(src):
         path, lib_scale, orient = library_path(src)
         name = src
     else:

@@ -89,3 +89,23 @@ def test_no_import_circle_between_cell_modules():
         if m not in state:
             visit(m, [m])
     assert not cycles, cycles
+
+
+def test_core_and_pipeline_have_no_late_simulator_import_either():
+    """Not even inside a function: cell.core and cell.pipeline never import the simulator layer or its libraries
+    (TYPE_CHECKING-only imports are allowed; pybullet_data, the wheel's data folder, only gives a path)."""
+    bad = []
+    for pkg in ("core", "pipeline"):
+        for f in (CELL / pkg).rglob("*.py"):
+            tree = ast.parse(f.read_text())
+            guarded = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If)
+                       and getattr(node.test, "id", "") == "TYPE_CHECKING" for n in ast.walk(node)}
+            for node in ast.walk(tree):
+                if id(node) in guarded:
+                    continue
+                names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                         else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+                for n in names:
+                    if n.split(".")[0] in set(HEAVY) - {"pybullet_data"} or n.startswith(("cell.sim", "cell.bench", "cell.experiments")):
+                        bad.append(f"{f.relative_to(ROOT)}:{node.lineno}: {n}")
+    assert not bad, bad

@@ -284,7 +284,7 @@ def test_duck_spawns_and_rests(client):
     x, y, th, _ = object_pose(client, body)
     assert np.hypot(x - 0.02, y + 0.01) < 0.01
     # resting ON the table: the lowest collision vertex is within 0.5 mm of it
-    parts = ob._obj_parts(os.path.join(pybullet_data.getDataPath(), "duck_vhacd.obj"))
+    parts = ob.obj_parts(os.path.join(pybullet_data.getDataPath(), "duck_vhacd.obj"))
     V = np.vstack(parts) * 0.05
     pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=client)
     lp, lo = p.multiplyTransforms(pos, orn, *p.invertTransform(info[3], info[4]))
