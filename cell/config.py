@@ -28,7 +28,8 @@ from .objects import MESHES
 
 __all__ = [
     "Outcome", "SETUP_FAILURES", "Fault", "ConfigError", "Vibration", "PickConfig", "ObjectSpec", "CellLayout",
-    "GRIPPER_DEFAULTS", "PARK_Q", "IIWA_VELOCITY_LIMITS", "MESH_MARGIN", "PART_MARGIN", "PART_OUTLINE_FRACTION", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
+    "GRIPPER_DEFAULTS", "PARK_Q", "IIWA_VELOCITY_LIMITS", "MESH_MARGIN", "PART_MARGIN", "PART_OUTLINE_FRACTION",
+    "FORCE_LIMIT", "PART_CLOSING_FORCE", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
     "make_gripper_params", "object_contour", "gui_available", "jsonable",
 ]
 
@@ -83,6 +84,13 @@ PART_MARGIN = 0.0001
 #: the fingertip height chosen for a 3-D part: this fraction of its perceived height (at least
 #: PickConfig.fingertip_height); the slab above it is the outline planned on
 PART_OUTLINE_FRACTION = 0.3
+#: the finger drive's force cap (N) while closing on a prism, and for every lift
+FORCE_LIMIT = 20.0
+#: the force cap (N) while closing on a 3-D (mesh) part: close gently, then grip with FORCE_LIMIT for the lift.
+#: The fingers of a firm squeeze touch a 3-D part at different heights and on sloped faces, and their
+#: torque tips a light part over (measured on 17 library parts at 0.1 kg, equilateral gripper: at 20 N
+#: three parts tipped 10-90 deg while closing and ended in another grasp; at 3 N none did)
+PART_CLOSING_FORCE = 3.0
 #: the slab planned on is at least this thick (m): the outline height stays this far below the part's top
 MIN_SLAB = 0.004
 
@@ -312,7 +320,10 @@ class PickConfig:
     displacement: (dx, dy, dtheta) applied to the object after perception: a turn by dtheta about the
         perceived centroid, then a shift by (dx, dy) (m, m, rad; planner.target's convention).
     vibration: a Vibration (table shake, random pushes) during approach and closing.
-    closing_speed (m/s of sigma), force_limit (N): the finger drive while closing.
+    closing_speed (m/s of sigma), force_limit (N): the finger drive's force cap while closing (None:
+        FORCE_LIMIT 20 N for a prism, PART_CLOSING_FORCE 3 N for a 3-D part; :attr:`closing_force`).
+        lift_force (N): its cap from the lift on (None: the closing force for a prism, at least FORCE_LIMIT
+        for a 3-D part: close gently, then grip firmly; :attr:`lift_grip_force`).
     time_step (s), solver_iterations: physics settings. depth_noise: camera depth noise std (m).
     camera_center: table point (x, y) under the overhead camera (default TABLE_CENTRE), camera_distance (m).
     target: 'auto' (planner.target.plan_target when that module exists, else the midpoint rule),
@@ -357,7 +368,8 @@ class PickConfig:
     displacement: tuple[float, float, float] = (0.0, 0.0, 0.0)
     vibration: Vibration = field(default_factory=Vibration)
     closing_speed: float = 0.01
-    force_limit: float = 20.0
+    force_limit: float | None = None
+    lift_force: float | None = None
     time_step: float = 1.0 / 240.0
     solver_iterations: int = 50
     depth_noise: float = 5e-4
@@ -420,7 +432,10 @@ class PickConfig:
         elif not isinstance(self.vibration, Vibration):
             raise ConfigError(f"vibration must be a Vibration, got {type(self.vibration).__name__}")
         _finite("closing_speed (m/s)", self.closing_speed, 0.0, 0.2, strict_lo=True)
-        _finite("force_limit (N)", self.force_limit, 0.0, 500.0, strict_lo=True)
+        if self.force_limit is not None:
+            _finite("force_limit (N)", self.force_limit, 0.0, 500.0, strict_lo=True)
+        if self.lift_force is not None:
+            _finite("lift_force (N)", self.lift_force, 0.0, 500.0, strict_lo=True)
         _finite("time_step (s)", self.time_step, 0.0, 0.01, strict_lo=True)
         if isinstance(self.solver_iterations, bool) or not isinstance(self.solver_iterations, (int, np.integer)) \
                 or not 1 <= self.solver_iterations <= 1000:
@@ -496,6 +511,21 @@ class PickConfig:
         if self.object in MESHES:
             return MESH_MARGIN if self.object.partition("?")[0] == "duck" else PART_MARGIN
         return 0.0
+
+    @property
+    def closing_force(self) -> float:
+        """The finger drive's force cap while closing (N): force_limit, else the default for the object."""
+        if self.force_limit is not None:
+            return float(self.force_limit)
+        return PART_CLOSING_FORCE if self.is_mesh_part else FORCE_LIMIT
+
+    @property
+    def lift_grip_force(self) -> float:
+        """The finger drive's force cap from the lift on (N): lift_force, else the closing force (a prism)
+        or at least FORCE_LIMIT (a 3-D part)."""
+        if self.lift_force is not None:
+            return float(self.lift_force)
+        return max(self.closing_force, FORCE_LIMIT) if self.is_mesh_part else self.closing_force
 
     @property
     def is_mesh_part(self) -> bool:

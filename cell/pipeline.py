@@ -65,12 +65,15 @@ class PerceptionState:
     """What was perceived, and the object's true pose at that moment (for the evaluation).
 
     perception: cell.perception.Perception (table frame). frame: the camera frame. true_pose: object
-    link pose (x, y, theta) when the image was taken (simulator ground truth). wall_s: wall seconds."""
+    link pose (x, y, theta) when the image was taken (simulator ground truth). wall_s: wall seconds.
+    true_state: the object's base (centre of mass) then, ((x, y, z) m, quaternion (x, y, z, w)), table frame
+    (None without ground truth): its resting pose, from which tilts and a 3-D part's motion are measured."""
 
     perception: Perception
     frame: Frame
     true_pose: tuple[float, float, float] | None
     wall_s: float
+    true_state: tuple[tuple[float, float, float], tuple[float, float, float, float]] | None = None
 
 
 def perceive_object(hw: CellHardware, config: PickConfig, calibration=None) -> PerceptionState:
@@ -84,11 +87,13 @@ def perceive_object(hw: CellHardware, config: PickConfig, calibration=None) -> P
     # a 3-D part is planned on the outline of its slab above the fingertips (config.outline_height_for)
     slab = config.outline_height_for if (config.outline_height is not None or config.is_mesh_part) else None
     per = perceive(frame, cal, TABLE_TOP_Z, finger_radius=radius, pick_near=config.pick_near, outline_height=slab)
-    true = None
+    true = true_state = None
     if hw.truth is not None:
         x, y, th, _ = hw.truth.object_pose()
         true = (x, y, th)
-    return PerceptionState(per, frame, true, time.perf_counter() - t0)
+        pos, quat = hw.truth.object_state()
+        true_state = (tuple(float(v) for v in pos), tuple(float(v) for v in quat))
+    return PerceptionState(per, frame, true, time.perf_counter() - t0, true_state)
 
 
 # =========================================================================================== planning
@@ -394,7 +399,7 @@ def approach(hw: CellHardware, motion: MotionPlan, plan: PickPlan, config: PickC
     """Open to sigma_t, move over the target ('transfer'), descend vertically to the grasp height
     ('descent'). The cell raises Fault('finger-on-object') if the robot touches the object."""
     g = hw.gripper
-    g.move(plan.sigma_t, speed=min(0.05, g.max_speed), force=config.force_limit)
+    g.move(plan.sigma_t, speed=min(0.05, g.max_speed), force=config.closing_force)
     hw.phase("transfer")
     hw.arm.execute(motion.transfer, settle_s=0.1)
     if abs(g.sigma() - plan.sigma_t) > 2e-4:   # the opening is reached long before the transfer ends
@@ -428,7 +433,7 @@ def close_gripper(hw: CellHardware, config: PickConfig, window_s: float = 0.1,
     dt = hw.clock.period
     lower = g.sigma_lower
     s_start = g.sigma()
-    g.move(lower, speed=config.closing_speed, force=config.force_limit)
+    g.move(lower, speed=config.closing_speed, force=config.closing_force)
     W = max(2, int(round(window_s / dt)))
     max_steps = int(math.ceil(((s_start - lower) / config.closing_speed * 1.5 + 1.0) / dt))
     hist = np.empty(max_steps)
@@ -470,7 +475,9 @@ class GraspEvaluation:
     drain_grasp: where the planner's frictionless closing descent from the measured final configuration (gripper
     pose relative to the object, sigma_final, opened by drain_opened_mm until every finger clears the perceived
     outline) ends: a grasp index, -1 outside, -2 unknown. A grasp held off its pose but in the valley of sigma
-    that drains into the predicted grasp (friction stopped the fingers on a nearly flat slope) is that grasp."""
+    that drains into the predicted grasp (friction stopped the fingers on a nearly flat slope) is that grasp.
+    tilt_deg: the object's tilt out of the table plane since perception (deg; 0 without ground truth): a part
+    the fingers tipped over is not held in a planar grasp."""
 
     sigma_final: float
     sigma_error_mm: float
@@ -490,6 +497,7 @@ class GraspEvaluation:
     reference_grasp: int = -1
     drain_grasp: int = -2
     drain_opened_mm: float = float("nan")
+    tilt_deg: float = 0.0
 
     def to_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
@@ -508,6 +516,25 @@ def _drain_of(report, pose, sigma: float) -> tuple[int, float]:
         if np.all(gaps > 0):
             return int(desc.run(q, {}, record=False).label), 0.25 * k
     return int(UNKNOWN), float("nan")
+
+
+def _back_mapping(hw: CellHardware, state: PerceptionState):
+    """For a 3-D part (perception mode 'slab') with ground truth: the map of world points (n, 3) to where they
+    were relative to the part at perception, as table-plane points (n, 2) in the perception frame, by the
+    part's full rigid motion (a part that tilted carries the outline at the fingers' height sideways, which
+    its planar pose does not show). None for a prism or without ground truth (the planar motion is used)."""
+    if hw.truth is None or state.true_state is None or getattr(state.perception, "mode", None) != "slab":
+        return None
+    from scipy.spatial.transform import Rotation
+
+    p0, q0 = state.true_state
+    p1, q1 = hw.truth.object_state()
+    R = Rotation.from_quat(q0).as_matrix() @ Rotation.from_quat(q1).as_matrix().T
+    p0, p1 = np.asarray(p0, dtype=float), np.asarray(p1, dtype=float)
+
+    def back(points):
+        return ((np.asarray(points, dtype=float) - p1) @ R.T + p0)[:, :2]
+    return back
 
 
 def motion_since_perception(hw: CellHardware, state: PerceptionState) -> tuple[float, float, float]:
@@ -541,8 +568,10 @@ def evaluate_grasp(hw: CellHardware, plan: PickPlan, state: PerceptionState) -> 
     M = motion_since_perception(hw, state)
     Minv = _inverse(M)
     sigma = g.sigma()
-    Fw = np.asarray(g.finger_positions())[:, :2]
-    Fc = _apply(Minv, Fw)                                   # actual finger centres, perception frame
+    Fw3 = np.asarray(g.finger_positions())
+    Fw = Fw3[:, :2]
+    back = _back_mapping(hw, state)
+    Fc = back(Fw3) if back is not None else _apply(Minv, Fw)    # actual finger centres, perception frame
     # nearest grasp over all grasps and relabelled copies (finger labels = the robot's)
     best = (math.inf, -1, None)
     planned = (math.inf, None, None)
@@ -584,13 +613,22 @@ def evaluate_grasp(hw: CellHardware, plan: PickPlan, state: PerceptionState) -> 
     for k in range(n_f):
         if wtot[k] > 0:
             cw = wsum[k] / wtot[k]
-            contact_err[k] = float(np.linalg.norm(_apply(Minv, cw[None])[0] - pred_contact[k]))
+            cp = _apply(Minv, cw[None])[0] if back is None else back(np.array([[*cw, Fw3[k, 2]]]))[0]
+            contact_err[k] = float(np.linalg.norm(cp - pred_contact[k]))
     # gripper pose relative to the object vs the planned grasp copy
     tx, ty, _, yaw = pose_xyz_yaw(*hw.arm.tcp_pose())
-    gc = _compose(Minv, (float(tx), float(ty), float(yaw)))
+    if back is None:
+        gc = _compose(Minv, (float(tx), float(ty), float(yaw)))
+    else:       # the tcp axis at the fingers' height, and its x direction, carried back with the part
+        z = float(Fw3[:, 2].mean())
+        ends = back(np.array([[tx, ty, z], [tx + math.cos(yaw), ty + math.sin(yaw), z]]))
+        gc = (float(ends[0, 0]), float(ends[0, 1]), math.atan2(ends[1, 1] - ends[0, 1], ends[1, 0] - ends[0, 0]))
     pos_err = float(np.hypot(gc[0] - pk[0], gc[1] - pk[1]))
     ang_err = float(_wrap(gc[2] - pk[2]))
     drain, opened = _drain_of(report, gc, float(sigma))
+    tilt = 0.0
+    if hw.truth is not None:
+        tilt = tilt_since(state, hw.truth.object_state()[1])
     return GraspEvaluation(
         sigma_final=float(sigma), sigma_error_mm=(sigma - ref_grasp.sigma0) * 1e3,
         finger_errors_mm=tuple(float(v) * 1e3 for v in finger_err),
@@ -600,14 +638,14 @@ def evaluate_grasp(hw: CellHardware, plan: PickPlan, state: PerceptionState) -> 
         nearest_distance_mm=best[0] * 1e3, position_error_mm=pos_err * 1e3, angle_error_deg=math.degrees(ang_err),
         angle_tolerance_deg=math.degrees(plan.angle_tolerance), object_motion=_centroid_motion(M, state),
         predicted_world=_apply(M, P), fingers_world=Fw, reference_grasp=int(ref), drain_grasp=drain,
-        drain_opened_mm=opened)
+        drain_opened_mm=opened, tilt_deg=tilt)
 
 
 # =========================================================================================== lift
 @dataclass(frozen=True)
 class LiftCheck:
     """The lift: tcp and object rise (m, the object's centre of mass), its slip relative to the tcp during the
-    lift (mm, of the centre of mass), its tilt from upright after the lift (deg), whether the mean of the
+    lift (mm, of the centre of mass), its tilt after the lift from its resting pose (deg), whether the mean of the
     finger centres lies inside the object's outline (carried by its measured motion; reported only: a grasp in
     a concavity holds the part with the mean outside it), how many fingers touch it, and ``held``: the part is
     judged from the contacts and its motion with the gripper: >= 2 fingers touch it and it rose with the
@@ -629,6 +667,22 @@ def _tilt_deg(quaternion) -> float:
     return math.degrees(math.acos(float(np.clip(zz, -1.0, 1.0))))
 
 
+def tilt_since(state: PerceptionState, quaternion) -> float:
+    """The object's tilt (deg) out of the table plane since perception: the angle by which the rotation from
+    its resting orientation (state.true_state) to ``quaternion`` (x, y, z, w) turns the table's z axis;
+    from upright when the resting orientation is unknown. A yaw about z alone is no tilt."""
+    if state.true_state is None:
+        return _tilt_deg(quaternion)
+    x0, y0, z0, w0 = (float(v) for v in state.true_state[1])
+    x1, y1, z1, w1 = (float(v) for v in quaternion)
+    # q = q1 * conj(q0): the rotation since perception, in the table frame
+    w = w1 * w0 + x1 * x0 + y1 * y0 + z1 * z0
+    x = -w1 * x0 + x1 * w0 - y1 * z0 + z1 * y0
+    y = -w1 * y0 + x1 * z0 + y1 * w0 - z1 * x0
+    z = -w1 * z0 - x1 * y0 + y1 * x0 + z1 * w0
+    return _tilt_deg((x, y, z, w))
+
+
 def lift_object(hw: CellHardware, motion: MotionPlan, state: PerceptionState, config: PickConfig) -> LiftCheck:
     """('lift') Lift by config.lift_height with the fingers still squeezing and check the object came up
     between the fingers (the simulated cell switches the finger friction to lift_friction). Without
@@ -637,6 +691,9 @@ def lift_object(hw: CellHardware, motion: MotionPlan, state: PerceptionState, co
     hw.phase("lift")
     tcp0 = hw.arm.tcp_pose()[0]
     com0 = np.asarray(hw.truth.object_state()[0]) if hw.truth is not None else None
+    if config.lift_grip_force != config.closing_force:
+        g.move(g.sigma_lower, speed=config.closing_speed, force=config.lift_grip_force)   # grip firmly to lift
+        hw.clock.wait(0.2)
     hw.arm.execute(motion.lift, settle_s=0.3)
     hw.phase("hold")
     tcp1 = hw.arm.tcp_pose()[0]
@@ -645,7 +702,7 @@ def lift_object(hw: CellHardware, motion: MotionPlan, state: PerceptionState, co
     if com0 is not None:
         com1, q1 = hw.truth.object_state()
         com1 = np.asarray(com1)
-        tilt = _tilt_deg(q1)
+        tilt = tilt_since(state, q1)
         obj_rise = float(com1[2] - com0[2])
         slip = float(np.linalg.norm((com1 - tcp1) - (com0 - tcp0)))
     else:
@@ -861,8 +918,9 @@ def run_pipeline(hw: CellHardware, config: PickConfig,
 
     try:
         g = hw.gripper
-        if config.force_limit > g.max_force:
-            raise ConfigError(f"force_limit {config.force_limit:g} N exceeds the gripper's maximum {g.max_force:g} N")
+        for name, f in (("force_limit", config.closing_force), ("lift_force", config.lift_grip_force)):
+            if f > g.max_force:
+                raise ConfigError(f"{name} {f:g} N exceeds the gripper's maximum {g.max_force:g} N")
         if config.closing_speed > g.max_speed:
             raise ConfigError(f"closing_speed {config.closing_speed:g} m/s exceeds the gripper's maximum "
                               f"{g.max_speed:g} m/s")

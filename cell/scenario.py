@@ -58,7 +58,7 @@ entries are numbered from 1 (``[[objects]][2]`` = the second object table).
     ``push_force`` (N), ``push_rate`` (1/s), ``push_duration`` (s), ``ramp`` (s) (cell.config.Vibration).
 ``[job]``
     ``strategy`` = "caging" (default: planner.target required, PickConfig.target = 'planner') |
-    "midpoint" | "auto"; ``seed`` (default 0); and ``closing_speed``, ``force_limit``, ``finger_friction``,
+    "midpoint" | "auto"; ``seed`` (default 0); and ``closing_speed``, ``force_limit``, ``lift_force``, ``finger_friction``,
     ``lift_friction``, ``lift_height``, ``hover_height``, ``fingertip_height``, ``sigma_tolerance``,
     ``position_tolerance``, ``object_margin``, ``sigma_margin``, ``time_step``, ``solver_iterations``
     (the PickConfig fields of the same names).
@@ -116,7 +116,7 @@ _PHYSICAL = tuple(f.name for f in dataclasses.fields(GripperParams) if f.name no
 _DEFAULT_CAMERA_KEYS = ("center", "distance")
 _CALIBRATION_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "near", "far", "position", "look_at", "up",
                      "rotation")
-_JOB_FLOATS = ("closing_speed", "force_limit", "finger_friction", "lift_friction", "lift_height", "hover_height",
+_JOB_FLOATS = ("closing_speed", "force_limit", "lift_force", "finger_friction", "lift_friction", "lift_height", "hover_height",
                "fingertip_height", "sigma_tolerance", "position_tolerance", "object_margin", "sigma_margin",
                "time_step")
 _VIBRATION_KEYS = ("amplitude", "frequency", "direction_deg", "push_force", "push_rate", "push_duration", "ramp")

@@ -64,7 +64,8 @@ from cell.scenario import ScenarioError, load_scenario, run_scenario  # noqa: E4
 #: options that set PickConfig fields (not allowed with --scenario); their defaults are applied below
 _FIELD_OPTIONS = ("object", "object_scale", "object_density", "object_mass", "outline_height", "pose", "height",
                   "gripper", "sigma_max", "c", "finger_radius", "seed", "displace", "vibration", "push",
-                  "finger_friction", "lift_friction", "table_friction", "speed", "force", "target", "time_step")
+                  "finger_friction", "lift_friction", "table_friction", "speed", "force", "lift_force", "target",
+                  "time_step")
 
 #: the planner's advice when no target clears the fingers, and what this command offers instead
 _PLANNER_ADVICE = ": reduce the margin or the finger radius"
@@ -79,7 +80,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = _Parser(description="Perceive, plan, approach, close, evaluate and lift one object in the "
+    ap = _Parser(allow_abbrev=False, description="Perceive, plan, approach, close, evaluate and lift one object in the "
                              "simulated caging pick cell.")
     ap.add_argument("--scenario", metavar="FILE", default=None,
                     help="run a scenario file (TOML: cell layout, parts, disturbances, job, expectations); "
@@ -122,7 +123,12 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--lift-friction", type=float, default=None, help="finger friction for the lift (default 1.0)")
     ap.add_argument("--table-friction", type=float, default=None, help="object-table friction (default 0.4)")
     ap.add_argument("--speed", type=float, default=None, help="closing speed (m/s of sigma), default 0.01")
-    ap.add_argument("--force", type=float, default=None, help="finger drive force cap (N), default 20")
+    ap.add_argument("--force", type=float, default=None,
+                    help="finger drive force cap while closing (N); default 20 for a prism, 3 for a 3-D part "
+                         "(a firm squeeze tips a light part over)")
+    ap.add_argument("--lift-force", type=float, default=None, metavar="N",
+                    help="finger drive force cap from the lift on (N); default the closing force for a prism, "
+                         "20 for a 3-D part")
     ap.add_argument("--target", choices=("auto", "planner", "midpoint"), default=None,
                     help="caging target: planner.target if available (auto, the default), required, or the midpoint rule")
     ap.add_argument("--time-step", type=float, default=None, help="physics step (s), default 1/240")
@@ -172,6 +178,7 @@ def main(argv=None) -> int:
                 "outline_height": args.outline_height, "displacement": displace,
                 "finger_friction": args.finger_friction, "lift_friction": args.lift_friction,
                 "table_friction": args.table_friction, "closing_speed": args.speed, "force_limit": args.force,
+                "lift_force": args.lift_force,
                 "time_step": args.time_step}
     kw.update({k: v for k, v in optional.items() if v is not None})
     try:
