@@ -91,7 +91,7 @@ def close_on_grasp(shape: str, params: GripperParams, k: int, shift: float = 1.5
                          yaw=gripper_pose[2], collision_margin=1e-4, sigma_init=s0 + 4e-3,
                          finger_friction=CELL["finger_friction"], **gripper_kwargs)
         sim.step(1)
-        g.set_sigma(params.sigma_lower, speed=CELL["closing_speed"], force=CELL["force_limit"])
+        g.set_sigma(params.sigma_lower, speed=CELL["closing_speed"], force=PickConfig().closing_force)
         sim.step(int(round(1.5 / sim.time_step)))
         sigma = g.sigma()
         depth = -min([c.distance for c in g.contacts()] + [0.0])

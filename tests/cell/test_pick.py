@@ -85,7 +85,7 @@ def test_default_demo_closes_into_the_predicted_grasp(demo):
     np.testing.assert_allclose(d_pred, RHO, atol=1e-3)
     np.testing.assert_allclose(d_act, RHO, atol=3e-4)
     # all fingers were in contact with forces below the drive cap
-    assert all(ev.in_contact) and max(ev.contact_forces) < 3 * demo.config.force_limit
+    assert all(ev.in_contact) and max(ev.contact_forces) < 3 * demo.config.closing_force
     assert demo.sim_s > 0 and demo.wall_s > 0 and demo.timings["physics_s"] > 0
 
 
