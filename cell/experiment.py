@@ -705,6 +705,7 @@ def _trial_body(spec: TrialSpec) -> dict:
             raise PlanError(str(exc)) from None
         rec["plan_key"] = plans.key
         rec["plan"] = _plan_summary(plans.caging)
+        rec["plan"]["outline_height"] = getattr(state.perception, "outline_height", None)   # m; None: a prism
         target = plans.targets.get(spec.strategy)
         if target is None:
             raise PlanError(f"no {spec.strategy} target (its opening is outside the gripper's stroke)")
@@ -767,7 +768,8 @@ def _trial_body(spec: TrialSpec) -> dict:
             "closing_start_mm": closing.sigma_start * 1e3, "closed_on_nothing": closing.closed_on_nothing,
             "stalled": closing.stalled, "lift_held": lift.held, "object_rise_mm": lift.object_rise * 1e3,
             "tcp_rise_mm": lift.tcp_rise * 1e3, "slip_mm": lift.slip_mm,
-            "fingers_in_contact": lift.fingers_in_contact, "between_fingers": lift.between_fingers}
+            "fingers_in_contact": lift.fingers_in_contact, "between_fingers": lift.between_fingers,
+            "tilt_closed_deg": ev.tilt_deg, "tilt_lifted_deg": lift.tilt_deg}
     return _finish(rec, timings)
 
 
@@ -1540,6 +1542,12 @@ def run_experiment(experiment: Experiment | str | os.PathLike, out: str | os.Pat
         metrics["run"] = {"backend": backend, "workers": workers, "ran": ran, "errors": n_err, "wall_s": wall,
                           "trials_per_minute": 60.0 * ran / wall if wall > 0 else None,
                           "total_wall_s": time.perf_counter() - t_start}
+        several = len({str(r["spec"].get("object")) for r in all_recs}) > 1
+        if several:       # a part library: per-object numbers, table and figures (cell.experiment_objects)
+            from .experiment_objects import OBJECTS_CSV, object_metrics, write_object_summary
+
+            metrics["objects"] = object_metrics(all_recs)
+            write_object_summary(all_recs, out / OBJECTS_CSV)
         (out / METRICS_FILE).write_text(json.dumps(_canon(metrics), indent=1))
         figs: tuple = ()
         if figures and all_recs:
@@ -1547,6 +1555,11 @@ def run_experiment(experiment: Experiment | str | os.PathLike, out: str | os.Pat
 
             try:
                 figs = tuple(make_figures(out, all_recs, experiment.unit, experiment.name, experiment.bins))
+                if several:
+                    from .experiment_objects import make_object_figures
+
+                    figs += tuple(make_object_figures(out, all_recs, experiment.unit, experiment.name,
+                                                      experiment.bins))
             except Exception as exc:   # figures must never lose a run's results
                 log.warning("could not draw the figures: %s", exc, exc_info=True)
     return RunResult(len(experiment.trials), skipped, ran, n_err, wall, res_path, summary, figs)

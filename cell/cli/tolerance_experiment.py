@@ -8,7 +8,8 @@ command (``python scripts/tolerance_experiment.py`` is the same command).
 Results stream to OUT/results.jsonl as trials finish (a rerun skips the trials already there, so a
 killed run resumes); OUT/summary.csv (per strategy, condition and displacement bin), OUT/metrics.json
 (headline numbers) and the figures (OUT/success_vs_displacement.png, tolerance_region.png,
-confusion.png) are rewritten at the end. Exit status: 0 done (even if some trials crashed: they are
+confusion.png; over several objects also OUT/objects.csv, OUT/objects.png and OUT/objects/<object>/) are
+rewritten at the end. Exit status: 0 done (even if some trials crashed: they are
 recorded with their error), 2 a bad config or argument (one line ``error: ...`` on stderr).
 Everything lives in cell.experiment; this command parses arguments and prints. A shipped config named by its
 repository path (``configs/quick.toml``) is found from any working directory (cell.resources.resolve).
@@ -86,8 +87,12 @@ def main(argv=None) -> int:
         basis = ", ".join(f"{k} {v['agreement']:.1%} of {v['n']}" for k, v in metrics["agreement_by_basis"].items())
         print(f"  prediction and physics agree in {metrics['agreement']:.1%} of {metrics['n']} trials ({basis})")
     print(f"results: {res.results}\nsummary: {res.summary}")
+    per_object = [f for f in res.figures if Path(f).parent.parent == out / "objects"]
     for f in res.figures:
-        print(f"figure: {f}")
+        if f not in per_object:
+            print(f"figure: {f}")
+    if per_object:
+        print(f"figures per object: {out / 'objects'}/ ({len(per_object)} figures; table: {out / 'objects.csv'})")
     return 0
 
 
