@@ -6,6 +6,8 @@ their import (mesh -> convex pieces -> stable pose -> settled), first and from t
     python scripts/cell_parts.py teddy mug random_urdfs/004 my_part.stl?scale=0.001 --out out/cell_parts
     python scripts/cell_parts.py --gripper parallel-jaw --workers 2 --fresh
 
+A plan-failure is checked against planner.bruteforce on the perceived outline (``bf_deepest_mm`` against the
+cell's persistence threshold ``threshold_mm``: ``correct_plan_failure`` when no persistent cage is deeper).
 Each part is imported into a fresh mesh cache (OUT/meshes; ``--fresh`` empties it first), so the first
 import time includes the decomposition, then imported again (cached), then picked by
 ``cell.pick.run_pick`` with the caging target. Writes ``OUT/runs.jsonl`` (one line per part, flushed as
@@ -32,7 +34,7 @@ DEFAULT_PARTS = ["teddy", "mug", "duck"] + [f"random_urdfs/{i:03d}" for i in ran
 
 
 def run_one(spec: str, gripper: str, seed: int, mesh_dir: str, fraction: float | None = None,
-            margin: float | None = None) -> dict:
+            margin: float | None = None, check_failures: bool = True) -> dict:
     """Import (first and cached) and pick one part (in a worker process)."""
     import logging
 
@@ -69,7 +71,23 @@ def run_one(spec: str, gripper: str, seed: int, mesh_dir: str, fraction: float |
     row.update(outcome=res.outcome.value, reason=res.reason, outline_height=per.get("outline_height"),
                part_height=per.get("height"), source=res.plan.source if res.plan else None,
                sigma_error_mm=res.evaluation.sigma_error_mm if res.evaluation else None, wall_s=res.wall_s)
+    if res.outcome.value == "plan-failure" and check_failures and res.run is not None and res.run.state is not None:
+        row.update(_bruteforce_check(res.run.state.perception, res.config))
     return row
+
+
+def _bruteforce_check(perception, config) -> dict:
+    """Whether a plan-failure is correct: planner.bruteforce's deepest persistent cage on the perceived
+    (finger-radius grown) outline against the persistence threshold the cell planned with."""
+    from planner.bruteforce import brute_force_cages
+
+    params = config.params
+    threshold = config.min_persistence if config.min_persistence is not None else max(1e-3, 3 * perception.fit_residual)
+    res = brute_force_cages(perception.finger_contour, params.planner_gripper(), relative_error=0.25)
+    depths = [ev.death_sigma - ev.birth_sigma for ev in res.events]
+    deepest = max(depths, default=0.0)
+    return {"bf_cages": len(depths), "bf_deepest_mm": deepest * 1e3, "threshold_mm": threshold * 1e3,
+            "correct_plan_failure": bool(deepest < threshold)}
 
 
 def main(argv=None) -> int:
@@ -116,10 +134,19 @@ def main(argv=None) -> int:
     rows = [done[(p, args.gripper)] for p in parts if (p, args.gripper) in done]
     counts = Counter(r["outcome"] for r in rows)
     ok = counts.get("grasped-predicted", 0)
+    # parts no caging pick can be asked of: no persistent brute-force cage above the perception's threshold
+    # (a correct plan-failure), or no resting pose on the table (rolls: a clear import error)
+    uncageable = [r["part"] for r in rows if r.get("correct_plan_failure")]
+    no_rest = [r["part"] for r in rows if r["outcome"] == "import-error" and "does not come to rest" in r.get("reason", "")]
+    pickable = len(rows) - len(uncageable) - len(no_rest)
     summary = {"gripper": args.gripper, "runs": len(rows), "outcomes": dict(counts), "grasped_predicted": ok,
-               "rate": ok / len(rows) if rows else None}
+               "rate": ok / len(rows) if rows else None, "correct_plan_failures": uncageable, "no_resting_pose": no_rest,
+               "pickable": pickable, "rate_pickable": ok / pickable if pickable else None}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"{args.gripper}: {ok}/{len(rows)} grasped-predicted; " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    print(f"  of the {pickable} parts with a persistent cage and a resting pose: {ok}/{pickable}"
+          f"{f' = {ok / pickable:.0%}' if pickable else ''} (no cage deeper than the threshold, by brute force: "
+          f"{', '.join(uncageable) or 'none'}; no resting pose: {', '.join(no_rest) or 'none'})")
     print(f"{'part':<22} {'pieces':>6} {'method':<14} {'first s':>8} {'cached s':>8} {'height':>7} {'outline':>7}  outcome")
     for r in rows:
         f = (lambda k, fmt: format(r[k], fmt) if r.get(k) is not None else "-")
