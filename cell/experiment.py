@@ -1804,7 +1804,8 @@ def headline(records: Sequence[dict]) -> dict:
     (effective displacement within the caging plan's tolerance), inside the predicted region (the caging
     prediction is 'predicted-grasp' for that displacement) and the agreement rate; overall agreement, and
     agreement per prediction basis ('cage-slice': the caging guarantee, 'descent': the closing model
-    outside any cage, 'none': no prediction (the run failed before planning)). Crashed trials (see
+    outside any cage, 'none': no prediction (the run failed before planning)); ``agreement_predicted``: the
+    agreement among the ``n_predicted`` trials that have a prediction. Crashed trials (see
     :func:`is_error`) are counted apart: ``errors`` (overall and per strategy); ``n`` counts the trials that
     ran to an outcome, the denominators of every rate (None when there is none)."""
     n_errors = sum(is_error(r) for r in records)
@@ -1832,6 +1833,11 @@ def headline(records: Sequence[dict]) -> dict:
             "n_in_region": len(reg), "success_in_region": _rate(reg),
             "agreement": sum(bool(r.get("agree")) for r in rs) / len(rs) if rs else None}
     out["agreement"] = sum(bool(r.get("agree")) for r in records) / len(records) if records else None
+    # the trials the planner made a prediction for (a plan-failure has none: no cage to predict from)
+    predicted = [r for r in records if (r.get("prediction") or {}).get("predicted") is not None]
+    out["n_predicted"] = len(predicted)
+    out["agreement_predicted"] = (sum(bool(r.get("agree")) for r in predicted) / len(predicted)
+                                  if predicted else None)
     by_basis = {}
     for r in records:
         basis = (r.get("prediction") or {}).get("predicted_basis") or "none"

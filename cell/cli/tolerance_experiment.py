@@ -86,6 +86,8 @@ def main(argv=None) -> int:
     if metrics.get("agreement") is not None:
         basis = ", ".join(f"{k} {v['agreement']:.1%} of {v['n']}" for k, v in metrics["agreement_by_basis"].items())
         print(f"  prediction and physics agree in {metrics['agreement']:.1%} of {metrics['n']} trials ({basis})")
+        if metrics.get("n_predicted") not in (None, metrics["n"]) and metrics.get("agreement_predicted") is not None:
+            print(f"  of the {metrics['n_predicted']} trials with a prediction: {metrics['agreement_predicted']:.1%}")
     print(f"results: {res.results}\nsummary: {res.summary}")
     per_object = [f for f in res.figures if Path(f).parent.parent == out / "objects"]
     for f in res.figures:

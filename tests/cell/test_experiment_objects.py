@@ -38,6 +38,17 @@ def test_each_object_is_counted_from_its_own_trials():
     assert m["random_urdfs/004"]["strategies"]["caging"]["n_in_region"] == 3
 
 
+def test_agreement_among_trials_with_a_prediction_leaves_plan_failures_out():
+    from cell.experiment import headline
+
+    failed = _rec("duck", 0.0, "plan-failure", None)
+    failed["prediction"] = None
+    failed["agree"] = False
+    h = headline(RECS + [failed, dict(failed, id="x")])
+    assert h["n"] == 9 and h["n_predicted"] == 7
+    assert h["agreement"] == pytest.approx(4 / 9) and h["agreement_predicted"] == pytest.approx(4 / 7)
+
+
 def test_objects_table_and_figures(tmp_path):
     path = write_object_summary(RECS, tmp_path / "objects.csv")
     rows = {r["object"]: r for r in csv.DictReader(open(path))}
