@@ -1,5 +1,5 @@
 """The displacement envelope of the disturbances during the approach and the closing (table shake, pushes),
-for the experiment's predictions (cell.experiment).
+for the experiment's predictions (cell.experiment) and a single pick's (cell.pick: :func:`caging_outcome`).
 
 **What is modelled, and why an envelope.** The cell (cell.pick) shakes the table sinusoidally along one
 horizontal axis ``u`` from the start of the vertical descent (ramped in over ``ramp`` s) until the grasp
@@ -304,3 +304,53 @@ def set_offsets(direction: float | None, lo: float, hi: float, radius: float, st
     s = np.clip(P @ u, lo, hi)
     d = np.linalg.norm(P - s[:, None] * u[None, :], axis=1)
     return P[d <= radius + step / math.sqrt(2) + 1e-12]
+
+
+#: m: an envelope point counts as clear of the part only if every finger is this far from the perceived
+#: outline (planner.target's default target margin; the cage slice's free space has no such margin)
+ENVELOPE_CLEARANCE = 5e-4
+#: at most this many envelope points per set test (the lattice step doubles until it fits)
+ENVELOPE_MAX_POINTS = 20000
+
+
+def envelope_outcome_code(codes) -> int:
+    """One outcome code (planner.target's: 0 predicted grasp, 1 other grasp, 2 escapes, 3 finger on the
+    object) for a set of displacements the object sweeps: 0 when every one closes into the grasp; else 3 when
+    a finger meets the object at any of them (it passes there while the fingers come down); else the most
+    frequent of the others."""
+    codes = np.asarray(codes, dtype=np.int64).ravel()
+    if codes.size == 0 or (codes == 0).all():
+        return 0
+    if (codes == 3).any():
+        return 3
+    return int(np.bincount(codes[codes != 0], minlength=4).argmax())
+
+
+def caging_outcome(plan, contour, gripper, displacement, env: "Envelope | None") -> dict:
+    """The caging target's predicted outcome for ``displacement`` (dx, dy, dtheta; m, m, rad, object
+    frame) plus the disturbance's envelope ``env``: the set test of the module doc on the cage slice of
+    ``plan`` (a planner.target.Plan of the planner's ``contour`` and ``gripper``) at its opening, every finger
+    ENVELOPE_CLEARANCE clear of the perceived outline.
+    Returns {"code", "outcome" (planner.target's name), "samples", "step_mm", "min_clearance_mm",
+    "envelope" (env.to_dict())}; with a zero envelope the cage slice's own answer for the displacement."""
+    from planner.target import OUTCOME_NAMES, displaced_gripper_poses, predict
+
+    d0 = np.asarray(displacement, dtype=float)
+    if env is None or env.zero:
+        code = int(predict(plan, [list(d0)])[0])
+        return {"code": code, "outcome": OUTCOME_NAMES.get(code, str(code)), "samples": 1, "step_mm": 0.0,
+                "min_clearance_mm": None, "envelope": None if env is None else env.to_dict()}
+    steps = list(plan.slice.steps[:2]) + (list(plan.fine_slice.steps[:2]) if plan.fine_slice is not None else [])
+    step = 0.5 * min(steps) if steps else 1.5e-4
+    offs = env.offsets(step)
+    while len(offs) > ENVELOPE_MAX_POINTS:
+        step *= 2.0
+        offs = env.offsets(step)
+    D = np.repeat(d0[None, :], len(offs), 0)
+    D[:, :2] += offs
+    poses = displaced_gripper_poses(plan.pose, D, tuple(float(v) for v in contour.centroid))
+    clr = contour.signed_distance(gripper.fingers(poses, plan.sigma_t))[0].min(axis=-1)
+    codes = np.where(clr - ENVELOPE_CLEARANCE <= 0, 3, predict(plan, D)).astype(np.int64)
+    code = envelope_outcome_code(codes)
+    return {"code": code, "outcome": OUTCOME_NAMES.get(code, str(code)), "samples": int(len(offs)),
+            "step_mm": step * 1e3, "min_clearance_mm": float(clr.min()) * 1e3, "envelope": env.to_dict()}

@@ -542,6 +542,23 @@ def _spawn_object(sim: Simulator, config: PickConfig, other: ObjectSpec | None =
     return body
 
 
+def _predict_with_disturbance(cell: Cell, config: PickConfig, run: PipelineRun) -> None:
+    """The planner's prediction for the displacement plus the vibration's and pushes' displacement envelope
+    (cell.disturbance: the part's true mass, the config's table friction, the shake axis the cell drew when
+    the config leaves it open), replacing the displacement-only one on ``run``."""
+    from .disturbance import caging_outcome, envelope
+
+    vib = config.vibration
+    mass = float(p.getDynamicsInfo(cell.object, -1, physicsClientId=cell.sim.client)[0])
+    drawn = float(cell.shake_dir) if vib.shaking and vib.direction is None else None
+    env = envelope(vib, table_friction=config.table_friction, mass=mass, direction=drawn,
+                   time_step=config.time_step)
+    report = run.plan.report
+    res = caging_outcome(run.plan.external, report.contour, report.gripper, config.displacement, env)
+    run.predicted = res["outcome"]
+    run.prediction = {"model": "displacement + envelope", "displacement": list(config.displacement), **res}
+
+
 def build_cell(config: PickConfig, record: bool = False) -> Cell:
     """Create the cell and let the object settle on the table (0.25 s); ``record``: sample the telemetry
     (cell.recording.TelemetryBuffer) from the first step."""
@@ -692,6 +709,8 @@ def run_pick(config: PickConfig, keep_log: bool = False) -> PickResult:
 
         def on_stage(name: str, run: PipelineRun) -> None:
             if name == "planned":
+                if config.vibration.active and run.plan.external is not None:
+                    _predict_with_disturbance(cell, config, run)
                 apply_displacement(cell, run.plan.report.contour.centroid, config.displacement)
             elif name == "closed" and record:      # the second decision point: the grasp is judged here
                 cell.closed_frame = render(cell.sim.client, cell.calibration)

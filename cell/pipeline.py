@@ -765,7 +765,10 @@ class PickResult:
     the run got that far. wall_s / sim_s: wall and simulated seconds; timings: wall seconds per phase;
     images: written files by name. motion: the MotionPlan (tcp yaw and heights used).
     predicted_outcome: planner.target's prediction for the configured
-    displacement (None without planner.target). object_poses: the object's true link pose (x, y, theta, z)
+    displacement (None without planner.target). prediction: what it assumed: ``model`` 'displacement' (the
+    cage slice at the target's opening for the displacement alone) or 'displacement + envelope' (the bench
+    added the vibration's and pushes' displacement envelope, cell.disturbance.caging_outcome, whose details
+    it holds). object_poses: the object's true link pose (x, y, theta, z)
     at 'perception', after the 'displacement', after 'closing' and after the 'lift' (simulator truth).
     run: the PipelineRun (stage products, frames). log: the recorded run (cell.recording.RunLog) when
     one was kept; checks: the commissioning checks (cell.commissioning.Check) computed from it."""
@@ -788,6 +791,7 @@ class PickResult:
     run: Any = field(default=None, repr=False)
     log: Any = field(default=None, repr=False)
     checks: list | None = None
+    prediction: dict | None = None
 
     @property
     def success(self) -> bool:
@@ -807,7 +811,8 @@ class PickResult:
              "closing": dataclasses.asdict(self.closing) if self.closing else None,
              "evaluation": self.evaluation.to_dict() if self.evaluation else None,
              "lift": dataclasses.asdict(self.lift) if self.lift else None,
-             "predicted_outcome": self.predicted_outcome, "sim_s": self.sim_s, "images": dict(self.images),
+             "predicted_outcome": self.predicted_outcome, "prediction": _jsonable(self.prediction),
+             "sim_s": self.sim_s, "images": dict(self.images),
              "object_poses": dict(self.object_poses),
              "motion": None if self.motion is None else {
                  "tcp_xy": (self.motion.x, self.motion.y), "tcp_yaw": self.motion.yaw, "z_hover": self.motion.z_hover,
@@ -845,7 +850,13 @@ class PickResult:
                        f"{self.lift.tcp_rise * 1e3:.1f} mm, slip {self.lift.slip_mm:.2f} mm, tilt "
                        f"{self.lift.tilt_deg:.1f} deg)")
         if self.predicted_outcome is not None:
-            out.append(f"planner prediction for the displacement: {self.predicted_outcome}")
+            env = (self.prediction or {}).get("envelope")
+            if env:
+                what = (f"the displacement and the disturbance's envelope (shake {env['shake_lo_mm']:+.2f} .. "
+                        f"{env['shake_hi_mm']:+.2f} mm, pushes {env['push_mm']:.2f} mm)")
+            else:
+                what = "the displacement"
+            out.append(f"planner prediction for {what}: {self.predicted_outcome}")
         rt = self.timings.get("physics_s")
         rtf = f", real-time factor {self.timings.get('physics_sim_s', 0.0) / rt:.1f}x" if rt else ""
         out.append(f"wall time {self.wall_s:.2f} s, sim time {self.sim_s:.2f} s{rtf}")
@@ -869,6 +880,7 @@ class PipelineRun:
     evaluation: GraspEvaluation | None = None
     lift: LiftCheck | None = None
     predicted: str | None = None
+    prediction: dict | None = None
     poses: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
 
@@ -940,6 +952,8 @@ def run_pipeline(hw: CellHardware, config: PickConfig,
         except _PlanError as exc:
             raise _Fault(Outcome.PLAN_FAILURE, str(exc)) from None
         run.predicted = _predict(run.plan, config.displacement)
+        if run.predicted is not None:
+            run.prediction = {"model": "displacement", "displacement": list(config.displacement)}
         phase("planning_s", t0)
         stage("planned")
         pose("displacement")
@@ -990,4 +1004,5 @@ def run_pipeline(hw: CellHardware, config: PickConfig,
                "outline_height": pr.outline_height if pr.outline_height is not None else config.fingertip_height}
     log.info("pick %s: %s", outcome.value, reason)
     return PickResult(outcome, reason, config, per, run.plan, run.closing, run.evaluation, run.lift, run.predicted,
-                      time.perf_counter() - t_start, hw.clock.now(), timings, {}, dict(run.poses), run.motion, run=run)
+                      time.perf_counter() - t_start, hw.clock.now(), timings, {}, dict(run.poses), run.motion, run=run,
+                      prediction=run.prediction)

@@ -213,6 +213,30 @@ def test_the_envelope_prediction_is_the_set_test_on_the_cage_slice(pear_plans):
         assert p["envelope"]["samples"] == len(offs)
 
 
+def test_a_single_picks_envelope_prediction_is_the_experiments(pear_plans):
+    """cell.disturbance.caging_outcome (what run_pick reports under vibration) gives the experiment's caging
+    prediction for the same displacement and envelope (a known shake axis), and the cage slice's own answer
+    for a zero envelope."""
+    from planner.target import OUTCOME_NAMES, predict
+
+    from cell.disturbance import caging_outcome
+    from cell.experiment import _predict
+
+    plans, plan = pear_plans
+    report = plans.caging.report
+    t = plan.tolerance
+    for d in [(0, 0, 0), (0.6 * t, 0, 0), (0, -0.9 * t, 0), (1.5 * t, 0, 0)]:
+        zero = caging_outcome(plan, report.contour, report.gripper, d, None)
+        assert zero["outcome"] == OUTCOME_NAMES[int(predict(plan, [d])[0])] and zero["envelope"] is None
+        for frac, axis in ((0.3, 0.4), (0.8, 1.9), (2.5, 0.0)):
+            env = _shake(frac * plan.tolerance_xy, axis)
+            one = caging_outcome(plan, report.contour, report.gripper, d, env)
+            exp = _predict(plans, "caging", d, env)
+            assert one["outcome"] == exp["predicted"], (d, frac, axis)
+            assert one["samples"] == exp["envelope"]["samples"]
+            assert one["min_clearance_mm"] == pytest.approx(exp["envelope"]["min_clearance_mm"])
+
+
 # ----------------------------------------------------------------------------------------------- end to end
 def test_trials_record_what_the_prediction_assumed():
     """Two cell trials (pear, caging, seed 0): no vibration keeps the displacement-only prediction; a 4 mm
