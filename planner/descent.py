@@ -305,7 +305,7 @@ _WARM = False
 
 
 def warm_up() -> float:
-    """Compile the descent kernels, or load them from numba's on-disk cache (``__pycache__`` beside this
+    """Compile the descent kernels (and the cage slice's free-cell kernel), or load them from numba's on-disk cache (``__pycache__`` beside this
     package: a few seconds the first time on a machine, well under a second per process afterwards);
     returns the seconds it took, 0 once done in this process. :func:`planner.analyze` calls it and reports
     the time as ``timings_s["kernel_load"]``, apart from the analysis itself."""
@@ -318,5 +318,7 @@ def warm_up() -> float:
     d = Descender(ellipse(24, 0.05, 0.04), EquilateralGripper(0.12), [])
     d.run(np.array([0.0, 0.0, 0.1, 0.06]))
     d.free_path(np.array([0.0, 0.0, 0.1, 0.06]), np.array([0.001, 0.0, 0.1, 0.06]))
+    from ._grid_kernel import free_cells        # the cage slice's free-cell test (planner.target)
+    free_cells(np.zeros((2, 2), np.uint8), np.zeros((1, 1, 1), np.int64), np.zeros((1, 1, 1), np.int64))
     _WARM = True
     return time.perf_counter() - t0

@@ -82,6 +82,21 @@ class _InsideRaster:
         np.clip(row, 0, self.img.shape[0] - 1, out=row)
         return self.img[row[None, :, :], col[:, None, :]] > 0
 
+    def free_grid(self, x: np.ndarray, y: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Cells (x_i, y_j, theta_t) where no finger is inside, for per-theta finger offsets (nt, nf, 2):
+        (nx, ny, nt), the same as and-ing ``~contains_grid`` over the fingers (compiled, one pass)."""
+        from ._grid_kernel import free_cells
+
+        nt, nf = offsets.shape[0], offsets.shape[1]
+        col = np.empty((len(x), nt, nf), np.int64)
+        row = np.empty((len(y), nt, nf), np.int64)
+        for k in range(nf):
+            col[:, :, k] = np.round((x[:, None] + offsets[None, :, k, 0] - self.origin[0]) / self.h).astype(np.int64)
+            row[:, :, k] = np.round((y[:, None] + offsets[None, :, k, 1] - self.origin[1]) / self.h).astype(np.int64)
+        np.clip(col, 0, self.img.shape[1] - 1, out=col)
+        np.clip(row, 0, self.img.shape[0] - 1, out=row)
+        return free_cells(self.img, col, row)
+
     def contains(self, p: np.ndarray) -> np.ndarray:
         ij = np.round((p - self.origin) / self.h).astype(np.int64)
         ok = (ij[..., 0] >= 0) & (ij[..., 1] >= 0) & (ij[..., 0] < self.img.shape[1]) & (ij[..., 1] < self.img.shape[0])
@@ -175,9 +190,7 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
     raster = _InsideRaster(contour, max(h / 4, 2e-5))
     # finger k at cell (i, j, t) = (x_i, y_j) + R(theta_t) l_k(sigma): the offsets depend on theta only
     offsets = gripper.fingers(np.c_[np.zeros((nt, 2)), th], np.full(nt, sigma))  # (nt, n, 2)
-    free = np.ones((len(x), len(y), nt), bool)
-    for k in range(gripper.n_fingers):
-        free &= ~raster.contains_grid(x, y, offsets[:, k, :])
+    free = raster.free_grid(x, y, offsets)
     labels, n = ndimage.label(free)
     labels = _merge_periodic(labels, n)
     # one descent per (large enough) component, from its deepest cell
