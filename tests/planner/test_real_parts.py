@@ -178,3 +178,16 @@ def test_a_finger_in_an_offset_wedge_ends_its_descent_as_a_minimum():
     wedge = [g for g in r.grasps if abs(g.sigma0 - 0.005318) < 2e-6]
     assert wedge and all(g.puncture is not None and g.puncture.sigma == pytest.approx(0.005419, abs=2e-6)
                          for g in wedge)
+
+
+@pytest.mark.xfail(strict=True, reason="known defect, open (issue 10): a descent converges with one finger wedged "
+                                       "in a sharp concave spot of the offset and no second contact")
+def test_a_descent_with_one_finger_in_a_wedge_does_not_stop_there():
+    """The cell's perceived random-713 grown by 5 mm, parallel jaw: descents from the two-finger saddle at
+    31.72 mm stop at 31.59-31.61 mm with a single finger in the sharp concave spot at s = 14.0006 (the other
+    jaw's finger 1e-4 L away): a stationary point with one contact is no immobilizing grasp, so the analysis
+    marks all 73 grasps uncertified and the part gets no plan. Reopening by 1e-3 L and descending again
+    resolves two of the four such descents."""
+    c = load_contour(DATA / "random-713-perceived-grown.contour.json")
+    r = analyze(c, ParallelJawGripper(c=0.07, sigma_max=0.15))
+    assert all(g.certified for g in r.grasps), [g.uncertified_reason for g in r.grasps if not g.certified][:1]
