@@ -390,6 +390,10 @@ def _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, window, active_t
                     gap_s[f] = corners[ci, 2]
                 if min(d1, d2) > window:
                     break
+                if t > 0 and min(d1, d2) < -active_tol:
+                    # a further foot in a spot the finger is behind one of whose lines: the finger is not in
+                    # that wedge (it is on the curve beside it) and the lines are not the local boundary
+                    continue
                 for w in range(2):
                     if kept >= MAX_FEET + 1:
                         break

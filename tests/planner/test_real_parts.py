@@ -180,14 +180,16 @@ def test_a_finger_in_an_offset_wedge_ends_its_descent_as_a_minimum():
                          for g in wedge)
 
 
-@pytest.mark.xfail(strict=True, reason="known defect, open (issue 10): a descent converges with one finger wedged "
-                                       "in a sharp concave spot of the offset and no second contact")
-def test_a_descent_with_one_finger_in_a_wedge_does_not_stop_there():
-    """The cell's perceived random-713 grown by 5 mm, parallel jaw: descents from the two-finger saddle at
-    31.72 mm stop at 31.59-31.61 mm with a single finger in the sharp concave spot at s = 14.0006 (the other
-    jaw's finger 1e-4 L away): a stationary point with one contact is no immobilizing grasp, so the analysis
-    marks all 73 grasps uncertified and the part gets no plan. Reopening by 1e-3 L and descending again
-    resolves two of the four such descents."""
+def test_a_finger_beside_an_offset_wedge_is_not_held_by_its_lines():
+    """Regression (the cell's perceived random-713 grown by 5 mm, parallel jaw): descents from the two-finger
+    saddle at 31.72 mm stopped at 31.59-31.61 mm with a single finger in the sharp concave spot at s = 14.0006,
+    because the other jaw's finger, 1e-4 L outside the curve beside another such spot (s 88.77-88.97), got that
+    spot's two wedge lines as rows although it lies behind one of them: a blocked step, a 'minimum' with one
+    contact, and all 73 grasps uncertified (no plan for the part). A further foot in a spot the finger is behind
+    one of whose lines gives no rows."""
     c = load_contour(DATA / "random-713-perceived-grown.contour.json")
     r = analyze(c, ParallelJawGripper(c=0.07, sigma_max=0.15))
+    assert len(r.grasps) >= 40
     assert all(g.certified for g in r.grasps), [g.uncertified_reason for g in r.grasps if not g.certified][:1]
+    bound = r.caging_bound
+    assert all(g.escape is None or g.escape.sigma <= bound + 1e-9 for g in r.grasps)
