@@ -46,7 +46,7 @@ def make_figures(out: str | Path, records: Sequence[dict], unit: str = "toleranc
     """The three figures of the experiment into ``out`` (returns their paths); ``bins``: the summary's
     displacement bin edges."""
     out = Path(out)
-    maps = _load_maps(out)
+    maps = load_maps(out)
     figs = [plot_success(records, out / "success_vs_displacement.png", unit, name, bins),
             plot_tolerance_region(records, maps, out / "tolerance_region.png", name),
             plot_confusion(records, out / "confusion.png", name)]
@@ -54,7 +54,8 @@ def make_figures(out: str | Path, records: Sequence[dict], unit: str = "toleranc
     return figs
 
 
-def _load_maps(out: Path) -> dict:
+def load_maps(out: Path) -> dict:
+    """The experiment's prediction maps (``plans/<plan_key>.npz``) by plan key."""
     maps = {}
     for f in sorted((out / PLANS_DIR).glob("*.npz")):
         if f.name.endswith(".tmp.npz"):

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from cell.experiments.spec import TrialSpec
+from cell.sim.disturbance import ENVELOPE_CLEARANCE, ENVELOPE_MAX_POINTS, cell_envelope, envelope_outcome_code
 
 log = logging.getLogger(__name__)
 
@@ -186,27 +187,12 @@ def predict_outcome(plans: Plans, strategy: str, d_eff, env=None) -> dict:
     return out
 
 
-#: at most this many envelope points per set test (the lattice step doubles until it fits)
-_ENVELOPE_MAX_POINTS = 20000
 #: shake axes tried when the axis is unknown (evenly spaced in [0, pi))
 _ENVELOPE_DIRECTIONS = 36
-#: m: an envelope point is clear of the part only if every finger is this far from the perceived outline:
-#: planner.target's default target margin (the planner keeps the fingers 0.5 mm clear at the target for
-#: the outline's error and the contact detection; the cage slice's free space has no such margin). The
-#: displacement alone (zero envelope) keeps the slice's own test, so those predictions are unchanged.
-ENVELOPE_CLEARANCE = 5e-4
-
-
-def _envelope_code(codes) -> int:
-    """One outcome for a set of displacements the object sweeps (or may reach): PREDICTED when every one
-    closes into the grasp; else FINGER_ON_OBJECT when a finger meets the object at any of them (the object
-    passes there while the fingers come down); else the most frequent of the other outcomes."""
-    codes = np.asarray(codes, dtype=np.int64).ravel()
-    if codes.size == 0 or (codes == 0).all():
-        return 0
-    if (codes == 3).any():
-        return 3
-    return int(np.bincount(codes[codes != 0], minlength=4).argmax())
+# the set test's finger clearance, point budget and outcome rule are cell.sim.disturbance's (one definition
+# for the experiment and a single pick): ENVELOPE_CLEARANCE (m), ENVELOPE_MAX_POINTS, envelope_outcome_code
+_ENVELOPE_MAX_POINTS = ENVELOPE_MAX_POINTS
+_envelope_code = envelope_outcome_code
 
 
 def envelope_step(plans: Plans, strategy: str) -> float:
@@ -336,22 +322,10 @@ def _set_offsets(direction, lo, hi, radius, step):
 
 
 def disturbance_envelope(cfg, cell):
-    """The cell.sim.disturbance.Envelope of the trial's vibration and pushes (None when there are none): the
-    object's true mass from the simulator, the object-table friction of the config (the object's own friction
-    is 1, PyBullet multiplies them), the shake axis the config gives or, when it leaves it open, the one the
-    cell drew for this trial (part of the disturbance the experiment applies, like the displacement)."""
-    from cell.sim.disturbance import envelope
-
-    vib = cfg.vibration
-    if not vib.active:
-        return None
-    mass = float(cfg.object_mass)
-    try:
-        mass = float(cell.sim.dynamics_info(cell.object, -1)[0])
-    except Exception:                                   # a cell without a PyBullet body: the config's mass
-        pass
-    drawn = float(cell.shake_dir) if vib.shaking and vib.direction is None else None
-    return envelope(vib, table_friction=cfg.table_friction, mass=mass, direction=drawn, time_step=cfg.time_step)
+    """The cell.sim.disturbance.Envelope of the trial's vibration and pushes (None when there are none):
+    :func:`cell.sim.disturbance.cell_envelope` (part of the disturbance the experiment applies, like the
+    displacement)."""
+    return cell_envelope(cfg, cell)
 
 
 def _prediction_maps(plans: Plans) -> dict:

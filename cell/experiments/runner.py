@@ -15,6 +15,7 @@ import numpy as np
 
 from cell.core.util import first_line
 from cell.experiments.backends import ResultsWriter, import_ray, local_backend, lock_results, ray_backend, read_results
+from cell.experiments.objects import OBJECTS_CSV, object_metrics, write_object_summary
 from cell.experiments.results import headline, write_summary
 from cell.experiments.schema import Experiment, load_experiment
 from cell.experiments.spec import METRICS_FILE, PLANS_DIR, RESULTS_FILE, SUMMARY_FILE, ExperimentError, canonical
@@ -141,6 +142,10 @@ def run_experiment(experiment: Experiment | str | os.PathLike, out: str | os.Pat
         metrics["run"] = {"backend": backend, "workers": workers, "ran": ran, "errors": n_err, "wall_s": wall,
                           "trials_per_minute": 60.0 * ran / wall if wall > 0 else None,
                           "total_wall_s": time.perf_counter() - t_start}
+        several = len({str(r["spec"].get("object")) for r in all_recs}) > 1
+        if several:       # a part library: per-object numbers, table and figures (cell.experiments.objects)
+            metrics["objects"] = object_metrics(all_recs)
+            write_object_summary(all_recs, out / OBJECTS_CSV)
         (out / METRICS_FILE).write_text(json.dumps(canonical(metrics), indent=1))
         figs: tuple = ()
         if figures and all_recs:
@@ -148,6 +153,11 @@ def run_experiment(experiment: Experiment | str | os.PathLike, out: str | os.Pat
 
             try:
                 figs = tuple(make_figures(out, all_recs, experiment.unit, experiment.name, experiment.bins))
+                if several:
+                    from cell.experiments.objects import make_object_figures
+
+                    figs += tuple(make_object_figures(out, all_recs, experiment.unit, experiment.name,
+                                                      experiment.bins))
             except Exception as exc:   # figures must never lose a run's results
                 log.warning("could not draw the figures: %s", exc, exc_info=True)
     return RunResult(len(experiment.trials), skipped, ran, n_err, wall, res_path, summary, figs)

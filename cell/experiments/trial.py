@@ -119,6 +119,7 @@ def _trial_body(spec: TrialSpec) -> dict:
             raise PlanError(str(exc)) from None
         rec["plan_key"] = plans.key
         rec["plan"] = _plan_summary(plans.caging)
+        rec["plan"]["outline_height"] = getattr(state.perception, "outline_height", None)   # m; None: a prism
         target = plans.targets.get(spec.strategy)
         if target is None:
             raise PlanError(f"no {spec.strategy} target (its opening is outside the gripper's stroke)")
@@ -181,7 +182,8 @@ def _trial_body(spec: TrialSpec) -> dict:
             "closing_start_mm": closing.sigma_start * 1e3, "closed_on_nothing": closing.closed_on_nothing,
             "stalled": closing.stalled, "lift_held": lift.held, "object_rise_mm": lift.object_rise * 1e3,
             "tcp_rise_mm": lift.tcp_rise * 1e3, "slip_mm": lift.slip_mm,
-            "fingers_in_contact": lift.fingers_in_contact, "between_fingers": lift.between_fingers}
+            "fingers_in_contact": lift.fingers_in_contact, "between_fingers": lift.between_fingers,
+            "tilt_closed_deg": ev.tilt_deg, "tilt_lifted_deg": lift.tilt_deg}
     return _finish(rec, timings)
 
 

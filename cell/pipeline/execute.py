@@ -129,7 +129,7 @@ def approach(hw: CellHardware, motion: MotionPlan, plan: PickPlan, config: PickC
     """Open to sigma_t, move over the target ('transfer'), descend vertically to the grasp height
     ('descent'). The cell raises Fault('finger-on-object') if the robot touches the object."""
     g = hw.gripper
-    g.move(plan.sigma_t, speed=min(0.05, g.max_speed), force=config.force_limit)
+    g.move(plan.sigma_t, speed=min(0.05, g.max_speed), force=config.closing_force)
     hw.phase("transfer")
     hw.arm.execute(motion.transfer, settle_s=0.1)
     if abs(g.sigma() - plan.sigma_t) > 2e-4:   # the opening is reached long before the transfer ends
@@ -163,7 +163,7 @@ def close_gripper(hw: CellHardware, config: PickConfig, window_s: float = 0.1,
     dt = hw.clock.period
     lower = g.sigma_lower
     s_start = g.sigma()
-    g.move(lower, speed=config.closing_speed, force=config.force_limit)
+    g.move(lower, speed=config.closing_speed, force=config.closing_force)
     W = max(2, int(round(window_s / dt)))
     max_steps = int(math.ceil(((s_start - lower) / config.closing_speed * 1.5 + 1.0) / dt))
     hist = np.empty(max_steps)

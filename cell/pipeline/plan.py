@@ -47,12 +47,15 @@ class PerceptionState:
     """What was perceived, and the object's true pose at that moment (for the evaluation).
 
     perception: cell.pipeline.perception.Perception (table frame). frame: the camera frame. true_pose: object
-    link pose (x, y, theta) when the image was taken (simulator ground truth). wall_s: wall seconds."""
+    link pose (x, y, theta) when the image was taken (simulator ground truth). wall_s: wall seconds.
+    true_state: the object's base (centre of mass) then, ((x, y, z) m, quaternion (x, y, z, w)), table frame
+    (None without ground truth): its resting pose, from which tilts and a 3-D part's motion are measured."""
 
     perception: Perception
     frame: Frame
     true_pose: tuple[float, float, float] | None
     wall_s: float
+    true_state: tuple[tuple[float, float, float], tuple[float, float, float, float]] | None = None
 
 
 def perceive_object(hw: CellHardware, config: PickConfig, calibration=None) -> PerceptionState:
@@ -66,11 +69,13 @@ def perceive_object(hw: CellHardware, config: PickConfig, calibration=None) -> P
     # a 3-D part is planned on the outline of its slab above the fingertips (config.outline_height_for)
     slab = config.outline_height_for if (config.outline_height is not None or config.is_mesh_part) else None
     per = perceive(frame, cal, TABLE_TOP_Z, finger_radius=radius, pick_near=config.pick_near, outline_height=slab)
-    true = None
+    true = true_state = None
     if hw.truth is not None:
         x, y, th, _ = hw.truth.object_pose()
         true = (x, y, th)
-    return PerceptionState(per, frame, true, time.perf_counter() - t0)
+        pos, quat = hw.truth.object_state()
+        true_state = (tuple(float(v) for v in pos), tuple(float(v) for v in quat))
+    return PerceptionState(per, frame, true, time.perf_counter() - t0, true_state)
 
 
 # =========================================================================================== planning

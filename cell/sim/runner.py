@@ -57,6 +57,7 @@ from cell.pipeline.run import PickResult, PipelineRun, run_pipeline
 from cell.sim.bullet import import_pybullet
 from cell.sim.cell import Cell, apply_displacement, build_cell
 from cell.sim.devices import CONTACT_CHANNELS
+from cell.sim.disturbance import caging_outcome, cell_envelope
 from cell.sim.render import render
 
 p = import_pybullet()   # the build banner silenced (cell.sim.bullet)
@@ -162,6 +163,16 @@ def _calibration_dict(cal: CameraCalibration) -> dict:
 
 
 # =========================================================================================== run
+def _predict_with_disturbance(cell: Cell, config: PickConfig, run: PipelineRun) -> None:
+    """The planner's prediction for the displacement plus the vibration's and pushes' displacement envelope
+    (cell.sim.disturbance.cell_envelope), replacing the displacement-only one on ``run``."""
+    env = cell_envelope(config, cell)
+    report = run.plan.report
+    res = caging_outcome(run.plan.external, report.contour, report.gripper, config.displacement, env)
+    run.predicted = res["outcome"]
+    run.prediction = {"model": "displacement + envelope", "displacement": list(config.displacement), **res}
+
+
 def run_pick(config: PickConfig, keep_log: bool = False) -> PickResult:
     """Run one pick in the simulated cell (see the module doc). Never raises for a failed run: faults
     become outcomes. ``keep_log`` (or ``config.record``, a path the log is written to) records the run's
@@ -187,6 +198,8 @@ def run_pick(config: PickConfig, keep_log: bool = False) -> PickResult:
 
         def on_stage(name: str, run: PipelineRun) -> None:
             if name == "planned":
+                if config.vibration.active and run.plan.external is not None:
+                    _predict_with_disturbance(cell, config, run)
                 apply_displacement(cell, run.plan.report.contour.centroid, config.displacement)
             elif name == "closed" and record:      # the second decision point: the grasp is judged here
                 cell.closed_frame = render(cell.sim.client, cell.calibration)

@@ -106,6 +106,7 @@ def test_core_and_pipeline_have_no_late_simulator_import_either():
                 names = ([a.name for a in node.names] if isinstance(node, ast.Import)
                          else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
                 for n in names:
-                    if n.split(".")[0] in set(HEAVY) - {"pybullet_data"} or n.startswith(("cell.sim", "cell.bench", "cell.experiments")):
+                    heavy = n.split(".")[0] in set(HEAVY) - {"pybullet_data"}
+                    if heavy or n.startswith(("cell.sim", "cell.bench", "cell.experiments")):
                         bad.append(f"{f.relative_to(ROOT)}:{node.lineno}: {n}")
     assert not bad, bad

@@ -178,3 +178,18 @@ def test_a_finger_in_an_offset_wedge_ends_its_descent_as_a_minimum():
     wedge = [g for g in r.grasps if abs(g.sigma0 - 0.005318) < 2e-6]
     assert wedge and all(g.puncture is not None and g.puncture.sigma == pytest.approx(0.005419, abs=2e-6)
                          for g in wedge)
+
+
+def test_a_finger_beside_an_offset_wedge_is_not_held_by_its_lines():
+    """Regression (the cell's perceived random-713 grown by 5 mm, parallel jaw): descents from the two-finger
+    saddle at 31.72 mm stopped at 31.59-31.61 mm with a single finger in the sharp concave spot at s = 14.0006,
+    because the other jaw's finger, 1e-4 L outside the curve beside another such spot (s 88.77-88.97), got that
+    spot's two wedge lines as rows although it lies behind one of them: a blocked step, a 'minimum' with one
+    contact, and all 73 grasps uncertified (no plan for the part). A further foot in a spot the finger is behind
+    one of whose lines gives no rows."""
+    c = load_contour(DATA / "random-713-perceived-grown.contour.json")
+    r = analyze(c, ParallelJawGripper(c=0.07, sigma_max=0.15))
+    assert len(r.grasps) >= 40
+    assert all(g.certified for g in r.grasps), [g.uncertified_reason for g in r.grasps if not g.certified][:1]
+    bound = r.caging_bound
+    assert all(g.escape is None or g.escape.sigma <= bound + 1e-9 for g in r.grasps)
