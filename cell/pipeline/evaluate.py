@@ -8,6 +8,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from cell.core.config import LIFT_RATIO, Fault, Outcome, PickConfig
 from cell.core.frames import planar_apply, planar_compose, planar_inverse, planar_rot, pose_xyz_yaw, wrap_angle
@@ -99,8 +100,6 @@ def back_mapping(hw: CellHardware, state: PerceptionState):
     its planar pose does not show). None for a prism or without ground truth (the planar motion is used)."""
     if hw.truth is None or state.true_state is None or getattr(state.perception, "mode", None) != "slab":
         return None
-    from scipy.spatial.transform import Rotation
-
     p0, q0 = state.true_state
     p1, q1 = hw.truth.object_state()
     R = Rotation.from_quat(q0).as_matrix() @ Rotation.from_quat(q1).as_matrix().T
@@ -247,14 +246,8 @@ def tilt_since(state: PerceptionState, quaternion) -> float:
     from upright when the resting orientation is unknown. A yaw about z alone is no tilt."""
     if state.true_state is None:
         return _tilt_deg(quaternion)
-    x0, y0, z0, w0 = (float(v) for v in state.true_state[1])
-    x1, y1, z1, w1 = (float(v) for v in quaternion)
-    # q = q1 * conj(q0): the rotation since perception, in the table frame
-    w = w1 * w0 + x1 * x0 + y1 * y0 + z1 * z0
-    x = -w1 * x0 + x1 * w0 - y1 * z0 + z1 * y0
-    y = -w1 * y0 + x1 * z0 + y1 * w0 - z1 * x0
-    z = -w1 * z0 - x1 * y0 + y1 * x0 + z1 * w0
-    return _tilt_deg((x, y, z, w))
+    since = Rotation.from_quat(quaternion) * Rotation.from_quat(state.true_state[1]).inv()   # table frame
+    return _tilt_deg(since.as_quat())
 
 
 def lift_object(hw: CellHardware, motion: MotionPlan, state: PerceptionState, config: PickConfig) -> LiftCheck:
