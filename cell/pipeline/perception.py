@@ -185,7 +185,9 @@ def segment(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, *, min
     if len(comps) > 1:
         if multiple == "error":
             areas = sorted((int(stats[k, cv2.CC_STAT_AREA]) for k in comps), reverse=True)
-            raise PerceptionError(f"{len(comps)} objects visible (pixel areas {areas}): expected exactly one")
+            raise PerceptionError(f"{len(comps)} objects visible (pixel areas {areas}; regions higher than "
+                                  f"{thr * 1e3:.1f} mm above the table): expected exactly one (a part whose raised "
+                                  f"pieces meet only below that height looks like several)")
         log.warning("%d objects visible: using the largest", len(comps))
     best = max(comps, key=lambda k: stats[k, cv2.CC_STAT_AREA])
     x0, y0 = stats[best, cv2.CC_STAT_LEFT], stats[best, cv2.CC_STAT_TOP]
