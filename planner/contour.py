@@ -28,6 +28,13 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
+def polygon_signed_area(X: np.ndarray) -> float:
+    """Signed area (m^2) of the closed polygon through the points X (k, 2), shoelace formula: positive when
+    counter-clockwise. (Contour.signed_area is the area inside the spline curve, not its control polygon.)"""
+    x, y = X[:, 0], X[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
 @dataclass(frozen=True, eq=False)
 class Contour:
     """A closed quadratic B-spline ``r(s)``, ``s`` in ``[0, n)``; control points (n, 2) in metres."""

@@ -34,7 +34,7 @@ from scipy import sparse
 from scipy.sparse import linalg as splinalg
 from scipy.spatial import cKDTree
 
-from .contour import Contour, ContourError
+from .contour import Contour, ContourError, polygon_signed_area
 
 __all__ = ["fit_closed_bspline", "fit_outline", "FitResult", "clean_points", "max_point_distance",
            "estimate_noise", "polyline_crossings"]
@@ -90,11 +90,6 @@ def max_point_distance(c: Contour, X: np.ndarray) -> float:
     """Largest distance (m) from the points X (k, 2) to the curve c (global closest point)."""
     _, d = c.closest(X)
     return float(d.max()) if d.size else 0.0
-
-
-def _polygon_signed_area(X: np.ndarray) -> float:
-    x, y = X[:, 0], X[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
 def _basis(t: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -524,7 +519,7 @@ def fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_cont
             raise ValueError("corners must be (indices into points, one direction per index)")
         # a corner dropped as a duplicate coincides with the next kept point
         cor = [np.searchsorted(idx, ci) % k, cg]
-    area = _polygon_signed_area(X)
+    area = polygon_signed_area(X)
     scale = float(np.ptp(X, axis=0).max())
     if abs(area) <= 1e-9 * scale * scale:
         raise ContourError("points enclose no area (collinear or degenerate): cannot fit a closed contour")

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .contour import Contour
+from .contour import Contour, polygon_signed_area
 from .fit import FitResult, fit_search
 
 __all__ = ["offset_contour", "minkowski_boundary", "MinkowskiBoundary"]
@@ -142,7 +142,7 @@ def minkowski_boundary(contour: Contour, rho: float, per_span: int | None = None
             cg.append(g)
             a = b
         loops.append((np.concatenate(pts), np.array(ci, dtype=int), np.array(cg)))
-    areas = [_signed_area(p) for p, _, _ in loops]
+    areas = [polygon_signed_area(p) for p, _, _ in loops]
     best = int(np.argmax(areas))
     if len(loops) > 1:
         log.info("offset by rho=%.4g m: dropped %d enclosed void(s) of the Minkowski sum", rho, len(loops) - 1)
@@ -162,11 +162,6 @@ def _offset_samples(c: Contour, rho: float) -> np.ndarray:
     m = int(min(max(_SAMPLES, 24 * c.n, cum[-1] / _SPACING), 4 * max(_SAMPLES, 24 * c.n)))
     u = np.arange(m) * cum[-1] / m
     return np.interp(u, cum, np.append(s, c.n))
-
-
-def _signed_area(X: np.ndarray) -> float:
-    x, y = X[:, 0], X[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
 def offset_contour(contour: Contour, rho: float, tol: float = 1e-4, n_control: int | None = None, *,

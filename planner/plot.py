@@ -18,6 +18,7 @@ import matplotlib.patches
 import matplotlib.pyplot as plt
 import numpy as np
 from scipy import ndimage
+from scipy.cluster.hierarchy import DisjointSet
 
 from .strata2 import contact_space_grid
 from .types import CagingReport, Grasp
@@ -81,18 +82,12 @@ def cage_mask(grid: dict, s_grasp: tuple[float, float], sigma1: float | None) ->
     n_s = len(s)
     lab, nlab = ndimage.label(mask)
     # periodic wrap: merge labels across the seams
-    parent = list(range(nlab + 1))
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
+    # (only the partition matters here: the mask below is one merged set, whatever its label value)
+    seams = DisjointSet(range(nlab + 1))
     for a, b in list(zip(lab[0, :], lab[-1, :])) + list(zip(lab[:, 0], lab[:, -1])):
         if a and b:
-            parent[find(a)] = find(b)
-    roots = np.array([find(k) for k in range(nlab + 1)])
+            seams.merge(int(a), int(b))
+    roots = np.array([seams[k] for k in range(nlab + 1)])
     lab = roots[lab]
     period = s[-1] + (s[1] - s[0])
     ia = int(np.argmin(np.abs((s - s_grasp[0] + period / 2) % period - period / 2)))

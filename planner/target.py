@@ -245,7 +245,12 @@ def success_set(report: CagingReport, grasp_index: int, sigma: float) -> frozens
 
 
 def _merge_periodic(labels: np.ndarray, n: int) -> np.ndarray:
-    """Join components across the theta seam (index 0 and nt-1 are neighbours)."""
+    """Join components across the theta seam (index 0 and nt-1 are neighbours).
+
+    Deliberately a local union-find, not scipy's DisjointSet: the merged component keeps the label this
+    union order roots it at, and the label values matter downstream (they seed each component's random
+    checks and break ties in the size order of descents). DisjointSet roots by set size and a canonical
+    relabelling (e.g. smallest label) gives other values, so either would change plan_target's answers."""
     parent = np.arange(n + 1)
 
     def find(a):

@@ -36,7 +36,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from planner.contour import Contour  # noqa: E402
+from planner.contour import Contour, polygon_signed_area  # noqa: E402
 from planner.io import save_contour  # noqa: E402
 
 log = logging.getLogger("make_corpus")
@@ -92,11 +92,6 @@ def _resample(X: np.ndarray, k: int) -> np.ndarray:
     L = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(Y, axis=0), axis=1))])
     t = np.arange(k) * L[-1] / k
     return np.c_[np.interp(t, L, Y[:, 0]), np.interp(t, L, Y[:, 1])]
-
-
-def _signed_area(X: np.ndarray) -> float:
-    x, y = X[:, 0], X[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
 def _polyline_simple(X: np.ndarray) -> bool:
@@ -310,7 +305,7 @@ def _rounded_polygon(corners, radii, h=0.2) -> np.ndarray:
     """Dense CCW outline of a simple polygon whose corner k is rounded by radius radii[k] (0 = sharp;
     negative-turn corners are rounded concavely)."""
     P = np.asarray(corners, float)
-    if _signed_area(P) < 0:
+    if polygon_signed_area(P) < 0:
         P, radii = P[::-1], list(radii)[::-1]
     n = len(P)
     pts = []
@@ -399,7 +394,7 @@ def normalise(raw: Raw) -> tuple[np.ndarray, float, float]:
     """CCW points (N_POINTS, 2) in metres centred on the bbox centre with the larger side = size_of(name);
     returns (points, scale factor applied, the pixel size in metres after scaling)."""
     X = np.asarray(raw.points, float)
-    if _signed_area(X) < 0:
+    if polygon_signed_area(X) < 0:
         X = X[::-1]
     ext = np.ptp(X, axis=0).max()
     s = size_of(raw.name) / ext

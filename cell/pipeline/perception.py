@@ -53,7 +53,7 @@ import cv2
 import numpy as np
 
 from cell.core.camera import CameraCalibration, Frame
-from planner.contour import Contour
+from planner.contour import Contour, polygon_signed_area
 from planner.fit import fit_outline
 from planner.offset import offset_contour
 
@@ -352,8 +352,7 @@ def perceive(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, finge
         if not (np.isfinite(slab_h) and slab_h > 0):
             raise ValueError(f"outline_height must be a positive height (m), got {slab_h}")
     mode, chain, xy, top_edge = outline_points(seg, calib, table_z, mode, slab_h)
-    x, y = xy[:, 0], xy[:, 1]
-    if np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) < 0:  # image v runs down: enforce CCW in the table frame
+    if polygon_signed_area(xy) < 0:  # image v runs down: enforce CCW in the table frame
         xy, chain, top_edge = xy[::-1].copy(), chain[::-1].copy(), top_edge[::-1].copy()
     eff = seg.filtered_sigma
     t2 = time.perf_counter()
