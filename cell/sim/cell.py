@@ -28,7 +28,7 @@ from cell.sim.devices import (
     touching_point,
 )
 from cell.sim.objects import object_pose, spawn_mesh, spawn_prism
-from cell.sim.robot import Robot, joint_maps
+from cell.sim.robot import Robot
 from cell.sim.simulator import Simulator
 
 log = logging.getLogger(__name__)
@@ -65,7 +65,6 @@ class Cell:
             raise
 
     def _build(self, config: PickConfig) -> None:
-        c = self.sim.client
         self.rng = self.sim.rng
         vib = config.vibration
         lay: CellLayout = config.layout
@@ -100,7 +99,7 @@ class Cell:
         self.hardware = CellHardware(self.camera, self.arm, self.gripper, self.clock, self, self.truth)
         self.current_phase = "settle"
         self.telemetry = None         # cell.bench.recording.TelemetryBuffer when the run is recorded
-        _, links = joint_maps(c, self.robot.body)
+        _, links = self.sim.joint_maps(self.robot.body)
         self._gripper_links = frozenset(j for name, j in links.items() if not name.startswith("lbr_iiwa_link"))
         # disturbances: the shake direction and every push are drawn from the run's generator, in step order
         self.shake_dir = float(vib.direction) if vib.direction is not None else float(self.rng.uniform(0, 2 * np.pi))
@@ -264,7 +263,7 @@ class Cell:
     # ------------------------------------------------------------------ queries
     def object_pose(self) -> tuple[float, float, float, float]:
         """(x, y, theta, z) of the object's link frame (table frame)."""
-        return object_pose(self.sim.client, self.object)
+        return object_pose(self.sim, self.object)
 
     def close(self) -> None:
         try:
@@ -283,9 +282,9 @@ def _spawn_object(sim: Simulator, config: PickConfig, other: ObjectSpec | None =
     else:
         spec, pose, height, mass, rgba = other.object, other.pose, other.height, other.mass, (0.3, 0.5, 0.8, 1.0)
     if spec in MESHES:
-        body = spawn_mesh(sim.client, spec, pose, TABLE_TOP_Z, mass=mass, friction=1.0)
+        body = spawn_mesh(sim, spec, pose, TABLE_TOP_Z, mass=mass, friction=1.0)
     else:
-        body = spawn_prism(sim.client, object_contour(spec), height, pose, mass=mass, friction=1.0,
+        body = spawn_prism(sim, object_contour(spec), height, pose, mass=mass, friction=1.0,
                            table_z=TABLE_TOP_Z, rgba=rgba)
     sim.change_dynamics(body, -1, spinningFriction=0.0, rollingFriction=0.0)
     return body

@@ -12,15 +12,12 @@ from cell.core.config import TABLE_CENTRE, TABLE_TOP_Z, Fault
 from cell.core.gripper_params import GripperParams, TableParams
 from cell.core.interfaces import FingerContact, JointState
 from cell.pipeline.motion import JointLimits, JointTrajectory, TrajectoryError
-from cell.sim.bullet import import_pybullet
 from cell.sim.render import render
 from cell.sim.robot import Robot
 from cell.sim.simulator import Simulator
 
 if TYPE_CHECKING:
     from cell.sim.cell import Cell
-
-p = import_pybullet()   # the build banner silenced (cell.sim.bullet)
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +62,7 @@ class SimCamera:
 
     def capture(self) -> Frame:
         c = self._cell
-        frame = render(c.sim.client, self._calibration, noise=self._noise, rng=c.rng if self._noise else None)
+        frame = render(c.sim, self._calibration, noise=self._noise, rng=c.rng if self._noise else None)
         self.last_frame = frame
         return frame
 
@@ -213,33 +210,32 @@ class ShakeTable:
 
     def __init__(self, sim: Simulator, friction: float, params: TableParams = TableParams(),
                  centre=(*TABLE_CENTRE, TABLE_TOP_Z), mass: float = 30.0):
-        c = sim.client
         he = [params.size_x / 2, params.size_y / 2, params.thickness / 2]
         off = [0.0, 0.0, -params.thickness / 2]
-        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=he, collisionFramePosition=off, physicsClientId=c)
-        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=he, visualFramePosition=off,
-                                  rgbaColor=[0.72, 0.6, 0.45, 1.0], physicsClientId=c)
-        self.body = p.createMultiBody(
+        col = sim.collision_shape(sim.GEOM_BOX, halfExtents=he, collisionFramePosition=off)
+        vis = sim.visual_shape(sim.GEOM_BOX, halfExtents=he, visualFramePosition=off,
+                               rgbaColor=[0.72, 0.6, 0.45, 1.0])
+        self.body = sim.multi_body(
             baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=-1, basePosition=list(centre),
             linkMasses=[1.0, mass], linkCollisionShapeIndices=[-1, col], linkVisualShapeIndices=[-1, vis],
             linkPositions=[[0, 0, 0], [0, 0, 0]], linkOrientations=[[0, 0, 0, 1]] * 2,
             linkInertialFramePositions=[[0, 0, 0], off], linkInertialFrameOrientations=[[0, 0, 0, 1]] * 2,
-            linkParentIndices=[0, 1], linkJointTypes=[p.JOINT_PRISMATIC] * 2,
-            linkJointAxis=[[1, 0, 0], [0, 1, 0]], useMaximalCoordinates=False, physicsClientId=c)
+            linkParentIndices=[0, 1], linkJointTypes=[sim.JOINT_PRISMATIC] * 2,
+            linkJointAxis=[[1, 0, 0], [0, 1, 0]], useMaximalCoordinates=False)
         self.sim = sim
         # two calls: with collisionMargin in the same call PyBullet 3.2.7 applies a LINK's friction to the base
-        p.changeDynamics(self.body, 1, collisionMargin=1e-4, physicsClientId=c)
-        p.changeDynamics(self.body, 1, lateralFriction=float(friction), physicsClientId=c)
+        sim.change_dynamics(self.body, 1, collisionMargin=1e-4)
+        sim.change_dynamics(self.body, 1, lateralFriction=float(friction))
         self.command((0.0, 0.0), (0.0, 0.0))
 
     def command(self, xy, vxy) -> None:
         for j in (0, 1):
-            p.setJointMotorControl2(self.body, j, p.POSITION_CONTROL, targetPosition=float(xy[j]),
-                                    targetVelocity=float(vxy[j]), force=5000.0, positionGain=0.5,
-                                    velocityGain=1.0, physicsClientId=self.sim.client)
+            self.sim.joint_motor_control(self.body, j, self.sim.POSITION_CONTROL, targetPosition=float(xy[j]),
+                                         targetVelocity=float(vxy[j]), force=5000.0, positionGain=0.5,
+                                         velocityGain=1.0)
 
     def offset(self) -> np.ndarray:
-        st = p.getJointStates(self.body, [0, 1], physicsClientId=self.sim.client)
+        st = self.sim.joint_states(self.body, [0, 1])
         return np.array([st[0][0], st[1][0]])
 
 

@@ -25,11 +25,15 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from cell.core.meshes import DUCK, MESHES
 from planner.contour import Contour
+
+if TYPE_CHECKING:  # the Simulator (and PyBullet) only imported when a body is spawned
+    from cell.sim.simulator import Simulator
 
 __all__ = [
     "ObjectError", "PrismMesh", "prism_mesh", "contour_polygon", "convex_decomposition", "triangulate_polygon",
@@ -327,7 +331,7 @@ def _quat_z(theta: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, float(np.sin(theta / 2)), float(np.cos(theta / 2)))
 
 
-def spawn_prism(client: int, contour: Contour, height: float, pose_xy_theta=(0.0, 0.0, 0.0),
+def spawn_prism(sim: Simulator, contour: Contour, height: float, pose_xy_theta=(0.0, 0.0, 0.0),
                 mass: float = 0.1, friction: float = 0.5, table_z: float = 0.0, *, drop: float = 0.0,
                 rgba=(0.85, 0.35, 0.2, 1.0), collision_margin: float = 1e-4, chord_tol: float = 2e-5,
                 mesh_dir: str | os.PathLike | None = None) -> int:
@@ -335,8 +339,11 @@ def spawn_prism(client: int, contour: Contour, height: float, pose_xy_theta=(0.0
 
     pose_xy_theta: (x, y, theta) of the object frame on the table (m, m, rad); the bottom face is put
     at ``table_z + drop``. mass (kg), friction: lateral friction coefficient. Returns the body id.
-    Convex contours give one convex mesh, concave ones a compound of convex prisms (see module doc)."""
-    import pybullet as p
+    Convex contours give one convex mesh, concave ones a compound of convex prisms (see module doc).
+    ``sim``: the :class:`~cell.sim.simulator.Simulator` (a raw PyBullet client id is still accepted)."""
+    from cell.sim.simulator import as_simulator
+
+    sim = as_simulator(sim)
 
     pose = np.asarray(pose_xy_theta, dtype=float)
     if pose.shape != (3,) or not np.all(np.isfinite(pose)):
@@ -345,21 +352,20 @@ def spawn_prism(client: int, contour: Contour, height: float, pose_xy_theta=(0.0
         raise ObjectError(f"friction must be >= 0, got {friction}")
     mesh = prism_mesh(contour, height, mass, chord_tol)
     col_path, vis_path = _write_objs(mesh, Path(mesh_dir) if mesh_dir is not None else default_mesh_dir())
-    cs = p.createCollisionShape(p.GEOM_MESH, fileName=str(col_path), physicsClientId=client)
-    vs = p.createVisualShape(p.GEOM_MESH, fileName=str(vis_path), rgbaColor=list(rgba), physicsClientId=client)
+    cs = sim.collision_shape(sim.GEOM_MESH, fileName=str(col_path))
+    vs = sim.visual_shape(sim.GEOM_MESH, fileName=str(vis_path), rgbaColor=list(rgba))
     if cs < 0 or vs < 0:
         raise ObjectError(f"PyBullet could not load the prism meshes {col_path.name}, {vis_path.name}")
     moments, phi = mesh.principal()
-    body = p.createMultiBody(
+    body = sim.multi_body(
         baseMass=mesh.mass, baseCollisionShapeIndex=cs, baseVisualShapeIndex=vs,
         basePosition=[pose[0], pose[1], table_z + drop], baseOrientation=_quat_z(pose[2]),
-        baseInertialFramePosition=mesh.com.tolist(), baseInertialFrameOrientation=_quat_z(phi),
-        physicsClientId=client)
+        baseInertialFramePosition=mesh.com.tolist(), baseInertialFrameOrientation=_quat_z(phi))
     if body < 0:
         raise ObjectError("PyBullet createMultiBody failed for the prism")
-    p.changeDynamics(body, -1, lateralFriction=float(friction), spinningFriction=0.0, rollingFriction=0.0,
-                     restitution=0.0, localInertiaDiagonal=moments.tolist(),
-                     collisionMargin=float(collision_margin), physicsClientId=client)
+    sim.change_dynamics(body, -1, lateralFriction=float(friction), spinningFriction=0.0, rollingFriction=0.0,
+                        restitution=0.0, localInertiaDiagonal=moments.tolist(),
+                        collisionMargin=float(collision_margin))
     log.debug("spawned prism body %d: %d convex piece(s), %d polygon vertices, area %.4g m^2",
               body, len(mesh.pieces), mesh.polygon.shape[0], mesh.area)
     return int(body)
@@ -419,7 +425,7 @@ def quat_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
     return tuple(float(a) for a in q / np.linalg.norm(q))
 
 
-def spawn_mesh(client: int, name: str = "duck", pose_xy_theta=(0.0, 0.0, 0.0), table_z: float = 0.0,
+def spawn_mesh(sim: Simulator, name: str = "duck", pose_xy_theta=(0.0, 0.0, 0.0), table_z: float = 0.0,
                mass: float = 0.1, friction: float = 0.5, *, drop: float = 0.0,
                collision_margin: float = 1e-4, rgba=None, mesh_dir: str | os.PathLike | None = None) -> int:
     """Spawn a mesh object (a part spec of :data:`MESHES`) resting on the table; returns the body id.
@@ -433,10 +439,11 @@ def spawn_mesh(client: int, name: str = "duck", pose_xy_theta=(0.0, 0.0, 0.0), t
     its convex pieces; mass properties from its mesh (cell.sim.parts.Part.mass_properties).
     The duck: the link frame is the mesh frame turned upright and yawed by theta about z, its origin over
     (x, y), its lowest collision vertex at ``table_z + drop`` (m); the collision shape is the compound of the
-    mesh's V-HACD parts, mass properties from those parts."""
-    import pybullet as p
-
+    mesh's V-HACD parts, mass properties from those parts. ``sim``: the Simulator (or a raw client id)."""
     from cell.sim.parts import PartError, load_part, parse_spec
+    from cell.sim.simulator import as_simulator
+
+    sim = as_simulator(sim)
 
     if name not in MESHES:
         raise ObjectError(f"unknown mesh {name!r} (known: {', '.join(MESHES)}; or an .obj, .stl or .urdf file)")
@@ -450,29 +457,26 @@ def spawn_mesh(client: int, name: str = "duck", pose_xy_theta=(0.0, 0.0, 0.0), t
     except PartError as exc:
         raise ObjectError(str(exc)) from None
     if src == "duck":
-        return _spawn_duck(client, pose, table_z, mass, friction, drop, collision_margin, rgba, params.get("density"))
+        return _spawn_duck(sim, pose, table_z, mass, friction, drop, collision_margin, rgba, params.get("density"))
     try:
         part = load_part(name, mesh_dir=mesh_dir)
         m, com, I = part.mass_properties(mass)
     except PartError as exc:
         raise ObjectError(str(exc)) from None
     moments, axes = principal_axes_near(I)
-    cs = p.createCollisionShape(p.GEOM_MESH, fileName=str(part.collision_obj), physicsClientId=client)
-    vs = p.createVisualShape(p.GEOM_MESH, fileName=str(part.collision_obj),
-                             rgbaColor=list(rgba) if rgba is not None else [0.85, 0.35, 0.2, 1.0],
-                             physicsClientId=client)
+    cs = sim.collision_shape(sim.GEOM_MESH, fileName=str(part.collision_obj))
+    vs = sim.visual_shape(sim.GEOM_MESH, fileName=str(part.collision_obj),
+                          rgbaColor=list(rgba) if rgba is not None else [0.85, 0.35, 0.2, 1.0])
     if cs < 0 or vs < 0:
         raise ObjectError(f"PyBullet could not load the convex pieces of {name!r} ({part.collision_obj})")
-    body = p.createMultiBody(
+    body = sim.multi_body(
         baseMass=float(m), baseCollisionShapeIndex=cs, baseVisualShapeIndex=vs,
         basePosition=[pose[0], pose[1], table_z + drop], baseOrientation=_quat_z(pose[2]),
-        baseInertialFramePosition=com.tolist(), baseInertialFrameOrientation=quat_from_matrix(axes),
-        physicsClientId=client)
+        baseInertialFramePosition=com.tolist(), baseInertialFrameOrientation=quat_from_matrix(axes))
     if body < 0:
         raise ObjectError(f"PyBullet createMultiBody failed for {name!r}")
-    p.changeDynamics(body, -1, lateralFriction=float(friction), restitution=0.0,
-                     localInertiaDiagonal=moments.tolist(), collisionMargin=float(collision_margin),
-                     physicsClientId=client)
+    sim.change_dynamics(body, -1, lateralFriction=float(friction), restitution=0.0,
+                        localInertiaDiagonal=moments.tolist(), collisionMargin=float(collision_margin))
     log.debug("spawned part %s as body %d: %d convex pieces, %.4g kg", name, body, len(part.pieces), m)
     return int(body)
 
@@ -494,9 +498,8 @@ def principal_axes_near(I: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return moments, axes
 
 
-def _spawn_duck(client, pose, table_z, mass, friction, drop, collision_margin, rgba, density=None) -> int:
+def _spawn_duck(sim, pose, table_z, mass, friction, drop, collision_margin, rgba, density=None) -> int:
     """The duck of pybullet_data in its own mesh frame (see :func:`spawn_mesh`)."""
-    import pybullet as p
     import pybullet_data
     from scipy.spatial import ConvexHull
 
@@ -509,40 +512,41 @@ def _spawn_duck(client, pose, table_z, mass, friction, drop, collision_margin, r
     if density is not None:
         mass = float(density) * float(sum(ConvexHull(V).volume for V in parts))
     com, I = convex_parts_mass_properties(parts, mass)
-    q = p.multiplyTransforms([0, 0, 0], _quat_z(pose[2]), [0, 0, 0], spec["upright"])[1]
+    q = sim.multiply_transforms([0, 0, 0], _quat_z(pose[2]), [0, 0, 0], spec["upright"])[1]
     # principal axes nearest the upright frame's (mesh y is up), so the reported body orientation is upright
-    U = np.array(p.getMatrixFromQuaternion(spec["upright"])).reshape(3, 3)
+    U = np.array(sim.matrix_from_quaternion(spec["upright"])).reshape(3, 3)
     moments, axes_up = principal_axes_near(U @ I @ U.T)
     axes = U.T @ axes_up
-    Rm = np.array(p.getMatrixFromQuaternion(q)).reshape(3, 3)
+    Rm = np.array(sim.matrix_from_quaternion(q)).reshape(3, 3)
     zmin = float((np.vstack(parts) @ Rm.T)[:, 2].min())
-    cs = p.createCollisionShape(p.GEOM_MESH, fileName=col_path, meshScale=[scale] * 3, physicsClientId=client)
+    cs = sim.collision_shape(sim.GEOM_MESH, fileName=col_path, meshScale=[scale] * 3)
     vkw = {} if rgba is None else {"rgbaColor": list(rgba)}
-    vs = p.createVisualShape(p.GEOM_MESH, fileName=vis_path, meshScale=[scale] * 3, physicsClientId=client, **vkw)
+    vs = sim.visual_shape(sim.GEOM_MESH, fileName=vis_path, meshScale=[scale] * 3, **vkw)
     if cs < 0 or vs < 0:
         raise ObjectError("PyBullet could not load the meshes of 'duck'")
-    body = p.createMultiBody(
+    body = sim.multi_body(
         baseMass=float(mass), baseCollisionShapeIndex=cs, baseVisualShapeIndex=vs,
         basePosition=[pose[0], pose[1], table_z + drop - zmin], baseOrientation=q,
-        baseInertialFramePosition=com.tolist(), baseInertialFrameOrientation=quat_from_matrix(axes),
-        physicsClientId=client)
+        baseInertialFramePosition=com.tolist(), baseInertialFrameOrientation=quat_from_matrix(axes))
     if body < 0:
         raise ObjectError("PyBullet createMultiBody failed for 'duck'")
-    p.changeDynamics(body, -1, lateralFriction=float(friction), localInertiaDiagonal=moments.tolist(),
-                     collisionMargin=float(collision_margin), physicsClientId=client)
+    sim.change_dynamics(body, -1, lateralFriction=float(friction), localInertiaDiagonal=moments.tolist(),
+                        collisionMargin=float(collision_margin))
     return int(body)
 
 
-def object_pose(client: int, body: int) -> tuple[float, float, float, float]:
+def object_pose(sim: Simulator, body: int) -> tuple[float, float, float, float]:
     """Pose (x, y, theta, z) of a body's LINK frame in the table frame (m, m, rad, m): position of the
-    link origin and the yaw of its x axis (for a prism: the object frame, z of its bottom face)."""
-    import pybullet as p
+    link origin and the yaw of its x axis (for a prism: the object frame, z of its bottom face).
+    ``sim``: the Simulator (or a raw client id)."""
+    from cell.sim.simulator import as_simulator
 
-    pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=client)
-    info = p.getDynamicsInfo(body, -1, physicsClientId=client)
+    sim = as_simulator(sim)
+    pos, orn = sim.body_pose(body)
+    info = sim.dynamics_info(body, -1)
     lpos, lorn = info[3], info[4]
-    ipos, iorn = p.invertTransform(lpos, lorn)
-    link_pos, link_orn = p.multiplyTransforms(pos, orn, ipos, iorn)
-    R = np.array(p.getMatrixFromQuaternion(link_orn)).reshape(3, 3)
+    ipos, iorn = sim.invert_transform(lpos, lorn)
+    link_pos, link_orn = sim.multiply_transforms(pos, orn, ipos, iorn)
+    R = np.array(sim.matrix_from_quaternion(link_orn)).reshape(3, 3)
     theta = float(np.arctan2(R[1, 0], R[0, 0]))
     return float(link_pos[0]), float(link_pos[1]), theta, float(link_pos[2])

@@ -168,11 +168,11 @@ def _quiet_fds():
             os.close(s)
 
 
-def _pybullet():
-    """The pybullet module, imported with its build banner silenced (cell.sim.bullet)."""
-    from cell.sim.bullet import import_pybullet
+def _simulator():
+    """cell.sim.simulator.Simulator (imported on first use: it imports PyBullet)."""
+    from cell.sim.simulator import Simulator
 
-    return import_pybullet()
+    return Simulator
 
 
 def _load_trimesh(path: Path):
@@ -282,13 +282,11 @@ def _decompose(m, workdir: Path) -> list[np.ndarray]:
 
 def _vhacd(m, workdir: Path) -> list[np.ndarray]:
     """Convex pieces (vertex arrays, the mesh's frame) of a trimesh by PyBullet's V-HACD."""
-    p = _pybullet()
-
     src = workdir / "vhacd_in.obj"
     out = workdir / "vhacd_out.obj"
     m.export(str(src))
     with _quiet_fds():
-        p.vhacd(str(src), str(out), str(workdir / "vhacd.log"), **VHACD_PARAMS)
+        _simulator().vhacd(str(src), str(out), str(workdir / "vhacd.log"), **VHACD_PARAMS)
     if not out.is_file():
         raise PartError("V-HACD wrote no decomposition")
     from cell.sim.objects import obj_parts
@@ -372,35 +370,25 @@ def _settle(collision_obj: Path, com: np.ndarray, inertia: np.ndarray, seconds: 
     """Drop the part (rest frame, 0.5 mm above a plane) in a private PyBullet client and let it settle.
     ``inertia``: the inertia tensor about the COM (kg m^2) for a mass of 0.1 kg. Returns (R, speed, spin):
     the settled rotation of the rest frame (3, 3) and the final linear (m/s) and angular (rad/s) speeds."""
-    p = _pybullet()
+    from cell.sim.objects import principal_axes_near, quat_from_matrix
 
-    from cell.sim.objects import quat_from_matrix
-
-    cid = p.connect(p.DIRECT)
-    try:
-        p.setPhysicsEngineParameter(fixedTimeStep=1 / 240, numSolverIterations=50, numSubSteps=0,
-                                    deterministicOverlappingPairs=1, physicsClientId=cid)
-        p.setGravity(0, 0, -9.81, physicsClientId=cid)
-        plane = p.createMultiBody(0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid), physicsClientId=cid)
-        p.changeDynamics(plane, -1, lateralFriction=0.4, collisionMargin=1e-4, physicsClientId=cid)
-        cs = p.createCollisionShape(p.GEOM_MESH, fileName=str(collision_obj), physicsClientId=cid)
-        from cell.sim.objects import principal_axes_near
-
+    # the Simulator's settings are the settle's: dt 1/240 s, 50 solver iterations, no substeps, g = -9.81
+    with _simulator()(time_step=1 / 240, solver_iterations=50, gravity=(0, 0, -9.81)) as sim:
+        plane = sim.multi_body(0, sim.collision_shape(sim.GEOM_PLANE))
+        sim.change_dynamics(plane, -1, lateralFriction=0.4, collisionMargin=1e-4)
+        cs = sim.collision_shape(sim.GEOM_MESH, fileName=str(collision_obj))
         moments, axes = principal_axes_near(inertia)
-        body = p.createMultiBody(0.1, cs, -1, [0, 0, 5e-4], [0, 0, 0, 1], baseInertialFramePosition=com.tolist(),
-                                 baseInertialFrameOrientation=quat_from_matrix(axes), physicsClientId=cid)
-        p.changeDynamics(body, -1, lateralFriction=1.0, spinningFriction=0.0, rollingFriction=0.0, restitution=0.0,
-                         localInertiaDiagonal=moments.tolist(), collisionMargin=1e-4, physicsClientId=cid)
-        for _ in range(int(round(seconds * 240))):
-            p.stepSimulation(physicsClientId=cid)
-        pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=cid)
-        info = p.getDynamicsInfo(body, -1, physicsClientId=cid)
-        _, lorn = p.multiplyTransforms(pos, orn, *p.invertTransform(info[3], info[4]))
-        v, w = p.getBaseVelocity(body, physicsClientId=cid)
-        R = np.array(p.getMatrixFromQuaternion(lorn)).reshape(3, 3)
+        body = sim.multi_body(0.1, cs, -1, [0, 0, 5e-4], [0, 0, 0, 1], baseInertialFramePosition=com.tolist(),
+                              baseInertialFrameOrientation=quat_from_matrix(axes))
+        sim.change_dynamics(body, -1, lateralFriction=1.0, spinningFriction=0.0, rollingFriction=0.0, restitution=0.0,
+                            localInertiaDiagonal=moments.tolist(), collisionMargin=1e-4)
+        sim.step(int(round(seconds * 240)))
+        pos, orn = sim.body_pose(body)
+        info = sim.dynamics_info(body, -1)
+        _, lorn = sim.multiply_transforms(pos, orn, *sim.invert_transform(info[3], info[4]))
+        v, w = sim.body_velocity(body)
+        R = np.array(sim.matrix_from_quaternion(lorn)).reshape(3, 3)
         return R, float(np.linalg.norm(v)), float(np.linalg.norm(w))
-    finally:
-        p.disconnect(cid)
 
 
 def _pieces_mass_properties(pieces: list[np.ndarray]) -> tuple[float, np.ndarray, np.ndarray]:

@@ -13,6 +13,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -20,28 +21,29 @@ import numpy as np
 from cell.core.camera import CameraCalibration, CameraError, CameraNoise, Frame
 from cell.core.config import TABLE_CENTRE
 
+if TYPE_CHECKING:  # PyBullet is imported only when a frame is rendered
+    from cell.sim.simulator import Simulator
+
 __all__ = ["render", "viewing_camera", "run_camera", "overlay_height", "RUN_VIEW_SIZE", "project_table_points", "draw_outline",
            "draw_discs", "draw_crosses", "draw_legend", "zoom", "save_png", "FrameRecorder", "save_gif"]
 
 log = logging.getLogger(__name__)
 
 
-def render(client: int, calib: CameraCalibration, noise: CameraNoise | None = None,
+def render(sim: Simulator, calib: CameraCalibration, noise: CameraNoise | None = None,
            rng: np.random.Generator | None = None, light_direction=(0.3, 0.2, 1.0)) -> Frame:
-    """Render ``calib`` in the PyBullet client ``client`` with ER_TINY_RENDERER.
+    """Render ``calib`` in the simulator ``sim`` (or a raw PyBullet client id) with ER_TINY_RENDERER.
 
     With ``noise`` given, ``rng`` (a seeded numpy Generator) is required and the noise is applied to
     the metric depth image (rgb and seg stay exact)."""
-    import pybullet as p
+    from cell.sim.simulator import as_simulator
 
     if noise is not None and not isinstance(rng, np.random.Generator):
         raise CameraError("depth noise needs a seeded numpy.random.Generator (rng)")
     t0 = time.perf_counter()
     W, H = calib.width, calib.height
-    _, _, rgba, depth, seg = p.getCameraImage(
-        W, H, viewMatrix=calib.view_matrix(), projectionMatrix=calib.projection_matrix(),
-        renderer=p.ER_TINY_RENDERER, lightDirection=list(light_direction), shadow=0,
-        physicsClientId=client)
+    _, _, rgba, depth, seg = as_simulator(sim).camera_image(W, H, calib.view_matrix(), calib.projection_matrix(),
+                                                            light_direction)
     rgba = np.asarray(rgba, dtype=np.uint8).reshape(H, W, 4)
     depth = np.asarray(depth, dtype=np.float64).reshape(H, W)
     seg = np.asarray(seg, dtype=np.int32).reshape(H, W)
@@ -188,21 +190,21 @@ def save_png(path: str | os.PathLike, rgb: np.ndarray) -> Path:
 class FrameRecorder:
     """Captures frames of a fixed camera at ``fps`` frames per SIMULATED second.
 
-    client: PyBullet client; calib: the camera (e.g. :func:`run_camera`, 640x480).
+    sim: the Simulator (or a raw PyBullet client id); calib: the camera (e.g. :func:`run_camera`, 640x480).
     :meth:`maybe_capture` is called with the simulated time after each physics step and renders only
     when the next frame is due; ``max_frames`` bounds the memory and time spent."""
 
-    def __init__(self, client: int, calib: CameraCalibration, fps: float = 10.0, max_frames: int = 600):
+    def __init__(self, sim: Simulator, calib: CameraCalibration, fps: float = 10.0, max_frames: int = 600):
         if not (fps > 0 and np.isfinite(fps)):
             raise ValueError(f"recording fps must be positive, got {fps!r}")
-        self.client, self.calib, self.fps, self.max_frames = client, calib, float(fps), int(max_frames)
+        self.sim, self.calib, self.fps, self.max_frames = sim, calib, float(fps), int(max_frames)
         self.frames: list[np.ndarray] = []
         self._next = 0.0
         self.render_s = 0.0
 
     def capture(self) -> np.ndarray:
         """Render one frame now and keep it."""
-        f = render(self.client, self.calib)
+        f = render(self.sim, self.calib)
         self.render_s += f.render_s
         if len(self.frames) < self.max_frames:
             self.frames.append(f.rgb)

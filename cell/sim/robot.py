@@ -19,22 +19,17 @@ from __future__ import annotations
 
 import logging
 import math
-import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet_data
 from scipy.spatial.transform import Rotation
 
 from cell.core.config import ROBOT_BASE
 from cell.core.frames import pose_xyz_yaw, yaw_quaternion
 from cell.core.gripper_params import ARM_JOINTS, HOME_Q, PALM_LINK, TCP_LINK, GripperParams
-from cell.sim.bullet import import_pybullet
 from cell.sim.gripper_model import build_gripper, build_robot, cached_urdf
-from cell.sim.simulator import Simulator
-
-p = import_pybullet()   # the build banner silenced (cell.sim.bullet)
+from cell.sim.simulator import Simulator, as_simulator
 
 __all__ = ["SimGripper", "Robot", "Kinematics", "ContactPoint", "load_gripper", "HOME_Q", "joint_maps",
            "pose_xyz_yaw", "TCP_LINK", "PALM_LINK", "FINGER_CONTACT_STIFFNESS", "FINGER_CONTACT_ERP"]
@@ -46,17 +41,13 @@ FINGER_CONTACT_STIFFNESS = 1e7
 FINGER_CONTACT_ERP = 0.9
 
 #: load flags for gripper bodies: true cylinders (PyBullet otherwise turns URDF cylinders into polyhedra)
-URDF_FLAGS = p.URDF_USE_IMPLICIT_CYLINDER
+URDF_FLAGS = Simulator.URDF_USE_IMPLICIT_CYLINDER
 
 
-def joint_maps(client: int, body: int) -> tuple[dict[str, int], dict[str, int]]:
-    """(joint name -> joint index, link name -> link index) of a body; link index = its parent joint's."""
-    joints, links = {}, {}
-    for j in range(p.getNumJoints(body, physicsClientId=client)):
-        info = p.getJointInfo(body, j, physicsClientId=client)
-        joints[info[1].decode()] = j
-        links[info[12].decode()] = j
-    return joints, links
+def joint_maps(sim: Simulator, body: int) -> tuple[dict[str, int], dict[str, int]]:
+    """(joint name -> joint index, link name -> link index) of a body; link index = its parent joint's
+    (:meth:`Simulator.joint_maps`; a raw client id is still accepted)."""
+    return as_simulator(sim).joint_maps(body)
 
 
 @dataclass(frozen=True)
@@ -103,8 +94,7 @@ class SimGripper:
                  contact_stiffness: float | None = FINGER_CONTACT_STIFFNESS, contact_erp: float = FINGER_CONTACT_ERP):
         self.sim, self.body, self.params = sim, body, params
         self.planner = params.planner_gripper()
-        c = sim.client
-        joints, links = joint_maps(c, body)
+        joints, links = sim.joint_maps(body)
         missing = [n for n in [TCP_LINK] + [f.link for f in params.fingers()] if n not in links]
         if missing:
             raise ValueError(f"body {body} has no gripper link(s) {missing}: not built from these GripperParams")
@@ -120,17 +110,16 @@ class SimGripper:
         for f, j in zip(self.moving, self.moving_joints):
             if f.index == drv.index:
                 continue
-            p.setJointMotorControl2(body, j, p.VELOCITY_CONTROL, targetVelocity=0.0, force=0.0, physicsClientId=c)
-            cid = p.createConstraint(body, self.driver_joint, body, j, p.JOINT_GEAR, [1, 0, 0], [0, 0, 0],
-                                     [0, 0, 0], physicsClientId=c)
+            sim.joint_motor_control(body, j, sim.VELOCITY_CONTROL, targetVelocity=0.0, force=0.0)
+            cid = sim.create_constraint(body, self.driver_joint, body, j, sim.JOINT_GEAR, [1, 0, 0], [0, 0, 0],
+                                        [0, 0, 0])
             # gear constraint: q_driver + ratio * q_follower = 0; ratio -1 means q_follower = q_driver
-            p.changeConstraint(cid, gearRatio=-drv.gain / f.gain, erp=gear_erp, maxForce=gear_max_force,
-                               physicsClientId=c)
+            sim.change_constraint(cid, gearRatio=-drv.gain / f.gain, erp=gear_erp, maxForce=gear_max_force)
             self.gears.append(cid)
         self.set_finger_friction(finger_friction)
         if collision_margin is not None:
             for link in self.finger_links:
-                p.changeDynamics(body, link, collisionMargin=float(collision_margin), physicsClientId=c)
+                sim.change_dynamics(body, link, collisionMargin=float(collision_margin))
         if contact_stiffness is not None:
             self.set_contact_stiffness(contact_stiffness, contact_erp)
         self.reset_sigma(params.sigma_max if sigma_init is None else sigma_init)
@@ -142,8 +131,8 @@ class SimGripper:
         if not (math.isfinite(mu) and mu >= 0):
             raise ValueError(f"finger friction must be >= 0, got {mu!r}")
         for link in self.finger_links:
-            p.changeDynamics(self.body, link, lateralFriction=float(mu), spinningFriction=0.0,
-                             rollingFriction=0.0, physicsClientId=self.sim.client)
+            self.sim.change_dynamics(self.body, link, lateralFriction=float(mu), spinningFriction=0.0,
+                                     rollingFriction=0.0)
 
     def set_contact_stiffness(self, stiffness: float = FINGER_CONTACT_STIFFNESS, erp: float = FINGER_CONTACT_ERP) -> None:
         """Make every finger contact a stiff spring (``stiffness`` N/m) whose penetration the solver
@@ -160,8 +149,8 @@ class SimGripper:
         damping = kdt * (1.0 / erp - 1.0)
         for link in self.finger_links:
             # a call of its own: changeDynamics mixes up fields given together with collisionMargin
-            p.changeDynamics(self.body, link, contactStiffness=float(stiffness), contactDamping=float(damping),
-                             physicsClientId=self.sim.client)
+            self.sim.change_dynamics(self.body, link, contactStiffness=float(stiffness),
+                                     contactDamping=float(damping))
 
     def _check_sigma(self, sigma: float) -> float:
         lo, hi = self.params.sigma_lower, self.params.sigma_max
@@ -174,7 +163,7 @@ class SimGripper:
         """Teleport every finger to opening ``sigma`` (m, zero velocity) and hold it there."""
         sigma = self._check_sigma(sigma)
         for f, j in zip(self.moving, self.moving_joints):
-            p.resetJointState(self.body, j, f.gain * sigma, 0.0, physicsClientId=self.sim.client)
+            self.sim.reset_joint_state(self.body, j, f.gain * sigma, 0.0)
         self.set_sigma(sigma)
 
     def set_sigma(self, sigma: float, speed: float = 0.01, force: float = 20.0) -> None:
@@ -193,31 +182,30 @@ class SimGripper:
             log.warning("gripper drive %.3g N at %.3g m/s needs ~%d solver iterations to stall coupled fingers; "
                         "the simulator has %d", force, speed, math.ceil(need), self.sim.solver_iterations)
         g = self.driver.gain
-        p.setJointMotorControl2(self.body, self.driver_joint, p.POSITION_CONTROL, targetPosition=g * sigma,
-                                targetVelocity=0.0, force=float(force), maxVelocity=g * float(speed),
-                                physicsClientId=self.sim.client)
+        self.sim.joint_motor_control(self.body, self.driver_joint, self.sim.POSITION_CONTROL,
+                                     targetPosition=g * sigma, targetVelocity=0.0, force=float(force),
+                                     maxVelocity=g * float(speed))
 
     # ------------------------------------------------------------------ state
     def sigma(self) -> float:
         """Opening measured at the driver joint (m)."""
-        q = p.getJointState(self.body, self.driver_joint, physicsClientId=self.sim.client)[0]
+        q = self.sim.joint_state(self.body, self.driver_joint)[0]
         return q / self.driver.gain
 
     def joint_sigmas(self) -> np.ndarray:
         """Opening implied by each moving finger's joint, in finger order (m); parallel-jaw: thumb only."""
-        st = p.getJointStates(self.body, self.moving_joints, physicsClientId=self.sim.client)
+        st = self.sim.joint_states(self.body, self.moving_joints)
         return np.array([s[0] / f.gain for s, f in zip(st, self.moving)])
 
     def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World pose of the tcp frame: (position (3,), quaternion (4,))."""
-        s = p.getLinkState(self.body, self.tcp_link, computeForwardKinematics=True, physicsClientId=self.sim.client)
+        s = self.sim.link_state(self.body, self.tcp_link)
         return np.array(s[4]), np.array(s[5])
 
     def finger_positions(self, frame: str = "world") -> np.ndarray:
         """Fingertip centres (n, 3) on the finger axes: in the world, or in the ``"palm"`` frame (where they
         are (planner local_fingers(sigma), -finger_length)) or the ``"tcp"`` frame (z = 0)."""
-        st = p.getLinkStates(self.body, self.finger_links, computeForwardKinematics=True,
-                             physicsClientId=self.sim.client)
+        st = self.sim.link_states(self.body, self.finger_links)
         world = np.array([s[4] for s in st])
         if frame == "world":
             return world
@@ -233,7 +221,7 @@ class SimGripper:
         """Finger contacts found in the last step, finger by finger."""
         out = []
         for k, link in enumerate(self.finger_links):
-            for cp in p.getContactPoints(bodyA=self.body, linkIndexA=link, physicsClientId=self.sim.client):
+            for cp in self.sim.contact_points_of_link(self.body, link):
                 if cp[2] == self.body:
                     continue
                 out.append(ContactPoint(k, cp[2], cp[4], tuple(cp[6]), tuple(cp[7]), float(cp[8]), float(cp[9])))
@@ -268,43 +256,39 @@ class Kinematics:
 
     def __init__(self, urdf_path, base_position=ROBOT_BASE, base_orientation=(0.0, 0.0, 0.0, 1.0),
                  link: str = TCP_LINK):
-        self.client = p.connect(p.DIRECT)
-        self._finalizer = weakref.finalize(self, _disconnect, self.client)
-        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
-        self.body = p.loadURDF(str(urdf_path), basePosition=list(base_position),
-                               baseOrientation=list(base_orientation), useFixedBase=True,
-                               physicsClientId=self.client)
-        joints, links = joint_maps(self.client, self.body)
+        self.sim = sim = Simulator.kinematic()
+        self.client = sim.client
+        self.body = sim.load_urdf(str(urdf_path), base_position, base_orientation, fixed_base=True)
+        joints, links = sim.joint_maps(self.body)
         self.arm_joints = [joints[n] for n in ARM_JOINTS]
         self.link = links[link]
-        movable = [j for j in range(p.getNumJoints(self.body, physicsClientId=self.client))
-                   if p.getJointInfo(self.body, j, physicsClientId=self.client)[2] != p.JOINT_FIXED]
+        movable = [j for j in range(sim.num_joints(self.body))
+                   if sim.joint_info(self.body, j)[2] != sim.JOINT_FIXED]
         # calculateInverseKinematics / calculateJacobian use one value per movable joint, in joint order
         self._movable = movable
         self._ik_slots = [movable.index(j) for j in self.arm_joints]
-        info = [p.getJointInfo(self.body, j, physicsClientId=self.client) for j in self.arm_joints]
+        info = [sim.joint_info(self.body, j) for j in self.arm_joints]
         self.lower = np.array([i[8] for i in info])
         self.upper = np.array([i[9] for i in info])
         self._base_R = Rotation.from_quat(base_orientation).as_matrix()
 
     def set_q(self, q) -> None:
         for j, v in zip(self.arm_joints, q):
-            p.resetJointState(self.body, j, float(v), 0.0, physicsClientId=self.client)
+            self.sim.reset_joint_state(self.body, j, float(v), 0.0)
 
     def fk(self, q) -> tuple[np.ndarray, np.ndarray]:
         """World pose (position (3,), quaternion (4,)) of the solved link at arm joints ``q`` (7,)."""
         self.set_q(q)
-        s = p.getLinkState(self.body, self.link, computeForwardKinematics=True, physicsClientId=self.client)
+        s = self.sim.link_state(self.body, self.link)
         return np.array(s[4]), np.array(s[5])
 
     def jacobian(self, q) -> np.ndarray:
         """(6, 7) world-frame Jacobian of the solved link's origin at arm joints ``q``: rows (linear m/rad;
         angular rad/rad)."""
         self.set_q(q)
-        c = self.client
-        allq = [s[0] for s in p.getJointStates(self.body, self._movable, physicsClientId=c)]
+        allq = [s[0] for s in self.sim.joint_states(self.body, self._movable)]
         zero = [0.0] * len(allq)
-        lin, ang = p.calculateJacobian(self.body, self.link, [0.0, 0.0, 0.0], allq, zero, zero, physicsClientId=c)
+        lin, ang = self.sim.jacobian(self.body, self.link, [0.0, 0.0, 0.0], allq, zero, zero)
         # PyBullet gives the Jacobian of a fixed-base body in its BASE frame: rotate it into the world
         R = self._base_R
         return np.vstack([R @ np.asarray(lin)[:, self._ik_slots], R @ np.asarray(ang)[:, self._ik_slots]])
@@ -313,20 +297,12 @@ class Kinematics:
                 residual: float = 1e-6) -> np.ndarray:
         """One PyBullet IK solve started from ``q_start``: arm joints (7,), not wrapped or limit-checked."""
         self.set_q(q_start)
-        sol = p.calculateInverseKinematics(self.body, self.link, list(position), list(quaternion),
-                                           maxNumIterations=max_iterations, residualThreshold=residual,
-                                           physicsClientId=self.client)
+        sol = self.sim.inverse_kinematics(self.body, self.link, list(position), list(quaternion),
+                                          maxNumIterations=max_iterations, residualThreshold=residual)
         return np.array(sol)[self._ik_slots]
 
     def close(self) -> None:
-        self._finalizer()
-
-
-def _disconnect(client: int) -> None:
-    try:
-        p.disconnect(physicsClientId=client)
-    except p.error:  # pragma: no cover
-        pass
+        self.sim.close()
 
 
 class Robot:
@@ -350,12 +326,11 @@ class Robot:
         self.urdf_path = cached_urdf(build_robot(self.params))
         orn = yaw_quaternion(base_yaw)
         self.body = sim.load_urdf(self.urdf_path, base_position, orn, fixed_base=True, flags=URDF_FLAGS)
-        c = sim.client
-        joints, _ = joint_maps(c, self.body)
+        joints, _ = sim.joint_maps(self.body)
         self.arm_joints = [joints[n] for n in ARM_JOINTS]
         self.kinematics = Kinematics(self.urdf_path, base_position, orn)
         self.lower, self.upper = self.kinematics.lower, self.kinematics.upper
-        effort = [p.getJointInfo(self.body, j, physicsClientId=c)[10] for j in self.arm_joints]
+        effort = [sim.joint_info(self.body, j)[10] for j in self.arm_joints]
         self.effort = np.array(effort) if arm_force is None else np.full(7, float(arm_force))
         self.kp, self.kd = float(arm_position_gain), float(arm_velocity_gain)
         self.gripper = SimGripper(sim, self.body, self.params, **gripper_kwargs)
@@ -374,20 +349,20 @@ class Robot:
         """Teleport the arm to joints ``q`` (7,) with zero velocity and hold them."""
         q = self._check_q(q)
         for j, v in zip(self.arm_joints, q):
-            p.resetJointState(self.body, j, float(v), 0.0, physicsClientId=self.sim.client)
+            self.sim.reset_joint_state(self.body, j, float(v), 0.0)
         self.command(q)
 
     def command(self, q, dq=None) -> None:
         """POSITION_CONTROL targets for the arm: joints ``q`` (7,) with velocity feed-forward ``dq``."""
         dq = np.zeros(7) if dq is None else np.asarray(dq, dtype=float)
-        p.setJointMotorControlArray(self.body, self.arm_joints, p.POSITION_CONTROL, targetPositions=list(q),
-                                    targetVelocities=list(dq), forces=list(self.effort),
-                                    positionGains=[self.kp] * 7, velocityGains=[self.kd] * 7,
-                                    physicsClientId=self.sim.client)
+        self.sim.joint_motor_control_array(self.body, self.arm_joints, self.sim.POSITION_CONTROL,
+                                           targetPositions=list(q), targetVelocities=list(dq),
+                                           forces=list(self.effort), positionGains=[self.kp] * 7,
+                                           velocityGains=[self.kd] * 7)
 
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         """Measured arm joints (7,) (rad) and joint velocities (7,) (rad/s)."""
-        st = p.getJointStates(self.body, self.arm_joints, physicsClientId=self.sim.client)
+        st = self.sim.joint_states(self.body, self.arm_joints)
         return np.array([s[0] for s in st]), np.array([s[1] for s in st])
 
     def q(self) -> np.ndarray:

@@ -54,13 +54,10 @@ from cell.core.util import report_jsonable
 from cell.pipeline.evaluate import GraspEvaluation, motion_since_perception
 from cell.pipeline.plan import PerceptionState, PickPlan
 from cell.pipeline.run import PickResult, PipelineRun, run_pipeline
-from cell.sim.bullet import import_pybullet
 from cell.sim.cell import Cell, apply_displacement, build_cell
 from cell.sim.devices import CONTACT_CHANNELS
 from cell.sim.disturbance import caging_outcome, cell_envelope
 from cell.sim.render import render
-
-p = import_pybullet()   # the build banner silenced (cell.sim.bullet)
 
 log = logging.getLogger(__name__)
 
@@ -101,7 +98,7 @@ def _write_images(cfg: PickConfig, cell: Cell | None, state: PerceptionState | N
     if grasp_rgb is not None:
         images["grasp"] = str(rd.save_png(out / "grasp.png", grasp_rgb))
     if cell is not None and cell.recorder is not None:
-        final = rd.render(cell.sim.client, cell.recorder.calib).rgb.copy()    # the run's framing: the lifted part
+        final = rd.render(cell.sim, cell.recorder.calib).rgb.copy()    # the run's framing: the lifted part
         rd.draw_legend(final, [(f"final state: {outcome_text}", rd.WHITE)])
         images["final"] = str(rd.save_png(out / "final.png", final))
         if cell.recorder.frames:
@@ -111,7 +108,7 @@ def _write_images(cfg: PickConfig, cell: Cell | None, state: PerceptionState | N
 def _grasp_image(cell: Cell, state: PerceptionState, plan: PickPlan, ev: GraspEvaluation) -> np.ndarray:
     from cell.sim import render as rd
 
-    img = render(cell.sim.client, cell.recorder_hi).rgb.copy()
+    img = render(cell.sim, cell.recorder_hi).rgb.copy()
     z = rd.overlay_height(state.perception, TABLE_TOP_Z)
     rho = cell.params.finger_radius
     rd.draw_discs(img, cell.recorder_hi, ev.predicted_world, z, rho, rd.RED, 2)
@@ -192,7 +189,7 @@ def run_pick(config: PickConfig, keep_log: bool = False) -> PickResult:
 
             ctr = config.object_pose[:2]
             # the GIF (and the final state) keep the part in view through the lift; grasp.png looks at the fingers
-            cell.recorder = FrameRecorder(cell.sim.client, run_camera(ctr, lift=config.lift_height), config.gif_fps)
+            cell.recorder = FrameRecorder(cell.sim, run_camera(ctr, lift=config.lift_height), config.gif_fps)
             cell.recorder_hi = viewing_camera(ctr, 640, 480)
         timings["setup_s"] = time.perf_counter() - t0
 
@@ -202,7 +199,7 @@ def run_pick(config: PickConfig, keep_log: bool = False) -> PickResult:
                     _predict_with_disturbance(cell, config, run)
                 apply_displacement(cell, run.plan.report.contour.centroid, config.displacement)
             elif name == "closed" and record:      # the second decision point: the grasp is judged here
-                cell.closed_frame = render(cell.sim.client, cell.calibration)
+                cell.closed_frame = render(cell.sim, cell.calibration)
             elif name == "evaluated" and config.images_dir is not None:
                 grasp_rgb[0] = _grasp_image(cell, run.state, run.plan, run.evaluation)
 

@@ -1,7 +1,7 @@
 """A small simulator facade: one PyBullet client per instance, deterministic settings, no global state.
 
-Every PyBullet call in ``cell/`` passes ``physicsClientId=sim.client``; several simulators can live in
-one process (and run in parallel workers) without sharing anything.
+Every PyBullet call in ``cell/`` is made here, on ``sim.client`` (tests/cell/test_layers.py checks that no
+other module calls PyBullet); several simulators can live in one process (and run in parallel workers) without sharing anything.
 
 World frame (metres): z up, the table top at z = 0 (``TABLE_TOP_Z``) centred at ``TABLE_CENTRE``;
 the robot base at ``ROBOT_BASE`` (on a pedestal at table height, not modelled), beside the table on
@@ -25,13 +25,21 @@ from cell.sim.bullet import import_pybullet
 
 p = import_pybullet()   # PyBullet with its build banner silenced: see cell.sim.bullet
 
-__all__ = ["Simulator", "SimulatorError", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
+__all__ = ["Simulator", "SimulatorError", "as_simulator", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
            "yaw_quaternion"]
 
 log = logging.getLogger(__name__)
 
 # the layout constants are defined (pure data) in cell.config; CAMERA_MOUNT_BASE is the foot of the
 # camera-mount post: with yaw pi its bar points along -x, over the table centre
+
+
+def as_simulator(sim_or_client) -> Simulator:
+    """``sim_or_client`` if it is a :class:`Simulator`, else a non-owning facade over that raw client id
+    (:meth:`Simulator.attach`): the functions that took a client id take the Simulator now."""
+    if isinstance(sim_or_client, Simulator):
+        return sim_or_client
+    return Simulator.attach(sim_or_client)
 
 
 class SimulatorError(RuntimeError):
@@ -41,11 +49,23 @@ class SimulatorError(RuntimeError):
 class Simulator:
     """One PyBullet physics client with deterministic settings.
 
+    The PyBullet constants the cell uses are class attributes (``Simulator.GEOM_MESH``, ...).
+
     gui: open the GUI instead of DIRECT (only one GUI per process).
     time_step: fixed physics step (s). seed: seeds ``self.rng`` (numpy Generator), the only source of
     randomness other modules should draw from. solver_iterations: constraint solver iterations.
     gravity: (m/s^2, world frame).
     """
+
+    GEOM_BOX = p.GEOM_BOX
+    GEOM_MESH = p.GEOM_MESH
+    GEOM_PLANE = p.GEOM_PLANE
+    JOINT_FIXED = p.JOINT_FIXED
+    JOINT_GEAR = p.JOINT_GEAR
+    JOINT_PRISMATIC = p.JOINT_PRISMATIC
+    POSITION_CONTROL = p.POSITION_CONTROL
+    VELOCITY_CONTROL = p.VELOCITY_CONTROL
+    URDF_USE_IMPLICIT_CYLINDER = p.URDF_USE_IMPLICIT_CYLINDER
 
     def __init__(self, gui: bool = False, time_step: float = 1.0 / 240.0, seed: int = 0,
                  solver_iterations: int = 50, gravity: Sequence[float] = (0.0, 0.0, -9.81)):
@@ -62,7 +82,7 @@ class Simulator:
         self.client = p.connect(p.GUI if gui else p.DIRECT)
         if self.client < 0:
             raise SimulatorError("could not connect to PyBullet (is another GUI already open?)")
-        self._closed = False
+        self._closed, self._owned = False, True
         self._before: list[Callable[[], None]] = []
         self._after: list[Callable[[], None]] = []
         c = self.client
@@ -74,6 +94,33 @@ class Simulator:
         self.steps = 0
         log.debug("simulator client %d: dt=%g s, %d solver iterations, seed %s", c, self.time_step,
                   solver_iterations, seed)
+
+    @classmethod
+    def kinematic(cls) -> Simulator:
+        """A private DIRECT client for kinematics only (never stepped): no physics settings, only the
+        pybullet_data search path (cell.sim.robot.Kinematics)."""
+        self = cls.__new__(cls)
+        self.time_step, self.solver_iterations, self.seed, self.steps = 1.0 / 240.0, 0, 0, 0
+        self.rng = np.random.default_rng(0)
+        self.client = p.connect(p.DIRECT)
+        if self.client < 0:
+            raise SimulatorError("could not connect to PyBullet")
+        self._closed, self._owned = False, True
+        self._before, self._after = [], []
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
+        return self
+
+    @classmethod
+    def attach(cls, client: int) -> Simulator:
+        """A facade over an existing PyBullet client id that it does not own: nothing is set, and
+        :meth:`close` does not disconnect it (for callers that still hold a raw client id)."""
+        self = cls.__new__(cls)
+        self.time_step, self.solver_iterations, self.seed, self.steps = 1.0 / 240.0, 0, 0, 0
+        self.rng = np.random.default_rng(0)
+        self.client = int(client)
+        self._closed, self._owned = False, False
+        self._before, self._after = [], []
+        return self
 
     # ------------------------------------------------------------------ time
     @property
@@ -143,6 +190,102 @@ class Simulator:
         """PyBullet's pose composition (kept rather than scipy: the same last bits as the recorded runs)."""
         return p.multiplyTransforms(position_a, orientation_a, position_b, orientation_b)
 
+    def contact_points_of_link(self, body_a: int, link_a: int) -> tuple:
+        """PyBullet's contact points of ``body_a``'s link ``link_a`` (with anything)."""
+        return p.getContactPoints(bodyA=body_a, linkIndexA=link_a, physicsClientId=self.client)
+
+    # ------------------------------------------------------------------ joints and links
+    def num_joints(self, body: int) -> int:
+        """``p.getNumJoints``."""
+        return p.getNumJoints(body, physicsClientId=self.client)
+
+    def joint_info(self, body: int, joint: int) -> tuple:
+        """``p.getJointInfo``: index, name, type, ..., lower [8], upper [9], effort [10], ..., link name [12]."""
+        return p.getJointInfo(body, joint, physicsClientId=self.client)
+
+    def joint_maps(self, body: int) -> tuple[dict[str, int], dict[str, int]]:
+        """(joint name -> joint index, link name -> link index) of ``body``; link index = its parent joint's."""
+        joints, links = {}, {}
+        for j in range(self.num_joints(body)):
+            info = self.joint_info(body, j)
+            joints[info[1].decode()] = j
+            links[info[12].decode()] = j
+        return joints, links
+
+    def joint_state(self, body: int, joint: int) -> tuple:
+        """``p.getJointState``: (position, velocity, reaction forces, applied torque)."""
+        return p.getJointState(body, joint, physicsClientId=self.client)
+
+    def joint_states(self, body: int, joints: Sequence[int]) -> tuple:
+        """``p.getJointStates`` of several joints."""
+        return p.getJointStates(body, joints, physicsClientId=self.client)
+
+    def reset_joint_state(self, body: int, joint: int, position: float, velocity: float = 0.0) -> None:
+        """``p.resetJointState``: teleport one joint."""
+        p.resetJointState(body, joint, position, velocity, physicsClientId=self.client)
+
+    def joint_motor_control(self, body: int, joint: int, mode: int, **kwargs) -> None:
+        """``p.setJointMotorControl2`` (mode: ``POSITION_CONTROL`` / ``VELOCITY_CONTROL``; keywords as PyBullet's)."""
+        p.setJointMotorControl2(body, joint, mode, physicsClientId=self.client, **kwargs)
+
+    def joint_motor_control_array(self, body: int, joints: Sequence[int], mode: int, **kwargs) -> None:
+        """``p.setJointMotorControlArray`` (keywords as PyBullet's)."""
+        p.setJointMotorControlArray(body, joints, mode, physicsClientId=self.client, **kwargs)
+
+    def link_state(self, body: int, link: int) -> tuple:
+        """``p.getLinkState`` with forward kinematics: [4], [5] = the link frame's world position, quaternion."""
+        return p.getLinkState(body, link, computeForwardKinematics=True, physicsClientId=self.client)
+
+    def link_states(self, body: int, links: Sequence[int]) -> tuple:
+        """``p.getLinkStates`` with forward kinematics."""
+        return p.getLinkStates(body, links, computeForwardKinematics=True, physicsClientId=self.client)
+
+    def create_constraint(self, parent: int, parent_link: int, child: int, child_link: int, joint_type: int,
+                          axis, parent_frame_position, child_frame_position) -> int:
+        """``p.createConstraint`` (e.g. ``JOINT_GEAR``); returns the constraint id."""
+        return p.createConstraint(parent, parent_link, child, child_link, joint_type, axis, parent_frame_position,
+                                  child_frame_position, physicsClientId=self.client)
+
+    def change_constraint(self, constraint: int, **kwargs) -> None:
+        """``p.changeConstraint`` (keywords as PyBullet's: gearRatio, erp, maxForce, ...)."""
+        p.changeConstraint(constraint, physicsClientId=self.client, **kwargs)
+
+    def jacobian(self, body: int, link: int, local_position, q, dq, ddq) -> tuple:
+        """``p.calculateJacobian``: (linear, angular) in the base frame of a fixed-base body."""
+        return p.calculateJacobian(body, link, local_position, q, dq, ddq, physicsClientId=self.client)
+
+    def inverse_kinematics(self, body: int, link: int, position, orientation, **kwargs) -> tuple:
+        """``p.calculateInverseKinematics`` (keywords as PyBullet's: maxNumIterations, residualThreshold)."""
+        return p.calculateInverseKinematics(body, link, position, orientation, physicsClientId=self.client, **kwargs)
+
+    # ------------------------------------------------------------------ shapes and bodies
+    def collision_shape(self, geometry: int, **kwargs) -> int:
+        """``p.createCollisionShape`` (geometry ``GEOM_MESH`` / ``GEOM_BOX`` / ``GEOM_PLANE``; keywords as PyBullet's)."""
+        return p.createCollisionShape(geometry, physicsClientId=self.client, **kwargs)
+
+    def visual_shape(self, geometry: int, **kwargs) -> int:
+        """``p.createVisualShape`` (keywords as PyBullet's)."""
+        return p.createVisualShape(geometry, physicsClientId=self.client, **kwargs)
+
+    def multi_body(self, *args, **kwargs) -> int:
+        """``p.createMultiBody`` (positional and keyword arguments as PyBullet's); returns the body id."""
+        return p.createMultiBody(*args, physicsClientId=self.client, **kwargs)
+
+    @staticmethod
+    def invert_transform(position, orientation) -> tuple[tuple, tuple]:
+        """PyBullet's pose inverse."""
+        return p.invertTransform(position, orientation)
+
+    @staticmethod
+    def matrix_from_quaternion(orientation) -> tuple:
+        """PyBullet's rotation matrix (9 floats, row-major) of a quaternion (x, y, z, w)."""
+        return p.getMatrixFromQuaternion(orientation)
+
+    @staticmethod
+    def vhacd(source: str, out: str, log_file: str, **kwargs) -> None:
+        """PyBullet's V-HACD convex decomposition of the OBJ ``source`` into ``out`` (keywords as PyBullet's)."""
+        p.vhacd(source, out, log_file, **kwargs)
+
     def camera_image(self, width: int, height: int, view_matrix, projection_matrix, light_direction) -> tuple:
         """``p.getCameraImage`` with ER_TINY_RENDERER, no shadow: (w, h, rgba, depth, seg)."""
         return p.getCameraImage(width, height, viewMatrix=view_matrix, projectionMatrix=projection_matrix,
@@ -172,7 +315,7 @@ class Simulator:
         from cell.sim.gripper_model import build_table, cached_urdf
 
         body = self.load_urdf(cached_urdf(build_table(params or TableParams())), position, fixed_base=True)
-        p.changeDynamics(body, -1, lateralFriction=float(lateral_friction), physicsClientId=self.client)
+        self.change_dynamics(body, -1, lateralFriction=float(lateral_friction))
         return body
 
     def load_camera_mount(self, params=None, position: Sequence[float] = CAMERA_MOUNT_BASE,
@@ -193,6 +336,8 @@ class Simulator:
         """Disconnect the client (idempotent)."""
         if not self._closed:
             self._closed = True
+            if not getattr(self, "_owned", True):
+                return
             try:
                 p.disconnect(physicsClientId=self.client)
             except p.error:  # pragma: no cover - already gone

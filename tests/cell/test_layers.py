@@ -110,3 +110,48 @@ def test_core_and_pipeline_have_no_late_simulator_import_either():
                     if heavy or n.startswith(("cell.sim", "cell.bench", "cell.experiments")):
                         bad.append(f"{f.relative_to(ROOT)}:{node.lineno}: {n}")
     assert not bad, bad
+
+
+FACADE = {"cell/sim/simulator.py", "cell/sim/bullet.py"}
+
+
+def _pybullet_names(tree: ast.AST) -> set[str]:
+    """Names a module binds to the pybullet module: ``import pybullet [as x]``, ``x = import_pybullet()``."""
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names |= {a.asname or a.name for a in node.names if a.name == "pybullet"}
+        elif isinstance(node, ast.Assign) and isinstance(node.value, ast.Call):
+            f = node.value.func
+            if (f.id if isinstance(f, ast.Name) else getattr(f, "attr", None)) == "import_pybullet":
+                names |= {t.id for t in node.targets if isinstance(t, ast.Name)}
+    return names
+
+
+def test_only_the_simulator_facade_calls_pybullet():
+    """No module of cell/ but cell/sim/simulator.py (and the import helper cell/sim/bullet.py) calls a PyBullet
+    function, imports from pybullet, or passes ``physicsClientId``: the Simulator owns every PyBullet call."""
+    bad = []
+    for path in sorted(CELL.rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel in FACADE:
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        names = _pybullet_names(tree)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module == "pybullet":
+                bad.append(f"{rel}:{node.lineno} from pybullet import")
+            if not isinstance(node, ast.Call):
+                continue
+            f = node.func
+            if isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) and f.value.id in names:
+                bad.append(f"{rel}:{node.lineno} {f.value.id}.{f.attr}()")
+            if any(k.arg == "physicsClientId" for k in node.keywords):
+                bad.append(f"{rel}:{node.lineno} physicsClientId=")
+    assert bad == [], bad
+
+
+def test_the_pybullet_scan_sees_a_direct_call():
+    tree = ast.parse("import pybullet as pb\nfrom cell.sim.bullet import import_pybullet\nq = import_pybullet()\n"
+                     "pb.stepSimulation()\nq.getNumJoints(0, physicsClientId=1)\n")
+    assert _pybullet_names(tree) == {"pb", "q"}
