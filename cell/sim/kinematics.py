@@ -31,6 +31,7 @@ from yourdfpy.urdf import Robot as _URDFRobot
 
 from cell.core.gripper_params import ARM_JOINTS, GripperParams
 from cell.sim.gripper_model import build_robot, cached_urdf
+from cell.sim.rotations import matrix_to_quaternion, quaternion_of_matrix, quaternion_to_matrix
 
 __all__ = ["UrdfKinematics", "TCP_LINK", "matrix_to_quaternion", "quaternion_to_matrix"]
 
@@ -47,56 +48,6 @@ _LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
 _LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
 
 
-# --------------------------------------------------------------------------------------- rotations
-def quaternion_to_matrix(quaternion) -> np.ndarray:
-    """Rotation matrix (3, 3) of a quaternion (x, y, z, w) (normalised here; zero raises ValueError)."""
-    x, y, z, w = np.asarray(quaternion, dtype=float).reshape(4)
-    n = x * x + y * y + z * z + w * w
-    if not (math.isfinite(n) and n > 1e-12):
-        raise ValueError(f"quaternion must be finite and non-zero, got {quaternion!r}")
-    s = 2.0 / n
-    return np.array([[1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)],
-                     [s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)],
-                     [s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)]])
-
-
-def matrix_to_quaternion(R) -> np.ndarray:
-    """Unit quaternions (..., 4) (x, y, z, w), w >= 0, of rotation matrices (..., 3, 3) (Shepperd's method:
-    the branch with the largest diagonal term, accurate everywhere including 180-degree rotations)."""
-    R = np.asarray(R, dtype=float)
-    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    d21, s21 = R[..., 2, 1] - R[..., 1, 2], R[..., 2, 1] + R[..., 1, 2]
-    d02, s02 = R[..., 0, 2] - R[..., 2, 0], R[..., 0, 2] + R[..., 2, 0]
-    d10, s10 = R[..., 1, 0] - R[..., 0, 1], R[..., 1, 0] + R[..., 0, 1]
-    # candidate (unnormalised) quaternions, each accurate when its leading term is large
-    cand = np.stack([
-        np.stack([1 + m00 - m11 - m22, s10, s02, d21], axis=-1),
-        np.stack([s10, 1 - m00 + m11 - m22, s21, d02], axis=-1),
-        np.stack([s02, s21, 1 - m00 - m11 + m22, d10], axis=-1),
-        np.stack([d21, d02, d10, 1 + m00 + m11 + m22], axis=-1),
-    ], axis=-2)
-    k = np.argmax(np.stack([m00, m11, m22, m00 + m11 + m22], axis=-1), axis=-1)
-    q = np.take_along_axis(cand, k[..., None, None], axis=-2)[..., 0, :]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., 3:4] < 0, -q, q)
-
-
-def _quaternion_of(R) -> tuple[float, float, float, float]:
-    """Unit quaternion (x, y, z, w), w >= 0, of one rotation matrix (3, 3) (scalar Shepperd, fast for one)."""
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R.tolist() if isinstance(R, np.ndarray) else R
-    tr = m00 + m11 + m22
-    if tr >= m00 and tr >= m11 and tr >= m22:
-        x, y, z, w = m21 - m12, m02 - m20, m10 - m01, 1 + tr
-    elif m00 >= m11 and m00 >= m22:
-        x, y, z, w = 1 + m00 - m11 - m22, m10 + m01, m02 + m20, m21 - m12
-    elif m11 >= m22:
-        x, y, z, w = m10 + m01, 1 - m00 + m11 - m22, m21 + m12, m02 - m20
-    else:
-        x, y, z, w = m02 + m20, m21 + m12, 1 - m00 - m11 + m22, m10 - m01
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if w < 0:
-        n = -n
-    return x / n, y / n, z / n, w / n
 
 
 def _axis_frame(axis: np.ndarray) -> np.ndarray:
@@ -327,7 +278,7 @@ class UrdfKinematics:
         (x, y, z, w, w >= 0) (or (N, 3), (N, 4))."""
         T = self.fk_matrix(q)
         if T.ndim == 2:
-            return T[:3, 3].copy(), np.array(_quaternion_of(T[:3, :3]))
+            return T[:3, 3].copy(), np.array(quaternion_of_matrix(T[:3, :3]))
         return T[..., :3, 3].copy(), matrix_to_quaternion(T[..., :3, :3])
 
     def jacobian(self, q) -> np.ndarray:
@@ -358,7 +309,7 @@ class UrdfKinematics:
             T = F[-1]
             e = np.empty(6)
             e[:3] = p_t - T[:3, 3]
-            x, y, z, w = _quaternion_of(R_t @ T[:3, :3].T)       # w >= 0: angle in [0, pi]
+            x, y, z, w = quaternion_of_matrix(R_t @ T[:3, :3].T)       # w >= 0: angle in [0, pi]
             v = math.sqrt(x * x + y * y + z * z)
             f = 2.0 * math.atan2(v, w) / v if v > 1e-300 else 2.0
             e[3:] = (f * x, f * y, f * z)

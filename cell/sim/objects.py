@@ -29,7 +29,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from cell.core.frames import yaw_quaternion
 from cell.core.meshes import DUCK, MESHES
+from cell.sim.rotations import quat_from_matrix
 from planner.contour import Contour
 
 if TYPE_CHECKING:  # the Simulator (and PyBullet) only imported when a body is spawned
@@ -327,10 +329,6 @@ def default_mesh_dir() -> Path:
     return Path(os.environ.get("CELL_MESH_DIR", Path(tempfile.gettempdir()) / "cell_meshes"))
 
 
-def _quat_z(theta: float) -> tuple[float, float, float, float]:
-    return (0.0, 0.0, float(np.sin(theta / 2)), float(np.cos(theta / 2)))
-
-
 def spawn_prism(sim: Simulator, contour: Contour, height: float, pose_xy_theta=(0.0, 0.0, 0.0),
                 mass: float = 0.1, friction: float = 0.5, table_z: float = 0.0, *, drop: float = 0.0,
                 rgba=(0.85, 0.35, 0.2, 1.0), collision_margin: float = 1e-4, chord_tol: float = 2e-5,
@@ -359,8 +357,8 @@ def spawn_prism(sim: Simulator, contour: Contour, height: float, pose_xy_theta=(
     moments, phi = mesh.principal()
     body = sim.multi_body(
         baseMass=mesh.mass, baseCollisionShapeIndex=cs, baseVisualShapeIndex=vs,
-        basePosition=[pose[0], pose[1], table_z + drop], baseOrientation=_quat_z(pose[2]),
-        baseInertialFramePosition=mesh.com.tolist(), baseInertialFrameOrientation=_quat_z(phi))
+        basePosition=[pose[0], pose[1], table_z + drop], baseOrientation=yaw_quaternion(pose[2]),
+        baseInertialFramePosition=mesh.com.tolist(), baseInertialFrameOrientation=yaw_quaternion(phi))
     if body < 0:
         raise ObjectError("PyBullet createMultiBody failed for the prism")
     sim.change_dynamics(body, -1, lateralFriction=float(friction), spinningFriction=0.0, rollingFriction=0.0,
@@ -412,17 +410,6 @@ def convex_parts_mass_properties(parts: list[np.ndarray], mass: float) -> tuple[
     return com, np.trace(C) * np.eye(3) - C
 
 
-def quat_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
-    """(x, y, z, w) quaternion of a proper rotation matrix."""
-    w = np.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
-    x = np.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2.0
-    y = np.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2.0
-    z = np.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2.0
-    x = np.copysign(x, R[2, 1] - R[1, 2])
-    y = np.copysign(y, R[0, 2] - R[2, 0])
-    z = np.copysign(z, R[1, 0] - R[0, 1])
-    q = np.array([x, y, z, w])
-    return tuple(float(a) for a in q / np.linalg.norm(q))
 
 
 def spawn_mesh(sim: Simulator, name: str = "duck", pose_xy_theta=(0.0, 0.0, 0.0), table_z: float = 0.0,
@@ -471,7 +458,7 @@ def spawn_mesh(sim: Simulator, name: str = "duck", pose_xy_theta=(0.0, 0.0, 0.0)
         raise ObjectError(f"PyBullet could not load the convex pieces of {name!r} ({part.collision_obj})")
     body = sim.multi_body(
         baseMass=float(m), baseCollisionShapeIndex=cs, baseVisualShapeIndex=vs,
-        basePosition=[pose[0], pose[1], table_z + drop], baseOrientation=_quat_z(pose[2]),
+        basePosition=[pose[0], pose[1], table_z + drop], baseOrientation=yaw_quaternion(pose[2]),
         baseInertialFramePosition=com.tolist(), baseInertialFrameOrientation=quat_from_matrix(axes))
     if body < 0:
         raise ObjectError(f"PyBullet createMultiBody failed for {name!r}")
@@ -512,7 +499,7 @@ def _spawn_duck(sim, pose, table_z, mass, friction, drop, collision_margin, rgba
     if density is not None:
         mass = float(density) * float(sum(ConvexHull(V).volume for V in parts))
     com, I = convex_parts_mass_properties(parts, mass)
-    q = sim.multiply_transforms([0, 0, 0], _quat_z(pose[2]), [0, 0, 0], spec["upright"])[1]
+    q = sim.multiply_transforms([0, 0, 0], yaw_quaternion(pose[2]), [0, 0, 0], spec["upright"])[1]
     # principal axes nearest the upright frame's (mesh y is up), so the reported body orientation is upright
     U = np.array(sim.matrix_from_quaternion(spec["upright"])).reshape(3, 3)
     moments, axes_up = principal_axes_near(U @ I @ U.T)

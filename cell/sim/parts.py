@@ -73,6 +73,7 @@ from cell.core.part_specs import (
     parse_spec,
     part_spec,
 )
+from cell.sim.rotations import quaternion_to_matrix
 
 __all__ = ["PartError", "Part", "LIBRARY", "MESH_SUFFIXES", "load_part", "parse_spec", "part_spec",
            "is_part_spec", "check_spec", "library_names", "library_path", "COACD_PARAMS", "VHACD_PARAMS", "CACHE_VERSION",
@@ -328,13 +329,6 @@ def _write_pieces_obj(pieces: list[np.ndarray], path: Path) -> None:
     os.replace(tmp, path)
 
 
-def _quat_matrix(q) -> np.ndarray:
-    x, y, z, w = (float(a) for a in q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
 def _stable_rotation(hull, com: np.ndarray, orient, name: str) -> tuple[np.ndarray, float]:
     """Rotation (3, 3) of the chosen stable pose and its probability: the most probable pose, or with an
     intended orientation the stable pose whose down direction is nearest to the orientation's."""
@@ -354,9 +348,9 @@ def _stable_rotation(hull, com: np.ndarray, orient, name: str) -> tuple[np.ndarr
         hz = [float(np.ptp(hull.vertices @ R.T, axis=0)[2]) for R in Rs]
         k = int(min(range(len(Rs)), key=lambda i: (round(hz[i], 4), -probs[i])))
     else:
-        down = _quat_matrix(orient).T @ np.array([0.0, 0.0, -1.0])     # file-frame direction meant to point down
+        R0 = quaternion_to_matrix(orient, normalise=False)
+        down = R0.T @ np.array([0.0, 0.0, -1.0])     # file-frame direction meant to point down
         k = int(np.argmax([(R.T @ np.array([0.0, 0.0, -1.0])) @ down for R in Rs]))
-        R0 = _quat_matrix(orient)
         # keep the intended yaw: the stable pose's rotation composed so that it is nearest to R0
         Rk = Rs[k]
         M = R0 @ Rk.T
@@ -370,7 +364,8 @@ def _settle(collision_obj: Path, com: np.ndarray, inertia: np.ndarray, seconds: 
     """Drop the part (rest frame, 0.5 mm above a plane) in a private PyBullet client and let it settle.
     ``inertia``: the inertia tensor about the COM (kg m^2) for a mass of 0.1 kg. Returns (R, speed, spin):
     the settled rotation of the rest frame (3, 3) and the final linear (m/s) and angular (rad/s) speeds."""
-    from cell.sim.objects import principal_axes_near, quat_from_matrix
+    from cell.sim.objects import principal_axes_near
+    from cell.sim.rotations import quat_from_matrix
 
     # the Simulator's settings are the settle's: dt 1/240 s, 50 solver iterations, no substeps, g = -9.81
     with _simulator()(time_step=1 / 240, solver_iterations=50, gravity=(0, 0, -9.81)) as sim:
