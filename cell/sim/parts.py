@@ -42,18 +42,16 @@ Cache: ``<mesh dir>/part_<key>.obj`` (the convex pieces in the rest frame, metre
 the scale, the decomposer and its parameters and :data:`CACHE_VERSION`; the mesh dir is
 :func:`cell.sim.objects.default_mesh_dir` (``$CELL_MESH_DIR`` or ``<tmp>/cell_meshes``).
 
-(Longer than 600 lines on purpose: one path from a part spec to a spawnable, convex-decomposed, cached mesh with
-its mass properties and resting pose; the steps share the cache layout and the spec grammar.)
+Reading and decomposing the meshes is :mod:`cell.sim.part_mesh`, the resting pose and the settle
+:mod:`cell.sim.part_pose`; this module is the path from a spec to a cached part, and its slab outline.
 """
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import logging
 import math
 import os
-import re
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -73,7 +71,19 @@ from cell.core.part_specs import (
     parse_spec,
     part_spec,
 )
-from cell.sim.rotations import quaternion_to_matrix
+from cell.sim.part_mesh import (
+    COACD_PARAMS,
+    VHACD_PARAMS,
+    decompose,
+    decomposer,
+    is_convex_mesh,
+    load_trimesh,
+    pieces_mass_properties,
+    unit_inertia,
+    urdf_meshes,
+    write_pieces_obj,
+)
+from cell.sim.part_pose import frame_pieces, settle, stable_rotation
 
 __all__ = ["PartError", "Part", "LIBRARY", "MESH_SUFFIXES", "load_part", "parse_spec", "part_spec",
            "is_part_spec", "check_spec", "library_names", "library_path", "COACD_PARAMS", "VHACD_PARAMS", "CACHE_VERSION",
@@ -84,10 +94,6 @@ log = logging.getLogger(__name__)
 #: bump when the cached content's meaning changes
 CACHE_VERSION = "parts-1"
 #: file suffixes accepted as parts
-#: CoACD parameters of the decomposition (part of the cache key): concavity threshold (relative), seed
-COACD_PARAMS = {"threshold": 0.05, "seed": 0, "max_ch_vertex": 64}
-#: V-HACD parameters of the fallback decomposition when coacd is not installed (part of the cache key)
-VHACD_PARAMS = {"resolution": 100000, "concavity": 0.0025, "maxNumVerticesPerCH": 64, "minVolumePerCH": 1e-4}
 #: size bounds (m) of a part after its scale
 MIN_SIZE, MAX_SIZE = 0.005, 0.5
 
@@ -144,267 +150,14 @@ class Part:
         return m, self.com.copy(), self.inertia_unit * (m / self.volume)
 
 
-# ------------------------------------------------------------------------------------------ reading files
-@contextlib.contextmanager
-def _quiet_fds():
-    """Silence file descriptors 1 and 2 (V-HACD prints its progress there)."""
-    import sys
-
-    saved = []
-    try:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        for fd in (1, 2):
-            saved.append((fd, os.dup(fd)))
-            os.dup2(devnull, fd)
-        os.close(devnull)
-    except (OSError, ValueError):
-        pass
-    try:
-        yield
-    finally:
-        for fd, s in saved:
-            os.dup2(s, fd)
-            os.close(s)
-
-
-def _simulator():
-    """cell.sim.simulator.Simulator (imported on first use: it imports PyBullet)."""
-    from cell.sim.simulator import Simulator
-
-    return Simulator
-
-
-def _load_trimesh(path: Path):
-    import trimesh
-
-    logging.getLogger("trimesh").setLevel(logging.ERROR)
-    try:
-        m = trimesh.load(str(path), force="mesh", process=True)
-    except Exception as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise PartError(f"{path}: cannot read the mesh ({msg})") from None
-    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
-        raise PartError(f"{path}: the file holds no triangles")
-    return m
-
-
-def _urdf_meshes(path: Path) -> tuple[list, list[Path]]:
-    """The collision geometry of a one-link URDF as trimeshes in the link frame (URDF mesh scales and
-    origins applied), and the mesh files it read (for the cache key)."""
-    import trimesh
-    import yourdfpy
-
-    try:
-        with _quiet_fds():
-            u = yourdfpy.URDF.load(str(path), load_meshes=False, build_scene_graph=False)
-    except Exception as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise PartError(f"{path}: not a readable URDF ({msg})") from None
-    links = [lk for lk in u.robot.links if lk.collisions or lk.visuals]
-    if len(links) != 1 or u.robot.joints and any(j.type != "fixed" for j in u.robot.joints):
-        raise PartError(f"{path}: a part URDF must have exactly one link with geometry and no moving joints "
-                        f"(found {len(links)} link(s) with geometry)")
-    link = links[0]
-    geoms = link.collisions or link.visuals
-    out, files = [], []
-    for g in geoms:
-        T = np.eye(4) if g.origin is None else np.asarray(g.origin, dtype=float)
-        geo = g.geometry
-        if geo.mesh is not None:
-            fn = geo.mesh.filename
-            fn = re.sub(r"^(package|file)://", "", fn)
-            mp = (path.parent / fn) if not os.path.isabs(fn) else Path(fn)
-            if not mp.is_file():
-                raise PartError(f"{path}: mesh file {fn} not found (looked at {mp})")
-            m = _load_trimesh(mp)
-            sc = geo.mesh.scale
-            if sc is not None:
-                m.apply_scale(np.broadcast_to(np.asarray(sc, dtype=float), (3,)))
-            files.append(mp)
-        elif geo.box is not None:
-            m = trimesh.creation.box(extents=np.asarray(geo.box.size, dtype=float))
-        elif geo.cylinder is not None:
-            m = trimesh.creation.cylinder(radius=float(geo.cylinder.radius), height=float(geo.cylinder.length),
-                                          sections=48)
-        elif geo.sphere is not None:
-            m = trimesh.creation.icosphere(subdivisions=3, radius=float(geo.sphere.radius))
-        else:
-            raise PartError(f"{path}: unsupported geometry in link {link.name!r}")
-        m.apply_transform(T)
-        out.append(m)
-    return out, files
-
-
 def _content_key(path: Path, extra_files: list[Path], scale: float, orient) -> str:
     h = hashlib.sha256()
     h.update(CACHE_VERSION.encode())
     for f in [path, *extra_files]:
         h.update(f.read_bytes())
-    h.update(json.dumps({"scale": scale, "orient": orient, "decomposer": _decomposer(),
+    h.update(json.dumps({"scale": scale, "orient": orient, "decomposer": decomposer(),
                          "coacd": COACD_PARAMS, "vhacd": VHACD_PARAMS}, sort_keys=True).encode())
     return h.hexdigest()[:24]
-
-
-def _is_convex(m, tol: float = 0.01) -> bool:
-    try:
-        return bool(m.is_watertight and m.volume > 0 and m.volume >= (1 - tol) * m.convex_hull.volume)
-    except Exception:
-        return False
-
-
-def _decomposer() -> str:
-    """'coacd' when the coacd package is installed (preferred: tight, seeded), else PyBullet's 'vhacd'."""
-    try:
-        import coacd  # noqa: F401
-    except ImportError:
-        return "vhacd"
-    return "coacd"
-
-
-def _coacd(m) -> list[np.ndarray]:
-    """Convex pieces (vertex arrays, the mesh's frame) of a trimesh by CoACD (deterministic for its seed)."""
-    import coacd
-
-    coacd.set_log_level("error")
-    with _quiet_fds():
-        out = coacd.run_coacd(coacd.Mesh(np.asarray(m.vertices, dtype=float), np.asarray(m.faces, dtype=int)),
-                              **COACD_PARAMS)
-    pieces = [np.asarray(v, dtype=float) for v, _ in out if len(v) >= 4]
-    if not pieces:
-        raise PartError("CoACD found no convex piece")
-    return pieces
-
-
-def _decompose(m, workdir: Path) -> list[np.ndarray]:
-    return _coacd(m) if _decomposer() == "coacd" else _vhacd(m, workdir)
-
-
-def _vhacd(m, workdir: Path) -> list[np.ndarray]:
-    """Convex pieces (vertex arrays, the mesh's frame) of a trimesh by PyBullet's V-HACD."""
-    src = workdir / "vhacd_in.obj"
-    out = workdir / "vhacd_out.obj"
-    m.export(str(src))
-    with _quiet_fds():
-        _simulator().vhacd(str(src), str(out), str(workdir / "vhacd.log"), **VHACD_PARAMS)
-    if not out.is_file():
-        raise PartError("V-HACD wrote no decomposition")
-    from cell.sim.objects import obj_parts
-
-    pieces = [V for V in obj_parts(str(out)) if len(V) >= 4]
-    if not pieces:
-        raise PartError("V-HACD found no convex piece")
-    return pieces
-
-
-def _hull_faces(V: np.ndarray) -> np.ndarray:
-    """Outward-oriented triangles of the convex hull of the points V (k, 3)."""
-    from scipy.spatial import ConvexHull
-
-    hull = ConvexHull(V)
-    F = []
-    for simplex, eq in zip(hull.simplices, hull.equations):
-        a, b, cc = V[simplex]
-        if np.dot(np.cross(b - a, cc - a), eq[:3]) < 0:
-            simplex = simplex[[0, 2, 1]]
-        F.append(simplex)
-    return np.array(F, dtype=int), hull.vertices
-
-
-def _write_pieces_obj(pieces: list[np.ndarray], path: Path) -> None:
-    lines = ["# convex pieces of a part (rest frame, metres); one group per piece"]
-    base = 0
-    for k, V in enumerate(pieces):
-        F, used = _hull_faces(V)
-        idx = {int(i): j for j, i in enumerate(used)}
-        lines.append(f"o part{k}")
-        for i in used:
-            lines.append("v " + " ".join(f"{float(a):.9g}" for a in V[i]))
-        for f in F:
-            lines.append("f " + " ".join(str(base + idx[int(i)] + 1) for i in f))
-        base += len(used)
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, path)
-
-
-def _stable_rotation(hull, com: np.ndarray, orient, name: str) -> tuple[np.ndarray, float]:
-    """Rotation (3, 3) of the chosen stable pose and its probability: the most probable pose, or with an
-    intended orientation the stable pose whose down direction is nearest to the orientation's."""
-    import trimesh
-
-    try:
-        Ts, probs = trimesh.poses.compute_stable_poses(hull, center_mass=com, sigma=0.0, n_samples=1)
-    except Exception as exc:
-        raise PartError(f"{name}: no stable resting pose found ({str(exc).splitlines()[0] if str(exc) else exc})") \
-            from None
-    if len(Ts) == 0:
-        raise PartError(f"{name}: the part has no stable resting pose on a table")
-    Rs = [np.asarray(T)[:3, :3] for T in Ts]
-    if orient is None:
-        k = int(np.argmax(probs))
-    elif orient == "flat":                 # the lowest-profile stable pose (ties: the more probable)
-        hz = [float(np.ptp(hull.vertices @ R.T, axis=0)[2]) for R in Rs]
-        k = int(min(range(len(Rs)), key=lambda i: (round(hz[i], 4), -probs[i])))
-    else:
-        R0 = quaternion_to_matrix(orient, normalise=False)
-        down = R0.T @ np.array([0.0, 0.0, -1.0])     # file-frame direction meant to point down
-        k = int(np.argmax([(R.T @ np.array([0.0, 0.0, -1.0])) @ down for R in Rs]))
-        # keep the intended yaw: the stable pose's rotation composed so that it is nearest to R0
-        Rk = Rs[k]
-        M = R0 @ Rk.T
-        yaw = math.atan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1])
-        c, s = math.cos(yaw), math.sin(yaw)
-        Rs[k] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ Rk
-    return Rs[k], float(probs[k])
-
-
-def _settle(collision_obj: Path, com: np.ndarray, inertia: np.ndarray, seconds: float = 1.0) -> tuple[np.ndarray, float, float]:
-    """Drop the part (rest frame, 0.5 mm above a plane) in a private PyBullet client and let it settle.
-    ``inertia``: the inertia tensor about the COM (kg m^2) for a mass of 0.1 kg. Returns (R, speed, spin):
-    the settled rotation of the rest frame (3, 3) and the final linear (m/s) and angular (rad/s) speeds."""
-    from cell.sim.objects import principal_axes_near
-    from cell.sim.rotations import quat_from_matrix
-
-    # the Simulator's settings are the settle's: dt 1/240 s, 50 solver iterations, no substeps, g = -9.81
-    with _simulator()(time_step=1 / 240, solver_iterations=50, gravity=(0, 0, -9.81)) as sim:
-        plane = sim.multi_body(0, sim.collision_shape(sim.GEOM_PLANE))
-        sim.change_dynamics(plane, -1, lateralFriction=0.4, collisionMargin=1e-4)
-        cs = sim.collision_shape(sim.GEOM_MESH, fileName=str(collision_obj))
-        moments, axes = principal_axes_near(inertia)
-        body = sim.multi_body(0.1, cs, -1, [0, 0, 5e-4], [0, 0, 0, 1], baseInertialFramePosition=com.tolist(),
-                              baseInertialFrameOrientation=quat_from_matrix(axes))
-        sim.change_dynamics(body, -1, lateralFriction=1.0, spinningFriction=0.0, rollingFriction=0.0, restitution=0.0,
-                            localInertiaDiagonal=moments.tolist(), collisionMargin=1e-4)
-        sim.step(int(round(seconds * 240)))
-        pos, orn = sim.body_pose(body)
-        info = sim.dynamics_info(body, -1)
-        _, lorn = sim.multiply_transforms(pos, orn, *sim.invert_transform(info[3], info[4]))
-        v, w = sim.body_velocity(body)
-        R = np.array(sim.matrix_from_quaternion(lorn)).reshape(3, 3)
-        return R, float(np.linalg.norm(v)), float(np.linalg.norm(w))
-
-
-def _pieces_mass_properties(pieces: list[np.ndarray]) -> tuple[float, np.ndarray, np.ndarray]:
-    """(volume, com, inertia per unit density) of the union of convex pieces (overlaps count twice)."""
-    from scipy.spatial import ConvexHull
-
-    from cell.sim.objects import convex_parts_mass_properties
-
-    vol = float(sum(ConvexHull(V).volume for V in pieces))
-    com, I = convex_parts_mass_properties(pieces, vol)          # mass = volume: density 1
-    return vol, com, I
-
-
-def _frame_pieces(pieces, R: np.ndarray, com: np.ndarray):
-    """Pieces rotated by R, shifted so the lowest point is at z = 0 and the COM over the origin; the
-    rotated-shifted COM."""
-    rot = [V @ R.T for V in pieces]
-    c = R @ com
-    zmin = min(float(V[:, 2].min()) for V in rot)
-    shift = np.array([-c[0], -c[1], -zmin])
-    return [V + shift for V in rot], c + shift
 
 
 # ------------------------------------------------------------------------------------------ loading
@@ -432,7 +185,7 @@ def load_part(spec: str, mesh_dir: str | os.PathLike | None = None) -> Part:
     canon = part_spec(src, params.get("scale"), density)
     is_urdf = path.suffix.lower() == ".urdf"
     if is_urdf:
-        meshes, extra = _urdf_meshes(path)
+        meshes, extra = urdf_meshes(path)
     else:
         meshes, extra = None, []
     key = _content_key(path, extra, scale, orient)
@@ -459,7 +212,7 @@ def load_part(spec: str, mesh_dir: str | os.PathLike | None = None) -> Part:
     if is_urdf:
         mesh = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
     else:
-        mesh = _load_trimesh(path)
+        mesh = load_trimesh(path)
     mesh.apply_scale(scale)
     ext = float(np.max(mesh.extents))
     if not (MIN_SIZE <= ext <= MAX_SIZE):
@@ -482,7 +235,7 @@ def load_part(spec: str, mesh_dir: str | os.PathLike | None = None) -> Part:
     # convex pieces: the mesh's own convex bodies, else V-HACD
     bodies = mesh.split(only_watertight=False) if len(mesh.faces) < 200000 else [mesh]
     cache.mkdir(parents=True, exist_ok=True)
-    convex = [_is_convex(b) for b in bodies]
+    convex = [is_convex_mesh(b) for b in bodies]
     if bodies and all(convex):
         pieces = [np.asarray(b.vertices, dtype=float) for b in bodies]
         method = "convex bodies"
@@ -499,28 +252,28 @@ def load_part(spec: str, mesh_dir: str | os.PathLike | None = None) -> Part:
         with tempfile.TemporaryDirectory(dir=cache) as wd:
             for b in todo:
                 try:
-                    pieces += _decompose(b, Path(wd))
+                    pieces += decompose(b, Path(wd))
                 except PartError as exc:
                     raise PartError(f"{name}: convex decomposition failed: {exc}") from None
-        method = _decomposer() + (f" + {len(keep)} convex bodies" if keep else "")
+        method = decomposer() + (f" + {len(keep)} convex bodies" if keep else "")
     if watertight and len(bodies) == 1:
         vol = float(mesh.volume)
         com = np.asarray(mesh.center_mass, dtype=float)
-        I = _unit_inertia(mesh)
+        I = unit_inertia(mesh)
     else:
         if not watertight:
             repairs.append("not watertight: volume and mass properties from its convex decomposition")
             log.warning("part %s: the mesh is not watertight (not repairable); its volume and mass properties "
                         "come from its %d convex pieces", name, len(pieces))
-        vol, com, I = _pieces_mass_properties(pieces)
+        vol, com, I = pieces_mass_properties(pieces)
     if not (vol > 1e-9):
         raise PartError(f"{name}: the part encloses no volume ({vol:.3g} m^3): it cannot be a solid part")
     hull = trimesh.Trimesh(np.vstack(pieces)).convex_hull
-    R, prob = _stable_rotation(hull, com, orient, name)
-    posed, com_r = _frame_pieces(pieces, R, com)
+    R, prob = stable_rotation(hull, com, orient, name)
+    posed, com_r = frame_pieces(pieces, R, com)
     I_r = R @ I @ R.T
-    _write_pieces_obj(posed, obj_path)
-    Rs, speed, spin = _settle(obj_path, com_r, I_r * (0.1 / vol))
+    write_pieces_obj(posed, obj_path)
+    Rs, speed, spin = settle(obj_path, com_r, I_r * (0.1 / vol))
     tilt = math.degrees(math.acos(float(np.clip(Rs[2, 2], -1.0, 1.0))))
     if speed > 5e-3 or spin > 0.1:
         obj_path.unlink(missing_ok=True)
@@ -535,9 +288,9 @@ def load_part(spec: str, mesh_dir: str | os.PathLike | None = None) -> Part:
         log.warning("part %s: settled %.1f deg away from the computed stable pose; it rests in the settled pose",
                     name, tilt)
         R = Rt @ R
-        posed, com_r = _frame_pieces(pieces, R, com)
+        posed, com_r = frame_pieces(pieces, R, com)
         I_r = R @ I @ R.T
-        _write_pieces_obj(posed, obj_path)
+        write_pieces_obj(posed, obj_path)
     allv = np.vstack(posed)
     size = np.ptp(allv, axis=0)
     meta = {"spec": canon, "source": str(path), "scale": scale, "volume": vol, "com": com_r.tolist(),
@@ -552,11 +305,6 @@ def load_part(spec: str, mesh_dir: str | os.PathLike | None = None) -> Part:
              name, len(posed), method, vol, *(size * 1e3), meta["import_s"])
     return Part(canon, str(path), scale, posed, obj_path, vol, com_r, I_r, float(size[2]), size, watertight, method,
                 tuple(repairs), R, prob, tilt, density, False, time.perf_counter() - t0, key)
-
-
-def _unit_inertia(mesh) -> np.ndarray:
-    """Inertia tensor about the centre of mass per unit density (m^5) of a watertight trimesh."""
-    return np.asarray(mesh.moment_inertia, dtype=float) / float(getattr(mesh, "density", 1.0) or 1.0)
 
 
 # ------------------------------------------------------------------------------------------ slab outline
