@@ -139,13 +139,13 @@ def playback_gif(run_log: RunLog, path, fps: float = 10.0, width: int = 320, hei
         bx, by, bz, byaw = lay.robot_base
         robot = Robot(sim, config.params, base_position=(bx, by, bz), base_yaw=byaw)
         if config.object in MESHES:
-            body = spawn_mesh(sim.client, config.object, config.object_pose, TABLE_TOP_Z)
+            body = spawn_mesh(sim, config.object, config.object_pose, TABLE_TOP_Z)
         else:
-            body = spawn_prism(sim.client, object_contour(config.object), config.object_height, config.object_pose,
+            body = spawn_prism(sim, object_contour(config.object), config.object_height, config.object_pose,
                                table_z=TABLE_TOP_Z)
         for o in config.extra_objects:
-            spawn_prism(sim.client, object_contour(o.object), o.height, o.pose, table_z=TABLE_TOP_Z,
-                        rgba=(0.3, 0.5, 0.8, 1.0)) if o.object not in MESHES else spawn_mesh(sim.client, o.object,
+            spawn_prism(sim, object_contour(o.object), o.height, o.pose, table_z=TABLE_TOP_Z,
+                        rgba=(0.3, 0.5, 0.8, 1.0)) if o.object not in MESHES else spawn_mesh(sim, o.object,
                                                                                             o.pose, TABLE_TOP_Z)
         cam = viewing_camera(config.object_pose[:2], width, height)
         info = sim.dynamics_info(body, -1)
@@ -162,6 +162,6 @@ def playback_gif(run_log: RunLog, path, fps: float = 10.0, width: int = 320, hei
                 # the recorded pose is the link frame's (yaw only): place the base frame accordingly
                 pos, orn = sim.multiply_transforms([x, y, z], [0, 0, math.sin(th / 2), math.cos(th / 2)], lpos, lorn)
                 sim.reset_body(body, pos, orn)
-            frames.append(render_view(sim.client, cam).rgb.copy())
+            frames.append(render_view(sim, cam).rgb.copy())
         robot.close()
     return save_gif(path, frames, fps)

@@ -32,7 +32,7 @@ import numpy as np
 from cell.core.frames import yaw_quaternion
 from cell.core.meshes import DUCK, MESHES
 from cell.sim.rotations import quat_from_matrix
-from planner.contour import Contour
+from planner.contour import Contour, polygon_signed_area
 
 if TYPE_CHECKING:  # the Simulator (and PyBullet) only imported when a body is spawned
     from cell.sim.simulator import Simulator
@@ -65,13 +65,9 @@ def contour_polygon(contour: Contour, chord_tol: float = 2e-5) -> np.ndarray:
     m = np.maximum(1, np.ceil(np.sqrt(cn / (4.0 * chord_tol)))).astype(int)
     s = np.concatenate([i + np.arange(mi) / mi for i, mi in enumerate(m)])
     pts = contour.eval(s)
-    if _signed_area(pts) < 0:
+    if polygon_signed_area(pts) < 0:
         pts = pts[::-1]
     return pts
-
-
-def _signed_area(P: np.ndarray) -> float:
-    return 0.5 * float(np.sum(_cross2(P, np.roll(P, -1, axis=0))))
 
 
 def _turns(P: np.ndarray) -> np.ndarray:

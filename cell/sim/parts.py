@@ -84,6 +84,7 @@ from cell.sim.part_mesh import (
     write_pieces_obj,
 )
 from cell.sim.part_pose import frame_pieces, settle, stable_rotation
+from planner.contour import polygon_signed_area
 
 __all__ = ["PartError", "Part", "LIBRARY", "MESH_SUFFIXES", "load_part", "parse_spec", "part_spec",
            "is_part_spec", "check_spec", "library_names", "library_path", "COACD_PARAMS", "VHACD_PARAMS", "CACHE_VERSION",
@@ -364,8 +365,7 @@ def slab_outline_points(part: Part, outline_height: float, pixel: float = 1.5e-4
     cs, _ = cv2.findContours(img, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     c = max(cs, key=cv2.contourArea).reshape(-1, 2).astype(float)
     X = lo + c * pixel
-    x, y = X[:, 0], X[:, 1]
-    if np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) < 0:
+    if polygon_signed_area(X) < 0:
         X = X[::-1]
     return X
 
