@@ -73,19 +73,10 @@ class _InsideRaster:
         pix = np.round((pts - self.origin) / resolution * 16).astype(np.int32)  # 4-bit sub-pixel shift
         cv2.fillPoly(self.img, [pix.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=4)
 
-    def contains_grid(self, x: np.ndarray, y: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-        """Inside test of the points (x_i + ox_t, y_j + oy_t) for grid axes x (nx,), y (ny,) and per-theta
-        offsets (nt, 2): (nx, ny, nt). Separable pixel indices; points off the raster are outside (the
-        raster's border pixels are empty, indices are clipped onto them)."""
-        col = np.round((x[:, None] + offsets[None, :, 0] - self.origin[0]) / self.h).astype(np.int64)
-        row = np.round((y[:, None] + offsets[None, :, 1] - self.origin[1]) / self.h).astype(np.int64)
-        np.clip(col, 0, self.img.shape[1] - 1, out=col)
-        np.clip(row, 0, self.img.shape[0] - 1, out=row)
-        return self.img[row[None, :, :], col[:, None, :]] > 0
-
     def free_grid(self, x: np.ndarray, y: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """Cells (x_i, y_j, theta_t) where no finger is inside, for per-theta finger offsets (nt, nf, 2):
-        (nx, ny, nt), the same as and-ing ``~contains_grid`` over the fingers (compiled, one pass)."""
+        (nx, ny, nt); separable pixel indices, points off the raster outside (its border pixels are empty and
+        indices are clipped onto them); one compiled pass (planner._grid_kernel)."""
         from ._grid_kernel import free_cells
 
         nt, nf = offsets.shape[0], offsets.shape[1]

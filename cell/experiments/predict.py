@@ -14,7 +14,13 @@ from typing import Any
 import numpy as np
 
 from cell.experiments.spec import TrialSpec
-from cell.sim.disturbance import ENVELOPE_CLEARANCE, ENVELOPE_MAX_POINTS, cell_envelope, envelope_outcome_code
+from cell.sim.disturbance import (
+    ENVELOPE_CLEARANCE,
+    cell_envelope,
+    envelope_outcome_code,
+    fit_offsets,
+    plan_envelope_step,
+)
 
 log = logging.getLogger(__name__)
 
@@ -189,10 +195,8 @@ def predict_outcome(plans: Plans, strategy: str, d_eff, env=None) -> dict:
 
 #: shake axes tried when the axis is unknown (evenly spaced in [0, pi))
 _ENVELOPE_DIRECTIONS = 36
-# the set test's finger clearance, point budget and outcome rule are cell.sim.disturbance's (one definition
-# for the experiment and a single pick): ENVELOPE_CLEARANCE (m), ENVELOPE_MAX_POINTS, envelope_outcome_code
-_ENVELOPE_MAX_POINTS = ENVELOPE_MAX_POINTS
-_envelope_code = envelope_outcome_code
+# the set test's finger clearance, point budget, lattice step and outcome rule are cell.sim.disturbance's (one
+# definition for the experiment and a single pick)
 
 
 def envelope_step(plans: Plans, strategy: str) -> float:
@@ -201,19 +205,10 @@ def envelope_step(plans: Plans, strategy: str) -> float:
     steps = []
     if strategy == "direct" and plans.direct_slices is not None:
         steps += [s for sl in plans.direct_slices for s in sl.steps[:2]]
+    if steps:
+        return 0.5 * min(steps)
     ext = plans.caging.external
-    if ext is not None and not steps:
-        steps += list(ext.slice.steps[:2]) + (list(ext.fine_slice.steps[:2]) if ext.fine_slice is not None else [])
-    return 0.5 * min(steps) if steps else 1.5e-4
-
-
-def _fit_offsets(make, step: float):
-    """make(step) -> offsets; the step doubled until at most _ENVELOPE_MAX_POINTS points."""
-    offs = make(step)
-    while len(offs) > _ENVELOPE_MAX_POINTS:
-        step *= 2.0
-        offs = make(step)
-    return offs, step
+    return plan_envelope_step(ext) if ext is not None else 1.5e-4
 
 
 def _envelope_prediction(plans: Plans, strategy: str, d_eff, env, basis: str) -> dict:
@@ -270,25 +265,25 @@ def _envelope_prediction(plans: Plans, strategy: str, d_eff, env, basis: str) ->
     h0 = envelope_step(plans, strategy)
     info = env.to_dict()
     if basis == "cage-slice":
-        offs, h = _fit_offsets(env.offsets, h0)
-        code = _envelope_code(sample_codes(offs, record=True))
+        offs, h = fit_offsets(env.offsets, h0)
+        code = envelope_outcome_code(sample_codes(offs, record=True))
         n_samples = len(offs)
         if env.shake > 0:
             per_dir = []
             for kd in range(_ENVELOPE_DIRECTIONS):
                 a = math.pi * kd / _ENVELOPE_DIRECTIONS
-                o, _ = _fit_offsets(lambda s, a=a: _set_offsets(a, -env.shake, env.shake, env.push, s), h0)
-                per_dir.append(_envelope_code(sample_codes(o)))
+                o, _ = fit_offsets(lambda s, a=a: _set_offsets(a, -env.shake, env.shake, env.push, s), h0)
+                per_dir.append(envelope_outcome_code(sample_codes(o)))
             per_dir = np.asarray(per_dir)
         else:                      # pushes only: the envelope is a disc whatever the axis
             per_dir = np.asarray([code])
         frac = float((per_dir == 0).mean())
-        code_any = _envelope_code(per_dir)
+        code_any = envelope_outcome_code(per_dir)
         uncertain = bool(0.0 < frac < 1.0)
     else:
         # no cage: closing descents from the envelope's extreme points (the segment's ends, a ring of 8 on a
         # disc) and the displacement itself; a finger test on the whole envelope's cover
-        offs, h = _fit_offsets(env.offsets, h0)
+        offs, h = fit_offsets(env.offsets, h0)
         touch = bool((sample_codes(offs, record=True) == 3).any()) if len(offs) else False
         ext_pts = [np.zeros(2)]
         if env.known_direction:
@@ -301,11 +296,11 @@ def _envelope_prediction(plans: Plans, strategy: str, d_eff, env, basis: str) ->
         if not env.known_direction:
             ext_pts += ring
         codes = sample_codes(np.asarray(ext_pts), descents=True)
-        code = 3 if touch else _envelope_code(codes)
+        code = 3 if touch else envelope_outcome_code(codes)
         codes_any = np.r_[codes, sample_codes(np.asarray(ring), descents=True)] if env.known_direction else codes
-        touch_any = bool((sample_codes(_fit_offsets(lambda s: _set_offsets(None, 0.0, 0.0, env.radius, s), h0)[0])
+        touch_any = bool((sample_codes(fit_offsets(lambda s: _set_offsets(None, 0.0, 0.0, env.radius, s), h0)[0])
                           == 3).any())
-        code_any = 3 if touch_any else _envelope_code(codes_any)
+        code_any = 3 if touch_any else envelope_outcome_code(codes_any)
         frac = 0.0 if touch_any else float((codes_any == 0).mean())
         uncertain = bool(len(set(codes_any.tolist())) > 1)
         n_samples = len(offs)

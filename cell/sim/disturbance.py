@@ -59,7 +59,7 @@ from planner.target import OUTCOME_NAMES, displaced_gripper_poses, predict
 
 __all__ = ["G", "AMPLITUDE_STEP", "Envelope", "envelope", "shake_excursion", "sim_table_gain", "push_excursion",
            "poisson_quantile", "segment_offsets", "set_offsets", "ENVELOPE_CLEARANCE", "ENVELOPE_MAX_POINTS",
-           "envelope_outcome_code", "caging_outcome", "cell_envelope"]
+           "envelope_outcome_code", "plan_envelope_step", "fit_offsets", "caging_outcome", "cell_envelope"]
 
 G = 9.81                     #: m/s^2 (the simulator's gravity)
 AMPLITUDE_STEP = 5e-5        #: m, the amplitude grid of the monotone hull (amplitudes are rounded up to it)
@@ -329,6 +329,23 @@ def envelope_outcome_code(codes) -> int:
     return int(np.bincount(codes[codes != 0], minlength=4).argmax())
 
 
+def plan_envelope_step(plan) -> float:
+    """Lattice step (m) of the envelope's set test on a planner.target.Plan: half the finest cell of its cage
+    slices (1.5e-4 m without one)."""
+    steps = list(plan.slice.steps[:2]) + (list(plan.fine_slice.steps[:2]) if plan.fine_slice is not None else [])
+    return 0.5 * min(steps) if steps else 1.5e-4
+
+
+def fit_offsets(make, step: float) -> tuple[np.ndarray, float]:
+    """``make(step)`` -> envelope translations (n, 2); the step doubled until at most ENVELOPE_MAX_POINTS
+    points. Returns (offsets, step used)."""
+    offs = make(step)
+    while len(offs) > ENVELOPE_MAX_POINTS:
+        step *= 2.0
+        offs = make(step)
+    return offs, step
+
+
 def caging_outcome(plan, contour, gripper, displacement, env: Envelope | None) -> dict:
     """The caging target's predicted outcome for ``displacement`` (dx, dy, dtheta; m, m, rad, object
     frame) plus the disturbance's envelope ``env``: the set test of the module doc on the cage slice of
@@ -341,12 +358,7 @@ def caging_outcome(plan, contour, gripper, displacement, env: Envelope | None) -
         code = int(predict(plan, [list(d0)])[0])
         return {"code": code, "outcome": OUTCOME_NAMES.get(code, str(code)), "samples": 1, "step_mm": 0.0,
                 "min_clearance_mm": None, "envelope": None if env is None else env.to_dict()}
-    steps = list(plan.slice.steps[:2]) + (list(plan.fine_slice.steps[:2]) if plan.fine_slice is not None else [])
-    step = 0.5 * min(steps) if steps else 1.5e-4
-    offs = env.offsets(step)
-    while len(offs) > ENVELOPE_MAX_POINTS:
-        step *= 2.0
-        offs = env.offsets(step)
+    offs, step = fit_offsets(env.offsets, plan_envelope_step(plan))
     D = np.repeat(d0[None, :], len(offs), 0)
     D[:, :2] += offs
     poses = displaced_gripper_poses(plan.pose, D, tuple(float(v) for v in contour.centroid))
