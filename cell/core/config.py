@@ -12,7 +12,7 @@ import dataclasses
 import math
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 from typing import Any
@@ -22,6 +22,24 @@ import numpy as np
 from cell.core.camera import CameraCalibration
 from cell.core.gripper_params import HOME_Q, GripperParams
 from cell.core.meshes import MESHES
+from cell.core.schema import (
+    ConfigError,
+    Rule,
+    Table,
+    any_value,
+    apply_rules,
+    choice,
+    error,
+    flag,
+    integer,
+    item_path,
+    nest,
+    number,
+    rules_of,
+    setting,
+    text,
+    vector,
+)
 from cell.core.util import report_jsonable
 from planner import shapes
 from planner.contour import Contour
@@ -100,10 +118,6 @@ MIN_SLAB = 0.004
 
 
 
-class ConfigError(ValueError):
-    """An invalid pick configuration (the message names the field)."""
-
-
 class Fault(Exception):
     """A run-ending event with its outcome (run_pick turns it into a result; other drivers of the pick
     steps, e.g. cell.experiments, catch it by its ``outcome`` and ``reason``)."""
@@ -117,25 +131,39 @@ class Fault(Exception):
 
 
 # =========================================================================================== config
-def _finite(name: str, v, lo: float | None = None, hi: float | None = None, strict_lo: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
-        raise ConfigError(f"{name} must be a finite number, got {v!r}")
-    v = float(v)
-    if lo is not None and (v < lo or (strict_lo and v == lo)):
-        raise ConfigError(f"{name} must be {'>' if strict_lo else '>='} {lo:g}, got {v:g}")
-    if hi is not None and v > hi:
-        raise ConfigError(f"{name} must be <= {hi:g}, got {v:g}")
-    return v
+def _implausible_displacement(d) -> str | None:
+    if math.hypot(d[0], d[1]) > 0.05 or abs(d[2]) > math.pi:
+        return f"{list(d)} is implausibly large (|dx, dy| <= 0.05 m, |dtheta| <= pi)"
+    return None
 
 
-def _vec(name: str, v, n: int) -> tuple[float, ...]:
+def _robot_base_height(b) -> str | None:
+    return f"z must be within 0.5 m of the table top, got {b[2]:g}" if abs(b[2]) > 0.5 else None
+
+
+def _path_text(v):
+    """A path given as str or os.PathLike, as str (anything else is left for the rule to refuse)."""
+    return os.fspath(v) if isinstance(v, os.PathLike) else v
+
+
+def _per_joint(v):
+    """One number for all 7 joints, or 7 numbers."""
+    return (v,) * 7 if isinstance(v, (int, float, np.number)) and not isinstance(v, bool) else v
+
+
+def _nested(cls, value, path: str):
+    """``value`` as a ``cls`` (a dataclass of this module): an instance as is, a table (e.g. read back from a
+    JSON run log) constructed with its errors under ``path`` (``vibration.amplitude``)."""
+    if isinstance(value, cls):
+        return value
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{path} must be a {cls.__name__} or a table of its fields, got {type(value).__name__}",
+                          path)
+    Table({f.name: None for f in dataclasses.fields(cls)}).check_keys(value, path)
     try:
-        vals = tuple(v)
-    except TypeError:
-        raise ConfigError(f"{name} must be {n} numbers, got {v!r}") from None
-    if len(vals) != n:
-        raise ConfigError(f"{name} must be {n} numbers, got {len(vals)}")
-    return tuple(_finite(f"{name}[{i}]", x) for i, x in enumerate(vals))
+        return cls(**value)
+    except ConfigError as exc:
+        raise nest(exc, path) from None
 
 
 @dataclass(frozen=True)
@@ -147,25 +175,19 @@ class Vibration:
     it by friction. push_force (N), push_rate (mean pushes per simulated second), push_duration (s):
     random horizontal force pulses on the object's centre of mass, random directions."""
 
-    amplitude: float = 0.0
-    frequency: float = 0.0
-    direction: float | None = None
-    push_force: float = 0.0
-    push_rate: float = 0.0
-    push_duration: float = 0.05
-    ramp: float = 0.25
+    amplitude: float = setting(0.0, number(0.0, 0.05, unit="m"))
+    frequency: float = setting(0.0, number(0.0, 100.0, unit="Hz"))
+    direction: float | None = setting(None, number(unit="rad", optional=True))
+    push_force: float = setting(0.0, number(0.0, 100.0, unit="N"))
+    push_rate: float = setting(0.0, number(0.0, 100.0, unit="1/s"))
+    push_duration: float = setting(0.05, number(gt=0.0, hi=1.0, unit="s"))
+    ramp: float = setting(0.25, number(0.0, 5.0, unit="s"))
 
     def __post_init__(self):
-        _finite("vibration amplitude (m)", self.amplitude, 0.0, 0.05)
-        _finite("vibration frequency (Hz)", self.frequency, 0.0, 100.0)
+        apply_rules(self)
         if self.amplitude > 0 and self.frequency <= 0:
-            raise ConfigError("vibration with an amplitude needs a frequency > 0 Hz")
-        if self.direction is not None:
-            _finite("vibration direction (rad)", self.direction)
-        _finite("push force (N)", self.push_force, 0.0, 100.0)
-        _finite("push rate (1/s)", self.push_rate, 0.0, 100.0)
-        _finite("push duration (s)", self.push_duration, 0.0, 1.0, strict_lo=True)
-        _finite("vibration ramp (s)", self.ramp, 0.0, 5.0)
+            raise ConfigError("frequency (Hz) must be > 0: a vibration with an amplitude needs a frequency",
+                              "frequency")
 
     @property
     def shaking(self) -> bool:
@@ -213,52 +235,36 @@ class CellLayout:
     executed trajectory to them. Defaults: the LBR iiwa 7 R800 data-sheet joint speeds; acceleration
     5 rad/s^2 and jerk 50 rad/s^3 are assumed (the data sheet gives none): enter your robot's values."""
 
-    robot_base: tuple[float, float, float, float] = (*ROBOT_BASE, 0.0)
-    table_centre: tuple[float, float] = TABLE_CENTRE
-    table_size: tuple[float, float] = (0.6, 0.9)
-    table_thickness: float = 0.05
-    camera_mount: tuple[float, float, float] | None = (CAMERA_MOUNT_BASE[0], CAMERA_MOUNT_BASE[1], math.pi)
-    camera_mount_height: float = 1.0
-    camera_bar_length: float = 0.4
-    camera: CameraCalibration | None = None
-    joint_velocity_limits: tuple[float, ...] = IIWA_VELOCITY_LIMITS
-    joint_acceleration_limits: tuple[float, ...] = (5.0,) * 7
-    joint_jerk_limits: tuple[float, ...] = (50.0,) * 7
+    robot_base: tuple[float, float, float, float] = setting(
+        (*ROBOT_BASE, 0.0), vector(4, "[x, y, z, yaw]", check=_robot_base_height))
+    table_centre: tuple[float, float] = setting(TABLE_CENTRE, vector(2, "[x, y]"))
+    table_size: tuple[float, float] = setting((0.6, 0.9), vector(2, "[sx, sy]", item=number(0.1, 3.0, unit="m")))
+    table_thickness: float = setting(0.05, number(gt=0.0, hi=0.5, unit="m"))
+    camera_mount: tuple[float, float, float] | None = setting(
+        (CAMERA_MOUNT_BASE[0], CAMERA_MOUNT_BASE[1], math.pi), vector(3, "[x, y, yaw]", optional=True))
+    camera_mount_height: float = setting(1.0, number(0.2, 3.0, unit="m"))
+    camera_bar_length: float = setting(0.4, number(0.05, 2.0, unit="m"))
+    camera: CameraCalibration | None = setting(None, any_value())
+    joint_velocity_limits: tuple[float, ...] = setting(
+        IIWA_VELOCITY_LIMITS, vector(7, "(one per joint)", item=number(gt=0.0, hi=10.0, unit="rad/s"),
+                                     convert=_per_joint))
+    joint_acceleration_limits: tuple[float, ...] = setting(
+        (5.0,) * 7, vector(7, "(one per joint)", item=number(gt=0.0, hi=100.0, unit="rad/s^2"), convert=_per_joint))
+    joint_jerk_limits: tuple[float, ...] = setting(
+        (50.0,) * 7, vector(7, "(one per joint)", item=number(gt=0.0, hi=5000.0, unit="rad/s^3"), convert=_per_joint))
 
     def __post_init__(self):
-        s = object.__setattr__
-        for name, hi in (("joint_velocity_limits", 10.0), ("joint_acceleration_limits", 100.0),
-                         ("joint_jerk_limits", 5000.0)):
-            v = getattr(self, name)
-            vals = (v,) * 7 if isinstance(v, (int, float)) and not isinstance(v, bool) else v
-            vals = _vec(f"layout.{name}", vals, 7)
-            for i, x in enumerate(vals):
-                _finite(f"layout.{name}[{i}]", x, 0.0, hi, strict_lo=True)
-            s(self, name, vals)
-        rb = _vec("layout.robot_base", self.robot_base, 4)
-        if abs(rb[2]) > 0.5:
-            raise ConfigError(f"layout.robot_base z must be within 0.5 m of the table top, got {rb[2]:g}")
-        s(self, "robot_base", rb)
-        s(self, "table_centre", _vec("layout.table_centre", self.table_centre, 2))
-        ts = _vec("layout.table_size", self.table_size, 2)
-        for i, v in enumerate(ts):
-            _finite(f"layout.table_size[{i}] (m)", v, 0.1, 3.0)
-        s(self, "table_size", ts)
-        _finite("layout.table_thickness (m)", self.table_thickness, 0.0, 0.5, strict_lo=True)
-        if self.camera_mount is not None:
-            s(self, "camera_mount", _vec("layout.camera_mount", self.camera_mount, 3))
-        _finite("layout.camera_mount_height (m)", self.camera_mount_height, 0.2, 3.0)
-        _finite("layout.camera_bar_length (m)", self.camera_bar_length, 0.05, 2.0)
+        apply_rules(self)
         if isinstance(self.camera, Mapping):     # e.g. read back from a JSON run log
             cam = dict(self.camera)
             try:
                 cam["position"] = tuple(float(v) for v in cam["position"])
                 cam["rotation"] = tuple(tuple(float(v) for v in row) for row in cam["rotation"])
-                s(self, "camera", CameraCalibration(**cam))
+                object.__setattr__(self, "camera", CameraCalibration(**cam))
             except (KeyError, TypeError, ValueError) as exc:
-                raise ConfigError(f"layout.camera: {exc}") from None
+                raise ConfigError(f"camera: {exc}", "camera") from None
         if self.camera is not None and not isinstance(self.camera, CameraCalibration):
-            raise ConfigError(f"layout.camera must be a CameraCalibration, got {type(self.camera).__name__}")
+            raise ConfigError(f"camera must be a CameraCalibration, got {type(self.camera).__name__}", "camera")
 
     def table_contains(self, xy, margin: float = 0.0) -> bool:
         """Whether the table point ``xy`` (m) lies on the table top, ``margin`` (m) inside its edges."""
@@ -272,38 +278,56 @@ class ObjectSpec:
     PickConfig.object), its pose (x, y, theta) (m, rad), prism height (m) and mass (kg), and a name for
     reports (default: the object spec)."""
 
-    object: str
-    pose: tuple[float, float, float] = (0.55, 0.0, 0.0)
-    height: float = 0.03
-    mass: float = 0.1
-    name: str | None = None
+    object: str = setting(rule=Rule("any", convert=_object_spec))
+    pose: tuple[float, float, float] = setting((0.55, 0.0, 0.0), vector(3, "[x, y, theta]"))
+    height: float = setting(0.03, number(gt=0.0, hi=0.07, unit="m"))
+    mass: float = setting(0.1, number(gt=0.0, hi=5.0, unit="kg"))
+    name: str | None = setting(None, text(optional=True))
 
     def __post_init__(self):
-        s = object.__setattr__
-        s(self, "object", _object_spec(self.object))
-        s(self, "pose", _vec(f"object {self.object!r} pose", self.pose, 3))
-        _finite(f"object {self.object!r} height (m)", self.height, 0.0, 0.07, strict_lo=True)
-        _finite(f"object {self.object!r} mass (kg)", self.mass, 0.0, 5.0, strict_lo=True)
+        apply_rules(self)
         if self.name is None:
-            s(self, "name", Path(self.object.partition("?")[0] if self.object in MESHES else self.object).name)
+            object.__setattr__(self, "name", Path(self.object.partition("?")[0] if self.object in MESHES
+                                                  else self.object).name)
 
 
 def make_gripper_params(kind: str, sigma_max: float | None = None, c: float | None = None,
                         **physical) -> GripperParams:
-    """GripperParams of ``kind`` with the planner fields from :data:`GRIPPER_DEFAULTS` unless given."""
-    if kind not in GRIPPER_DEFAULTS:
-        raise ConfigError(f"unknown gripper {kind!r} (known: {', '.join(GRIPPER_DEFAULTS)})")
+    """GripperParams of ``kind`` with the planner fields from :data:`GRIPPER_DEFAULTS` unless given
+    (ConfigError with the field's path: ``kind``, ``c``, ``finger_radius``, ...)."""
+    choice(*GRIPPER_DEFAULTS)(kind, "kind")
     d = dict(GRIPPER_DEFAULTS[kind])
     if sigma_max is not None:
         d["sigma_max"] = sigma_max
     if c is not None:
         if kind != "parallel-jaw":
-            raise ConfigError(f"c (finger spacing) applies only to the parallel-jaw gripper, not {kind!r}")
+            raise ConfigError(f"c applies only to kind = 'parallel-jaw' (the finger spacing), not {kind!r}", "c")
         d["c"] = c
+    GRIPPER_TABLE.check_keys(physical, "")
+    return GripperParams(kind=kind, **d, **physical)
+
+
+#: a gripper given as a table (scenario [gripper], experiment [grid].grippers entries, a run log):
+#: ``kind`` (or ``type``), ``sigma_max``, ``c`` and the physical fields of GripperParams, with their rules
+GRIPPER_TABLE = Table({"kind": None, **rules_of(GripperParams)})
+
+
+def _gripper(value, sigma_max, c) -> GripperParams:
+    """PickConfig.gripper from a kind name, a table (``kind`` or ``type`` + fields) or a GripperParams."""
+    if isinstance(value, GripperParams):
+        return value
     try:
-        return GripperParams(kind=kind, **d, **physical)
-    except ValueError as exc:
-        raise ConfigError(f"gripper: {exc}") from None
+        if isinstance(value, str):
+            return make_gripper_params(value, sigma_max, c)
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"must be a kind name, a table or a GripperParams, got {type(value).__name__}")
+        g = dict(value)
+        kind = g.pop("kind", g.pop("type", None))
+        if kind is None:
+            raise ConfigError("kind is required (a gripper table needs a 'kind')", "kind")
+        return make_gripper_params(kind, g.pop("sigma_max", sigma_max), g.pop("c", c), **g)
+    except ConfigError as exc:
+        raise nest(exc, "gripper") from None
 
 
 @dataclass(frozen=True)
@@ -358,138 +382,60 @@ class PickConfig:
         run.gif there (None: render nothing). gif_fps: frames per simulated second. gui: PyBullet GUI.
     """
 
-    object: str = "pear"
-    object_pose: tuple[float, float, float] = (0.55, 0.0, 0.4)
-    object_height: float = 0.03
-    object_mass: float = 0.1
-    gripper: Any = "equilateral"
-    sigma_max: float | None = None
-    c: float | None = None
-    finger_friction: float = 0.0
-    lift_friction: float | None = 1.0
-    table_friction: float = 0.4
-    seed: int = 0
-    displacement: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    vibration: Vibration = field(default_factory=Vibration)
-    closing_speed: float = 0.01
-    force_limit: float | None = None
-    lift_force: float | None = None
-    time_step: float = 1.0 / 240.0
-    solver_iterations: int = 50
-    depth_noise: float = 5e-4
-    camera_center: tuple[float, float] | None = None
-    camera_distance: float = 0.7
-    target: str = "auto"
-    sigma_margin: float = 0.002
-    fingertip_height: float = 0.005
-    hover_height: float = 0.05
-    lift_height: float = 0.10
-    outline_height: float | None = None
-    object_margin: float | None = None
-    sigma_tolerance: float = 1e-3
-    position_tolerance: float = 2e-3
-    min_persistence: float | None = None
-    images_dir: str | None = None
-    gif_fps: float = 10.0
-    gui: bool = False
-    layout: CellLayout = field(default_factory=CellLayout)
-    extra_objects: tuple[ObjectSpec, ...] = ()
-    pick_near: tuple[float, float] | None = None
-    record: str | None = None
+    object: str = setting("pear", Rule("any", convert=_object_spec))
+    object_pose: tuple[float, float, float] = setting((0.55, 0.0, 0.4), vector(3, "[x, y, theta]"))
+    object_height: float = setting(0.03, number(gt=0.0, hi=0.07, unit="m"))
+    object_mass: float = setting(0.1, number(gt=0.0, hi=5.0, unit="kg"))
+    gripper: Any = setting("equilateral", any_value(optional=False))
+    sigma_max: float | None = setting(None, number(gt=0.0, unit="m", optional=True))
+    c: float | None = setting(None, number(gt=0.0, unit="m", optional=True))
+    finger_friction: float = setting(0.0, number(0.0, 5.0))
+    lift_friction: float | None = setting(1.0, number(0.0, 5.0, optional=True))
+    table_friction: float = setting(0.4, number(0.0, 5.0))
+    seed: int = setting(0, integer(0))
+    displacement: tuple[float, float, float] = setting(
+        (0.0, 0.0, 0.0), vector(3, "[dx, dy, dtheta]", check=_implausible_displacement))
+    vibration: Vibration = setting(rule=any_value(optional=False), factory=Vibration)
+    closing_speed: float = setting(0.01, number(gt=0.0, hi=0.2, unit="m/s"))
+    force_limit: float | None = setting(None, number(gt=0.0, hi=500.0, unit="N", optional=True))
+    lift_force: float | None = setting(None, number(gt=0.0, hi=500.0, unit="N", optional=True))
+    time_step: float = setting(1.0 / 240.0, number(gt=0.0, hi=0.01, unit="s"))
+    solver_iterations: int = setting(50, integer(1, 1000))
+    depth_noise: float = setting(5e-4, number(0.0, 0.01, unit="m"))
+    camera_center: tuple[float, float] | None = setting(None, vector(2, "[x, y]", optional=True))
+    camera_distance: float = setting(0.7, number(0.2, 2.0, unit="m"))
+    target: str = setting("auto", choice("auto", "planner", "midpoint"))
+    sigma_margin: float = setting(0.002, number(0.0, 0.05, unit="m"))
+    fingertip_height: float = setting(0.005, number(gt=0.0, hi=0.05, unit="m"))
+    hover_height: float = setting(0.05, number(0.005, 0.2, unit="m"))
+    lift_height: float = setting(0.10, number(gt=0.0, hi=0.3, unit="m"))
+    outline_height: float | None = setting(None, number(gt=0.0, hi=0.1, unit="m", optional=True))
+    object_margin: float | None = setting(None, number(0.0, 0.01, unit="m", optional=True))
+    sigma_tolerance: float = setting(1e-3, number(gt=0.0, hi=0.05, unit="m"))
+    position_tolerance: float = setting(2e-3, number(gt=0.0, hi=0.05, unit="m"))
+    min_persistence: float | None = setting(None, number(0.0, 0.05, unit="m", optional=True))
+    images_dir: str | None = setting(None, Rule("text", optional=True, convert=_path_text))
+    gif_fps: float = setting(10.0, number(gt=0.0, hi=60.0))
+    gui: bool = setting(False, flag())
+    layout: CellLayout = setting(rule=any_value(optional=False), factory=CellLayout)
+    extra_objects: tuple[ObjectSpec, ...] = setting((), any_value(optional=False))
+    pick_near: tuple[float, float] | None = setting(None, vector(2, "[x, y]", optional=True))
+    record: str | None = setting(None, Rule("text", optional=True, convert=_path_text))
 
     def __post_init__(self):
         s = object.__setattr__
-        s(self, "object", _object_spec(self.object))
-        s(self, "object_pose", _vec("object_pose", self.object_pose, 3))
-        _finite("object_height (m)", self.object_height, 0.0, 0.07, strict_lo=True)
-        _finite("object_mass (kg)", self.object_mass, 0.0, 5.0, strict_lo=True)
-        if isinstance(self.gripper, str):
-            s(self, "gripper", make_gripper_params(self.gripper, self.sigma_max, self.c))
-        elif isinstance(self.gripper, Mapping):
-            g = dict(self.gripper)
-            kind = g.pop("kind", g.pop("type", None))
-            if kind is None:
-                raise ConfigError("gripper dict needs a 'kind' (or 'type') field")
-            sm, c = g.pop("sigma_max", self.sigma_max), g.pop("c", self.c)
-            try:
-                s(self, "gripper", make_gripper_params(kind, sm, c, **g))
-            except TypeError as exc:
-                raise ConfigError(f"gripper: {exc}") from None
-        elif not isinstance(self.gripper, GripperParams):
-            raise ConfigError(f"gripper must be a kind name or GripperParams, got {type(self.gripper).__name__}")
-        _finite("finger_friction", self.finger_friction, 0.0, 5.0)
-        if self.lift_friction is not None:
-            _finite("lift_friction", self.lift_friction, 0.0, 5.0)
-        _finite("table_friction", self.table_friction, 0.0, 5.0)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ConfigError(f"seed must be a non-negative integer, got {self.seed!r}")
-        s(self, "seed", int(self.seed))
-        d = _vec("displacement", self.displacement, 3)
-        if math.hypot(d[0], d[1]) > 0.05 or abs(d[2]) > math.pi:
-            raise ConfigError(f"displacement {d} is implausibly large (|dx, dy| <= 0.05 m, |dtheta| <= pi)")
-        s(self, "displacement", d)
-        if isinstance(self.vibration, Mapping):
-            try:
-                s(self, "vibration", Vibration(**self.vibration))
-            except TypeError as exc:
-                raise ConfigError(f"vibration: {exc}") from None
-        elif not isinstance(self.vibration, Vibration):
-            raise ConfigError(f"vibration must be a Vibration, got {type(self.vibration).__name__}")
-        _finite("closing_speed (m/s)", self.closing_speed, 0.0, 0.2, strict_lo=True)
-        if self.force_limit is not None:
-            _finite("force_limit (N)", self.force_limit, 0.0, 500.0, strict_lo=True)
-        if self.lift_force is not None:
-            _finite("lift_force (N)", self.lift_force, 0.0, 500.0, strict_lo=True)
-        _finite("time_step (s)", self.time_step, 0.0, 0.01, strict_lo=True)
-        if isinstance(self.solver_iterations, bool) or not isinstance(self.solver_iterations, (int, np.integer)) \
-                or not 1 <= self.solver_iterations <= 1000:
-            raise ConfigError(f"solver_iterations must be an integer in [1, 1000], got {self.solver_iterations!r}")
-        _finite("depth_noise (m)", self.depth_noise, 0.0, 0.01)
-        if self.camera_center is not None:
-            s(self, "camera_center", _vec("camera_center", self.camera_center, 2))
-        _finite("camera_distance (m)", self.camera_distance, 0.2, 2.0)
-        if self.target not in ("auto", "planner", "midpoint"):
-            raise ConfigError(f"target must be 'auto', 'planner' or 'midpoint', got {self.target!r}")
-        _finite("sigma_margin (m)", self.sigma_margin, 0.0, 0.05)
-        _finite("fingertip_height (m)", self.fingertip_height, 0.0, 0.05, strict_lo=True)
-        _finite("hover_height (m)", self.hover_height, 0.005, 0.2)
-        _finite("lift_height (m)", self.lift_height, 0.0, 0.3, strict_lo=True)
-        if self.outline_height is not None:
-            _finite("outline_height (m)", self.outline_height, 0.0, 0.1, strict_lo=True)
-        if self.object_margin is not None:
-            _finite("object_margin (m)", self.object_margin, 0.0, 0.01)
-        _finite("sigma_tolerance (m)", self.sigma_tolerance, 0.0, 0.05, strict_lo=True)
-        _finite("position_tolerance (m)", self.position_tolerance, 0.0, 0.05, strict_lo=True)
-        if self.min_persistence is not None:
-            _finite("min_persistence (m)", self.min_persistence, 0.0, 0.05)
-        _finite("gif_fps", self.gif_fps, 0.0, 60.0, strict_lo=True)
-        if self.images_dir is not None:
-            s(self, "images_dir", str(self.images_dir))
-        if isinstance(self.layout, Mapping):
-            try:
-                s(self, "layout", CellLayout(**self.layout))
-            except TypeError as exc:
-                raise ConfigError(f"layout: {exc}") from None
-        elif not isinstance(self.layout, CellLayout):
-            raise ConfigError(f"layout must be a CellLayout, got {type(self.layout).__name__}")
-        extra = []
-        for o in self.extra_objects:
-            if isinstance(o, Mapping):
-                try:
-                    o = ObjectSpec(**o)
-                except TypeError as exc:
-                    raise ConfigError(f"extra object: {exc}") from None
-            elif not isinstance(o, ObjectSpec):
-                raise ConfigError(f"extra_objects must hold ObjectSpec, got {type(o).__name__}")
-            extra.append(o)
-        s(self, "extra_objects", tuple(extra))
-        if self.pick_near is not None:
-            s(self, "pick_near", _vec("pick_near", self.pick_near, 2))
-        if self.record is not None:
-            s(self, "record", str(self.record))
+        apply_rules(self)
+        s(self, "gripper", _gripper(self.gripper, self.sigma_max, self.c))
+        s(self, "vibration", _nested(Vibration, self.vibration, "vibration"))
+        s(self, "layout", _nested(CellLayout, self.layout, "layout"))
+        if isinstance(self.extra_objects, (str, Mapping)) or not isinstance(self.extra_objects, (list, tuple)):
+            raise ConfigError(f"extra_objects must be a list of ObjectSpec, got {self.extra_objects!r}",
+                              "extra_objects")
+        s(self, "extra_objects", tuple(_nested(ObjectSpec, o, item_path("extra_objects", i))
+                                       for i, o in enumerate(self.extra_objects)))
         if not self.layout.table_contains(self.object_pose[:2]):
-            raise ConfigError(f"object_pose ({self.object_pose[0]:g}, {self.object_pose[1]:g}) m is not on the "
-                              f"table (centre {self.layout.table_centre}, size {self.layout.table_size} m)")
+            raise error("object_pose", f"({self.object_pose[0]:g}, {self.object_pose[1]:g}) m is not on the table "
+                                       f"(centre {list(self.layout.table_centre)}, size {list(self.layout.table_size)} m)")
 
     @property
     def params(self) -> GripperParams:
@@ -498,13 +444,14 @@ class PickConfig:
     @classmethod
     def from_dict(cls, d: Mapping) -> PickConfig:
         """The PickConfig of a :meth:`to_dict` dict (e.g. a run log's meta["config"])."""
+        Table({f.name: None for f in dataclasses.fields(cls)}).check_keys(d, "")
         d = dict(d)
-        unknown = sorted(set(d) - {f.name for f in dataclasses.fields(cls)})
-        if unknown:
-            raise ConfigError(f"unknown PickConfig field(s) {', '.join(unknown)}")
         g = d.get("gripper")
         if isinstance(g, Mapping):
-            d["gripper"] = GripperParams(**g)
+            try:
+                d["gripper"] = GripperParams(**g)
+            except ConfigError as exc:
+                raise nest(exc, "gripper") from None
         return cls(**d)
 
     @property

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from cell.core.schema import ConfigError, apply_rules, choice, number, setting
 from planner.grippers import Gripper, gripper_from_dict
 
 #: the arm, relative to ``pybullet_data.getDataPath()``
@@ -28,11 +29,6 @@ PALM_LINK = "palm"
 HOME_Q = (0.0, 0.5077, 0.0, -1.5897, 0.0, 1.0442, 0.0)
 
 _KINDS = ("equilateral", "parallel-jaw", "two-finger")
-
-def _positive(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return float(value)
 
 
 
@@ -77,48 +73,38 @@ class GripperParams:
         the finger slides (the drive force actually used is set at run time, see cell.robot).
     """
 
-    kind: str = "equilateral"
-    sigma_max: float = 0.12
-    c: float | None = None
-    sigma_min: float | None = None
-    finger_radius: float = 0.005
-    finger_length: float = 0.08
-    finger_mass: float = 0.5
-    finger_gap: float = 0.001
-    palm_thickness: float = 0.02
-    palm_mass: float = 0.4
-    palm_margin: float = 0.005
-    finger_effort: float = 100.0
-    finger_velocity: float = 0.5
-    finger_damping: float = 0.0
+    kind: str = setting("equilateral", choice(*_KINDS))
+    sigma_max: float = setting(0.12, number(gt=0.0, unit="m"))
+    c: float | None = setting(None, number(gt=0.0, unit="m", optional=True))
+    sigma_min: float | None = setting(None, number(unit="m", optional=True))
+    finger_radius: float = setting(0.005, number(gt=0.0, unit="m"))
+    finger_length: float = setting(0.08, number(gt=0.0, unit="m"))
+    finger_mass: float = setting(0.5, number(gt=0.0, unit="kg"))
+    finger_gap: float = setting(0.001, number(0.0, unit="m"))
+    palm_thickness: float = setting(0.02, number(gt=0.0, unit="m"))
+    palm_mass: float = setting(0.4, number(gt=0.0, unit="kg"))
+    palm_margin: float = setting(0.005, number(0.0, unit="m"))
+    finger_effort: float = setting(100.0, number(gt=0.0, unit="N"))
+    finger_velocity: float = setting(0.5, number(gt=0.0, unit="m/s"))
+    finger_damping: float = setting(0.0, number(0.0, unit="N s/m"))
 
     def __post_init__(self):
-        if self.kind not in _KINDS:
-            raise ValueError(f"unknown gripper kind {self.kind!r} (known: {', '.join(_KINDS)})")
-        for f in ("sigma_max", "finger_radius", "finger_length", "finger_mass", "palm_thickness",
-                  "palm_mass", "finger_effort", "finger_velocity"):
-            _positive(f, getattr(self, f))
-        for f in ("finger_gap", "palm_margin", "finger_damping"):
-            v = getattr(self, f)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{f} must be a non-negative number, got {v!r}")
+        apply_rules(self)
         if self.kind == "parallel-jaw":
-            _positive("c (parallel-jaw finger spacing)", self.c)
+            if self.c is None:
+                raise ConfigError("c (m) is required for the parallel-jaw gripper (finger spacing)", "c")
             if self.c < 2 * self.finger_radius + self.finger_gap:
-                raise ValueError(f"parallel-jaw c={self.c} m is too small for fingers of radius "
-                                 f"{self.finger_radius} m (need c >= {2 * self.finger_radius + self.finger_gap} m)")
+                raise ConfigError(f"c (m) = {self.c} is too small for fingers of radius {self.finger_radius} m "
+                                  f"(need c >= {2 * self.finger_radius + self.finger_gap} m)", "c")
         elif self.c is not None:
-            raise ValueError(f"field 'c' applies only to the parallel-jaw gripper, not {self.kind!r}")
+            raise ConfigError(f"c applies only to the parallel-jaw gripper, not {self.kind!r}", "c")
         lo = self.min_opening()
-        if self.sigma_min is not None:
-            if not (isinstance(self.sigma_min, (int, float)) and math.isfinite(self.sigma_min)):
-                raise ValueError(f"sigma_min must be a number, got {self.sigma_min!r}")
-            if self.sigma_min < lo - 1e-12:
-                raise ValueError(f"sigma_min={self.sigma_min} m lets the fingers overlap "
-                                 f"(smallest collision-free opening {lo:.6g} m)")
+        if self.sigma_min is not None and self.sigma_min < lo - 1e-12:
+            raise ConfigError(f"sigma_min (m) = {self.sigma_min} lets the fingers overlap (smallest "
+                              f"collision-free opening {lo:.6g} m)", "sigma_min")
         if self.sigma_lower >= self.sigma_max:
-            raise ValueError(f"sigma_max={self.sigma_max} m must exceed the lower stroke limit "
-                             f"{self.sigma_lower:.6g} m")
+            raise ConfigError(f"sigma_max (m) = {self.sigma_max} must exceed the lower stroke limit "
+                              f"{self.sigma_lower:.6g} m", "sigma_max")
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -202,13 +188,12 @@ class TableParams:
     """A static box table; its link frame is the centre of the top face (load at z = 0 for a top at z = 0).
     size_x, size_y, thickness in m."""
 
-    size_x: float = 0.6
-    size_y: float = 0.9
-    thickness: float = 0.05
+    size_x: float = setting(0.6, number(gt=0.0, unit="m"))
+    size_y: float = setting(0.9, number(gt=0.0, unit="m"))
+    thickness: float = setting(0.05, number(gt=0.0, unit="m"))
 
     def __post_init__(self):
-        for f in ("size_x", "size_y", "thickness"):
-            _positive(f, getattr(self, f))
+        apply_rules(self)
 
 
 
@@ -218,15 +203,14 @@ class CameraMountParams:
     ``camera_link`` sits under the bar tip at (bar_length, 0, height - bar_section), axes parallel to the
     mount frame. Lengths in m."""
 
-    height: float = 1.0
-    bar_length: float = 0.4
-    post_section: float = 0.04
-    bar_section: float = 0.03
+    height: float = setting(1.0, number(gt=0.0, unit="m"))
+    bar_length: float = setting(0.4, number(gt=0.0, unit="m"))
+    post_section: float = setting(0.04, number(gt=0.0, unit="m"))
+    bar_section: float = setting(0.03, number(gt=0.0, unit="m"))
 
     def __post_init__(self):
-        for f in ("height", "bar_length", "post_section", "bar_section"):
-            _positive(f, getattr(self, f))
+        apply_rules(self)
         if self.bar_section >= self.height:
-            raise ValueError("camera mount bar_section must be smaller than its height")
+            raise ConfigError("bar_section (m) must be smaller than the mount's height", "bar_section")
 
 

@@ -135,13 +135,15 @@ class TrialSpec:
 
 
 def _float_fields(pick: dict) -> dict:
-    """PickConfig fields typed float (or tuples of floats) as floats, so that 1 and 1.0 name the same trial."""
+    """PickConfig fields declared as numbers (or vectors of numbers) as floats, so that 1 and 1.0 name the same
+    trial (the fields' rules: cell.core.schema)."""
     from cell.core.config import PickConfig
+    from cell.core.schema import rules_of
 
-    types = {f.name: str(f.type) for f in dataclasses.fields(PickConfig)}
+    kinds = {name: rule.kind for name, rule in rules_of(PickConfig).items()}
     out = {}
     for k, v in pick.items():
-        if "float" in types.get(k, "") and "int" not in types.get(k, ""):
+        if kinds.get(k) in ("number", "vector"):
             if isinstance(v, int) and not isinstance(v, bool):
                 v = float(v)
             elif isinstance(v, list):

@@ -90,27 +90,27 @@ def _fake_config(tmp_path, seeds="[0]", strategies='["caging", "direct"]', magni
 
 # ------------------------------------------------------------------------------------------ config
 @pytest.mark.parametrize("text, key", [
-    ("foo = 1", "experiment.foo"),
-    ("[grid]\nseedz = 3", "grid.seedz"),
-    ("[grid]\nstrategies = ['caging', 'magic']", "grid.strategies[1]"),
-    ("[grid]\nseeds = [0, -1]", "grid.seeds[1]"),
-    ("[grid]\nobjects = ['no-such-shape']", "grid.objects"),
-    ("[grid]\nfinger_friction = [0.0, 9.0]", "grid.finger_friction[1]"),
-    ("[grid]\nvibration = [{amp = 0.001}]", "grid.vibration[0].amp"),
-    ("[grid]\nvibration = [{amplitude = 0.001}]", "frequency"),
-    ("[grid]\ncalibration_error = [[0.1, 0.0, 0.0]]", "grid.calibration_error[0]"),
-    ("[displacement]\nmagnitudes = [0.0, -1.0]", "displacement.magnitudes[1]"),
-    ("[displacement]\nmode = 'random'\nmagnitudes = [1.0]", "displacement.magnitudes"),
-    ("[displacement]\nmode = 'spiral'", "displacement.mode"),
-    ("[displacement]\nunit = 'inch'", "displacement.unit"),
-    ("[displacement]\ndirections = [[0, 0, 0]]", "displacement.directions[0]"),
-    ("[displacement]\nmode = 'list'\ndisplacements = [[0.1, 0.0, 0.0]]", "displacement.displacements[0]"),
-    ("[strategy]\ndirect_opening = 0.0", "strategy.direct_opening"),
-    ("[pick]\nbogus = 1", "pick.bogus"),
-    ("[pick]\nseed = 3", "pick.seed"),
-    ("[pick]\ntable_friction = -1.0", "table_friction"),
-    ("[run]\nworkers = -1", "run.workers"),
-    ("[summary]\nbins = [1.0, 0.5]", "summary.bins"),
+    ("foo = 1", "unknown key 'foo'"),
+    ("[grid]\nseedz = 3", "[grid] unknown key 'seedz'"),
+    ("[grid]\nstrategies = ['caging', 'magic']", "[grid].strategies[2]"),
+    ("[grid]\nseeds = [0, -1]", "[grid].seeds[2]"),
+    ("[grid]\nobjects = ['no-such-shape']", "[grid].objects[1]"),
+    ("[grid]\nfinger_friction = [0.0, 9.0]", "[grid].finger_friction[2]"),
+    ("[grid]\nvibration = [{amp = 0.001}]", "[grid].vibration[1] unknown key 'amp'"),
+    ("[grid]\nvibration = [{amplitude = 0.001}]", "[grid].vibration[1].frequency"),
+    ("[grid]\ncalibration_error = [[0.1, 0.0, 0.0]]", "[grid].calibration_error[1]"),
+    ("[displacement]\nmagnitudes = [0.0, -1.0]", "[displacement].magnitudes[2]"),
+    ("[displacement]\nmode = 'random'\nmagnitudes = [1.0]", "[displacement].magnitudes"),
+    ("[displacement]\nmode = 'spiral'", "[displacement].mode"),
+    ("[displacement]\nunit = 'inch'", "[displacement].unit"),
+    ("[displacement]\ndirections = [[0, 0, 0]]", "[displacement].directions[1]"),
+    ("[displacement]\nmode = 'list'\ndisplacements = [[0.1, 0.0, 0.0]]", "[displacement].displacements[1]"),
+    ("[strategy]\ndirect_opening = 0.0", "[strategy].direct_opening"),
+    ("[pick]\nbogus = 1", "[pick] unknown key 'bogus'"),
+    ("[pick]\nseed = 3", "[pick].seed"),
+    ("[pick]\ntable_friction = -1.0", "[pick].table_friction"),
+    ("[run]\nworkers = -1", "[run].workers"),
+    ("[summary]\nbins = [1.0, 0.5]", "[summary].bins"),
     ("[grid\n", "not valid TOML"),
 ])
 def test_config_errors_are_one_line_naming_the_key(tmp_path, text, key):
@@ -119,8 +119,7 @@ def test_config_errors_are_one_line_naming_the_key(tmp_path, text, key):
         load_experiment(p)
     msg = str(ei.value)
     assert "\n" not in msg
-    assert key in msg, msg
-    assert msg.startswith(str(p))
+    assert msg.startswith(f"{p}: {key}"), msg
 
 
 def test_missing_config_file_is_a_one_line_error(tmp_path):
@@ -171,7 +170,7 @@ def test_vibration_keys_are_the_scenario_vocabulary():
     with pytest.raises(ExperimentError) as e:
         parse_experiment({"grid": {"vibration": [{"amplitude": 0.001, "frequency": 5.0, "direction": 1.0}]}})
     msg = str(e.value)
-    assert "\n" not in msg and "grid.vibration[0].direction" in msg and "direction_deg" in msg
+    assert "\n" not in msg and msg.startswith("[grid].vibration[1] unknown key 'direction'") and "direction_deg" in msg
 
 
 def test_one_strategy_registry():
@@ -404,7 +403,7 @@ def test_a_trial_whose_object_file_vanished_is_an_error_record(tmp_path):
     res = run_experiment(exp, tmp_path / "o", workers=0, progress=False, figures=False)
     assert (res.ran, res.errors) == (2, 2)
     for r in _lines(tmp_path / "o" / ex.RESULTS_FILE):
-        assert r["error"].startswith("ConfigError: contour file not found"), r["error"]
+        assert r["error"].startswith("ConfigError: object: contour file not found"), r["error"]
 
 
 def test_an_unimportable_trial_function_is_refused_before_running(tmp_path):
@@ -512,7 +511,7 @@ def test_ray_backend_gives_the_local_records(tmp_path):
 
 def test_cli_reports_bad_arguments_in_one_line(tmp_path):
     bad = _write(tmp_path, "[grid]\nseedz = 1")
-    for args, needle in (([str(bad)], "grid.seedz"), ([str(QUICK), "--workers", "x"], "invalid int"),
+    for args, needle in (([str(bad)], "[grid] unknown key 'seedz'"), ([str(QUICK), "--workers", "x"], "invalid int"),
                          ([str(QUICK), "--address", "1.2.3.4:1"], "--address applies only")):
         out = subprocess.run([sys.executable, str(SCRIPT), *args, "--out", str(tmp_path / "o")], cwd=ROOT,
                              capture_output=True, text=True, timeout=120)

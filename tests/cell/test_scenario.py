@@ -350,18 +350,18 @@ def test_unknown_section_and_top_level_key(tmp_path):
 ])
 def test_wrong_types_name_the_key(tmp_path, text, key, what):
     msg = _error(tmp_path, text)
-    assert key in msg and what in msg, msg
+    assert msg.split(": ", 1)[1].startswith(key) and what in msg, msg
 
 
 @pytest.mark.parametrize("text, key, what", [
-    ("[table]\nsize = [0.05, 0.9]\n" + PEAR, "[table].size", "layout.table_size[0] (m) must be >= 0.1"),
+    ("[table]\nsize = [0.05, 0.9]\n" + PEAR, "[table].size[1]", "(m) must be >= 0.1, got 0.05"),
     ("[table]\nthickness = 0.0\n" + PEAR, "[table].thickness", "must be > 0"),
-    ("[table]\nfriction = -0.1\n" + PEAR, "[table].friction", "table_friction must be >= 0"),
+    ("[table]\nfriction = -0.1\n" + PEAR, "[table].friction", "must be >= 0, got -0.1"),
     ("[cell]\nrobot_base = [0.0, 0.0, 0.8, 0.0]\n" + PEAR, "[cell].robot_base", "within 0.5 m"),
-    ("[camera]\ndistance = 5.0\n" + PEAR, "[camera].distance", "camera_distance (m) must be <= 2"),
+    ("[camera]\ndistance = 5.0\n" + PEAR, "[camera].distance", "(m) must be <= 2, got 5"),
     ("[camera]\ndepth_noise = 0.5\n" + PEAR, "[camera].depth_noise", "depth_noise (m) must be <= 0.01"),
-    ("[camera_mount]\nheight = 0.05\n" + PEAR, "[camera_mount].height", "camera_mount_height (m) must be >= 0.2"),
-    ("[gripper]\nfinger_radius = -0.001\n" + PEAR, "[gripper].finger_radius", "finger_radius must be a positive"),
+    ("[camera_mount]\nheight = 0.05\n" + PEAR, "[camera_mount].height", "(m) must be >= 0.2, got 0.05"),
+    ("[gripper]\nfinger_radius = -0.001\n" + PEAR, "[gripper].finger_radius", "(m) must be > 0, got -0.001"),
     ('[gripper]\nkind = "parallel-jaw"\nc = 0.005\n' + PEAR, "[gripper].c", "too small for fingers"),
     ("[gripper]\nsigma_max = 0.005\n" + PEAR, "[gripper].sigma_max", "must exceed the lower stroke limit"),
     ('[[objects]]\nshape = "pear"\npose = [0.55, 0.0, 0.0]\nheight = 0.5\n', "[[objects]][1].height",
@@ -373,19 +373,19 @@ def test_wrong_types_name_the_key(tmp_path, text, key, what):
      "must be <= 0.05"),
     ("[disturbance.vibration]\nfrequency = 500.0\n" + PEAR, "[disturbance.vibration].frequency", "<= 100"),
     ("[disturbance.vibration]\namplitude = 0.001\n" + PEAR, "[disturbance.vibration]", "needs a frequency"),
-    ("[job]\nclosing_speed = 0.0\n" + PEAR, "[job].closing_speed", "closing_speed (m/s) must be > 0"),
-    ("[job]\ntime_step = 0.1\n" + PEAR, "[job].time_step", "time_step (s) must be <= 0.01"),
-    ("[job]\nsolver_iterations = 0\n" + PEAR, "[job].solver_iterations", "[1, 1000]"),
+    ("[job]\nclosing_speed = 0.0\n" + PEAR, "[job].closing_speed", "(m/s) must be > 0, got 0"),
+    ("[job]\ntime_step = 0.1\n" + PEAR, "[job].time_step", "(s) must be <= 0.01, got 0.1"),
+    ("[job]\nsolver_iterations = 0\n" + PEAR, "[job].solver_iterations", "must be >= 1, got 0"),
     ("[job]\nseed = -1\n" + PEAR, "[job].seed", "must be >= 0"),
     ("[expect]\nmax_sigma_error_mm = 0.0\n" + PEAR, "[expect].max_sigma_error_mm", "must be > 0"),
-    ("[expect]\nmin_lift_ratio = 2.0\n" + PEAR, "[expect].min_lift_ratio", "(0, 1.5]"),
+    ("[expect]\nmin_lift_ratio = 2.0\n" + PEAR, "[expect].min_lift_ratio", "must be <= 1.5, got 2"),
     ("[cell]\njoint_velocity_limits = 0.0\n" + PEAR, "[cell].joint_velocity_limits", "must be > 0"),
     ("[cell]\njoint_jerk_limits = [50, 50, 50]\n" + PEAR, "[cell].joint_jerk_limits", "7 numbers"),
     ("[cell]\njoint_acceleration_limits = 500.0\n" + PEAR, "[cell].joint_acceleration_limits", "must be <= 100"),
 ])
 def test_out_of_range_values_name_the_key(tmp_path, text, key, what):
     msg = _error(tmp_path, text)
-    assert key in msg and what in msg, msg
+    assert msg.split(": ", 1)[1].startswith(key) and what in msg, msg
 
 
 @pytest.mark.parametrize("text, what", [
