@@ -86,11 +86,18 @@ def main(argv=None) -> int:
         print(f"  {s:7s} n={m['n']:4d}  success {fmt(m['success_rate'])}, inside the tolerance ball "
               f"{fmt(m['success_in_ball'])} (n={m['n_in_ball']}), inside the predicted region "
               f"{fmt(m['success_in_region'])} (n={m['n_in_region']}), prediction agrees {fmt(m['agreement'])}")
+        if m.get("n_certain"):
+            print(f"          certain predictions {m['n_certain']}: agree {fmt(m.get('agreement_certain'))}; inside the "
+                  f"certain predicted region {fmt(m.get('success_in_certain_region'))} (n={m['n_in_certain_region']})")
     if metrics.get("agreement") is not None:
         basis = ", ".join(f"{k} {v['agreement']:.1%} of {v['n']}" for k, v in metrics["agreement_by_basis"].items())
         print(f"  prediction and physics agree in {metrics['agreement']:.1%} of {metrics['n']} trials ({basis})")
         if metrics.get("n_predicted") not in (None, metrics["n"]) and metrics.get("agreement_predicted") is not None:
             print(f"  of the {metrics['n_predicted']} trials with a prediction: {metrics['agreement_predicted']:.1%}")
+        if metrics.get("agreement_certain") is not None:
+            print(f"  certain predictions (the perceived outline's error cannot change them): "
+                  f"{metrics['n_certain']} of {metrics['n_predicted']} ({metrics['coverage_certain']:.1%}), "
+                  f"agreement {metrics['agreement_certain']:.1%}")
     print(f"results: {res.results}\nsummary: {res.summary}")
     per_object = [f for f in res.figures if Path(f).parent.parent == out / "objects"]
     for f in res.figures:

@@ -70,7 +70,8 @@ def write_object_summary(records: Sequence[dict], path: str | Path) -> Path:
     """``objects.csv`` (module doc) from the experiment's records; returns its path."""
     path = Path(path)
     cols = ["object", "strategy", "n", "errors", "success_rate", "n_in_ball", "success_in_ball", "n_in_region",
-            "success_in_region", "agreement", "outcomes", "tolerance_mm_median", "outline_height_mm"]
+            "success_in_region", "agreement", "n_certain", "agreement_certain", "n_in_certain_region",
+            "success_in_certain_region", "outcomes", "tolerance_mm_median", "outline_height_mm"]
     rows = []
     metrics = object_metrics(records)
     groups = by_object(records)
@@ -85,6 +86,9 @@ def write_object_summary(records: Sequence[dict], path: str | Path) -> Path:
                          "success_rate": sm["success_rate"], "n_in_ball": sm["n_in_ball"],
                          "success_in_ball": sm["success_in_ball"], "n_in_region": sm["n_in_region"],
                          "success_in_region": sm["success_in_region"], "agreement": sm["agreement"],
+                         "n_certain": sm["n_certain"], "agreement_certain": sm["agreement_certain"],
+                         "n_in_certain_region": sm["n_in_certain_region"],
+                         "success_in_certain_region": sm["success_in_certain_region"],
                          "outcomes": "; ".join(f"{k} {v}" for k, v in sorted(outcomes.items())),
                          "tolerance_mm_median": None if tol is None else tol * 1e3,
                          "outline_height_mm": (None if _median(heights) is None else _median(heights) * 1e3)})

@@ -3,6 +3,7 @@ predictions, and the disturbance envelope (cell.sim.disturbance) of vibration an
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -142,9 +143,14 @@ def _slices_predict(slices, grasp_index: int, poses) -> np.ndarray:
     return _slice_outcomes(drain, grasp_index)
 
 
-def predict_outcome(plans: Plans, strategy: str, d_eff, env=None) -> dict:
+def predict_outcome(plans: Plans, strategy: str, d_eff, env=None, outline_error: float = 0.0) -> dict:
     """The planner's predicted outcome for a strategy's target and the effective displacement (module doc);
-    ``env``: the disturbance's cell.sim.disturbance.Envelope (None or zero: the displacement alone)."""
+    ``env``: the disturbance's cell.sim.disturbance.Envelope (None or zero: the displacement alone).
+
+    ``outline_error`` (m): the perceived outline's error bound (:func:`outline_error`). The prediction is
+    ``uncertain`` (with ``uncertain_reasons``) when that error can change it: a finger passes within it of
+    the perceived outline (``-e < clearance < max(e, the envelope's finger margin)``), or the outcome of the
+    displacement (and envelope) grown by a disc of radius e, with the raw finger test, differs."""
     from planner.target import OUTCOME_NAMES, displaced_gripper_poses, predict
     from planner.topology import descend
 
@@ -181,16 +187,36 @@ def predict_outcome(plans: Plans, strategy: str, d_eff, env=None) -> dict:
            "guaranteed": bool(basis == "cage-slice" and code == 0 and in_cage_level),
            "target_clearance_mm": clr * 1e3,
            "predicted_nominal": OUTCOME_NAMES[code], "disturbance_model": "none", "envelope": None,
-           "predicted_any_direction": None, "success_fraction_any_direction": None, "uncertain": False}
-    if env is None or env.zero:
-        return out
-    ev = _envelope_prediction(plans, strategy, d_eff, env, basis)
-    code = ev["code"]
-    out.update(predicted=OUTCOME_NAMES[code], disturbance_model="envelope", envelope=ev["envelope"],
-               predicted_any_direction=OUTCOME_NAMES[ev["code_any"]],
-               success_fraction_any_direction=ev["success_fraction"], uncertain=ev["uncertain"],
-               guaranteed=bool(basis == "cage-slice" and code == 0 and in_cage_level))
+           "predicted_any_direction": None, "success_fraction_any_direction": None}
+    c_raw, margin = clr, 0.0
+    if env is not None and not env.zero:
+        ev = _envelope_prediction(plans, strategy, d_eff, env, basis)
+        code = ev["code"]
+        out.update(predicted=OUTCOME_NAMES[code], disturbance_model="envelope", envelope=ev["envelope"],
+                   predicted_any_direction=OUTCOME_NAMES[ev["code_any"]],
+                   success_fraction_any_direction=ev["success_fraction"],
+                   guaranteed=bool(basis == "cage-slice" and code == 0 and in_cage_level))
+        c_raw, margin = ev["envelope"]["min_clearance_mm"] * 1e-3, ENVELOPE_CLEARANCE
+    out.update(_perception_check(plans, strategy, d_eff, env, basis, code, c_raw, margin, outline_error))
     return out
+
+
+def _perception_check(plans, strategy, d_eff, env, basis, code, c_raw, margin, eps) -> dict:
+    """Whether the perceived outline's error ``eps`` (m) can change the prediction (see predict_outcome)."""
+    from cell.sim.disturbance import Envelope
+
+    reasons = []
+    if eps > 0 and -eps < c_raw < max(eps, margin):
+        reasons.append(f"a finger passes {c_raw * 1e3:+.2f} mm from the perceived outline, within its error "
+                       f"{eps * 1e3:.2f} mm")
+    if eps > 0:
+        grown = Envelope(push=eps) if env is None or env.zero else dataclasses.replace(env, push=env.push + eps)
+        code_grown = _envelope_prediction(plans, strategy, d_eff, grown, basis, margin=0.0)["code"]
+        if code_grown != code:
+            from planner.target import OUTCOME_NAMES
+
+            reasons.append(f"{OUTCOME_NAMES[code_grown]} within the outline's error of the displacement")
+    return {"uncertain": bool(reasons), "uncertain_reasons": reasons, "outline_error_mm": eps * 1e3}
 
 
 #: shake axes tried when the axis is unknown (evenly spaced in [0, pi))
@@ -211,7 +237,8 @@ def envelope_step(plans: Plans, strategy: str) -> float:
     return plan_envelope_step(ext) if ext is not None else 1.5e-4
 
 
-def _envelope_prediction(plans: Plans, strategy: str, d_eff, env, basis: str) -> dict:
+def _envelope_prediction(plans: Plans, strategy: str, d_eff, env, basis: str,
+                         margin: float = ENVELOPE_CLEARANCE) -> dict:
     """The outcome for the effective displacement plus the disturbance's envelope (cell.sim.disturbance):
     a set test of the envelope's translations on the strategy's cage slice with the exact finger test (every
     finger ENVELOPE_CLEARANCE clear; ``cage-slice``), or closing descents from the envelope's extreme points
@@ -220,7 +247,8 @@ def _envelope_prediction(plans: Plans, strategy: str, d_eff, env, basis: str) ->
     code: the outcome with the envelope as the disturbance gives it (the shake along its known axis);
     code_any: the outcome when the shake axis is unknown (a disc of the shake's radius plus the pushes:
     PREDICTED only if every axis gives it); success_fraction: the fraction of axes that give PREDICTED;
-    uncertain: the axes (or, for descents, the extreme points) disagree."""
+    axes_disagree: the axes (or, for descents, the extreme points) disagree. ``margin`` (m): the finger
+    clearance a point needs to count as clear (ENVELOPE_CLEARANCE; 0: the raw test)."""
     from planner.target import displaced_gripper_poses, predict
     from planner.topology import descend
 
@@ -247,7 +275,7 @@ def _envelope_prediction(plans: Plans, strategy: str, d_eff, env, basis: str) ->
         clr = contour.signed_distance(gripper.fingers(poses, target.sigma_t))[0].min(axis=-1)
         if record and len(clr):
             min_clr[0] = min(min_clr[0], float(clr.min()))
-        clr = clr - ENVELOPE_CLEARANCE
+        clr = clr - margin
         if basis != "cage-slice" and not descents:
             return np.where(clr <= 0, 3, 0).astype(np.int64)
         if descents:
@@ -279,7 +307,7 @@ def _envelope_prediction(plans: Plans, strategy: str, d_eff, env, basis: str) ->
             per_dir = np.asarray([code])
         frac = float((per_dir == 0).mean())
         code_any = envelope_outcome_code(per_dir)
-        uncertain = bool(0.0 < frac < 1.0)
+        axes_disagree = bool(0.0 < frac < 1.0)
     else:
         # no cage: closing descents from the envelope's extreme points (the segment's ends, a ring of 8 on a
         # disc) and the displacement itself; a finger test on the whole envelope's cover
@@ -302,12 +330,11 @@ def _envelope_prediction(plans: Plans, strategy: str, d_eff, env, basis: str) ->
                           == 3).any())
         code_any = 3 if touch_any else envelope_outcome_code(codes_any)
         frac = 0.0 if touch_any else float((codes_any == 0).mean())
-        uncertain = bool(len(set(codes_any.tolist())) > 1)
+        axes_disagree = bool(len(set(codes_any.tolist())) > 1)
         n_samples = len(offs)
     info.update(samples=int(n_samples), step_mm=h * 1e3, min_clearance_mm=min_clr[0] * 1e3,
-                clearance_margin_mm=ENVELOPE_CLEARANCE * 1e3)
-    return {"code": int(code), "code_any": int(code_any), "success_fraction": frac, "uncertain": uncertain,
-            "envelope": info}
+                clearance_margin_mm=margin * 1e3, axes_disagree=axes_disagree)
+    return {"code": int(code), "code_any": int(code_any), "success_fraction": frac, "envelope": info}
 
 
 def _set_offsets(direction, lo, hi, radius, step):

@@ -76,7 +76,7 @@ def summarize(records: Sequence[dict], bins: Sequence[float] = (), unit: str = "
     [lo, hi], values beyond the last edge in an overflow bin (last, inf]). n = trials that ran to an outcome;
     errors = crashed trials of the row, counted apart (not in n, not in any rate or observed_* count).
     success = observed grasped-predicted; success_rate = success / n and agreement_rate = agree / n (None
-    when n = 0); success_ci_*: 95 % Wilson interval; agree = observed class equals the predicted one;
+    when n = 0); success_ci_*: 95 % Wilson interval; agree = the closing's class (closed_class) equals the predicted one;
     magnitude_mean: the mean magnitude of the bin's trials with an outcome."""
     bins = list(bins)
     vals = [_bin_value(r, unit) for r in records]
@@ -207,7 +207,14 @@ def headline(records: Sequence[dict]) -> dict:
     prediction is 'predicted-grasp' for that displacement) and the agreement rate; overall agreement, and
     agreement per prediction basis ('cage-slice': the caging guarantee, 'descent': the closing model
     outside any cage, 'none': no prediction (the run failed before planning)); ``agreement_predicted``: the
-    agreement among the ``n_predicted`` trials that have a prediction. Crashed trials (see
+    agreement among the ``n_predicted`` trials that have a prediction. Agreement compares the prediction with
+    where the closing ended (the record's ``closed_class``: what a caging prediction is about);
+    ``agreement_predicted_final`` compares it with the final outcome, the lift included, and
+    ``lift_held_after_predicted_closing`` is the fraction of the ``n_closed_predicted`` trials whose closing
+    ended in the predicted grasp that the lift then held (grasped-predicted). ``n_certain`` predictions are
+    certain (the perceived outline's error bound cannot change them; ``coverage_certain`` of the predicted
+    ones) and ``agreement_certain`` is their agreement; per strategy likewise, and the success inside the
+    certain predicted region (``success_in_certain_region``). Crashed trials (see
     :func:`is_error`) are counted apart: ``errors`` (overall and per strategy); ``n`` counts the trials that
     ran to an outcome, the denominators of every rate (None when there is none)."""
     n_errors = sum(is_error(r) for r in records)
@@ -218,10 +225,11 @@ def headline(records: Sequence[dict]) -> dict:
     records = [r for r in records if not is_error(r)]
     out: dict = {"n": len(records), "errors": n_errors, "strategies": {}}
     # the caging prediction per (scene, displacement): the predicted region, also for the baselines' trials
-    region = {}
+    region, certain_region = {}, {}
     for r in records:
         if r.get("strategy") == "caging" and r.get("prediction"):
             region[_scene_disp(r)] = r["prediction"]["predicted"] == "predicted-grasp"
+            certain_region[_scene_disp(r)] = region[_scene_disp(r)] and not r["prediction"].get("uncertain")
     for s in STRATEGIES:
         rs = [r for r in records if r.get("strategy") == s]
         if not rs and not errors_by_strategy.get(s):
@@ -229,17 +237,35 @@ def headline(records: Sequence[dict]) -> dict:
         ball = [r for r in rs if ((r.get("disturbance") or {}).get("magnitude_rel") is not None
                                   and r["disturbance"]["magnitude_rel"] <= 1 + 1e-6)]
         reg = [r for r in rs if region.get(_scene_disp(r))]
+        creg = [r for r in rs if certain_region.get(_scene_disp(r))]
+        cert = [r for r in rs if _certain(r)]
         out["strategies"][s] = {
             "n": len(rs), "errors": errors_by_strategy.get(s, 0), "success_rate": _rate(rs),
             "n_in_ball": len(ball), "success_in_ball": _rate(ball),
             "n_in_region": len(reg), "success_in_region": _rate(reg),
-            "agreement": sum(bool(r.get("agree")) for r in rs) / len(rs) if rs else None}
+            "n_in_certain_region": len(creg), "success_in_certain_region": _rate(creg),
+            "agreement": sum(bool(r.get("agree")) for r in rs) / len(rs) if rs else None,
+            "n_certain": len(cert),
+            "agreement_certain": sum(bool(r.get("agree")) for r in cert) / len(cert) if cert else None}
     out["agreement"] = sum(bool(r.get("agree")) for r in records) / len(records) if records else None
     # the trials the planner made a prediction for (a plan-failure has none: no cage to predict from)
     predicted = [r for r in records if (r.get("prediction") or {}).get("predicted") is not None]
     out["n_predicted"] = len(predicted)
     out["agreement_predicted"] = (sum(bool(r.get("agree")) for r in predicted) / len(predicted)
                                   if predicted else None)
+    # the same against the final outcome, the lift included (a part that reached the predicted grasp and
+    # slipped out of the fingers in the lift agrees above, not here)
+    out["agreement_predicted_final"] = (sum(bool(r.get("agree_final", r.get("agree"))) for r in predicted)
+                                        / len(predicted) if predicted else None)
+    # the predictions the perceived outline's error cannot change (prediction.uncertain false)
+    certain = [r for r in predicted if _certain(r)]
+    out["n_certain"] = len(certain)
+    out["coverage_certain"] = len(certain) / len(predicted) if predicted else None
+    out["agreement_certain"] = sum(bool(r.get("agree")) for r in certain) / len(certain) if certain else None
+    closed_pred = [r for r in predicted if r.get("closed_class") == "predicted-grasp"]
+    out["n_closed_predicted"] = len(closed_pred)
+    out["lift_held_after_predicted_closing"] = (sum(r.get("observed") == "grasped-predicted" for r in closed_pred)
+                                                / len(closed_pred) if closed_pred else None)
     by_basis = {}
     for r in records:
         basis = (r.get("prediction") or {}).get("predicted_basis") or "none"
@@ -249,6 +275,12 @@ def headline(records: Sequence[dict]) -> dict:
     walls = [w for w in walls if w]
     out["mean_trial_wall_s"] = float(np.mean(walls)) if walls else None
     return out
+
+
+def _certain(r: dict) -> bool:
+    """A prediction the perceived outline's error cannot change (cell.experiments.predict.predict_outcome)."""
+    p = r.get("prediction") or {}
+    return p.get("predicted") is not None and not p.get("uncertain")
 
 
 def _scene_disp(r: dict) -> str:

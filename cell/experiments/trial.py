@@ -33,6 +33,7 @@ from cell.experiments.spec import (
     tolerance_metric,
     trial_id,
 )
+from cell.pipeline.perception import outline_error_bound
 
 log = logging.getLogger(__name__)
 
@@ -155,7 +156,9 @@ def _trial_body(spec: TrialSpec) -> dict:
                 dist.update(magnitude=m, magnitude_rel=m / ext.tolerance if ext.tolerance > 0 else None,
                             magnitude_cmd=tolerance_metric(d_cmd, Lc))
             t1 = time.perf_counter()
-            rec["prediction"] = predict_outcome(plans, spec.strategy, d_eff, disturbance_envelope(cfg, cell))
+            eps = outline_error_bound(run.state.perception, cell.calibration)
+            rec["prediction"] = predict_outcome(plans, spec.strategy, d_eff, disturbance_envelope(cfg, cell),
+                                                outline_error=eps)
             run.timings["prediction_s"] = time.perf_counter() - t1
             apply_displacement(cell, centroid, d_cmd)
 
@@ -171,6 +174,10 @@ def _trial_body(spec: TrialSpec) -> dict:
     timings = {"setup_s": setup_s, **{k: v for k, v in result.timings.items() if k != "physics_sim_s"}}
     rec.update(observed=result.outcome.value, reason=result.reason)
     ev, closing, lift = result.evaluation, result.closing, result.lift
+    if ev is not None and closing is not None and result.plan is not None:
+        from cell.pipeline.evaluate import closing_outcome
+
+        rec["closed"] = closing_outcome(result.plan, ev, closing, cfg)[0].value
     if ev is not None and closing is not None and lift is not None:
         rec["distances"] = {
             "sigma_final_mm": ev.sigma_final * 1e3, "sigma_error_mm": ev.sigma_error_mm,
@@ -207,8 +214,12 @@ def _plan_summary(cp) -> dict:
 def _finish(rec: dict, timings: dict) -> dict:
     obs = rec["observed"]
     rec["observed_class"] = observed_class(obs)
+    # the prediction is about where the closing ends: compare it with the closing's outcome (before the lift;
+    # the observed outcome when the run ended before a closing, e.g. a finger on the object on the way down)
+    rec["closed_class"] = observed_class(rec.get("closed") or obs)
     pred = rec["prediction"]["predicted"] if rec.get("prediction") else None
-    rec["agree"] = bool(pred is not None and pred == rec["observed_class"])
+    rec["agree"] = bool(pred is not None and pred == rec["closed_class"])
+    rec["agree_final"] = bool(pred is not None and pred == rec["observed_class"])
     rec["_timings"] = timings
     return rec
 
@@ -222,7 +233,10 @@ def run_trial(spec: TrialSpec | Mapping, trial_fn: Callable[[TrialSpec], dict] |
     their magnitudes in m (metric with L_c) and in tolerances, vibration, depth noise, calibration
     error), plan (the caging plan: grasp, sigma_0, sigma_1, sigma_t, tolerances), target (the
     strategy's pose and opening), prediction (predicted, basis, predicted_descent, guaranteed,
-    target_clearance_mm), agree, error (None, or "Type: message" when the trial crashed, with
+    target_clearance_mm), closed (the outcome where the closing ended, judged before the lift:
+    cell.pipeline.evaluate.closing_outcome; absent when the run ended before a closing), closed_class, agree
+    (the prediction equals closed_class: the caging prediction is about the closing), agree_final (the
+    prediction equals observed_class, the lift included), error (None, or "Type: message" when the trial crashed, with
     ``traceback``), timing (wall seconds, per phase, worker pid: the only non-reproducible part).
     ``trial_fn`` replaces the trial body (for tests): it gets the TrialSpec and returns record fields."""
     t0 = time.perf_counter()
@@ -245,8 +259,9 @@ def run_trial(spec: TrialSpec | Mapping, trial_fn: Callable[[TrialSpec], dict] |
 
 def error_record(base: Mapping, error: str, tb: str | None = None) -> dict:
     rec = dict(base)
-    rec.update(observed="error", observed_class="failure", reason=error, distances={}, disturbance=None,
-               plan=None, target=None, prediction=None, plan_key=None, agree=False, error=error)
+    rec.update(observed="error", observed_class="failure", closed_class="failure", reason=error, distances={},
+               disturbance=None, plan=None, target=None, prediction=None, plan_key=None, agree=False,
+               agree_final=False, error=error)
     if tb:
         rec["traceback"] = tb
     return rec

@@ -21,7 +21,8 @@ from planner.grippers import Gripper
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "GraspEvaluation", "LiftCheck", "evaluate_grasp", "lift_object", "classify", "tilt_since", "back_mapping",
+    "GraspEvaluation", "LiftCheck", "evaluate_grasp", "lift_object", "classify", "closing_outcome", "tilt_since",
+    "back_mapping",
 ]
 
 _jsonable = report_jsonable
@@ -285,7 +286,8 @@ def lift_object(hw: CellHardware, motion: MotionPlan, state: PerceptionState, co
 # =========================================================================================== outcome
 def classify(plan: PickPlan, ev: GraspEvaluation, lift: LiftCheck, closing: ClosingLog,
              config: PickConfig) -> tuple[Outcome, str]:
-    """The outcome and a one-line reason (see the module doc)."""
+    """The outcome and a one-line reason (see the module doc): the lift first, then where the closing ended
+    (:func:`closing_outcome`)."""
     if closing.closed_on_nothing:
         return Outcome.LOST, "the fingers closed to the stroke limit on nothing"
     if not lift.held:
@@ -295,6 +297,17 @@ def classify(plan: PickPlan, ev: GraspEvaluation, lift: LiftCheck, closing: Clos
         if lift.fingers_in_contact < 2:
             why.append(f"{lift.fingers_in_contact} finger(s) in contact")
         return Outcome.LOST, "lift failed: " + ", ".join(why)
+    return closing_outcome(plan, ev, closing, config, lift_held=True)
+
+
+def closing_outcome(plan: PickPlan, ev: GraspEvaluation, closing: ClosingLog, config: PickConfig,
+                    lift_held: bool = False) -> tuple[Outcome, str]:
+    """Where the closing ended, judged before the lift (what a caging prediction is about): LOST when the
+    fingers closed on nothing (the part escaped), GRASPED_OTHER off the planned grasp (another grasp, sigma
+    or pose beyond the tolerances outside its valley), else GRASPED_PREDICTED. ``lift_held``: the reason
+    adds that the lift held (:func:`classify`)."""
+    if closing.closed_on_nothing:
+        return Outcome.LOST, "the fingers closed to the stroke limit on nothing"
     if ev.nearest_grasp not in plan.accepted:
         planned = (f"grasp {plan.grasp_index}" if len(plan.accepted) == 1
                    else f"grasps {sorted(plan.accepted)} of grasp {plan.grasp_index}'s cage")
@@ -321,7 +334,8 @@ def classify(plan: PickPlan, ev: GraspEvaluation, lift: LiftCheck, closing: Clos
                                            f"{ev.angle_error_deg:+.1f} deg (tolerance {ev.angle_tolerance_deg:.1f} deg)")
         off = valley
     worst = max(ev.finger_errors_mm)
+    held = ", lift held" if lift_held else ""
     return Outcome.GRASPED_PREDICTED, (f"closed into grasp {plan.grasp_index}: sigma {ev.sigma_error_mm:+.2f} mm, "
-                                       f"fingers within {worst:.2f} mm of the prediction, lift held{off}")
+                                       f"fingers within {worst:.2f} mm of the prediction{held}{off}")
 
 

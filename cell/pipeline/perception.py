@@ -57,7 +57,8 @@ from planner.contour import Contour, polygon_signed_area
 from planner.fit import fit_outline
 from planner.offset import offset_contour
 
-__all__ = ["Perception", "PerceptionError", "perceive", "segment", "outline_points", "slab_mask", "Segmentation",
+__all__ = ["Perception", "PerceptionError", "perceive", "outline_error_bound",
+           "segment", "outline_points", "slab_mask", "Segmentation",
            "estimate_depth_noise"]
 
 log = logging.getLogger(__name__)
@@ -117,6 +118,14 @@ class Perception:
     fit_tol: float = 0.0
     offset_error: float = 0.0
     outline_height: float | None = None
+
+
+def outline_error_bound(per: Perception, calib: CameraCalibration, table_z: float = 0.0) -> float:
+    """A bound (m) on how far the perceived finger outline may lie from the true one: half a pixel's
+    footprint at the outline's height (the boundary's quantization left after the half-pixel correction),
+    plus the fit's residual and the finger-radius offset's own error."""
+    z = per.outline_height if per.outline_height is not None else per.height
+    return 0.5 * calib.pixel_footprint(table_z + z) + per.fit_residual + per.offset_error
 
 
 def estimate_depth_noise(heights: np.ndarray, flat: np.ndarray) -> float:

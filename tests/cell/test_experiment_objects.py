@@ -49,6 +49,33 @@ def test_agreement_among_trials_with_a_prediction_leaves_plan_failures_out():
     assert h["agreement"] == pytest.approx(4 / 9) and h["agreement_predicted"] == pytest.approx(4 / 7)
 
 
+def test_certain_predictions_and_the_closing_are_counted_apart():
+    """agreement_certain counts only the predictions the outline's error cannot change; the certain region only
+    their successes; a part that reached the predicted grasp and slipped in the lift agrees (closed_class)
+    but not finally, and counts against lift_held_after_predicted_closing."""
+    def rec(i, observed, predicted, uncertain, closed=None):
+        r = _rec("teddy", 0.1 * i, observed, predicted)
+        r["prediction"] = {"predicted": predicted, "uncertain": uncertain}
+        r["closed_class"] = observed_class(closed or observed)
+        r["agree"] = r["closed_class"] == predicted
+        r["agree_final"] = r["observed_class"] == predicted
+        return r
+
+    recs = [rec(0, "grasped-predicted", "predicted-grasp", False),
+            rec(1, "lost", "predicted-grasp", False, closed="grasped-predicted"),     # slipped in the lift
+            rec(2, "finger-on-object", "predicted-grasp", True),                      # within the error band
+            rec(3, "finger-on-object", "finger-on-object", False),
+            rec(4, "grasped-predicted", "finger-on-object", True)]
+    h = headline(recs)
+    assert (h["n_predicted"], h["n_certain"]) == (5, 3) and h["coverage_certain"] == pytest.approx(0.6)
+    assert h["agreement_certain"] == 1.0 and h["agreement_predicted"] == pytest.approx(3 / 5)
+    assert h["agreement_predicted_final"] == pytest.approx(2 / 5)
+    assert h["n_closed_predicted"] == 3 and h["lift_held_after_predicted_closing"] == pytest.approx(2 / 3)
+    c = h["strategies"]["caging"]
+    assert (c["n_in_region"], c["n_in_certain_region"]) == (3, 2)
+    assert c["success_in_region"] == pytest.approx(1 / 3) and c["success_in_certain_region"] == pytest.approx(0.5)
+
+
 def test_objects_table_and_figures(tmp_path):
     path = write_object_summary(RECS, tmp_path / "objects.csv")
     rows = {r["object"]: r for r in csv.DictReader(open(path))}

@@ -163,3 +163,29 @@ def test_the_valley_rule_follows_the_planner_descent(pear_run):
     assert _drain_of(rep, (x, y, th), g.sigma0)[0] == k
     assert _drain_of(rep, (x + 0.5 * r.plan.tolerance, y, th), g.sigma0 + 1e-3)[0] in r.plan.accepted
     assert _drain_of(rep, (x + 0.5, y, th), g.sigma0)[0] == -1
+
+
+def test_the_closing_is_judged_before_the_lift():
+    """classify fails a pick whose lift slipped; closing_outcome judges where the closing ended (what a caging
+    prediction is about): the predicted grasp, unless the fingers closed on nothing or ended off it."""
+    from types import SimpleNamespace
+
+    from cell.core.config import Outcome, PickConfig
+    from cell.pipeline.evaluate import classify, closing_outcome
+
+    plan = SimpleNamespace(grasp_index=2, accepted={2})
+    ev = SimpleNamespace(nearest_grasp=2, nearest_distance_mm=0.3, sigma_error_mm=0.2, position_error_mm=0.5,
+                         angle_error_deg=0.4, angle_tolerance_deg=2.0, drain_grasp=2, finger_errors_mm=(0.3, 0.2, 0.1))
+    closing = SimpleNamespace(closed_on_nothing=False)
+    slipped = SimpleNamespace(held=False, object_rise=0.0, tcp_rise=0.1, fingers_in_contact=0)
+    held = SimpleNamespace(held=True, object_rise=0.1, tcp_rise=0.1, fingers_in_contact=3)
+    cfg = PickConfig()
+    assert classify(plan, ev, slipped, closing, cfg)[0] is Outcome.LOST
+    out, reason = closing_outcome(plan, ev, closing, cfg)
+    assert out is Outcome.GRASPED_PREDICTED and "lift" not in reason
+    out, reason = classify(plan, ev, held, closing, cfg)
+    assert out is Outcome.GRASPED_PREDICTED and reason.endswith("lift held")
+    assert closing_outcome(plan, ev, SimpleNamespace(closed_on_nothing=True), cfg)[0] is Outcome.LOST
+    other = SimpleNamespace(**{**vars(ev), "sigma_error_mm": 2.5})
+    assert closing_outcome(plan, other, closing, cfg)[0] is Outcome.GRASPED_OTHER
+    assert classify(plan, other, slipped, closing, cfg)[0] is Outcome.LOST

@@ -197,7 +197,7 @@ def test_the_envelope_prediction_is_the_set_test_on_the_cage_slice(pear_plans):
     p = predict_outcome(plans, "caging", (0, 0, 0), env)
     fr = p["success_fraction_any_direction"]
     if 0 < fr < 1:
-        assert p["uncertain"] and p["predicted_any_direction"] != "predicted-grasp"
+        assert p["envelope"]["axes_disagree"] and p["predicted_any_direction"] != "predicted-grasp"
     # a known axis: the slice lookups along its segment, every finger the planner's margin clear
     from cell.experiments.predict import ENVELOPE_CLEARANCE, envelope_step
     from planner.target import displaced_gripper_poses
@@ -214,6 +214,40 @@ def test_the_envelope_prediction_is_the_set_test_on_the_cage_slice(pear_plans):
         assert (p["predicted"] == "predicted-grasp") == ok, frac
         assert p["envelope"]["min_clearance_mm"] == pytest.approx(clr.min() * 1e3)
         assert p["envelope"]["samples"] == len(offs)
+
+
+def test_the_outline_error_makes_predictions_uncertain_where_it_can_change_them(pear_plans):
+    """A prediction is uncertain exactly where the perceived outline's error bound e can change it: a finger
+    within e of the outline, or another outcome for a displacement within e; never with e = 0; and a larger
+    error never makes an uncertain prediction certain."""
+    from cell.experiments.predict import _envelope_prediction, predict_outcome
+    from cell.sim.disturbance import Envelope
+    from planner.target import OUTCOME_NAMES
+
+    plans, plan = pear_plans
+    t = plan.tolerance
+    codes = {v: k for k, v in OUTCOME_NAMES.items()}
+    seen = set()
+    for m in np.linspace(0.0, 3.0, 13):
+        for a in (0.0, 2.0):
+            d = (m * t * math.cos(a), m * t * math.sin(a), 0.0)
+            base = predict_outcome(plans, "caging", d)
+            assert not base["uncertain"] and base["uncertain_reasons"] == []
+            prev = False
+            for eps in (2e-4, 5e-4, 1e-3):
+                p = predict_outcome(plans, "caging", d, outline_error=eps)
+                assert p["predicted"] == base["predicted"]           # the error flags, it never changes the answer
+                c = p["target_clearance_mm"] * 1e-3
+                grown = _envelope_prediction(plans, "caging", d, Envelope(push=eps), "cage-slice", margin=0.0)["code"]
+                expect = (-eps < c < eps) or grown != codes[p["predicted"]]
+                assert p["uncertain"] == expect == bool(p["uncertain_reasons"]), (d, eps, p)
+                assert p["outline_error_mm"] == pytest.approx(eps * 1e3)
+                assert p["uncertain"] or not prev, (d, eps)          # monotone in the error
+                prev = p["uncertain"]
+                seen.add((p["predicted"], p["uncertain"]))
+    # the sweep meets certain successes, uncertain ones at the cage's edge and certain finger landings
+    assert ("predicted-grasp", False) in seen and ("predicted-grasp", True) in seen
+    assert ("finger-on-object", False) in seen
 
 
 def test_a_single_picks_envelope_prediction_is_the_experiments(pear_plans):
