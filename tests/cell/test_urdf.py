@@ -181,20 +181,20 @@ def test_params_from_planner_and_bad_params():
     assert GripperParams.from_planner({"type": "equilateral", "sigma_max": 0.1}).sigma_max == 0.1
     eq = GripperParams()
     assert eq.sigma_lower == pytest.approx((2 * 0.005 + 0.001) / math.sqrt(3))
-    bad = [
-        (dict(kind="triangle"), "unknown gripper kind"),
-        (dict(finger_radius=-0.01), "finger_radius"),
-        (dict(kind="parallel-jaw"), "c "),
-        (dict(kind="parallel-jaw", c=0.008), "too small"),
-        (dict(c=0.05), "only to the parallel-jaw"),
-        (dict(sigma_min=0.001), "overlap"),
-        (dict(sigma_min=0.13), "must exceed"),
-        (dict(sigma_max=float("nan")), "sigma_max"),
+    bad = [     # (fields, message, the key the error names)
+        (dict(kind="triangle"), "kind must be one of 'equilateral'", "kind"),
+        (dict(finger_radius=-0.01), r"finger_radius \(m\) must be > 0", "finger_radius"),
+        (dict(kind="parallel-jaw"), "c ", "c"),
+        (dict(kind="parallel-jaw", c=0.008), "too small", "c"),
+        (dict(c=0.05), "only to the parallel-jaw", "c"),
+        (dict(sigma_min=0.001), "overlap", "sigma_min"),
+        (dict(sigma_min=0.13), "must exceed", "sigma_max"),
+        (dict(sigma_max=float("nan")), "sigma_max", "sigma_max"),
     ]
-    for kw, msg in bad:
+    for kw, msg, key in bad:
         with pytest.raises(ValueError, match=msg) as exc:
             GripperParams(**kw)
-        assert "\n" not in str(exc.value)
+        assert "\n" not in str(exc.value) and exc.value.path == key and str(exc.value).startswith(key)
 
 
 def test_table_and_camera_mount(tmp_path):
