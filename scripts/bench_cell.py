@@ -48,21 +48,21 @@ def main(argv=None) -> int:
     with Simulator(seed=0) as sim:
         sim.load_table()
         Robot(sim)
-        spawn_prism(sim.client, pear(), 0.03, (TABLE_CENTRE[0], 0.0, 0.3))
+        spawn_prism(sim, pear(), 0.03, (TABLE_CENTRE[0], 0.0, 0.3))
         n = 2400
         t0 = time.perf_counter()
         sim.step(n)
         free_rtf = n * sim.time_step / (time.perf_counter() - t0)
     with Simulator(seed=0) as sim:  # the camera view without the arm hanging over the table
         sim.load_table()
-        spawn_prism(sim.client, pear(), 0.03, (TABLE_CENTRE[0], 0.0, 0.3))
+        spawn_prism(sim, pear(), 0.03, (TABLE_CENTRE[0], 0.0, 0.3))
         sim.step(10)
         calib = default_overhead_camera(center=TABLE_CENTRE)
         t_render, t_perc = [], []
         rng = np.random.default_rng(0)
         for _ in range(5):
             t0 = time.perf_counter()
-            frame = render(sim.client, calib, rng=rng)
+            frame = render(sim, calib, rng=rng)
             t1 = time.perf_counter()
             perceive(frame, calib, finger_radius=0.005)
             t2 = time.perf_counter()

@@ -32,9 +32,8 @@ def _place_block(sim, gripper, finger: int, sigma_block: float) -> int:
     R = np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
     yaw_local = math.atan2(u[1], u[0])
     box_quat = p.multiplyTransforms([0, 0, 0], quat, [0, 0, 0], p.getQuaternionFromEuler([0, 0, yaw_local]))[1]
-    col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=sim.client)
-    return p.createMultiBody(0, col, basePosition=(pos + R @ centre_local).tolist(), baseOrientation=box_quat,
-                             physicsClientId=sim.client)
+    col = sim.collision_shape(sim.GEOM_BOX, halfExtents=half.tolist())
+    return sim.multi_body(0, col, basePosition=(pos + R @ centre_local).tolist(), baseOrientation=box_quat)
 
 
 def _run(sim, gripper, steps):
@@ -145,10 +144,10 @@ def test_kinematic_layout_is_exact(sim):
 def test_friction_setting_and_bad_commands(sim):
     g = load_gripper(sim, EQ, finger_friction=0.0)
     for link in g.finger_links:
-        info = p.getDynamicsInfo(g.body, link, physicsClientId=sim.client)
+        info = sim.dynamics_info(g.body, link)
         assert info[1] == 0.0 and info[6] == 0.0 and info[7] == 0.0   # lateral, rolling, spinning
     g.set_finger_friction(0.3)
-    assert p.getDynamicsInfo(g.body, g.finger_links[0], physicsClientId=sim.client)[1] == pytest.approx(0.3)
+    assert sim.dynamics_info(g.body, g.finger_links[0])[1] == pytest.approx(0.3)
     with pytest.raises(ValueError, match="outside the stroke"):
         g.set_sigma(0.2)
     with pytest.raises(ValueError, match="outside the stroke"):

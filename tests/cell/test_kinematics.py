@@ -8,7 +8,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pybullet as p
 import pytest
 import yourdfpy
 from scipy.spatial.transform import Rotation
@@ -48,8 +47,7 @@ def _pb_link_frame(pb, q, link=None):
     """PyBullet's link frame in double precision: getLinkState's [4]/[5] are float32-rounded, so compose the
     (double) centre-of-mass frame [0]/[1] with the inverse of the link's local inertial frame [2]/[3]."""
     pb.set_q(q)
-    s = p.getLinkState(pb.body, pb.link if link is None else link, computeForwardKinematics=True,
-                       physicsClientId=pb.client)
+    s = pb.sim.link_state(pb.body, pb.link if link is None else link)
     R_com, R_loc = Rotation.from_quat(s[1]), Rotation.from_quat(s[3])
     R = R_com * R_loc.inv()
     return np.asarray(s[0]) - R.apply(s[2]), R.as_quat()
@@ -87,7 +85,7 @@ def test_fk_matches_pybullet(pair):
 
 def test_limits_and_names_match_the_urdf(pair):
     ours, pb, _ = pair
-    info = [p.getJointInfo(pb.body, j, physicsClientId=pb.client) for j in pb.arm_joints]
+    info = [pb.sim.joint_info(pb.body, j) for j in pb.arm_joints]
     assert ours.joint_names == ARM_JOINTS == tuple(i[1].decode() for i in info)
     np.testing.assert_array_equal(ours.lower, pb.lower)
     np.testing.assert_array_equal(ours.upper, pb.upper)

@@ -71,14 +71,13 @@ def test_ik_reaches_a_grid_of_tool_down_poses(cell, ik):
 def test_ik_configurations_keep_the_arm_clear_of_the_table_and_mount(cell, ik):
     """At the lowest grid poses (fingertips 2 cm above the table) only the fingers come near it."""
     sim, robot, table, mount = cell
-    c = sim.client
     fingers = set(robot.gripper.finger_links)
     for x, y, z, yaw in [g for g in GRID if g[2] == 0.02]:
         robot.reset_q(ik.tcp_pose_to_joints(x, y, z, yaw, q_seed=HOME_Q))
-        near = p.getClosestPoints(robot.body, table, 0.03, physicsClientId=c)
+        near = p.getClosestPoints(robot.body, table, 0.03, physicsClientId=sim.client)
         assert {pt[3] for pt in near} == fingers, (x, y, z, yaw)          # fingertips 2 cm above, nothing else
         assert min(pt[8] for pt in near) == pytest.approx(0.02, abs=1e-3)
-        assert not p.getClosestPoints(robot.body, mount, 0.0, physicsClientId=c)
+        assert not p.getClosestPoints(robot.body, mount, 0.0, physicsClientId=sim.client)
     robot.reset_q(HOME_Q)
 
 

@@ -20,6 +20,7 @@ from cell.sim.objects import (
     spawn_prism,
     triangulate_polygon,
 )
+from cell.sim.simulator import Simulator
 from planner import shapes
 from planner.contour import Contour
 
@@ -27,16 +28,13 @@ TABLE_Z = 0.0
 
 
 @pytest.fixture()
-def client(tmp_path, monkeypatch):
+def sim(tmp_path, monkeypatch):
+    """A Simulator (dt 1/240 s, 50 solver iterations, g = -9.81) with a 1 m square table, top at TABLE_Z."""
     monkeypatch.setenv("CELL_MESH_DIR", str(tmp_path / "meshes"))
-    c = p.connect(p.DIRECT)
-    p.setPhysicsEngineParameter(fixedTimeStep=1 / 240, numSolverIterations=50, numSubSteps=0,
-                                deterministicOverlappingPairs=1, physicsClientId=c)
-    p.setGravity(0, 0, -9.81, physicsClientId=c)
-    cs = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.5, 0.5, 0.02], physicsClientId=c)
-    p.createMultiBody(0, cs, -1, basePosition=[0, 0, TABLE_Z - 0.02], physicsClientId=c)
-    yield c
-    p.disconnect(c)
+    with Simulator() as s:
+        cs = s.collision_shape(s.GEOM_BOX, halfExtents=[0.5, 0.5, 0.02])
+        s.multi_body(0, cs, -1, basePosition=[0, 0, TABLE_Z - 0.02])
+        yield s
 
 
 def _area(P):
@@ -49,11 +47,6 @@ def _inside_convex(P, Q, eps=1e-12):
     w = Q[:, None, :] - P[None, :, :]
     cr = e[None, :, 0] * w[..., 1] - e[None, :, 1] * w[..., 0]
     return np.all(cr > eps, axis=1)
-
-
-def _settle(c, steps=480):
-    for _ in range(steps):
-        p.stepSimulation(physicsClientId=c)
 
 
 def _world(contour, pose):
@@ -154,25 +147,25 @@ def test_convex_parts_mass_properties_of_a_box():
                                atol=1e-12)
 
 
-def test_bad_inputs_raise(client):
+def test_bad_inputs_raise(sim):
     with pytest.raises(ObjectError, match="height"):
         prism_mesh(shapes.pear(), -0.01)
     with pytest.raises(ObjectError, match="Contour"):
         prism_mesh(np.zeros((5, 2)), 0.01)
     with pytest.raises(ObjectError, match="pose"):
-        spawn_prism(client, shapes.pear(), 0.03, (0.0, 0.0))
+        spawn_prism(sim, shapes.pear(), 0.03, (0.0, 0.0))
     with pytest.raises(ObjectError, match="unknown mesh"):
-        spawn_mesh(client, "teapot")
+        spawn_mesh(sim, "teapot")
 
 
 # ------------------------------------------------------------------------------ in the simulator
-def test_spawn_pose_and_mass_properties(client):
+def test_spawn_pose_and_mass_properties(sim):
     con = shapes.rounded_l()
     pose = (0.05, -0.02, 0.7)
-    body = spawn_prism(client, con, 0.03, pose, mass=0.2, friction=0.6, table_z=TABLE_Z)
-    x, y, th, z = object_pose(client, body)
+    body = spawn_prism(sim, con, 0.03, pose, mass=0.2, friction=0.6, table_z=TABLE_Z)
+    x, y, th, z = object_pose(sim, body)
     np.testing.assert_allclose([x, y, th, z], [*pose, TABLE_Z], atol=1e-6)
-    info = p.getDynamicsInfo(body, -1, physicsClientId=client)
+    info = sim.dynamics_info(body, -1)
     mesh = prism_mesh(con, 0.03, 0.2)
     moments, phi = mesh.principal()
     assert info[0] == pytest.approx(0.2)
@@ -180,31 +173,31 @@ def test_spawn_pose_and_mass_properties(client):
     np.testing.assert_allclose(info[2], moments, rtol=1e-6)
     np.testing.assert_allclose(info[3], mesh.com, atol=1e-7)
     # the inertial frame sits at the prism centroid in the world
-    com_w = p.getBasePositionAndOrientation(body, physicsClientId=client)[0]
+    com_w = sim.body_pose(body)[0]
     R = np.array([[np.cos(0.7), -np.sin(0.7)], [np.sin(0.7), np.cos(0.7)]])
     np.testing.assert_allclose(com_w[:2], R @ mesh.centroid + pose[:2], atol=1e-6)
     assert com_w[2] == pytest.approx(TABLE_Z + 0.015, abs=1e-6)
 
 
 @pytest.mark.parametrize("name", ["rounded-l", "peanut", "pear"])
-def test_dropped_prism_rests_upright_at_the_right_height(client, name):
+def test_dropped_prism_rests_upright_at_the_right_height(sim, name):
     con = shapes.by_name(name)
     pose = (0.03, 0.02, 1.1)
-    body = spawn_prism(client, con, 0.03, pose, mass=0.15, table_z=TABLE_Z, drop=0.02)
-    _settle(client, 480)
-    x, y, th, z = object_pose(client, body)
+    body = spawn_prism(sim, con, 0.03, pose, mass=0.15, table_z=TABLE_Z, drop=0.02)
+    sim.step(480)
+    x, y, th, z = object_pose(sim, body)
     assert abs(z - TABLE_Z) < 3e-4  # collision margin 1e-4: rests within 0.3 mm of the table
-    _, orn = p.getBasePositionAndOrientation(body, physicsClientId=client)
+    _, orn = sim.body_pose(body)
     zaxis = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)[:, 2]
     assert zaxis[2] > np.cos(2e-3)  # upright
     assert np.hypot(x - pose[0], y - pose[1]) < 5e-3 and abs(th - pose[2]) < 0.05
-    v, w = p.getBaseVelocity(body, physicsClientId=client)
+    v, w = sim.body_velocity(body)
     assert np.linalg.norm(v) < 1e-3 and np.linalg.norm(w) < 1e-2
     # top face at the prism height: a ray from above hits at z = table + 0.03 over the centroid
     wc = _world(con, (x, y, th))
     cen = wc.centroid
     if wc.contains(cen[None])[0]:
-        hit = p.rayTest([cen[0], cen[1], 0.2], [cen[0], cen[1], 0.001], physicsClientId=client)[0]
+        hit = p.rayTest([cen[0], cen[1], 0.2], [cen[0], cen[1], 0.001], physicsClientId=sim.client)[0]
         assert hit[0] == body and hit[3][2] == pytest.approx(TABLE_Z + 0.03, abs=3e-4)
 
 
@@ -223,70 +216,70 @@ def _notch_point(con: Contour):
 
 
 @pytest.mark.parametrize("name", ["rounded-l", "peanut"])
-def test_concave_collision_shape_is_not_the_convex_hull(client, name):
+def test_concave_collision_shape_is_not_the_convex_hull(sim, name):
     con = shapes.by_name(name)
     pose = (0.0, 0.0, 0.3)
-    body = spawn_prism(client, con, 0.03, pose, table_z=TABLE_Z)
-    p.stepSimulation(physicsClientId=client)  # refresh bounding boxes after creation
+    body = spawn_prism(sim, con, 0.03, pose, table_z=TABLE_Z)
+    sim.step()  # refresh bounding boxes after creation
     wc = _world(con, pose)
     q = _notch_point(wc)
     clearance = float(wc.signed_distance(q[None])[0][0])
-    hit = p.rayTest([q[0], q[1], 0.2], [q[0], q[1], TABLE_Z + 0.002], physicsClientId=client)[0]
+    hit = p.rayTest([q[0], q[1], 0.2], [q[0], q[1], TABLE_Z + 0.002], physicsClientId=sim.client)[0]
     assert hit[0] == -1, "a ray into the notch hit the object: the collision shape fills the concavity"
     probe_r = 2e-3
-    sph = p.createCollisionShape(p.GEOM_SPHERE, radius=probe_r, physicsClientId=client)
-    probe = p.createMultiBody(0, sph, -1, basePosition=[q[0], q[1], TABLE_Z + 0.015], physicsClientId=client)
-    p.stepSimulation(physicsClientId=client)
-    cp = p.getClosestPoints(body, probe, 0.05, physicsClientId=client)
+    sph = sim.collision_shape(p.GEOM_SPHERE, radius=probe_r)
+    probe = sim.multi_body(0, sph, -1, basePosition=[q[0], q[1], TABLE_Z + 0.015])
+    sim.step()
+    cp = p.getClosestPoints(body, probe, 0.05, physicsClientId=sim.client)
     assert cp and min(c[8] for c in cp) == pytest.approx(clearance - probe_r, abs=3e-4)
     # the same query against the convex hull of the prism does collide: the test can tell them apart
     P = contour_polygon(wc, 1e-4)
     V = np.vstack([np.c_[P, np.zeros(len(P))], np.c_[P, np.full(len(P), 0.03)]])
-    hull_cs = p.createCollisionShape(p.GEOM_MESH, vertices=V.tolist(), physicsClientId=client)
-    hull_body = p.createMultiBody(0, hull_cs, -1, basePosition=[0, 0, TABLE_Z + 0.1], physicsClientId=client)
-    p.stepSimulation(physicsClientId=client)
-    hit2 = p.rayTest([q[0], q[1], 0.3], [q[0], q[1], TABLE_Z + 0.102], physicsClientId=client)[0]
+    hull_cs = sim.collision_shape(sim.GEOM_MESH, vertices=V.tolist())
+    hull_body = sim.multi_body(0, hull_cs, -1, basePosition=[0, 0, TABLE_Z + 0.1])
+    sim.step()
+    hit2 = p.rayTest([q[0], q[1], 0.3], [q[0], q[1], TABLE_Z + 0.102], physicsClientId=sim.client)[0]
     assert hit2[0] == hull_body
     # a point inside the outline does hit the concave body
     s_in, _ = wc.closest(q[None])
     inner = wc.eval(s_in)[0] - 4e-3 * wc.normal(s_in)[0]
-    hit3 = p.rayTest([inner[0], inner[1], 0.05], [inner[0], inner[1], TABLE_Z + 0.002], physicsClientId=client)[0]
+    hit3 = p.rayTest([inner[0], inner[1], 0.05], [inner[0], inner[1], TABLE_Z + 0.002], physicsClientId=sim.client)[0]
     assert hit3[0] == body and hit3[3][2] == pytest.approx(TABLE_Z + 0.03, abs=3e-4)
 
 
-def test_collision_margin_is_small(client):
+def test_collision_margin_is_small(sim):
     con = shapes.pear()
-    body = spawn_prism(client, con, 0.03, (0.0, 0.0, 0.0), table_z=TABLE_Z)
-    sph = p.createCollisionShape(p.GEOM_SPHERE, radius=1e-3, physicsClientId=client)
-    probe = p.createMultiBody(0, sph, -1, basePosition=[0, 0, 1], physicsClientId=client)
+    body = spawn_prism(sim, con, 0.03, (0.0, 0.0, 0.0), table_z=TABLE_Z)
+    sph = sim.collision_shape(p.GEOM_SPHERE, radius=1e-3)
+    probe = sim.multi_body(0, sph, -1, basePosition=[0, 0, 1])
     for s in (0.3, 5.0, 13.7):
         x, n = con.eval(s), con.normal(s)
         for gap in (0.5e-3, 2e-3):
             qpt = x + n * (gap + 1e-3)
-            p.resetBasePositionAndOrientation(probe, [qpt[0], qpt[1], 0.015], [0, 0, 0, 1], physicsClientId=client)
-            p.stepSimulation(physicsClientId=client)
-            d = min(c[8] for c in p.getClosestPoints(body, probe, 0.01, physicsClientId=client))
+            sim.reset_body(probe, [qpt[0], qpt[1], 0.015], [0, 0, 0, 1])
+            sim.step()
+            d = min(c[8] for c in p.getClosestPoints(body, probe, 0.01, physicsClientId=sim.client))
             assert d == pytest.approx(gap, abs=1.5e-4)  # ~1 mm too close with PyBullet's default margin
 
 
-def test_duck_spawns_and_rests(client):
-    body = spawn_mesh(client, "duck", (0.02, -0.01, 0.8), table_z=TABLE_Z, mass=0.1, drop=0.01)
-    x0, y0, th0, _ = object_pose(client, body)
+def test_duck_spawns_and_rests(sim):
+    body = spawn_mesh(sim, "duck", (0.02, -0.01, 0.8), table_z=TABLE_Z, mass=0.1, drop=0.01)
+    x0, y0, th0, _ = object_pose(sim, body)
     assert (x0, y0, th0) == pytest.approx((0.02, -0.01, 0.8), abs=1e-6)
-    info = p.getDynamicsInfo(body, -1, physicsClientId=client)
+    info = sim.dynamics_info(body, -1)
     I = np.array(info[2])
     assert info[0] == pytest.approx(0.1)
     # a ~8 cm duck of 0.1 kg: principal moments around 1e-5..1e-4 kg m^2 (the URDF's 1.0 is absurd)
     assert np.all((I > 1e-6) & (I < 5e-4)) and I.sum() - 2 * I.max() >= -1e-12
-    _settle(client, 720)
-    v, w = p.getBaseVelocity(body, physicsClientId=client)
+    sim.step(720)
+    v, w = sim.body_velocity(body)
     assert np.linalg.norm(v) < 5e-3 and np.linalg.norm(w) < 5e-2
-    x, y, th, _ = object_pose(client, body)
+    x, y, th, _ = object_pose(sim, body)
     assert np.hypot(x - 0.02, y + 0.01) < 0.01
     # resting ON the table: the lowest collision vertex is within 0.5 mm of it
     parts = ob.obj_parts(os.path.join(pybullet_data.getDataPath(), "duck_vhacd.obj"))
     V = np.vstack(parts) * 0.05
-    pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=client)
+    pos, orn = sim.body_pose(body)
     lp, lo = p.multiplyTransforms(pos, orn, *p.invertTransform(info[3], info[4]))
     R = np.array(p.getMatrixFromQuaternion(lo)).reshape(3, 3)
     zmin = (V @ R.T + lp)[:, 2].min()

@@ -22,7 +22,6 @@ import dataclasses
 import math
 
 import numpy as np
-import pybullet as p
 import pytest
 
 from cell.core.config import PickConfig
@@ -83,10 +82,9 @@ def close_on_grasp(shape: str, params: GripperParams, k: int, shift: float = 1.5
     off = (-math.sin(gripper_pose[2]) * shift, math.cos(gripper_pose[2]) * shift)
     obj = (obj[0] + off[0], obj[1] + off[1], obj[2])
     with Simulator(seed=0, time_step=CELL["time_step"], solver_iterations=CELL["solver_iterations"]) as sim:
-        cl = sim.client
         table = sim.load_table(position=(0.0, 0.0, 0.0), lateral_friction=CELL["table_friction"])
-        p.changeDynamics(table, -1, collisionMargin=1e-4, physicsClientId=cl)
-        body = spawn_prism(cl, shapes.by_name(shape), HEIGHT, obj, mass=CELL["object_mass"], friction=1.0)
+        sim.change_dynamics(table, -1, collisionMargin=1e-4)
+        body = spawn_prism(sim, shapes.by_name(shape), HEIGHT, obj, mass=CELL["object_mass"], friction=1.0)
         g = load_gripper(sim, params, position=(gripper_pose[0], gripper_pose[1], params.finger_length + 0.005),
                          yaw=gripper_pose[2], collision_margin=1e-4, sigma_init=s0 + 4e-3,
                          finger_friction=CELL["finger_friction"], **gripper_kwargs)
@@ -96,7 +94,7 @@ def close_on_grasp(shape: str, params: GripperParams, k: int, shift: float = 1.5
         sigma = g.sigma()
         depth = -min([c.distance for c in g.contacts()] + [0.0])
         fingers = g.in_contact().tolist()
-        moved = object_pose(cl, body)
+        moved = object_pose(sim, body)
     return {"sigma_error": sigma - s0, "penetration": depth, "in_contact": fingers,
             "moved": (moved[0] - obj[0], moved[1] - obj[1], moved[2] - obj[2])}
 
@@ -131,11 +129,11 @@ def test_finger_contact_settings_reach_every_finger_and_survive_friction_changes
         g.set_finger_friction(1.0)
         kdt = FINGER_CONTACT_STIFFNESS * sim.time_step
         for link in g.finger_links:
-            info = p.getDynamicsInfo(g.body, link, physicsClientId=sim.client)
+            info = sim.dynamics_info(g.body, link)
             assert info[1] == 1.0
             assert info[9] == pytest.approx(FINGER_CONTACT_STIFFNESS)
             assert kdt / (kdt + info[8]) == pytest.approx(FINGER_CONTACT_ERP)   # ERP = k dt / (k dt + d)
-        palm = p.getDynamicsInfo(g.body, -1, physicsClientId=sim.client)
+        palm = sim.dynamics_info(g.body, -1)
         assert palm[9] != pytest.approx(FINGER_CONTACT_STIFFNESS)               # only the fingers
         with pytest.raises(ValueError):
             g.set_contact_stiffness(0.0)

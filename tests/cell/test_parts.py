@@ -18,6 +18,7 @@ from cell.core.meshes import MESHES
 from cell.sim import parts
 from cell.sim.objects import object_pose, spawn_mesh
 from cell.sim.parts import PartError, check_spec, load_part, part_spec
+from cell.sim.simulator import Simulator
 
 ROOT = Path(__file__).resolve().parents[2]
 BRACKET = ROOT / "data" / "meshes" / "bracket.stl"
@@ -34,15 +35,12 @@ def mesh_dir(tmp_path, monkeypatch):
 
 
 @pytest.fixture
-def client():
-    c = p.connect(p.DIRECT)
-    p.setPhysicsEngineParameter(fixedTimeStep=1 / 240, numSolverIterations=50, numSubSteps=0,
-                                deterministicOverlappingPairs=1, physicsClientId=c)
-    p.setGravity(0, 0, -9.81, physicsClientId=c)
-    plane = p.createMultiBody(0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c), physicsClientId=c)
-    p.changeDynamics(plane, -1, lateralFriction=0.4, collisionMargin=1e-4, physicsClientId=c)
-    yield c
-    p.disconnect(c)
+def sim():
+    """A Simulator (dt 1/240 s, 50 solver iterations, g = -9.81) with a plane at z = 0 (friction 0.4)."""
+    with Simulator() as s:
+        plane = s.multi_body(0, s.collision_shape(s.GEOM_PLANE))
+        s.change_dynamics(plane, -1, lateralFriction=0.4, collisionMargin=1e-4)
+        yield s
 
 
 def _box_stl(path: Path, size_mm=(20.0, 30.0, 10.0), open_face: bool = False) -> Path:
@@ -128,17 +126,16 @@ def test_urdf_part_matches_its_mesh(mesh_dir):
 
 # ------------------------------------------------------------------------------------------ resting
 @pytest.mark.parametrize("spec", [f"{BRACKET}?scale=0.001", "random_urdfs/001", "mug"])
-def test_part_rests_in_its_stable_pose(client, mesh_dir, spec):
+def test_part_rests_in_its_stable_pose(sim, mesh_dir, spec):
     load_part(spec)
-    body = spawn_mesh(client, spec, (0.1, -0.05, 0.7), table_z=0.0, mass=0.1, friction=1.0)
-    for _ in range(360):
-        p.stepSimulation(physicsClientId=client)
-    v, w = p.getBaseVelocity(body, physicsClientId=client)
+    body = spawn_mesh(sim, spec, (0.1, -0.05, 0.7), table_z=0.0, mass=0.1, friction=1.0)
+    sim.step(360)
+    v, w = sim.body_velocity(body)
     assert np.linalg.norm(v) < 2e-3 and np.linalg.norm(w) < 2e-2
-    x, y, th, z = object_pose(client, body)
+    x, y, th, z = object_pose(sim, body)
     assert math.hypot(x - 0.1, y + 0.05) < 1e-3 and abs(th - 0.7) < math.radians(1.0)
-    pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=client)
-    info = p.getDynamicsInfo(body, -1, physicsClientId=client)
+    pos, orn = sim.body_pose(body)
+    info = sim.dynamics_info(body, -1)
     _, lorn = p.multiplyTransforms(pos, orn, *p.invertTransform(info[3], info[4]))
     R = np.array(p.getMatrixFromQuaternion(lorn)).reshape(3, 3)
     assert math.degrees(math.acos(min(1.0, R[2, 2]))) < 1.0      # still in the computed stable pose

@@ -20,6 +20,7 @@ from cell.core.camera import CameraCalibration, CameraError, CameraNoise, Frame,
 from cell.pipeline.perception import PerceptionError, outline_points, perceive, segment
 from cell.sim.objects import spawn_mesh, spawn_prism
 from cell.sim.render import render
+from cell.sim.simulator import Simulator
 from planner import shapes
 from planner.contour import Contour
 
@@ -73,15 +74,15 @@ def test_projection_round_trip_on_a_tilted_camera():
     np.testing.assert_allclose(pts, X, atol=1e-12)
 
 
-def test_rendered_pixels_match_the_pinhole_model(client):
+def test_rendered_pixels_match_the_pinhole_model(sim):
     # a thin plate at a generic pose: the rendered mask is exactly the set of pixel centres whose ray
     # meets the plate (checks column-major matrices, v downward, the pixel-centre convention)
     he = [0.043, 0.021, 0.0005]
-    vs = p.createVisualShape(p.GEOM_BOX, halfExtents=he, rgbaColor=[1, 0, 0, 1], physicsClientId=client)
+    vs = sim.visual_shape(sim.GEOM_BOX, halfExtents=he, rgbaColor=[1, 0, 0, 1])
     th, c0 = 0.37, np.array([0.0317, -0.0123])
     q = [0, 0, np.sin(th / 2), np.cos(th / 2)]
-    body = p.createMultiBody(0, -1, vs, basePosition=[c0[0], c0[1], 0.01], baseOrientation=q, physicsClientId=client)
-    f = render(client, CAM)
+    body = sim.multi_body(0, -1, vs, basePosition=[c0[0], c0[1], 0.01], baseOrientation=q)
+    f = render(sim, CAM)
     v, u = np.mgrid[0:CAM.height, 0:CAM.width]
     xy = CAM.pixel_to_table(u, v, 0.01 + 0.0005)
     R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
@@ -111,11 +112,11 @@ POSES = {"pear": (0.03, -0.02, 0.6), "rounded-l": (-0.04, 0.03, 2.0)}
 
 
 @pytest.mark.parametrize("name", ["pear", "rounded-l"])
-def test_perceived_outline_within_1mm(client, name):
+def test_perceived_outline_within_1mm(sim, name):
     con = shapes.by_name(name)
     pose = POSES[name]
-    spawn_prism(client, con, HEIGHT, pose, table_z=TABLE_Z)
-    f = render(client, CAM)
+    spawn_prism(sim, con, HEIGHT, pose, table_z=TABLE_Z)
+    f = render(sim, CAM)
     f_noseg = Frame(f.rgb, f.depth_m, np.full_like(f.seg, -1), f.render_s)  # perception must not need seg
     per = perceive(f_noseg, CAM, TABLE_Z)
     truth = _world(con, pose)
@@ -136,13 +137,13 @@ def test_perceived_outline_within_1mm(client, name):
     assert set(per.timings_s) >= {"segment", "outline", "fit", "offset", "total"}
 
 
-def test_object_far_off_axis_has_no_side_wall_bias(client):
+def test_object_far_off_axis_has_no_side_wall_bias(sim):
     # near the image corner a 3 cm wall is seen ~8 mm wide; back-projecting the silhouette at the top
     # height would put the outline millimetres off
     con = shapes.peanut()
     pose = (0.15, -0.105, -0.5)
-    spawn_prism(client, con, HEIGHT, pose, table_z=TABLE_Z)
-    f = render(client, CAM)
+    spawn_prism(sim, con, HEIGHT, pose, table_z=TABLE_Z)
+    f = render(sim, CAM)
     per = perceive(f, CAM, TABLE_Z)
     truth = _world(con, pose)
     assert per.mode == "top"
@@ -163,26 +164,26 @@ def test_object_far_off_axis_has_no_side_wall_bias(client):
 
 
 @pytest.mark.parametrize("name", ["pear", "rounded-l"])
-def test_perceived_outline_with_depth_noise(client, name):
+def test_perceived_outline_with_depth_noise(sim, name):
     con = shapes.by_name(name)
     pose = POSES[name]
-    spawn_prism(client, con, HEIGHT, pose, table_z=TABLE_Z)
+    spawn_prism(sim, con, HEIGHT, pose, table_z=TABLE_Z)
     rng = np.random.default_rng(7)
-    f = render(client, CAM, noise=CameraNoise(depth_sigma=1e-3), rng=rng)
+    f = render(sim, CAM, noise=CameraNoise(depth_sigma=1e-3), rng=rng)
     per = perceive(f, CAM, TABLE_Z)
     assert per.noise_sigma == pytest.approx(1e-3, rel=0.1)  # estimated on the table
     assert hausdorff(_world(con, pose), per.contour) < 1e-3  # documented bound with 1 mm depth noise
     assert per.height == pytest.approx(HEIGHT, abs=5e-4)
     # seeded: the same seed gives the same answer
-    f2 = render(client, CAM, noise=CameraNoise(depth_sigma=1e-3), rng=np.random.default_rng(7))
+    f2 = render(sim, CAM, noise=CameraNoise(depth_sigma=1e-3), rng=np.random.default_rng(7))
     np.testing.assert_array_equal(f.depth_m, f2.depth_m)
 
 
-def test_calibration_error_moves_the_outline_by_its_own_displacement(client):
+def test_calibration_error_moves_the_outline_by_its_own_displacement(sim):
     con = shapes.pear()
     pose = POSES["pear"]
-    spawn_prism(client, con, HEIGHT, pose, table_z=TABLE_Z)
-    f = render(client, CAM)
+    spawn_prism(sim, con, HEIGHT, pose, table_z=TABLE_Z)
+    f = render(sim, CAM)
     wrong = CAM.perturbed(np.random.default_rng(11), position_sigma=1e-3, rotation_sigma=1e-3,
                           focal_sigma=2e-3, principal_sigma=0.5)
     per = perceive(f, wrong, TABLE_Z)
@@ -200,10 +201,10 @@ def test_calibration_error_moves_the_outline_by_its_own_displacement(client):
     assert d_moved.max() < 1.2e-3
 
 
-def test_finger_radius_offset(client):
+def test_finger_radius_offset(sim):
     con = shapes.pear()
-    spawn_prism(client, con, HEIGHT, POSES["pear"], table_z=TABLE_Z)
-    f = render(client, CAM)
+    spawn_prism(sim, con, HEIGHT, POSES["pear"], table_z=TABLE_Z)
+    f = render(sim, CAM)
     rho = 0.008
     per = perceive(f, CAM, TABLE_Z, finger_radius=rho)
     assert per.finger_radius == rho
@@ -215,9 +216,9 @@ def test_finger_radius_offset(client):
     assert per0.finger_contour is per0.contour
 
 
-def test_duck_outline(client):
-    body = spawn_mesh(client, "duck", (0.02, -0.01, 0.8), table_z=TABLE_Z)
-    f = render(client, CAM)
+def test_duck_outline(sim):
+    body = spawn_mesh(sim, "duck", (0.02, -0.01, 0.8), table_z=TABLE_Z)
+    f = render(sim, CAM)
     per = perceive(f, CAM, TABLE_Z)
     assert per.mode == "silhouette"
     # compare with the silhouette of the simulator's ground-truth mask (test-only use of seg)
@@ -230,36 +231,36 @@ def test_duck_outline(client):
 
 
 # ------------------------------------------------------------------------------ failures
-def test_no_object_is_an_error(client):
-    f = render(client, CAM)
+def test_no_object_is_an_error(sim):
+    f = render(sim, CAM)
     with pytest.raises(PerceptionError, match="no object visible"):
         perceive(f, CAM, TABLE_Z)
     # depth noise alone is not an object
-    fn = render(client, CAM, noise=CameraNoise(1e-3), rng=np.random.default_rng(0))
+    fn = render(sim, CAM, noise=CameraNoise(1e-3), rng=np.random.default_rng(0))
     with pytest.raises(PerceptionError, match="no object visible"):
         perceive(fn, CAM, TABLE_Z)
 
 
 @pytest.mark.parametrize("where,side", [((0.24, 0.0), "right"), ((0.0, 0.18), "top"), ((-0.22, -0.16), "left")])
-def test_object_at_the_image_border_is_an_error(client, where, side):
-    spawn_prism(client, shapes.pear(), HEIGHT, (*where, 0.3), table_z=TABLE_Z)
-    f = render(client, CAM)
+def test_object_at_the_image_border_is_an_error(sim, where, side):
+    spawn_prism(sim, shapes.pear(), HEIGHT, (*where, 0.3), table_z=TABLE_Z)
+    f = render(sim, CAM)
     with pytest.raises(PerceptionError, match=f"border \\(.*{side}"):
         perceive(f, CAM, TABLE_Z)
 
 
-def test_several_objects(client):
-    spawn_prism(client, shapes.pear(), HEIGHT, (-0.08, 0.0, 0.0), table_z=TABLE_Z)
+def test_several_objects(sim):
+    spawn_prism(sim, shapes.pear(), HEIGHT, (-0.08, 0.0, 0.0), table_z=TABLE_Z)
     small = Contour(shapes.ellipse().control_points * 0.5)
-    spawn_prism(client, small, 0.02, (0.1, 0.05, 0.4), table_z=TABLE_Z)
-    f = render(client, CAM)
+    spawn_prism(sim, small, 0.02, (0.1, 0.05, 0.4), table_z=TABLE_Z)
+    f = render(sim, CAM)
     with pytest.raises(PerceptionError, match="2 objects visible"):
         perceive(f, CAM, TABLE_Z)
     per = perceive(f, CAM, TABLE_Z, multiple="largest")
     assert hausdorff(_world(shapes.pear(), (-0.08, 0.0, 0.0)), per.contour) < 1e-3
 
 
-def test_bad_arguments():
+def test_bad_arguments(sim):
     f = Frame(np.zeros((10, 10, 3), np.uint8), np.zeros((10, 10)), np.zeros((10, 10), np.int32))
     with pytest.raises(PerceptionError, match="shape"):
         segment(f, CAM)
@@ -272,24 +273,21 @@ def test_bad_arguments():
     with pytest.raises(CameraError, match="rotation"):
         CameraCalibration(640, 480, 500, 500, 320, 240, 0.1, 2.0, (0, 0, 1), np.diag([1, 1, -1.0]))
     with pytest.raises(CameraError, match="Generator"):
-        render(0, CAM, noise=CameraNoise())
+        render(sim, CAM, noise=CameraNoise())
 
 
 def test_raised_table_and_tilted_camera():
     # table surface at z = 0.25 m seen by a camera tilted 10 degrees: table_z is used consistently
     tz = 0.25
-    c = p.connect(p.DIRECT)
-    try:
+    with Simulator() as sim:
         he = [0.6, 0.6, 0.02]
-        cs = p.createCollisionShape(p.GEOM_BOX, halfExtents=he, physicsClientId=c)
-        vs = p.createVisualShape(p.GEOM_BOX, halfExtents=he, rgbaColor=[0.5, 0.5, 0.5, 1], physicsClientId=c)
-        p.createMultiBody(0, cs, vs, basePosition=[0, 0, tz - 0.02], physicsClientId=c)
+        cs = sim.collision_shape(sim.GEOM_BOX, halfExtents=he)
+        vs = sim.visual_shape(sim.GEOM_BOX, halfExtents=he, rgbaColor=[0.5, 0.5, 0.5, 1])
+        sim.multi_body(0, cs, vs, basePosition=[0, 0, tz - 0.02])
         eye = [0.0, -0.7 * np.sin(np.radians(10)), tz + 0.7 * np.cos(np.radians(10))]
         cam = CameraCalibration.look_at(eye, [0.0, 0.0, tz], [0, 1, 0], fx=1000.0)
         con, pose = shapes.rounded_l(), (0.01, 0.02, -0.8)
-        spawn_prism(c, con, HEIGHT, pose, table_z=tz)
-        per = perceive(render(c, cam), cam, tz)
+        spawn_prism(sim, con, HEIGHT, pose, table_z=tz)
+        per = perceive(render(sim, cam), cam, tz)
         assert hausdorff(_world(con, pose), per.contour) < 1e-3
         assert per.height == pytest.approx(HEIGHT, abs=3e-4)
-    finally:
-        p.disconnect(c)

@@ -48,10 +48,10 @@ def _slab_area(part, h) -> float:
     return float(img.sum()) * 1.5e-4 ** 2
 
 
-def test_mug_slab_outline_holds_the_handle_a_higher_slab_does_not(client):
+def test_mug_slab_outline_holds_the_handle_a_higher_slab_does_not(sim):
     part = load_part("mug")
-    spawn_mesh(client, "mug", POSE)
-    frame = render(client, CAM)
+    spawn_mesh(sim, "mug", POSE)
+    frame = render(sim, CAM)
     low, high = 0.3 * part.height, part.height - 0.004           # fingertips low / above the handle's top
     per_low = perceive(frame, CAM, outline_height=low)
     per_high = perceive(frame, CAM, outline_height=high)
@@ -76,10 +76,10 @@ def test_mug_slab_outline_holds_the_handle_a_higher_slab_does_not(client):
     assert per_top.outline_height is None and not per_top.contour.contains(q)[0], per_top.mode
 
 
-def test_teddy_slab_outline_follows_the_height(client):
+def test_teddy_slab_outline_follows_the_height(sim):
     part = load_part("teddy")
-    spawn_mesh(client, "teddy", POSE)
-    frame = render(client, CAM)
+    spawn_mesh(sim, "teddy", POSE)
+    frame = render(sim, CAM)
     areas = []
     for h in (0.008, 0.03, 0.04):
         per = perceive(frame, CAM, outline_height=h)

@@ -95,11 +95,10 @@ def test_committed_robot_loads_from_a_clean_cwd(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with Simulator() as sim:
         body = sim.load_urdf(URDF_DIR / "iiwa_equilateral.urdf", fixed_base=True)
-        c = sim.client
-        names = [p.getJointInfo(body, j, physicsClientId=c)[1].decode() for j in range(p.getNumJoints(body, physicsClientId=c))]
+        names = [sim.joint_info(body, j)[1].decode() for j in range(sim.num_joints(body))]
         assert names[:7] == list(ARM_JOINTS)
         for j in range(7):   # every arm link got its real mesh, the copy beside the URDF
-            shapes = p.getCollisionShapeData(body, j, physicsClientId=c)
+            shapes = p.getCollisionShapeData(body, j, physicsClientId=sim.client)
             assert shapes and shapes[0][2] == p.GEOM_MESH
             assert shapes[0][4].decode().startswith(str(URDF_DIR / "kuka_iiwa" / "meshes"))
     text = (URDF_DIR / "iiwa_equilateral.urdf").read_text()
@@ -206,10 +205,8 @@ def test_table_and_camera_mount(tmp_path):
         assert hi[2] == pytest.approx(0.0, abs=1e-6)            # top face at z = 0
         assert hi[0] - lo[0] == pytest.approx(TableParams().size_x, abs=1e-6)
         mount = sim.load_camera_mount()
-        c = sim.client
-        links = {p.getJointInfo(mount, j, physicsClientId=c)[12].decode(): j
-                 for j in range(p.getNumJoints(mount, physicsClientId=c))}
-        cam = p.getLinkState(mount, links["camera_link"], computeForwardKinematics=True, physicsClientId=c)[4]
+        links = {sim.joint_info(mount, j)[12].decode(): j for j in range(sim.num_joints(mount))}
+        cam = sim.link_state(mount, links["camera_link"])[4]
         prm = CameraMountParams()
         # the default mount stands behind the table and reaches back over the table centre
         np.testing.assert_allclose(cam, [0.95 - prm.bar_length, 0.0, prm.height - prm.bar_section], atol=1e-9)
