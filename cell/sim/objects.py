@@ -334,10 +334,10 @@ def spawn_prism(sim: Simulator, contour: Contour, height: float, pose_xy_theta=(
     pose_xy_theta: (x, y, theta) of the object frame on the table (m, m, rad); the bottom face is put
     at ``table_z + drop``. mass (kg), friction: lateral friction coefficient. Returns the body id.
     Convex contours give one convex mesh, concave ones a compound of convex prisms (see module doc).
-    ``sim``: the :class:`~cell.sim.simulator.Simulator` (a raw PyBullet client id is still accepted)."""
-    from cell.sim.simulator import as_simulator
+    ``sim``: the :class:`~cell.sim.simulator.Simulator`."""
+    from cell.sim.simulator import require_simulator
 
-    sim = as_simulator(sim)
+    require_simulator(sim, "spawn_prism")
 
     pose = np.asarray(pose_xy_theta, dtype=float)
     if pose.shape != (3,) or not np.all(np.isfinite(pose)):
@@ -422,11 +422,11 @@ def spawn_mesh(sim: Simulator, name: str = "duck", pose_xy_theta=(0.0, 0.0, 0.0)
     its convex pieces; mass properties from its mesh (cell.sim.parts.Part.mass_properties).
     The duck: the link frame is the mesh frame turned upright and yawed by theta about z, its origin over
     (x, y), its lowest collision vertex at ``table_z + drop`` (m); the collision shape is the compound of the
-    mesh's V-HACD parts, mass properties from those parts. ``sim``: the Simulator (or a raw client id)."""
+    mesh's V-HACD parts, mass properties from those parts. ``sim``: the Simulator."""
     from cell.sim.parts import PartError, load_part, parse_spec
-    from cell.sim.simulator import as_simulator
+    from cell.sim.simulator import require_simulator
 
-    sim = as_simulator(sim)
+    require_simulator(sim, "spawn_mesh")
 
     if name not in MESHES:
         raise ObjectError(f"unknown mesh {name!r} (known: {', '.join(MESHES)}; or an .obj, .stl or .urdf file)")
@@ -481,7 +481,7 @@ def principal_axes_near(I: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return moments, axes
 
 
-def _spawn_duck(sim, pose, table_z, mass, friction, drop, collision_margin, rgba, density=None) -> int:
+def _spawn_duck(sim: Simulator, pose, table_z, mass, friction, drop, collision_margin, rgba, density=None) -> int:
     """The duck of pybullet_data in its own mesh frame (see :func:`spawn_mesh`)."""
     import pybullet_data
     from scipy.spatial import ConvexHull
@@ -521,10 +521,10 @@ def _spawn_duck(sim, pose, table_z, mass, friction, drop, collision_margin, rgba
 def object_pose(sim: Simulator, body: int) -> tuple[float, float, float, float]:
     """Pose (x, y, theta, z) of a body's LINK frame in the table frame (m, m, rad, m): position of the
     link origin and the yaw of its x axis (for a prism: the object frame, z of its bottom face).
-    ``sim``: the Simulator (or a raw client id)."""
-    from cell.sim.simulator import as_simulator
+    ``sim``: the Simulator."""
+    from cell.sim.simulator import require_simulator
 
-    sim = as_simulator(sim)
+    require_simulator(sim, "object_pose")
     pos, orn = sim.body_pose(body)
     info = sim.dynamics_info(body, -1)
     lpos, lorn = info[3], info[4]

@@ -32,18 +32,18 @@ log = logging.getLogger(__name__)
 
 def render(sim: Simulator, calib: CameraCalibration, noise: CameraNoise | None = None,
            rng: np.random.Generator | None = None, light_direction=(0.3, 0.2, 1.0)) -> Frame:
-    """Render ``calib`` in the simulator ``sim`` (or a raw PyBullet client id) with ER_TINY_RENDERER.
+    """Render ``calib`` in the simulator ``sim`` with ER_TINY_RENDERER.
 
     With ``noise`` given, ``rng`` (a seeded numpy Generator) is required and the noise is applied to
     the metric depth image (rgb and seg stay exact)."""
-    from cell.sim.simulator import as_simulator
+    from cell.sim.simulator import require_simulator
 
+    require_simulator(sim, "render")
     if noise is not None and not isinstance(rng, np.random.Generator):
         raise CameraError("depth noise needs a seeded numpy.random.Generator (rng)")
     t0 = time.perf_counter()
     W, H = calib.width, calib.height
-    _, _, rgba, depth, seg = as_simulator(sim).camera_image(W, H, calib.view_matrix(), calib.projection_matrix(),
-                                                            light_direction)
+    _, _, rgba, depth, seg = sim.camera_image(W, H, calib.view_matrix(), calib.projection_matrix(), light_direction)
     rgba = np.asarray(rgba, dtype=np.uint8).reshape(H, W, 4)
     depth = np.asarray(depth, dtype=np.float64).reshape(H, W)
     seg = np.asarray(seg, dtype=np.int32).reshape(H, W)
@@ -190,7 +190,7 @@ def save_png(path: str | os.PathLike, rgb: np.ndarray) -> Path:
 class FrameRecorder:
     """Captures frames of a fixed camera at ``fps`` frames per SIMULATED second.
 
-    sim: the Simulator (or a raw PyBullet client id); calib: the camera (e.g. :func:`run_camera`, 640x480).
+    sim: the Simulator; calib: the camera (e.g. :func:`run_camera`, 640x480).
     :meth:`maybe_capture` is called with the simulated time after each physics step and renders only
     when the next frame is due; ``max_frames`` bounds the memory and time spent."""
 

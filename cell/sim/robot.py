@@ -29,7 +29,7 @@ from cell.core.config import ROBOT_BASE
 from cell.core.frames import pose_xyz_yaw, yaw_quaternion
 from cell.core.gripper_params import ARM_JOINTS, HOME_Q, PALM_LINK, TCP_LINK, GripperParams
 from cell.sim.gripper_model import build_gripper, build_robot, cached_urdf
-from cell.sim.simulator import Simulator, as_simulator
+from cell.sim.simulator import Simulator, require_simulator
 
 __all__ = ["SimGripper", "Robot", "Kinematics", "ContactPoint", "load_gripper", "HOME_Q", "joint_maps",
            "pose_xyz_yaw", "TCP_LINK", "PALM_LINK", "FINGER_CONTACT_STIFFNESS", "FINGER_CONTACT_ERP"]
@@ -46,8 +46,8 @@ URDF_FLAGS = Simulator.URDF_USE_IMPLICIT_CYLINDER
 
 def joint_maps(sim: Simulator, body: int) -> tuple[dict[str, int], dict[str, int]]:
     """(joint name -> joint index, link name -> link index) of a body; link index = its parent joint's
-    (:meth:`Simulator.joint_maps`; a raw client id is still accepted)."""
-    return as_simulator(sim).joint_maps(body)
+    (:meth:`Simulator.joint_maps`)."""
+    return require_simulator(sim, "joint_maps").joint_maps(body)
 
 
 @dataclass(frozen=True)
@@ -243,6 +243,7 @@ def load_gripper(sim: Simulator, params: GripperParams, position: Sequence[float
                  yaw: float = 0.0, **kwargs) -> SimGripper:
     """The gripper alone with its palm fixed at ``position`` (palm frame origin, world m) and ``yaw``
     (tool pointing down). Keyword arguments go to :class:`SimGripper`."""
+    require_simulator(sim, "load_gripper")
     body = sim.load_urdf(cached_urdf(build_gripper(params)), position, yaw_quaternion(yaw), fixed_base=True,
                          flags=URDF_FLAGS)
     return SimGripper(sim, body, params, **kwargs)
@@ -257,7 +258,6 @@ class Kinematics:
     def __init__(self, urdf_path, base_position=ROBOT_BASE, base_orientation=(0.0, 0.0, 0.0, 1.0),
                  link: str = TCP_LINK):
         self.sim = sim = Simulator.kinematic()
-        self.client = sim.client
         self.body = sim.load_urdf(str(urdf_path), base_position, base_orientation, fixed_base=True)
         joints, links = sim.joint_maps(self.body)
         self.arm_joints = [joints[n] for n in ARM_JOINTS]
@@ -321,7 +321,7 @@ class Robot:
                  base_position: Sequence[float] = ROBOT_BASE, base_yaw: float = 0.0,
                  q_init: Sequence[float] = HOME_Q, arm_position_gain: float = 0.3, arm_velocity_gain: float = 1.0,
                  arm_force: float | None = None, **gripper_kwargs):
-        self.sim = sim
+        self.sim = require_simulator(sim, "Robot")
         self.params = gripper if gripper is not None else GripperParams()
         self.urdf_path = cached_urdf(build_robot(self.params))
         orn = yaw_quaternion(base_yaw)

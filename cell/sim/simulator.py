@@ -25,7 +25,7 @@ from cell.sim.bullet import import_pybullet
 
 p = import_pybullet()   # PyBullet with its build banner silenced: see cell.sim.bullet
 
-__all__ = ["Simulator", "SimulatorError", "as_simulator", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
+__all__ = ["Simulator", "SimulatorError", "require_simulator", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
            "yaw_quaternion"]
 
 log = logging.getLogger(__name__)
@@ -34,12 +34,13 @@ log = logging.getLogger(__name__)
 # camera-mount post: with yaw pi its bar points along -x, over the table centre
 
 
-def as_simulator(sim_or_client) -> Simulator:
-    """``sim_or_client`` if it is a :class:`Simulator`, else a non-owning facade over that raw client id
-    (:meth:`Simulator.attach`): the functions that took a client id take the Simulator now."""
-    if isinstance(sim_or_client, Simulator):
-        return sim_or_client
-    return Simulator.attach(sim_or_client)
+def require_simulator(sim: object, where: str) -> Simulator:
+    """``sim`` if it is a :class:`Simulator`; else a one-line TypeError naming ``where`` (the cell's functions take
+    the facade, never a raw PyBullet client id)."""
+    if not isinstance(sim, Simulator):
+        hint = " (a raw PyBullet client id? pass the Simulator)" if isinstance(sim, int) else ""
+        raise TypeError(f"{where} needs a cell.sim.simulator.Simulator, got {type(sim).__name__}{hint}")
+    return sim
 
 
 class SimulatorError(RuntimeError):
@@ -82,7 +83,7 @@ class Simulator:
         self.client = p.connect(p.GUI if gui else p.DIRECT)
         if self.client < 0:
             raise SimulatorError("could not connect to PyBullet (is another GUI already open?)")
-        self._closed, self._owned = False, True
+        self._closed = False
         self._before: list[Callable[[], None]] = []
         self._after: list[Callable[[], None]] = []
         c = self.client
@@ -105,21 +106,9 @@ class Simulator:
         self.client = p.connect(p.DIRECT)
         if self.client < 0:
             raise SimulatorError("could not connect to PyBullet")
-        self._closed, self._owned = False, True
+        self._closed = False
         self._before, self._after = [], []
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
-        return self
-
-    @classmethod
-    def attach(cls, client: int) -> Simulator:
-        """A facade over an existing PyBullet client id that it does not own: nothing is set, and
-        :meth:`close` does not disconnect it (for callers that still hold a raw client id)."""
-        self = cls.__new__(cls)
-        self.time_step, self.solver_iterations, self.seed, self.steps = 1.0 / 240.0, 0, 0, 0
-        self.rng = np.random.default_rng(0)
-        self.client = int(client)
-        self._closed, self._owned = False, False
-        self._before, self._after = [], []
         return self
 
     # ------------------------------------------------------------------ time
@@ -336,8 +325,6 @@ class Simulator:
         """Disconnect the client (idempotent)."""
         if not self._closed:
             self._closed = True
-            if not getattr(self, "_owned", True):
-                return
             try:
                 p.disconnect(physicsClientId=self.client)
             except p.error:  # pragma: no cover - already gone
