@@ -1,7 +1,8 @@
 """The package layering of cell/: cell.core (pure data) and cell.pipeline (the hardware-independent stages)
 import neither PyBullet nor the URDF library (yourdfpy, lxml) — checked in a fresh interpreter, like the fake
 cell's test in test_pipeline_fake.py; no module imports another module's private name; no import circle
-between cell's modules at import time (module-level imports)."""
+between cell's modules at import time (module-level imports); only the Simulator facade calls PyBullet, and
+nothing outside it handles a raw PyBullet client id (the cell's functions take the Simulator)."""
 from __future__ import annotations
 
 import ast
@@ -10,6 +11,8 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 CELL = ROOT / "cell"
@@ -155,3 +158,66 @@ def test_the_pybullet_scan_sees_a_direct_call():
     tree = ast.parse("import pybullet as pb\nfrom cell.sim.bullet import import_pybullet\nq = import_pybullet()\n"
                      "pb.stepSimulation()\nq.getNumJoints(0, physicsClientId=1)\n")
     assert _pybullet_names(tree) == {"pb", "q"}
+
+
+CLIENT_PARAMETERS = {"client", "client_id", "cid", "physicsClientId", "physics_client_id", "sim_or_client"}
+
+
+def _raw_client_uses(tree: ast.AST) -> list[tuple[int, str]]:
+    """Where a module handles a raw PyBullet client id: a parameter named like one, a ``.client`` attribute
+    (the facade's id), or the retired wrappers ``as_simulator`` / ``Simulator.attach``."""
+    bad = []
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            a = node.args
+            bad += [(node.lineno, f"parameter {x.arg}") for x in a.posonlyargs + a.args + a.kwonlyargs
+                    if x.arg in CLIENT_PARAMETERS]
+        elif isinstance(node, ast.Attribute) and node.attr in ("client", "attach", "as_simulator"):
+            bad.append((node.lineno, f".{node.attr}"))
+        elif isinstance(node, ast.Name) and node.id == "as_simulator":
+            bad.append((node.lineno, "as_simulator"))
+        elif isinstance(node, ast.alias) and node.name == "as_simulator":
+            bad.append((getattr(node, "lineno", 0), "import as_simulator"))
+    return bad
+
+
+def test_no_raw_client_id_outside_the_facade():
+    """The cell's functions (and the scripts calling them) take a Simulator, never a PyBullet client id: outside
+    the facade nothing names a client parameter or reads ``sim.client``, and the raw-id wrappers stay retired."""
+    bad = []
+    for path in sorted(list(CELL.rglob("*.py")) + list((ROOT / "scripts").rglob("*.py"))):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel in FACADE:
+            continue
+        bad += [f"{rel}:{line} {what}" for line, what in _raw_client_uses(ast.parse(path.read_text(encoding="utf-8")))]
+    assert bad == [], bad
+    from cell.sim import simulator
+
+    assert not hasattr(simulator, "as_simulator") and not hasattr(simulator.Simulator, "attach")
+
+
+def test_the_raw_client_scan_sees_each_form():
+    tree = ast.parse("from cell.sim.simulator import as_simulator\ndef f(sim, client): return g(sim.client)\n"
+                     "def h(*, physicsClientId=0): return Simulator.attach(0)\nk = lambda cid: as_simulator(cid)\n")
+    assert sorted(w for _, w in _raw_client_uses(tree)) == sorted(
+        ["import as_simulator", "parameter client", ".client", "parameter physicsClientId", ".attach", "parameter cid",
+         "as_simulator"])
+
+
+def test_a_raw_client_id_is_refused_at_the_entry_points():
+    """A PyBullet client id where a Simulator belongs fails at once with a one-line TypeError naming the function."""
+    from cell.core.camera import default_overhead_camera
+    from cell.core.gripper_params import GripperParams
+    from cell.sim.objects import object_pose, spawn_mesh, spawn_prism
+    from cell.sim.render import render
+    from cell.sim.robot import Robot, joint_maps, load_gripper
+    from planner.shapes import pear
+
+    calls = {"spawn_prism": lambda: spawn_prism(0, pear(), 0.03), "spawn_mesh": lambda: spawn_mesh(0, "duck"),
+             "object_pose": lambda: object_pose(0, 0), "render": lambda: render(0, default_overhead_camera(0.0)),
+             "joint_maps": lambda: joint_maps(0, 0), "load_gripper": lambda: load_gripper(0, GripperParams()),
+             "Robot": lambda: Robot(0)}
+    for name, call in calls.items():
+        with pytest.raises(TypeError, match=rf"^{name} needs a cell\.sim\.simulator\.Simulator, got int "
+                                            r"\(a raw PyBullet client id\? pass the Simulator\)$"):
+            call()
