@@ -51,7 +51,7 @@ def check_inputs(contour, gripper, samples_per_span=None) -> None:
 
 
 def illinois(fun, a: np.ndarray, b: np.ndarray, fa: np.ndarray, fb: np.ndarray, xtol: float = 1e-14,
-              maxiter: int = 60) -> np.ndarray:
+             maxiter: int = 60) -> np.ndarray:
     """Vectorised bracketing root finder (Illinois regula falsi, bisection where the secant leaves the
     bracket): one root of ``fun(x, idx)`` in each bracket [a, b] with fa * fb <= 0; ``idx`` are the
     indices of the brackets being evaluated. Stops when the bracket or the step is below ``xtol``.
@@ -267,7 +267,7 @@ class Equations:
 
 # ====================================================================== continuation between two states
 def walk_to(eq: Equations, za: np.ndarray, zb: np.ndarray, direction: np.ndarray, step: float,
-          max_steps: int = 4000) -> tuple[list[list[np.ndarray]], np.ndarray]:
+            max_steps: int = 4000) -> tuple[list[list[np.ndarray]], np.ndarray]:
     """Continuation from each za along the tangent times ``direction`` until zb is reached (within 1.5
     steps in every contact parameter). Returns the intermediate states of each walk and whether it
     arrived."""

@@ -13,14 +13,14 @@ outline's diameter) and lists deep analytic cages the reference does not see.
     python scripts/crosscheck_corpus.py a.contour.json b.contour.json --finger-radius 0 --grid fine
 
 Tolerance. The reference's own grid error (``CageEvent.birth_error`` / ``death_error``, see
-``planner.bruteforce._error_function``; the reference is used as it is, nothing patched):
+``planner.bruteforce_grid.error_function``; the reference is used as it is, nothing patched):
 
     err(sigma) = G (xy_step / sqrt 2 + R(sigma) theta_step / 2 + pixel / sqrt 2) + sub-step term
 
 (G = 1 / slowest finger opening rate: 1 equilateral, 2 two-finger; R the largest finger distance from the
 palm centre; the sub-step term at most half a sigma step at sharp corners), on the grid each estimate comes
 from. The grid is chosen per cage: births on the 4x local refinement (then polished, see
-``planner.bruteforce._polish_birth``), deaths on the ``--death-factor`` (default 4) re-sweep of the whole
+``planner.bruteforce_refine.polish_birth``), deaths on the ``--death-factor`` (default 4) re-sweep of the whole
 cage, and every cage whose birth + death error exceeds ``1 / --depth-factor`` (default 1/4) of its depth is
 refined again on local grids 8x and 16x finer (``brute_force_cages(relative_error=...)``). The tolerance of a
 match is that error plus 0.05 mm for the analysis.

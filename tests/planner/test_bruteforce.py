@@ -268,7 +268,7 @@ def _plus(a: float = 0.045, b: float = 0.015) -> Contour:
 
 def _dense_l() -> np.ndarray:
     """An L-shaped polygon (CCW, 1 m squares) with its reflex corner at (1, 1), densely sampled."""
-    from planner.bruteforce import _dense_polygon  # noqa: F401  (same module under test)
+    from planner.bruteforce_geometry import dense_polygon  # noqa: F401  (the module under test)
     poly = np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], float)
     return np.vstack([np.linspace(poly[k], poly[(k + 1) % 6], 50, endpoint=False) for k in range(6)])
 
@@ -280,15 +280,15 @@ def test_signed_distance_sign_at_sharp_corners():
     of an L, inside and outside, and nearest a convex corner from outside."""
     from matplotlib.path import Path
 
-    from planner.bruteforce import _polyline_signed_distance, _Raster
+    from planner.bruteforce_geometry import Raster, polyline_signed_distance
     dense = _dense_l()
     q = np.array([[1.05, 1.02], [0.9, 0.95], [0.98, 0.999], [1.5, 1.5], [2.1, 1.05], [2.05, -0.1]])
-    d, sign = _polyline_signed_distance(dense, q)
+    d, sign = polyline_signed_distance(dense, q)
     assert sign.tolist() == [1.0, -1.0, -1.0, 1.0, 1.0, 1.0]
     assert d[1] == pytest.approx(math.hypot(0.1, 0.05), rel=1e-9)
     # the whole raster: every pixel's sign agrees with an exact point-in-polygon test
     h = 0.01
-    rast = _Raster(dense, (0.0031, 0.0067), h, band=0.2)  # no pixel centre on the curve
+    rast = Raster(dense, (0.0031, 0.0067), h, band=0.2)  # no pixel centre on the curve
     ii, jj = np.meshgrid(np.arange(rast.W), np.arange(rast.H), indexing="ij")
     pts = np.c_[rast.X0 + ii.ravel() * h, rast.Y0 + jj.ravel() * h]
     inside = Path(dense).contains_points(pts).reshape(rast.W, rast.H)
@@ -299,10 +299,10 @@ def test_error_bounded_at_sharp_corners():
     """Regression (defect 2): the sub-step term used the largest curvature of the polyline (here ~3e12 1/m
     at the tripled control points), giving errors of metres. Its bound now comes from the turning over one
     finger step (at most the step itself), so the errors stay a cell or so, and every death is refined."""
-    from planner.bruteforce import _dense_polygon, _Turning
+    from planner.bruteforce_geometry import Turning, dense_polygon
     c = _plus()
-    poly = _dense_polygon(c, spacing=1e-4)
-    assert _Turning(poly)(1e-3) == pytest.approx(math.pi / 2, abs=0.05)  # one corner per millimetre arc
+    poly = dense_polygon(c, spacing=1e-4)
+    assert Turning(poly)(1e-3) == pytest.approx(math.pi / 2, abs=0.05)  # one corner per millimetre arc
     g = EquilateralGripper(0.12)
     res = brute_force_cages(c, g)
     s = res.spec
@@ -342,10 +342,11 @@ def test_gridspec_theta_steps_parallel_jaw_reach():
     """The parallel jaw has no caging bound (its bar can be trapped at any opening), but above
     sqrt(D^2 - c^2/4) the thumb cannot touch the object together with a jaw finger: theta steps are sized for
     the thumb up to there (hand-derived reach), and for the bar's fingers above."""
-    from planner.bruteforce import _dense_polygon, _diameter, _reach_top
+    from planner.bruteforce_geometry import dense_polygon, diameter
+    from planner.bruteforce_grid import _reach_top
     c = shapes.pear()
     g = ParallelJawGripper(c=0.03, sigma_max=0.15)
-    D = _diameter(_dense_polygon(c))
+    D = diameter(dense_polygon(c))
     s = GridSpec.auto(c, g, sigma_top=g.sigma_max)
     reach = math.sqrt(D ** 2 - 0.03 ** 2 / 4)
     top = _reach_top(g, D, s.sigma_min, s.sigma_top, s.xy_step, s.sigma_step)
@@ -420,11 +421,11 @@ def test_relative_error_refines_each_cage_to_a_fraction_of_its_depth(lobed_two):
 def test_duplicate_polished_births_are_one_cage():
     """Two grid components whose polished births are the same configuration are one true component (the grid
     split it): the one that dies first is kept; distinct births and unpolished ones are left alone."""
-    from planner.bruteforce import _merge_duplicates
+    from planner.bruteforce_refine import merge_duplicates
     P = 2 * math.pi / 3
     a = CageEvent(0.01826, (0.007, 0.011, 1.2), 0.02734, "outside", polished=True)
     b = CageEvent(0.01826 + 1e-8, (0.007 + 1e-6, 0.011, 1.2 + P), 0.02802, "outside", polished=True)
     c = CageEvent(0.01826, (0.030, 0.011, 1.2), 0.03, "outside", polished=True)
     d = CageEvent(0.01826, (0.007, 0.011, 1.2), 0.029, "outside", polished=False)
-    out, n = _merge_duplicates([b, a, c, d], P, (0.0, 1.0))
+    out, n = merge_duplicates([b, a, c, d], P, (0.0, 1.0))
     assert n == 1 and out == [a, c, d]

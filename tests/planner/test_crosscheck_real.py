@@ -126,7 +126,13 @@ def test_script_uses_the_reference_unpatched():
     """The script once patched the reference's error formula and raster sign; those defects are fixed in
     planner.bruteforce (tests/planner/test_bruteforce.py), and the script now runs the reference as it is."""
     from planner import bruteforce as bfm
-    before = (bfm._error_function, bfm._polyline_signed_distance, bfm._Raster)
+    from planner import bruteforce_geometry as geo
+    from planner import bruteforce_grid as grid
+
+    def reference():
+        return (bfm.error_function, bfm.Raster, grid.error_function, geo.polyline_signed_distance, geo.Raster)
+
+    before = reference()
     cc = _script()
     assert not hasattr(cc, "capped_reference_error") and not hasattr(cc, "polygon_signed_distance")
-    assert (bfm._error_function, bfm._polyline_signed_distance, bfm._Raster) == before
+    assert reference() == before

@@ -1,0 +1,322 @@
+"""Local refinement of the brute-force reference's cages (see :mod:`planner.bruteforce`): births and deaths
+swept again on finer local grids around each cage, the continuous birth polish (SLSQP on the exact signed
+distance), and the merging of cages whose polished births are one configuration. Sigma in m, poses
+(x, y, theta) in the object frame.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+
+import numpy as np
+
+from .bruteforce_geometry import ExactSD
+from .bruteforce_grid import GridSpec, error_function
+from .bruteforce_result import CageEvent
+from .bruteforce_sweep import sweep
+
+__all__ = ["refine_birth", "refine_death", "polish_birth", "merge_duplicates"]
+
+log = logging.getLogger("planner.bruteforce")  # the reference's one logger, as before the split (issue 12)
+
+_BIRTH_PAD = 4  # half-width (coarse cells) of the first birth refinement box
+_DEATH_PAD = 4  # coarse cells added around a cage's extent for its death refinement
+
+
+# ---------------------------------------------------------------------------------------------- refinement
+def refine_birth(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_persistence, refine_iterations,
+                 rate_max, err_c, f, gain, radius, hr, turning) -> CageEvent:
+    """Re-sweep the birth of one cage on a finer local grid; return the event with the refined birth (or
+    ``ev`` unchanged if the local sweep does not find it)."""
+    eb = err_c(ev.birth_sigma)
+    best = None
+    # first a fine small box; if the young cage leaves it at once (flat valleys), a wider, coarser one
+    for ff, pad in ((f, _BIRTH_PAD), (f // 2, 2 * _BIRTH_PAD)):
+        if ff < 2:
+            break
+        sub = _birth_spec(spec, rec, eb, ff, pad, radius)
+        if sub is None:
+            continue
+        out = sweep(sub, gripper, rast, min_persistence, refine_iterations, keep_bounded=False)
+        err_f = error_function(sub, gain, radius, rate_max, hr, turning)
+        # The young cage soon reaches the edge of the small box, so lifetimes mean nothing here: take the
+        # lowest birth within the error window (fragments of one basin are born at nearly the same sigma).
+        for r in out["records"]:
+            ef = err_f(r["birth_sigma"])
+            if not ev.birth_sigma - eb - ef <= r["birth_sigma"] <= ev.birth_sigma + ef:
+                continue
+            if best is None or r["birth_sigma"] < best["birth_sigma"]:
+                best = r
+        if best is not None:
+            break
+    if best is None:
+        log.info("refinement did not find the cage born at sigma=%.5f; keeping the coarse birth", ev.birth_sigma)
+        return ev
+    return CageEvent(birth_sigma=best["birth_sigma"], birth_pose=best["birth_pose"], death_sigma=ev.death_sigma,
+                     merged_with=ev.merged_with, label=ev.label, boundary_death=ev.boundary_death,
+                     birth_error=err_f(best["birth_sigma"]), death_error=ev.death_error, refined=True,
+                     death_refined=ev.death_refined)
+
+
+def _birth_spec(S: GridSpec, rec: dict, err: float, f: int, pad: int, radius=None) -> GridSpec | None:
+    """A grid ``f`` times finer in x, y, theta and sigma around the birth cell of ``rec`` (``pad`` coarse
+    cells each way in x and y, and in theta as many steps as move the farthest finger by ``pad`` xy steps
+    (``radius``: its distance coefficients), at least ``pad``; its edges count as outside) over sigma in
+    [birth - 2 err - step, birth + err + 2 steps]: it holds the young cage, whose smallest opening it
+    resolves better."""
+    i, a, b = rec["birth_cell"]
+    pad_t = pad if radius is None else min(_theta_pad(S, radius, rec["birth_sigma"], pad), (S.n_theta - 2) // 2)
+    a_lo, a_hi = max(0, a - pad), min(S.nx - 1, a + pad)
+    b_lo, b_hi = max(0, b - pad), min(S.ny - 1, b + pad)
+    lo = max(S.sigma_min, rec["birth_sigma"] - 2 * err - S.sigma_step)
+    hi = min(S.sigma_top, rec["birth_sigma"] + err + 2 * S.sigma_step)
+    step = S.sigma_step / f
+    layers = int(math.floor((hi - lo) / step + 1e-9)) + 1
+    if layers < 3 or min(a_hi - a_lo, b_hi - b_lo) < 2 or 2 * pad_t >= S.n_theta - 1:
+        return None
+    return GridSpec(x_min=S.x_min + a_lo * S.xy_step, y_min=S.y_min + b_lo * S.xy_step,
+                    nx=(a_hi - a_lo) * f + 1, ny=(b_hi - b_lo) * f + 1, xy_step=S.xy_step / f,
+                    theta_period=S.theta_period, theta_steps=S.theta_steps * f, sigma_min=lo, sigma_step=step,
+                    sigma_layers=layers, raster_factor=S.raster_factor // f,
+                    theta_min=S.theta_min + (i - pad_t) * S.theta_step, theta_count=2 * pad_t * f + 1)
+
+
+def _death_spec(S: GridSpec, rec: dict, err: float, f: int, max_cells: float, pad: int = _DEATH_PAD,
+                pad_t: int | None = None) -> GridSpec | None:
+    """A grid ``f`` times finer around the whole cage of ``rec`` (its extent just before it dies, plus
+    ``pad`` coarse cells in x and y and ``pad_t`` (default ``pad``) in theta; the edges count as outside)
+    over sigma in [birth - 2 err - step, death + 2 err + step]; None when that holds more than ``max_cells``
+    cells."""
+    a_lo, a_hi, b_lo, b_hi, ths = rec["extent"]
+    pad_t = pad if pad_t is None else int(pad_t)
+    a_lo, b_lo = max(0, a_lo - pad), max(0, b_lo - pad)
+    a_hi, b_hi = min(S.nx - 1, a_hi + pad), min(S.ny - 1, b_hi + pad)
+    N = S.n_theta
+    occ = np.zeros(N, bool)
+    occ[ths] = True
+    theta_min, count = 0.0, None
+    if not occ.all():  # the window: the complement of the largest circular gap of unoccupied theta
+        gap = ~occ
+        start = int(np.nonzero(gap)[0][0])
+        run, best_len, best_end = 0, 0, 0
+        for k, g in enumerate(np.r_[np.roll(gap, -start), np.roll(gap, -start)]):
+            run = run + 1 if g else 0
+            if run > best_len:
+                best_len, best_end = run, k
+        span = N - min(best_len, N)
+        if span + 2 * pad_t < N - 1:
+            theta_min = ((start + best_end + 1) % N - pad_t) * S.theta_step
+            count = (span - 1 + 2 * pad_t) * f + 1
+    lo = max(S.sigma_min, rec["birth_sigma"] - 2 * err - S.sigma_step)
+    hi = min(S.sigma_top, rec["death_sigma"] + 2 * err + S.sigma_step)
+    step = S.sigma_step / f
+    layers = int(math.floor((hi - lo) / step + 1e-9)) + 1
+    nth = count if count is not None else S.theta_steps * f
+    cells = ((a_hi - a_lo) * f + 1) * ((b_hi - b_lo) * f + 1) * nth * layers
+    if layers < 3 or cells > max_cells:
+        return None
+    return GridSpec(x_min=S.x_min + a_lo * S.xy_step, y_min=S.y_min + b_lo * S.xy_step,
+                    nx=(a_hi - a_lo) * f + 1, ny=(b_hi - b_lo) * f + 1, xy_step=S.xy_step / f,
+                    theta_period=S.theta_period, theta_steps=S.theta_steps * f, sigma_min=lo, sigma_step=step,
+                    sigma_layers=layers, raster_factor=S.raster_factor // f, theta_min=theta_min,
+                    theta_count=count)
+
+
+def _theta_pad(S: GridSpec, radius, sigma: float, pad: int) -> int:
+    """Theta steps (at least ``pad``) that move the farthest finger at opening ``sigma`` by ``pad`` xy steps:
+    a box padded by ``pad`` cells is as wide in theta as in x and y, whatever the theta step."""
+    R = radius[0] + radius[1] * sigma
+    return max(pad, int(math.ceil(pad * S.xy_step / (R * S.theta_step) - 1e-9)))
+
+
+def refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_persistence, refine_iterations,
+                 err_c, f, max_cells, gain, radius, rate_max, hr, turning) -> CageEvent:
+    """Re-sweep a whole cage on a finer grid around it; return the event with the refined death (or ``ev``
+    when the cage is too large for ``max_cells`` or is not found). A cage that dies by reaching the edge of
+    that box (its extent on the fine grid exceeds the coarse one: a merge with a big neighbour whose saddle
+    lies beyond the pad, or a flat valley) is swept again in a box with twice the pad, and again, while the
+    box fits ``max_cells``; only then is the coarse death kept. The same sweep refines the birth when the
+    local birth refinement could not (a young cage elongated beyond its small box)."""
+    err0 = max(err_c(rec["birth_sigma"]), ev.death_error)
+    base_t = _theta_pad(spec, radius, ev.death_sigma, _DEATH_PAD)
+    edge = None  # (grow, record, err_f) of the largest box in which the cage reached the edge
+    for grow in (1, 2, 4):
+        sub = _death_spec(spec, rec, err0, f, max_cells, pad=_DEATH_PAD * grow, pad_t=base_t * grow)
+        if sub is None:
+            # Out of budget. An escape (a merge with the outside on the coarse grid) leads out of any box:
+            # there, reaching the edge of a box grown beyond the cage's coarse extent by twice the pad is the
+            # escape itself (pear: 42.652 mm at pad 8 vs 42.695 mm at pad 16, where it no longer touches it).
+            if edge is not None and edge[0] >= 2 and ev.merged_with == "outside":
+                best, err_f = edge[1], edge[2]
+                break
+            return ev
+        out = sweep(sub, gripper, rast, min_persistence, refine_iterations, keep_bounded=False)
+        err_f = error_function(sub, gain, radius, rate_max, hr, turning)
+        cands = [r for r in out["records"] if not r["vanished"] and r["death_sigma"] is not None
+                 and abs(r["birth_sigma"] - ev.birth_sigma) <= ev.birth_error + err_f(r["birth_sigma"])
+                 and abs(r["death_sigma"] - ev.death_sigma) <= ev.death_error + err_f(r["death_sigma"])
+                 and r["death_sigma"] - r["birth_sigma"] >= out["thr"]]
+        if not cands:
+            log.info("death refinement did not find the cage born at sigma=%.5f", ev.birth_sigma)
+            return ev
+        best = min(cands, key=lambda r: abs(r["birth_sigma"] - ev.birth_sigma))
+        if not best["boundary_death"]:
+            break
+        edge = (grow, best, err_f)
+        log.info("cage born at sigma=%.5f reached the edge of its death box (pad %d): growing it",
+                 ev.birth_sigma, _DEATH_PAD * grow)
+    else:
+        if not (edge[0] >= 2 and ev.merged_with == "outside"):
+            return ev
+        best, err_f = edge[1], edge[2]
+    birth = dict(birth_sigma=ev.birth_sigma, birth_pose=ev.birth_pose, birth_error=ev.birth_error,
+                 refined=ev.refined)
+    eb = err_f(best["birth_sigma"])
+    if not ev.refined and eb < ev.birth_error:
+        birth = dict(birth_sigma=best["birth_sigma"], birth_pose=best["birth_pose"], birth_error=eb, refined=True)
+    return CageEvent(death_sigma=best["death_sigma"], merged_with=ev.merged_with, label=ev.label,
+                     boundary_death=False, death_error=err_f(best["death_sigma"]), death_refined=True, **birth)
+
+
+def polish_birth(ev: CageEvent, gripper, esd: ExactSD, spec: GridSpec, radius, hr: float,
+                 gain: float = 1.0) -> CageEvent:
+    """Continuous polish of a cage's birth (sigma and pose; the grid only places it within its error, and
+    along a flat valley of the grasp, e.g. the pear's, rotating the gripper by 0.2 rad raises sigma by 0.1 mm,
+    so the lowest cell can sit anywhere along it). From the birth cell, free a little above its birth sigma,
+    minimise sigma over (x, y, theta, sigma) with every finger's exact signed distance to the dense polygon
+    kept non-negative (SLSQP), inside a box of +-6 coarse cells. The result replaces the grid birth only
+    when it is free and a straight free path (or the pose moved at the start's sigma, then closed) joins it
+    to the start: it then lies in the cage's component and its sigma is an upper bound of the cage's lowest
+    opening (an estimate of it when SLSQP converged), while the grid's birth minus its error is a lower bound:
+    the stated error becomes the width of that interval (one-sided: the true value can only be lower)."""
+    from scipy.optimize import minimize
+    err = float(ev.birth_error)
+    R = max(float(radius[0] + radius[1] * ev.birth_sigma), 1e-6)  # theta scaled by the finger distance
+    P = float(spec.theta_period)
+
+    def fingers(V: np.ndarray) -> np.ndarray:
+        V = np.atleast_2d(V)
+        poses = np.c_[V[:, 0], V[:, 1], V[:, 2] / R]
+        return np.asarray(gripper.fingers(poses, V[:, 3])).reshape(V.shape[0], -1, 2)
+
+    def gap(v: np.ndarray) -> np.ndarray:
+        return esd(fingers(v)[0])
+
+    hjac = 1e-7
+
+    def gap_jac(v: np.ndarray) -> np.ndarray:
+        """d gap / d v (K, 4): the distance gradient at each finger times the finger's motion (central
+        differences of gripper.fingers, exact for its smooth kinematics)."""
+        V = np.vstack([v + hjac * np.eye(4), v - hjac * np.eye(4)])
+        F = fingers(V)  # (8, K, 2)
+        J = (F[:4] - F[4:]) / (2 * hjac)  # (4, K, 2)
+        _, gr = esd.grad(fingers(v)[0])
+        return np.einsum("kc,ikc->ki", gr, J)
+
+    # the sweep's free test is the raster's (nearest pixel): up to half a pixel diagonal off the exact one,
+    # so the start (a free cell) and the path back to it may be inside the exact polygon by that much
+    slack = 0.75 * hr
+    x0, y0, th0 = (float(u) for u in ev.birth_pose)
+    start = None
+    for tol in (0.0, slack):  # strictly free if raising sigma can make it so, else within the raster's slack
+        for k in (0.0, 0.25, 0.5, 1.0, 2.0):
+            v = np.array([x0, y0, th0 * R, ev.birth_sigma + k * err])
+            if float(gap(v).min()) > -tol:
+                start = v
+                break
+        if start is not None:
+            break
+    if start is None:
+        log.debug("polish %.5f: the birth cell is not free", ev.birth_sigma)
+        return ev
+    box = 6 * spec.xy_step
+    lo_s = max(spec.sigma_min, ev.birth_sigma - 3 * err)
+    bounds = [(start[0] - box, start[0] + box), (start[1] - box, start[1] + box),
+              (start[2] - box, start[2] + box), (lo_s, start[3] + err)]
+    v = start
+    for _ in range(2):  # a warm restart when the first run ends off the constraints (SLSQP line search)
+        try:
+            res = minimize(lambda v: v[3], v, jac=lambda v: np.array([0.0, 0.0, 0.0, 1.0]), method="SLSQP",
+                           bounds=bounds, constraints=[dict(type="ineq", fun=gap, jac=gap_jac)],
+                           options=dict(maxiter=200, ftol=1e-11))
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            log.debug("polish %.5f: %s", ev.birth_sigma, exc)
+            return ev
+        v = np.clip(np.array(res.x, float), [b[0] for b in bounds], [b[1] for b in bounds])
+        if res.success and float(gap(v).min()) > -1e-3 * slack:
+            break
+    for _ in range(40):  # SLSQP ends on the constraint to round-off: lift sigma until free
+        if float(gap(v).min()) > -1e-3 * slack:
+            break
+        v[3] += 1e-9
+    else:
+        log.debug("polish %.5f: SLSQP ended inside the object (%s)", ev.birth_sigma, res.message)
+        return ev
+    if not (v[3] <= start[3] + err and v[3] >= lo_s):
+        log.debug("polish %.5f: sigma %.6f out of its window", ev.birth_sigma, v[3])
+        return ev
+
+    def free_path(a: np.ndarray, b: np.ndarray) -> bool:
+        n = 64
+        for _ in range(3):
+            t = np.linspace(0.0, 1.0, n)[:, None]
+            F = fingers(a + t * (b - a))
+            step = float(np.max(np.linalg.norm(np.diff(F, axis=0), axis=-1))) if n > 1 else 0.0
+            if step <= hr or n >= 4096:
+                break
+            n = min(4096, int(math.ceil(n * step / hr)) + 1)
+        return bool(np.all(esd(F.reshape(-1, 2)) > -slack))
+
+    corner = np.array([v[0], v[1], v[2], start[3]])
+    if not (free_path(start, v) or (free_path(start, corner) and free_path(corner, v))):
+        log.info("birth polish of the cage born at sigma=%.5f: no free path back to its cell", ev.birth_sigma)
+        return ev
+    if not (v[3] <= ev.birth_sigma or res.success):
+        log.debug("polish %.5f: SLSQP did not converge (%s)", ev.birth_sigma, res.message)
+        return ev
+    pose = (float(v[0]), float(v[1]), float((v[2] / R) % P))
+    # the cage's lowest opening lies in [grid birth - grid error, v[3]]: v[3] is in the component, the grid
+    # error bounds how far below the grid's birth it can be; so the one-sided error of v[3] is the width of
+    # that interval (at least the raster's half pixel), never more than the grid's
+    floor = gain * hr / math.sqrt(2)
+    error = err if v[3] > ev.birth_sigma else max(float(v[3]) - (ev.birth_sigma - err), floor)
+    return dataclasses.replace(ev, birth_sigma=float(v[3]), birth_pose=pose, birth_error=min(error, err),
+                               polished=True)
+
+
+def merge_duplicates(events: list, period: float, radius, tol_sigma: float = 1e-6,
+                     tol_pose: float = 1e-4) -> tuple[list, int]:
+    """Drop cages whose polished birth is the configuration of another polished cage (sigma within
+    ``tol_sigma``, pose within ``tol_pose`` m with theta scaled by the finger distance, modulo the period).
+    Both are joined by free paths below their deaths to that one configuration, so the grid split one true
+    component in two (a thin passage it did not resolve); the true component joins the outside or another
+    cage as soon as either part does, so the one with the earlier death is kept (text-glyph-0 grown 5 mm,
+    two-finger: two cages born at 18.257 mm at the same pose, dying at 27.34 and 28.02 mm). Returns (events,
+    number dropped)."""
+    keep: list = []
+    dropped = 0
+    for e in events:
+        dup = None
+        if e.polished:
+            R = radius[0] + radius[1] * e.birth_sigma
+            for k, o in enumerate(keep):
+                if not o.polished or abs(o.birth_sigma - e.birth_sigma) > tol_sigma:
+                    continue
+                dth = (e.birth_pose[2] - o.birth_pose[2] + period / 2) % period - period / 2
+                if math.hypot(e.birth_pose[0] - o.birth_pose[0], e.birth_pose[1] - o.birth_pose[1]) \
+                        + R * abs(dth) <= tol_pose:
+                    dup = k
+                    break
+        if dup is None:
+            keep.append(e)
+            continue
+        dropped += 1
+        o = keep[dup]
+        end_o = math.inf if o.death_sigma is None else o.death_sigma
+        end_e = math.inf if e.death_sigma is None else e.death_sigma
+        log.info("cages born at sigma=%.6f (deaths %s, %s) are one component the grid split: keeping the "
+                 "earlier death", e.birth_sigma, o.death_sigma, e.death_sigma)
+        if end_e < end_o:
+            keep[dup] = e
+    return keep, dropped
