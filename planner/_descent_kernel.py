@@ -13,6 +13,10 @@ Everything here works on plain arrays (metres, radians, object frame):
 
 The descent is documented in :mod:`planner.descent`; this module only holds the number crunching.
 """
+# One module over 600 lines on purpose (issue 12): a single numba compilation unit. The jitted functions
+# call each other (descend_kernel -> _constraints -> feet -> _cubic_roots01 ...), and numba's on-disk cache
+# (cache=True) checks only the source file of the function it compiled, so a callee moved to another file
+# could change without invalidating its callers' cached machine code.
 from __future__ import annotations
 
 import math

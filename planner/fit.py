@@ -23,6 +23,10 @@ refit, with the same n, of points sampled from a spline whose parameter speed is
 in a nearby local minimum about 2e-5 m from the original instead of recovering it exactly; when the
 original's control points are evenly spaced along the curve the refit recovers it to better than 1e-6 m.
 """
+# One module over 600 lines on purpose (issue 12): the search over n (fit_search: fold repair, validity)
+# drives the fixed-n solver (_Setup, _fit_fixed) through its internals: it builds a _Setup for the
+# re-spacing repair and reads the pinned corners of the last solve from _LAST_PINNED. Split at that seam,
+# those would become a cross-module interface to shared mutable state.
 from __future__ import annotations
 
 import logging
