@@ -243,7 +243,8 @@ class Descender:
                     label = self.family_member(q)
         touching = {f: float(gap_s[f]) for f in range(len(gaps)) if abs(gaps[f]) < 1e-6 * self.L}
         pose, contacts = self.g.canonical_pose(q[:3], touching)
-        _, mults = self.g.canonical_pose(q[:3], {f: float(mu[f]) for f in touching})
+        # an infeasible start returns no multipliers (the kernel's mu is empty): none are reported
+        _, mults = self.g.canonical_pose(q[:3], {f: float(mu[f]) for f in touching if f < len(mu)})
         sigma_end = float(q[3])
         if status == "grasp":
             # arrived in the grasp's small neighbourhood, where closing converges to it: report the grasp

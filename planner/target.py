@@ -40,7 +40,7 @@ log = logging.getLogger(__name__)
 _progress = logging.getLogger("planner.progress")   # progress lines of the long steps (shown by the CLI)
 
 __all__ = ["TargetError", "CageSlice", "Plan", "cage_slice", "in_cage", "plan_target", "predict",
-           "rank_grasps", "PREDICTED", "OTHER_GRASP", "ESCAPES", "FINGER_ON_OBJECT", "OUTCOME_NAMES",
+           "rank_grasps", "NotCagedError", "PREDICTED", "OTHER_GRASP", "ESCAPES", "FINGER_ON_OBJECT", "OUTCOME_NAMES",
            "displaced_gripper_poses", "characteristic_length"]
 
 PREDICTED, OTHER_GRASP, ESCAPES, FINGER_ON_OBJECT = 0, 1, 2, 3
@@ -440,50 +440,47 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
         raise TargetError(f"the margins leave no opening between sigma_0 = {s0 * 1e3:.2f} mm and "
                           f"sigma_1 = {s1 * 1e3:.2f} mm (puncture_margin {puncture_margin}, "
                           f"sigma_max margin {sigma_max_margin * 1e3:.1f} mm)")
+    _check_neighbourhood(report, grasp_index, top)
     # the top opening first: the largest cage slice; if no cell of it clears the margin, none will lower down
     sigmas = s0 + (top - s0) * np.linspace(1.0 / n_sigma, 1.0, n_sigma)[::-1]
     dirs = _directions()
     centroid = tuple(contour.centroid)
-    cands = []
-    for sig in sigmas:
-        sl = cage_slice(report, grasp_index, float(sig), xy_step=xy_step)
-        cage = sl.in_cage
-        if not cage.any():
-            if not cands:
-                break
-            continue
-        dx, dy, dt = sl.steps
-        depth, (i0, j0, k0) = _cage_depth(cage, (dx, dy, Lc * dt))
-        flat = np.argsort(depth.ravel())[::-1][:400]
-        flat = flat[depth.ravel()[flat] > 0]
-        if not len(flat):
-            continue
-        a, b, c = np.unravel_index(flat, depth.shape)
-        ii, jj, kk = a + i0, b + j0, (c + k0) % cage.shape[2]
-        poses = np.c_[sl.x[ii], sl.y[jj], sl.theta[kk]]
-        # exact finger clearance of the deepest cells; keep those clearing the margin, best depth first
-        F = gripper.fingers(poses, np.full(len(poses), sig))
-        clr_all = contour.signed_distance(F.reshape(-1, 2))[0].reshape(len(poses), -1).min(axis=1)
-        keep = np.nonzero(clr_all >= margin)[0][:candidates_per_sigma]
-        # the grasp's own pose at this opening is always a candidate (so the plan is never worse than it)
-        gpose = np.asarray(g.grasp.pose)
-        g_clr = float(contour.signed_distance(gripper.fingers(gpose, sig))[0].min())
-        todo = [(tuple(float(v) for v in poses[q]), float(clr_all[q]), float(depth[a[q], b[q], c[q]])) for q in keep]
-        if g_clr >= margin:
-            todo.append((tuple(float(v) for v in gpose), g_clr, 2 * dx))
-        for pose, clr, dep in todo:
-            tol = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs, r_max=4 * dep + 4 * dx)
-            cands.append((tol, float(sig), pose, clr, sl))
-        if not cands:
-            break      # not even the top slice has a cell clearing the margin: the lower ones will not
+    h = xy_step if xy_step is not None else contour.size / 120
+    seen = _SearchStats()
+    cands = _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma, Lc, dirs, centroid, seen,
+                              lambda sig: cage_slice(report, grasp_index, sig, xy_step=xy_step), stop_early=True)
     if not cands:
+        # the cage may be too small for the grid (a parallel jaw's cage a few mm and degrees across is a handful
+        # of cells, split by the 6-connected labelling and below the components examined): the same search on
+        # local slices around the grasp, ``refine`` times finer in x, y and theta, at every opening
+        nt = max(24, int(round(gripper.symmetry_period / math.radians(2.0))))
+        reach = _LOCAL_REACH_CELLS * h
+        pose0 = g.grasp.pose
+        box = ((pose0[0] - reach, pose0[0] + reach), (pose0[1] - reach, pose0[1] + reach))
+        seen.local_step = h / refine
+        cands = _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma, Lc, dirs, centroid, seen,
+                                  lambda sig: cage_slice(report, grasp_index, sig, xy_step=h / refine,
+                                                         theta_steps=nt * refine, box=box), stop_early=False)
+        if cands:
+            log.info("grasp %d: no target on the cage slices (step %.2f mm); %d candidates on local slices of "
+                     "step %.2f mm", grasp_index, h * 1e3, len(cands), h / refine * 1e3)
+        refine_best = max(2, refine // 2)   # the local slices are refine times finer already
+    else:
+        refine_best = refine
+    if not cands:
+        where = f"cage slices of step {h * 1e3:.2f} mm and local ones of {h / refine * 1e3:.2f} mm"
+        if not seen.cage_cells:
+            raise TargetError(f"the cage of grasp {grasp_index} has no cell on the {where} at openings "
+                              f"{s0 * 1e3:.2f}-{top * 1e3:.2f} mm: too thin to place a target")
         raise TargetError(f"no target of grasp {grasp_index} keeps every finger {margin * 1e3:.1f} mm clear of the "
-                          "object inside the cage: reduce the margin or the finger radius")
+                          f"object inside the cage (the best of its deepest cage cells: {seen.best_clearance * 1e3:.2f} mm, "
+                          f"on the {where}): "
+                          "reduce the margin or the finger radius")
     # the best few on the coarse slices, re-measured on fine local slices
     cands.sort(key=lambda cnd: -cnd[0])
     best = None
     for tol0, sig, pose, clr, sl in cands[:3]:
-        tol, fine, reach = _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine)
+        tol, fine, reach = _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine_best)
         if best is None or tol > best[0]:
             best = (tol, sig, pose, clr, sl, fine)
     tol, sig, pose, clr, sl, fine = best
@@ -497,6 +494,95 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     return Plan(grasp_index=grasp_index, grasp=g, pose=pose, sigma_t=sig, tolerance=tol, tolerance_xy=tol_xy,
                 tolerance_theta=tol_th, clearance=clr, char_length=Lc, centroid=centroid, slice=sl,
                 fine_slice=fine, naive_tolerance=naive, candidates=tuple(c[:4] for c in cands[:10]))
+
+
+#: half-width of the local slices' box around the grasp (in steps of the coarse grid) when the cage slices hold
+#: no target: a cage the coarse grid cannot resolve is at most a few of its cells across
+_LOCAL_REACH_CELLS = 6
+
+
+@dataclass
+class _SearchStats:
+    """What a target search saw: cage cells on its slices and the best exact finger clearance among the deepest."""
+
+    cage_cells: int = 0
+    best_clearance: float = -math.inf
+    local_step: float | None = None
+
+
+def _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma, Lc, dirs, centroid,
+                      seen: _SearchStats, make_slice, stop_early: bool) -> list:
+    """Candidate targets (tolerance, sigma, pose, clearance, slice) on the slices ``make_slice(sigma)`` at each
+    opening of ``sigmas`` (highest first): the cage cells deepest in the (x, y, L_c theta) metric whose fingers
+    clear ``margin``, plus the grasp pose itself when it does. ``stop_early``: stop at the first slice with no
+    candidate when none was found above it (the cage slices are nested: a lower one is no wider)."""
+    g = report.grasps[grasp_index]
+    contour, gripper = report.contour, report.gripper
+    cands = []
+    for sig in sigmas:
+        sl = make_slice(float(sig))
+        cage = sl.in_cage
+        if not cage.any():
+            if not cands and stop_early:
+                break
+            continue
+        seen.cage_cells += int(cage.sum())
+        dx, dy, dt = sl.steps
+        depth, (i0, j0, k0) = _cage_depth(cage, (dx, dy, Lc * dt))
+        flat = np.argsort(depth.ravel())[::-1][:400]
+        flat = flat[depth.ravel()[flat] > 0]
+        if not len(flat):
+            continue
+        a, b, c = np.unravel_index(flat, depth.shape)
+        ii, jj, kk = a + i0, b + j0, (c + k0) % cage.shape[2]
+        poses = np.c_[sl.x[ii], sl.y[jj], sl.theta[kk]]
+        # exact finger clearance of the deepest cells; keep those clearing the margin, best depth first
+        F = gripper.fingers(poses, np.full(len(poses), sig))
+        clr_all = contour.signed_distance(F.reshape(-1, 2))[0].reshape(len(poses), -1).min(axis=1)
+        seen.best_clearance = max(seen.best_clearance, float(clr_all.max()))
+        keep = np.nonzero(clr_all >= margin)[0][:candidates_per_sigma]
+        # the grasp's own pose at this opening is always a candidate (so the plan is never worse than it)
+        gpose = np.asarray(g.grasp.pose)
+        g_clr = float(contour.signed_distance(gripper.fingers(gpose, sig))[0].min())
+        todo = [(tuple(float(v) for v in poses[q]), float(clr_all[q]), float(depth[a[q], b[q], c[q]])) for q in keep]
+        if g_clr >= margin:
+            todo.append((tuple(float(v) for v in gpose), g_clr, 2 * dx))
+        for pose, clr, dep in todo:
+            tol = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs, r_max=4 * dep + 4 * dx)
+            cands.append((tol, float(sig), pose, clr, sl))
+        if not cands and stop_early:
+            break      # not even the top slice has a cell clearing the margin: the lower ones will not
+    return cands
+
+
+class NotCagedError(TargetError):
+    """Closing from just above the grasp, a configuration joined to it by a free segment of openings, ends
+    outside its cage: the grasp is not a minimum of the opening in free space there (e.g. a finger on a
+    kink of the grown outline), so the report's cage around it does not exist."""
+
+
+def _check_neighbourhood(report: CagingReport, grasp_index: int, top: float) -> None:
+    """Raise NotCagedError when the closing descent from (grasp pose, sigma_0 + delta), delta = min(0.1 mm,
+    5 % of the usable cage depth), ends in neither the grasp nor its group at that opening, while the
+    segment of openings from the grasp up to it is free (so it lies in the grasp's component of free
+    space below sigma_0 + delta). A segment with a finger inside, or a descent without an answer, proves
+    nothing: the search goes on."""
+    g = report.grasps[grasp_index]
+    contour, gripper = report.contour, report.gripper
+    delta = min(1e-4, 0.05 * (top - g.sigma0))
+    pose = np.asarray(g.grasp.pose, float)
+    sig = g.sigma0 + delta * np.linspace(0.125, 1.0, 8)
+    F = gripper.fingers(np.repeat(pose[None], len(sig), axis=0), sig)
+    if contour.signed_distance(F.reshape(-1, 2))[0].min() < -1e-6 * contour.size:
+        return
+    res = Descender(contour, gripper, [x.grasp for x in report.grasps]).run(np.r_[pose, sig[-1]], {}, record=False)
+    if res.label == UNKNOWN:
+        return
+    ok = success_set(report, grasp_index, float(sig[-1])) | {grasp_index}
+    if res.label not in ok:
+        where = "outside (the gripper closes freely)" if res.label == OUTSIDE else f"in grasp {res.label}"
+        raise NotCagedError(f"grasp {grasp_index} has no cage: closing from {delta * 1e3:.2f} mm above it ends "
+                            f"{where}")
 
 
 def _cage_depth(cage: np.ndarray, sampling) -> tuple[np.ndarray, tuple[int, int, int]]:

@@ -246,11 +246,20 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
     reasons = []
     tries = order[:_MAX_TARGET_TRIES]
     if mod is not None:       # planner.target on every candidate grasp first
-        for k in tries:
+        # a grasp the target search finds uncaged at once (closing from just above it ends elsewhere: a spurious
+        # minimum, e.g. a finger on a kink of the grown outline; the parallel jaw's most persistent grasps often
+        # are) costs a descent, not a search: it does not use up one of the _MAX_TARGET_TRIES
+        not_caged = getattr(mod, "NotCagedError", ())
+        searched = 0
+        for k in order:
+            if searched >= _MAX_TARGET_TRIES:
+                break
             g = report.grasps[k]
             try:
                 ext = mod.plan_target(report, k)
             except ValueError as exc:   # TargetError: try the next grasp
+                if not isinstance(exc, not_caged):
+                    searched += 1
                 reasons.append(f"grasp {k}: {exc}")
                 log.info("planner.target gave no target for grasp %d: %s", k, exc)
                 continue

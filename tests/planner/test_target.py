@@ -230,3 +230,126 @@ def test_target_on_a_perceived_l_shape_has_a_real_tolerance():
     for q in poses:
         r = desc.run(np.r_[q, p.sigma_t], {})
         assert r.label == k or (r.label == -2 and abs(r.sigma - rep.grasps[k].sigma0) < 5e-5), (r.label, r.sigma)
+
+
+# ----------------------------------------------------------------------------- cages too small for the grid
+def _exact_clearance(report, pose, sigma) -> float:
+    return float(report.contour.signed_distance(report.gripper.fingers(np.asarray(pose), sigma))[0].min())
+
+
+def test_a_cage_the_grid_cannot_resolve_gets_a_target_on_local_slices():
+    """The peanut with the parallel jaw on a grid of L/15 (8.4 mm): no cage cell of any coarse slice clears the
+    0.5 mm margin (the old answer was "no target keeps every finger clear"), but the cage is wide: the local
+    slices around the grasp, 4 times finer, hold a target inside the cage (exact descent) with the fingers clear
+    and a tolerance that exact descents confirm."""
+    from planner.grippers import ParallelJawGripper
+    from planner.target import cage_slice, cage_top
+
+    r = analyze(peanut(), ParallelJawGripper(0.07, 0.15))
+    k = r.ranked(1e-3)[0]
+    g = r.grasps[k]
+    h = r.contour.size / 15
+    # the precondition: the coarse top slice (the largest) has no cage cell clearing the margin
+    s1 = cage_top(r, k)
+    top = min(s1 - 0.15 * (s1 - g.sigma0), r.gripper.sigma_max - 0.002)
+    sl = cage_slice(r, k, top, xy_step=h)
+    ii, jj, tt = np.nonzero(sl.in_cage)
+    coarse = [_exact_clearance(r, (sl.x[a], sl.y[b], sl.theta[c]), top) for a, b, c in zip(ii, jj, tt)]
+    assert max(coarse, default=-1.0) < 0.0005
+    p = plan_target(r, k, xy_step=h)
+    assert p.slice.steps[0] == pytest.approx(h / 4)
+    assert g.sigma0 < p.sigma_t < s1
+    assert in_cage(r, k, [p.pose + (p.sigma_t,)], method="descent")[0]
+    assert p.clearance >= 0.0005 and p.clearance == pytest.approx(_exact_clearance(r, p.pose, p.sigma_t))
+    assert p.tolerance > 0.5e-3
+    # displacements at 0.9 of the tolerance close into the grasp (exact descents)
+    d = _directions(20, seed=3)[26:]
+    disp = 0.9 * p.tolerance * d * np.array([1.0, 1.0, 1.0 / p.char_length])
+    poses = displaced_gripper_poses(p.pose, disp, p.centroid)
+    assert all(lab in p.success for lab in _exact_drain(r, poses, p.sigma_t))
+
+
+def test_the_error_says_whether_the_cage_was_unresolved_or_too_tight():
+    from planner.grippers import ParallelJawGripper
+
+    r = analyze(peanut(), ParallelJawGripper(0.07, 0.15))
+    k = r.ranked(1e-3)[0]
+    # fingers 5 mm clear: the cage is seen, and the best clearance found is said (below the margin)
+    with pytest.raises(TargetError, match=r"keeps every finger 5\.0 mm clear") as e:
+        plan_target(r, k, margin=0.005)
+    best = float(str(e.value).split("deepest cage cells: ")[1].split(" mm")[0])
+    assert 0.0 < best < 5.0
+
+
+def test_a_grasp_that_closing_leaves_is_not_caged():
+    """A made-up 'grasp' at grasp 0's pose 2 mm above its sigma_0 (free, inside grasp 0's cage, not a minimum):
+    closing from just above it ends in grasp 0, so it has no cage of its own: NotCagedError at once, no
+    slices. Grasp 0 itself still gets its target."""
+    import dataclasses
+
+    from planner.target import NotCagedError
+
+    r = analyze(pear(), EquilateralGripper(0.12))
+    g0 = r.grasps[0]
+    fake_cp = dataclasses.replace(g0.grasp, sigma=g0.sigma0 + 0.002)
+    assert _exact_clearance(r, fake_cp.pose, fake_cp.sigma) > 0
+    fake = dataclasses.replace(g0, grasp=fake_cp, puncture=None, escape=None)
+    r2 = dataclasses.replace(r, grasps=tuple(r.grasps) + (fake,))
+    k = len(r2.grasps) - 1
+    with pytest.raises(NotCagedError, match="ends in grasp 0"):
+        plan_target(r2, k)
+    assert plan_target(r2, 0).pose == plan_target(r, 0).pose
+
+
+@pytest.fixture(scope="module")
+def perceived_191_pj():
+    """The cell's perceived outline of corpus part random-191 (grown by the 5 mm finger radius) with the parallel
+    jaw: its deepest cage (three-finger grasp 0, 3.2 mm) is 3.6 x 3.0 mm and 11 degrees across at the top slice,
+    a handful of 1 mm / 2 degree cells; its four infinitely persistent two-finger grasps are spurious."""
+    from pathlib import Path
+
+    from planner.grippers import ParallelJawGripper
+    from planner.io import load_contour
+
+    c = load_contour(Path(__file__).parent / "data" / "perceived-random-191-pj.contour.json")
+    return analyze(c, ParallelJawGripper(0.07, 0.15))
+
+
+def test_perceived_parallel_jaw_part_gets_its_target(perceived_191_pj):
+    from planner.target import NotCagedError, cage_slice, cage_top
+
+    r = perceived_191_pj
+    order = r.ranked(1.15e-3)      # the cell's threshold for this outline: 3 x its 0.38 mm fit residual
+    assert order[:5] == [9, 10, 11, 12, 0]
+    for k in (10, 11, 12):          # closing from just above them ends elsewhere: rejected without slices
+        with pytest.raises(NotCagedError):
+            plan_target(r, k)
+    # grasp 1, a finger-thumb pinch at sigma_0 = 8.2 mm: its 2.1 mm of sigma are 0.44 mm of finger distance
+    # (d = sqrt(c^2 / 4 + sigma^2)); the cage is below the local slices' 0.26 mm too, and the error says so
+    with pytest.raises(TargetError, match="the cage of grasp 1 has no cell on the cage slices") as e:
+        plan_target(r, 1)
+    assert not isinstance(e.value, NotCagedError)
+    g = r.grasps[0]
+    s1 = cage_top(r, 0)
+    top = g.sigma0 + 0.85 * (s1 - g.sigma0)
+    assert not cage_slice(r, 0, top).in_cage.any()     # the default grid does not see the cage at all
+    p = plan_target(r, 0)
+    assert in_cage(r, 0, [p.pose + (p.sigma_t,)], method="descent")[0]
+    assert p.clearance >= 0.0005 and p.clearance == pytest.approx(_exact_clearance(r, p.pose, p.sigma_t))
+    assert p.tolerance > 0.4e-3
+    d = _directions(16, seed=5)[26:]
+    disp = 0.9 * p.tolerance * d * np.array([1.0, 1.0, 1.0 / p.char_length])
+    poses = displaced_gripper_poses(p.pose, disp, p.centroid)
+    assert all(lab in p.success for lab in _exact_drain(r, poses, p.sigma_t))
+
+
+def test_descent_from_an_infeasible_start_with_a_touching_finger(perceived_191_pj):
+    """Grasp 1 raised 0.3 mm at its pose puts the thumb 0.2 mm inside the part while finger 1 still touches:
+    the descent reports an infeasible start (it raised IndexError on the empty multipliers)."""
+    r = perceived_191_pj
+    g = r.grasps[1]
+    q = np.r_[g.grasp.pose, g.sigma0 + 3e-4]
+    d = r.contour.signed_distance(r.gripper.fingers(q[:3], q[3]))[0]
+    assert d.min() < -1e-4 and np.min(np.abs(d)) < 1e-9
+    res = Descender(r.contour, r.gripper, [x.grasp for x in r.grasps]).run(q, {}, record=False)
+    assert res.status == "infeasible-start" and res.label == -2 and res.multipliers == {}
