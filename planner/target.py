@@ -332,7 +332,7 @@ class Plan:
         still close into the grasp; tolerance_xy (m): pure translations; tolerance_theta (rad): pure rotations.
     clearance: smallest finger-to-contour distance at the target (m, point-finger contour: physical edge
         clearance for fingers of the contour's offset radius).
-    slice: the labelled cage slice at sigma_t used for predictions.
+    slice: the labelled cage slice at sigma_t used for predictions (a local one around the grasp when ``local``).
     """
 
     grasp_index: int
@@ -349,6 +349,7 @@ class Plan:
     fine_slice: CageSlice | None = field(default=None, repr=False)
     naive_tolerance: float = float("nan")
     candidates: tuple = ()
+    local: bool = False     # found on the local slices around the grasp: the default grid did not resolve the cage
 
     def drains(self, poses) -> np.ndarray:
         """Slice lookup for gripper poses at sigma_t: the fine local slice where it covers them, else the
@@ -447,6 +448,7 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     centroid = tuple(contour.centroid)
     h = xy_step if xy_step is not None else contour.size / 120
     seen = _SearchStats()
+    local = False
     cands = _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma, Lc, dirs, centroid, seen,
                               lambda sig: cage_slice(report, grasp_index, sig, xy_step=xy_step), stop_early=True)
     if not cands:
@@ -465,6 +467,7 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
             log.info("grasp %d: no target on the cage slices (step %.2f mm); %d candidates on local slices of "
                      "step %.2f mm", grasp_index, h * 1e3, len(cands), h / refine * 1e3)
         refine_best = max(2, refine // 2)   # the local slices are refine times finer already
+        local = bool(cands)
     else:
         refine_best = refine
     if not cands:
@@ -493,7 +496,7 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     naive = naive_tolerance(report, grasp_index, char_length=Lc, xy_step=xy_step, refine=refine)
     return Plan(grasp_index=grasp_index, grasp=g, pose=pose, sigma_t=sig, tolerance=tol, tolerance_xy=tol_xy,
                 tolerance_theta=tol_th, clearance=clr, char_length=Lc, centroid=centroid, slice=sl,
-                fine_slice=fine, naive_tolerance=naive, candidates=tuple(c[:4] for c in cands[:10]))
+                fine_slice=fine, naive_tolerance=naive, candidates=tuple(c[:4] for c in cands[:10]), local=local)
 
 
 #: half-width of the local slices' box around the grasp (in steps of the coarse grid) when the cage slices hold

@@ -208,6 +208,15 @@ def grasp_angle_tolerance(report: CagingReport, grasp: Grasp, sigma_tol: float,
     return hi
 
 
+def _target_plan(report: CagingReport, k: int, ext, config: PickConfig, t0: float) -> PickPlan:
+    """The PickPlan of planner.target's Plan ``ext`` for grasp ``k``."""
+    g = report.grasps[k]
+    atol = grasp_angle_tolerance(report, g, config.sigma_tolerance)
+    return PickPlan(k, g, tuple(float(v) for v in ext.pose), float(ext.sigma_t), g.sigma0, g.sigma1,
+                    float(ext.clearance), float(ext.tolerance), atol, "planner.target", report, ext,
+                    time.perf_counter() - t0, accept=frozenset(int(i) for i in ext.success))
+
+
 #: how many of the most persistent grasps plan_pick tries for a target before it gives up
 _MAX_TARGET_TRIES = 12
 
@@ -217,7 +226,9 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
 
     Grasps are tried by persistence (CagingReport.ranked: certified grasps whose cage is at least
     config.min_persistence deep, default max(1 mm, 3 x the outline's fit residual), deepest first); the
-    first that gives a target wins: planner.target.plan_target when available (config.target), else
+    first that gives a target wins (a target found only on planner.target's local slices, a cage too small
+    for its default grid, only when no other of the tries has one; a grasp planner.target finds uncaged at
+    once, NotCagedError, is not counted as a try): planner.target.plan_target when available (config.target), else
     the grasp pose opened to sigma0 + 0.5 (top - sigma0) with top the cage's top (planner.target.cage_top),
     below sigma_max - sigma_margin, fingers clear of the object. Raises _PlanError with a one-line reason."""
     t0 = time.perf_counter()
@@ -251,10 +262,10 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
         # are) costs a descent, not a search: it does not use up one of the _MAX_TARGET_TRIES
         not_caged = getattr(mod, "NotCagedError", ())
         searched = 0
+        local = None      # the first target found only on local slices (a cage the default grid does not resolve)
         for k in order:
             if searched >= _MAX_TARGET_TRIES:
                 break
-            g = report.grasps[k]
             try:
                 ext = mod.plan_target(report, k)
             except ValueError as exc:   # TargetError: try the next grasp
@@ -263,10 +274,19 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
                 reasons.append(f"grasp {k}: {exc}")
                 log.info("planner.target gave no target for grasp %d: %s", k, exc)
                 continue
-            atol = grasp_angle_tolerance(report, g, config.sigma_tolerance)
-            return PickPlan(k, g, tuple(float(v) for v in ext.pose), float(ext.sigma_t), g.sigma0, g.sigma1,
-                            float(ext.clearance), float(ext.tolerance), atol, "planner.target", report, ext,
-                            time.perf_counter() - t0, accept=frozenset(int(i) for i in ext.success))
+            searched += 1
+            if getattr(ext, "local", False):
+                # a cage a few grid cells across: its target is used only when no grasp's cage is resolved
+                # by the default grid (those are wider, their tolerances larger)
+                if local is None:
+                    local = (k, ext)
+                log.info("grasp %d: target only on local slices (tolerance %.2f mm); looking further", k,
+                         ext.tolerance * 1e3)
+                continue
+            return _target_plan(report, k, ext, config, t0)
+        if local is not None:
+            log.info("no grasp's cage is resolved by the default grid: the local target of grasp %d", local[0])
+            return _target_plan(report, local[0], local[1], config, t0)
         if config.target == "planner":
             raise _PlanError("no usable caging target: " + "; ".join(reasons))
     # the midpoint rule (config.target 'midpoint', or 'auto' when planner.target found no target)

@@ -51,3 +51,33 @@ def test_a_failed_target_search_uses_up_a_try(monkeypatch, peanut_state):
     with pytest.raises(PlanError, match="made to fail"):
         plan_pick(peanut_state, PJ, PickConfig(object="peanut", gripper=PJ, target="planner"))
     assert len(calls) == 1
+
+
+def _local_first(monkeypatch, n_local):
+    """plan_target marking the plans of the ``n_local`` most persistent grasps as found on local slices only."""
+    import dataclasses
+
+    real = target_mod.plan_target
+    calls = []
+
+    def fake(report, k, **kw):
+        calls.append(k)
+        p = real(report, k, **kw)
+        return dataclasses.replace(p, local=True) if k in report.ranked(1e-3)[:n_local] else p
+
+    monkeypatch.setattr(target_mod, "plan_target", fake)
+    return calls
+
+
+def test_a_target_on_local_slices_gives_way_to_a_resolved_cage(monkeypatch, peanut_state):
+    calls = _local_first(monkeypatch, 1)
+    p = plan_pick(peanut_state, PJ, PickConfig(object="peanut", gripper=PJ, target="planner"))
+    order = p.report.ranked(1e-3)
+    assert calls == order[:2] and p.grasp_index == order[1] and not p.external.local
+
+
+def test_a_target_on_local_slices_is_used_when_no_cage_is_resolved(monkeypatch, peanut_state):
+    calls = _local_first(monkeypatch, 99)
+    p = plan_pick(peanut_state, PJ, PickConfig(object="peanut", gripper=PJ, target="planner"))
+    order = p.report.ranked(1e-3)
+    assert calls == order[:12] and p.grasp_index == order[0] and p.external.local

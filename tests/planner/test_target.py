@@ -257,7 +257,8 @@ def test_a_cage_the_grid_cannot_resolve_gets_a_target_on_local_slices():
     coarse = [_exact_clearance(r, (sl.x[a], sl.y[b], sl.theta[c]), top) for a, b, c in zip(ii, jj, tt)]
     assert max(coarse, default=-1.0) < 0.0005
     p = plan_target(r, k, xy_step=h)
-    assert p.slice.steps[0] == pytest.approx(h / 4)
+    assert p.local and p.slice.steps[0] == pytest.approx(h / 4)
+    assert not plan_target(r, k).local       # the default grid resolves this cage
     assert g.sigma0 < p.sigma_t < s1
     assert in_cage(r, k, [p.pose + (p.sigma_t,)], method="descent")[0]
     assert p.clearance >= 0.0005 and p.clearance == pytest.approx(_exact_clearance(r, p.pose, p.sigma_t))
@@ -334,6 +335,7 @@ def test_perceived_parallel_jaw_part_gets_its_target(perceived_191_pj):
     top = g.sigma0 + 0.85 * (s1 - g.sigma0)
     assert not cage_slice(r, 0, top).in_cage.any()     # the default grid does not see the cage at all
     p = plan_target(r, 0)
+    assert p.local
     assert in_cage(r, 0, [p.pose + (p.sigma_t,)], method="descent")[0]
     assert p.clearance >= 0.0005 and p.clearance == pytest.approx(_exact_clearance(r, p.pose, p.sigma_t))
     assert p.tolerance > 0.4e-3
