@@ -6,7 +6,8 @@ left to the caller (without a display matplotlib falls back to a headless one by
 * ``tolerance_region.png``: per strategy, the predicted outcome of object displacements (dx, dy) at
   dtheta = 0 (the cage slice at the strategy's opening, from the first perceived scene), the tolerance
   circle, and every trial with |dtheta| below half a degree drawn at its effective displacement,
-  coloured by its observed outcome (a black ring: prediction and physics disagree);
+  coloured by its observed outcome (a black ring: prediction and physics disagree; a diamond: an uncertain
+  prediction, one the perceived outline's error can change);
 * ``confusion.png``: predicted against observed outcome per strategy and over all trials.
 
 Crashed trials (records with an ``error``) are no pick outcome: they are left out of every rate, count and
@@ -191,16 +192,19 @@ def plot_tolerance_region(records: Sequence[dict], maps: dict, out: str | Path, 
                 a = 2 * math.pi * i / len(group)
                 ox, oy = (ring * math.cos(a), ring * math.sin(a)) if len(group) > 1 else (0.0, 0.0)
                 col = CLASS_COLORS[r.get("observed_class", "failure")]
+                unc = bool((r.get("prediction") or {}).get("uncertain"))
                 ax.scatter([x * 1e3 + ox], [y * 1e3 + oy], s=22, c=[col], linewidths=1.0, zorder=3,
-                           edgecolors="k" if not r.get("agree") else "none")
+                           marker="D" if unc else "o", edgecolors="k" if not r.get("agree") else "none")
         lim = 1.05 * max(R, max([math.hypot(x, y) for x, y, _ in pts] + [1e-3])) * 1e3
         ax.set_xlim(-lim, lim)
         ax.set_ylim(-lim, lim)
         ax.set_aspect("equal")
         n_agree = sum(bool(r.get("agree")) for _, _, r in pts)
         n_succ = sum(r.get("observed") == "grasped-predicted" for _, _, r in pts)
+        n_unc = sum(bool((r.get("prediction") or {}).get("uncertain")) for _, _, r in pts)
         ax.set_title(f"{s}: {len(pts)} trials (|dtheta| < 0.5 deg), {n_succ} reached the grasp,\n"
-                     f"prediction agrees in {n_agree}", fontsize=8.5)
+                     f"prediction agrees in {n_agree}; {n_unc} uncertain (the outline's error can change them)",
+                     fontsize=8.5)
         ax.set_xlabel("object dx (mm, effective)")
         ax.set_ylabel("object dy (mm)")
     handles = [matplotlib.lines.Line2D([], [], ls="", marker="o", color=CLASS_COLORS[c], label=f"observed {c}")
@@ -208,6 +212,8 @@ def plot_tolerance_region(records: Sequence[dict], maps: dict, out: str | Path, 
     handles += [matplotlib.patches.Patch(color=CLASS_COLORS[c], alpha=0.35, label=f"predicted {c}")
                 for c in PREDICTED_CLASSES]
     handles += [matplotlib.lines.Line2D([], [], ls="", marker="o", mfc="w", mec="k", label="disagrees with prediction"),
+                matplotlib.lines.Line2D([], [], ls="", marker="D", mfc="0.6", mec="none",
+                                        label="uncertain prediction (diamond)"),
                 matplotlib.lines.Line2D([], [], ls="--", color="k", label="translation tolerance"),
                 matplotlib.lines.Line2D([], [], ls=":", color="k", label="tolerance ball radius")]
     fig.legend(handles=handles, loc="outside lower center", ncol=min(4, max(2, ncols + 1)), fontsize=7, frameon=False)
