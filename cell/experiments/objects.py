@@ -6,9 +6,10 @@ Written by :func:`cell.experiments.runner.run_experiment` when the trials span m
 * ``metrics.json`` gains ``"objects"``: per object the :func:`cell.experiments.results.headline` of its trials;
 * ``objects.csv``: one row per object and strategy: trials, crashed trials, success rate, success inside the
   tolerance ball and inside the predicted region (with their counts), agreement of prediction and physics,
-  the outcomes observed, the median predicted tolerance (mm) and the outline height planned on (mm);
-* ``objects.png``: per object, bars of the caging strategy's success, success inside the predicted region
-  and agreement (the trial counts on the bars);
+  the certain predictions, their agreement and the success inside the certain predicted region, the outcomes
+  observed, the median predicted tolerance (mm) and the outline height planned on (mm);
+* ``objects.png``: per object, bars of the caging strategy's success, success inside the predicted region,
+  agreement and the certain predictions' agreement (the trial counts on the bars);
 * ``objects/<object>/``: ``success_vs_displacement.png``, ``tolerance_region.png`` and ``confusion.png`` of
   that object's trials alone (as :mod:`cell.experiments.plots` draws them for the whole experiment).
 """
@@ -107,7 +108,8 @@ def _overview(records: Sequence[dict], out: Path, name: str) -> Path:
     objs = list(metrics)
     bars = [("success", "success_rate", "n", "tab:blue"),
             ("success inside the predicted region", "success_in_region", "n_in_region", "tab:green"),
-            ("prediction agrees with physics", "agreement", "n", "tab:gray")]
+            ("prediction agrees with physics", "agreement", "n", "tab:gray"),
+            ("certain predictions agree", "agreement_certain", "n_certain", "black")]
     fig, ax = plt.subplots(figsize=(max(7.0, 0.75 * len(objs) + 2.5), 4.8), layout="constrained")
     x = np.arange(len(objs))
     w = 0.8 / len(bars)
@@ -126,7 +128,7 @@ def _overview(records: Sequence[dict], out: Path, name: str) -> Path:
     ax.set_ylim(0, 1.12)
     ax.set_ylabel("fraction of the object's trials (caging target)")
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.25), ncol=3, frameon=False,
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.25), ncol=4, frameon=False,
               title="numbers on the bars: trials counted", title_fontsize=7)
     ax.set_title(f"{name}: per object", fontsize=10)
     path = out / OBJECTS_FIGURE
