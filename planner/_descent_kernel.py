@@ -14,7 +14,7 @@ Everything here works on plain arrays (metres, radians, object frame):
 The descent is documented in :mod:`planner.descent`; this module only holds the number crunching.
 """
 # One module over 600 lines on purpose (issue 12): a single numba compilation unit. The jitted functions
-# call each other (descend_kernel -> _constraints -> feet -> _cubic_roots01 ...), and numba's on-disk cache
+# call each other (descend_kernel -> constraints -> feet -> _cubic_roots01 ...), and numba's on-disk cache
 # (cache=True) checks only the source file of the function it compiled, so a callee moved to another file
 # could change without invalidating its callers' cached machine code.
 from __future__ import annotations
@@ -355,7 +355,7 @@ def qp_step(G, d, m, lin, Minv, tau, dq, mu):
 
 
 @njit(cache=True)
-def _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
+def constraints(q, A, B, C, boxes, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
                  gaps, gap_s, F, Fs):
     """Linearised non-penetration rows at q: for each finger, its local feet facing it within
     ``window`` of its distance; row G . dq >= -d with d the distance to the foot's tangent line.
@@ -480,7 +480,7 @@ def _finger_move(F, Fs, q, dq, f):
 
 @njit(cache=True)
 def _workspace(k):
-    """Arrays _constraints fills for k fingers: rows G, d, owner, foot_s; per finger gaps, gap_s, F, Fs."""
+    """Arrays constraints fills for k fingers: rows G, d, owner, foot_s; per finger gaps, gap_s, F, Fs."""
     nrow = k * (MAX_FEET + 1) + 1
     return (np.zeros((nrow, 4)), np.zeros(nrow), np.zeros(nrow, np.int64), np.zeros(nrow), np.zeros(k), np.zeros(k),
             np.zeros((k, 2)), np.zeros((k, 2)))
@@ -522,7 +522,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
     q = q0.copy()
     path[0] = q
     # start: restore contacts the caller placed on the curve (tiny violations)
-    m = _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
+    m = constraints(q, A, B, C, boxes, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
                      gaps, gap_s, F, Fs)
     for _it in range(6):
         worst = 0.0
@@ -534,7 +534,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
             break
         for v in range(4):
             q[v] += dq[v]
-        m = _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
+        m = constraints(q, A, B, C, boxes, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
                          gaps, gap_s, F, Fs)
     worst = 0.0
     for f in range(k):
@@ -566,7 +566,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
         if hit >= 0:
             code = hit
             break
-        m = _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol, G, d,
+        m = constraints(q, A, B, C, boxes, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol, G, d,
                          owner, foot_s, gaps, gap_s, F, Fs)
         # the current configuration is accepted (every finger within pen_tol of free): a contact a hair inside
         # counts as touching, or the QP would spend the step pushing it out, raising sigma at small steps
@@ -609,7 +609,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
         # second-order correction: project back onto the linearised free space at the trial point,
         # never above the current sigma
         for soc in range(4):
-            m2 = _constraints(qt, A, B, C, boxes, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol,
+            m2 = constraints(qt, A, B, C, boxes, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol,
                               G2, d2, owner2, foot2, gaps2, gap_s2, F, Fs)
             worst = 0.0
             for f in range(k):
@@ -618,7 +618,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
                 # and the straight segment between q and qt: its midpoint must be free too
                 for v in range(4):
                     qm[v] = 0.5 * (q[v] + qt[v])
-                _constraints(qm, A, B, C, boxes, corners, table, sig0, dsig, active_tol, active_tol,
+                constraints(qm, A, B, C, boxes, corners, table, sig0, dsig, active_tol, active_tol,
                              Gm, dm, ownm, footm, gapsm, gap_sm, Fm, Fsm)
                 mid_ok = True
                 for f in range(k):
@@ -672,7 +672,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
                 # no step is accepted: a point where the best step within 1e-3 L would lower sigma by less than
                 # 1e-11 L (slope 1e-8, e.g. a finger in a wedge while another sits on the penetration
                 # tolerance, so that every step, however small, is rejected) is a minimum, not a stall
-                m = _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, 2e-3 * L, active_tol, G, d, owner,
+                m = constraints(q, A, B, C, boxes, corners, table, sig0, dsig, 2e-3 * L, active_tol, G, d, owner,
                                  foot_s, gaps, gap_s, F, Fs)
                 for r in range(m):
                     if d[r] < 0.0:
@@ -681,7 +681,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
                     code = CODE_CONVERGED
                 break
     # final state
-    m = _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, active_tol, active_tol, G, d, owner, foot_s,
+    m = constraints(q, A, B, C, boxes, corners, table, sig0, dsig, active_tol, active_tol, G, d, owner, foot_s,
                      gaps, gap_s, F, Fs)
     qp_step(G, d, m, lin, Minv, 1e-6 * L, dq, mu)
     mu_f = np.zeros(k)
@@ -702,7 +702,7 @@ def min_gap_along(qa, dq, m, A, B, C, boxes, corners, table, sig0, dsig):
         t = i / m
         for v in range(4):
             q[v] = qa[v] + t * dq[v]
-        _constraints(q, A, B, C, boxes, corners, table, sig0, dsig, 0.0, 0.0, G, d, owner, foot_s,
+        constraints(q, A, B, C, boxes, corners, table, sig0, dsig, 0.0, 0.0, G, d, owner, foot_s,
                      gaps, gap_s, F, Fs)
         for f in range(k):
             if gaps[f] < worst:

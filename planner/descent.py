@@ -292,7 +292,7 @@ class Descender:
         gaps, gs = np.zeros(k), np.zeros(k)
         G = np.zeros((k * K.MAX_FEET + 1, 4))
         d, own, fs = np.zeros(len(G)), np.zeros(len(G), np.int64), np.zeros(len(G))
-        K._constraints(q, self._A, self._B, self._C, self._boxes, self.corners, self._table, self._sig0, self._dsig,
+        K.constraints(q, self._A, self._B, self._C, self._boxes, self.corners, self._table, self._sig0, self._dsig,
                        1e-9, 1e-9, G, d, own, fs, gaps, gs, np.zeros((k, 2)), np.zeros((k, 2)))
         return gaps, gs
 
