@@ -20,6 +20,7 @@ from cell.sim.disturbance import (
     cell_envelope,
     envelope_outcome_code,
     fit_offsets,
+    outline_error_reasons,
     plan_envelope_step,
 )
 
@@ -202,20 +203,15 @@ def predict_outcome(plans: Plans, strategy: str, d_eff, env=None, outline_error:
 
 
 def _perception_check(plans, strategy, d_eff, env, basis, code, c_raw, margin, eps) -> dict:
-    """Whether the perceived outline's error ``eps`` (m) can change the prediction (see predict_outcome)."""
+    """Whether the perceived outline's error ``eps`` (m) can change the prediction (see predict_outcome; the rule
+    is cell.sim.disturbance.outline_error_reasons, a single pick's too)."""
     from cell.sim.disturbance import Envelope
 
     reasons = []
-    if eps > 0 and -eps < c_raw < max(eps, margin):
-        reasons.append(f"a finger passes {c_raw * 1e3:+.2f} mm from the perceived outline, within its error "
-                       f"{eps * 1e3:.2f} mm")
     if eps > 0:
         grown = Envelope(push=eps) if env is None or env.zero else dataclasses.replace(env, push=env.push + eps)
         code_grown = _envelope_prediction(plans, strategy, d_eff, grown, basis, margin=0.0)["code"]
-        if code_grown != code:
-            from planner.target import OUTCOME_NAMES
-
-            reasons.append(f"{OUTCOME_NAMES[code_grown]} within the outline's error of the displacement")
+        reasons = outline_error_reasons(code, c_raw, margin, eps, code_grown)
     return {"uncertain": bool(reasons), "uncertain_reasons": reasons, "outline_error_mm": eps * 1e3}
 
 

@@ -45,7 +45,9 @@ class PickResult:
     displacement (None without planner.target). prediction: what it assumed: ``model`` 'displacement' (the
     cage slice at the target's opening for the displacement alone) or 'displacement + envelope' (the bench
     added the vibration's and pushes' displacement envelope, cell.sim.disturbance.caging_outcome, whose
-    details it holds). object_poses: the object's true link pose (x, y, theta, z)
+    details it holds); a simulated pick adds ``uncertain``, ``uncertain_reasons`` and ``outline_error_mm``
+    (cell.sim.disturbance.caging_certainty: whether the perceived outline's error bound can change it).
+    object_poses: the object's true link pose (x, y, theta, z)
     at 'perception', after the 'displacement', after 'closing' and after the 'lift' (simulator truth).
     run: the PipelineRun (stage products, frames). log: the recorded run (cell.bench.recording.RunLog) when
     one was kept; checks: the commissioning checks (cell.bench.commissioning.Check) computed from it."""
@@ -133,7 +135,9 @@ class PickResult:
                         f"{env['shake_hi_mm']:+.2f} mm, pushes {env['push_mm']:.2f} mm)")
             else:
                 what = "the displacement"
-            out.append(f"planner prediction for {what}: {self.predicted_outcome}")
+            unc = (self.prediction or {}).get("uncertain_reasons") or []
+            note = f" (uncertain: {'; '.join(unc)})" if unc else ""
+            out.append(f"planner prediction for {what}: {self.predicted_outcome}{note}")
         rt = self.timings.get("physics_s")
         rtf = f", real-time factor {self.timings.get('physics_sim_s', 0.0) / rt:.1f}x" if rt else ""
         out.append(f"wall time {self.wall_s:.2f} s, sim time {self.sim_s:.2f} s{rtf}")

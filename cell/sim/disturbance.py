@@ -48,6 +48,7 @@ Units: m, s, kg, N, rad (world = table frame); the record's ``*_mm`` fields are 
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -346,11 +347,12 @@ def fit_offsets(make, step: float) -> tuple[np.ndarray, float]:
     return offs, step
 
 
-def caging_outcome(plan, contour, gripper, displacement, env: Envelope | None) -> dict:
+def caging_outcome(plan, contour, gripper, displacement, env: Envelope | None,
+                   margin: float = ENVELOPE_CLEARANCE) -> dict:
     """The caging target's predicted outcome for ``displacement`` (dx, dy, dtheta; m, m, rad, object
     frame) plus the disturbance's envelope ``env``: the set test of the module doc on the cage slice of
     ``plan`` (a planner.target.Plan of the planner's ``contour`` and ``gripper``) at its opening, every finger
-    ENVELOPE_CLEARANCE clear of the perceived outline.
+    ``margin`` (m, default ENVELOPE_CLEARANCE) clear of the perceived outline.
     Returns {"code", "outcome" (planner.target's name), "samples", "step_mm", "min_clearance_mm",
     "envelope" (env.to_dict())}; with a zero envelope the cage slice's own answer for the displacement."""
     d0 = np.asarray(displacement, dtype=float)
@@ -363,10 +365,47 @@ def caging_outcome(plan, contour, gripper, displacement, env: Envelope | None) -
     D[:, :2] += offs
     poses = displaced_gripper_poses(plan.pose, D, tuple(float(v) for v in contour.centroid))
     clr = contour.signed_distance(gripper.fingers(poses, plan.sigma_t))[0].min(axis=-1)
-    codes = np.where(clr - ENVELOPE_CLEARANCE <= 0, 3, predict(plan, D)).astype(np.int64)
+    codes = np.where(clr - margin <= 0, 3, predict(plan, D)).astype(np.int64)
     code = envelope_outcome_code(codes)
     return {"code": code, "outcome": OUTCOME_NAMES.get(code, str(code)), "samples": int(len(offs)),
             "step_mm": step * 1e3, "min_clearance_mm": float(clr.min()) * 1e3, "envelope": env.to_dict()}
+
+
+def outline_error_reasons(code: int, clearance: float, margin: float, error: float, code_grown: int) -> list[str]:
+    """Why the perceived outline's error bound ``error`` (m) can change a prediction ``code`` (empty: it cannot):
+    a finger passes ``clearance`` (m, the smallest over the displacement and envelope) within the error of the
+    outline (-error < clearance < max(error, the set test's finger ``margin``)), or the set grown by a disc of
+    radius ``error`` (raw finger test) gives ``code_grown`` != code. The one rule of a single pick's and an
+    experiment's prediction."""
+    reasons = []
+    if error > 0 and -error < clearance < max(error, margin):
+        reasons.append(f"a finger passes {clearance * 1e3:+.2f} mm from the perceived outline, within its error "
+                       f"{error * 1e3:.2f} mm")
+    if error > 0 and code_grown != code:
+        reasons.append(f"{OUTCOME_NAMES.get(code_grown, str(code_grown))} within the outline's error of the "
+                       "displacement")
+    return reasons
+
+
+def caging_certainty(plan, contour, gripper, displacement, env: Envelope | None, error: float) -> dict:
+    """Whether the perceived outline's error bound ``error`` (m) can change :func:`caging_outcome`'s prediction
+    (:func:`outline_error_reasons`): {"uncertain", "uncertain_reasons", "outline_error_mm"}."""
+    d0 = np.asarray(displacement, dtype=float)
+    res = caging_outcome(plan, contour, gripper, d0, env)
+    code = res["code"]
+    zero = env is None or env.zero
+    if zero:
+        pose = displaced_gripper_poses(plan.pose, [d0], tuple(float(v) for v in contour.centroid))
+        clearance = float(contour.signed_distance(gripper.fingers(pose, plan.sigma_t))[0].min())
+        margin = 0.0
+    else:
+        clearance, margin = res["min_clearance_mm"] * 1e-3, ENVELOPE_CLEARANCE
+    reasons = []
+    if error > 0:
+        grown = Envelope(push=error) if zero else dataclasses.replace(env, push=env.push + error)
+        code_grown = caging_outcome(plan, contour, gripper, d0, grown, margin=0.0)["code"]
+        reasons = outline_error_reasons(code, clearance, margin, error, code_grown)
+    return {"uncertain": bool(reasons), "uncertain_reasons": reasons, "outline_error_mm": error * 1e3}
 
 
 def cell_envelope(config, cell) -> Envelope | None:

@@ -52,11 +52,12 @@ from cell.core.frames import planar_apply as _apply
 from cell.core.interfaces import PHASES
 from cell.core.util import report_jsonable
 from cell.pipeline.evaluate import GraspEvaluation, motion_since_perception
+from cell.pipeline.perception import outline_error_bound
 from cell.pipeline.plan import PerceptionState, PickPlan
 from cell.pipeline.run import PickResult, PipelineRun, run_pipeline
 from cell.sim.cell import Cell, apply_displacement, build_cell
 from cell.sim.devices import CONTACT_CHANNELS
-from cell.sim.disturbance import caging_outcome, cell_envelope
+from cell.sim.disturbance import caging_certainty, caging_outcome, cell_envelope
 from cell.sim.render import render
 
 log = logging.getLogger(__name__)
@@ -170,6 +171,16 @@ def _predict_with_disturbance(cell: Cell, config: PickConfig, run: PipelineRun) 
     run.prediction = {"model": "displacement + envelope", "displacement": list(config.displacement), **res}
 
 
+def _prediction_certainty(cell: Cell, config: PickConfig, run: PipelineRun) -> None:
+    """Whether the perceived outline's error bound (cell.pipeline.perception.outline_error_bound) can change
+    the prediction on ``run`` (cell.sim.disturbance.caging_certainty): added to ``run.prediction``."""
+    report = run.plan.report
+    error = outline_error_bound(run.state.perception, cell.calibration)
+    env = cell_envelope(config, cell)
+    run.prediction = {**(run.prediction or {}), **caging_certainty(run.plan.external, report.contour, report.gripper,
+                                                                    config.displacement, env, error)}
+
+
 def run_pick(config: PickConfig, keep_log: bool = False) -> PickResult:
     """Run one pick in the simulated cell (see the module doc). Never raises for a failed run: faults
     become outcomes. ``keep_log`` (or ``config.record``, a path the log is written to) records the run's
@@ -197,6 +208,8 @@ def run_pick(config: PickConfig, keep_log: bool = False) -> PickResult:
             if name == "planned":
                 if config.vibration.active and run.plan.external is not None:
                     _predict_with_disturbance(cell, config, run)
+                if run.predicted is not None and run.plan.external is not None:
+                    _prediction_certainty(cell, config, run)
                 apply_displacement(cell, run.plan.report.contour.centroid, config.displacement)
             elif name == "closed" and record:      # the second decision point: the grasp is judged here
                 cell.closed_frame = render(cell.sim, cell.calibration)

@@ -273,6 +273,29 @@ def test_a_single_picks_envelope_prediction_is_the_experiments(pear_plans):
             assert one["min_clearance_mm"] == pytest.approx(exp["envelope"]["min_clearance_mm"])
 
 
+def test_a_single_picks_certainty_is_the_experiments(pear_plans):
+    """cell.sim.disturbance.caging_certainty (what run_pick reports) flags the same predictions uncertain, for the
+    same reasons, as the experiment's caging prediction with the same outline error: with and without an
+    envelope, across the cage's edge."""
+    from cell.experiments.predict import predict_outcome
+    from cell.sim.disturbance import caging_certainty
+
+    plans, plan = pear_plans
+    report = plans.caging.report
+    t = plan.tolerance
+    flags = set()
+    for m in (0.0, 0.6, 0.9, 1.0, 1.1, 1.5):
+        d = (m * t, 0.0, 0.0)
+        for env in (None, _shake(0.3 * plan.tolerance_xy, 0.4)):
+            for eps in (0.0, 4e-4, 8e-4):
+                one = caging_certainty(plan, report.contour, report.gripper, d, env, eps)
+                exp = predict_outcome(plans, "caging", d, env, outline_error=eps)
+                assert (one["uncertain"], one["uncertain_reasons"]) == (exp["uncertain"], exp["uncertain_reasons"])
+                assert one["outline_error_mm"] == pytest.approx(eps * 1e3)
+                flags.add(one["uncertain"])
+    assert flags == {False, True}
+
+
 # ----------------------------------------------------------------------------------------------- end to end
 def test_trials_record_what_the_prediction_assumed():
     """Two cell trials (pear, caging, seed 0): no vibration keeps the displacement-only prediction; a 4 mm
