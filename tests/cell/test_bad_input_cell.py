@@ -198,7 +198,8 @@ def test_crashed_trials_are_counted_apart_and_left_out_of_every_rate(tmp_path):
     assert h["strategies"]["caging"]["success_rate"] == 0.75 and h["agreement"] == 0.75
     assert h["strategies"]["direct"] == {"n": 0, "errors": 1, "success_rate": None, "n_in_ball": 0,
                                          "success_in_ball": None, "n_in_region": 0, "success_in_region": None,
-                                         "agreement": None}
+                                         "n_in_certain_region": 0, "success_in_certain_region": None,
+                                         "agreement": None, "n_certain": 0, "agreement_certain": None}
     assert "none" not in h["agreement_by_basis"]                            # crashes have no prediction basis
     got = list(csv.DictReader(open(ex.write_summary(recs, tmp_path / "s.csv", [0.0, 1.0], "tolerance"))))
     assert sum(int(g["n"]) + int(g["errors"]) for g in got) == len(recs)
