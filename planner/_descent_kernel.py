@@ -539,6 +539,8 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
     worst = 0.0
     for f in range(k):
         worst = min(worst, gaps[f])
+    for v in range(4):          # the path starts where the descent does: at the restored start
+        path[0, v] = q[v]
     if worst < -1e-6 * L:
         return CODE_INFEASIBLE, q, 0, path[:npath], npath, mu[:0], gaps, gap_s
     slow_ref = q[3]

@@ -160,8 +160,11 @@ class Descender:
     ``length_scale``: L of the metric (default the contour size, m)."""
 
     def __init__(self, contour: Contour, gripper: Gripper, grasps: list[CriticalPoint],
-                 length_scale: float | None = None, others: list[CriticalPoint] = ()):
+                 length_scale: float | None = None, others: list[CriticalPoint] = (), reuse: bool = False):
         self.c = contour
+        # reuse: keep every descent's kernel output and reuse it after set_grasps when it is provably the same
+        # (see _kernel); for the topological check, whose rounds rerun the same starts with more grasps
+        self._runs: dict | None = {} if reuse else None
         self.g = gripper
         self.L = contour.size if length_scale is None else float(length_scale)
         a, b, c = contour.coefficients
@@ -227,9 +230,7 @@ class Descender:
         """Descend from q0 = (x, y, theta, sigma). ``active0`` (the fingers the caller believes touch)
         is accepted for compatibility and not needed: contacts are found on the curve."""
         q0 = np.asarray(q0, float).copy()
-        code, q, steps, path, npath, mu, gaps, gap_s = K.descend_kernel(
-            q0, self._A, self._B, self._C, self._boxes, self.corners, self._table, self._sig0, self._dsig, self.L,
-            self._gq6, self._period, self.sigma_out, int(max_steps), bool(record))
+        code, q, steps, path, npath, mu, gaps, gap_s = self._kernel(q0, int(max_steps), bool(record))
         if code >= 0:
             label, status = int(code), "grasp"
         elif code == K.CODE_OUTSIDE:
@@ -256,6 +257,49 @@ class Descender:
         return DescentResult(label=label, pose=tuple(float(x) for x in pose), sigma=sigma_end,
                              contacts=contacts or {}, path=p, steps=int(steps), status=status,
                              multipliers=mults or {}, q_end=tuple(float(x) for x in q))
+
+    def _kernel(self, q0: np.ndarray, max_steps: int, record: bool):
+        """K.descend_kernel from q0 with the known grasps. With ``reuse``, a start already descended is answered
+        from its kept output when that output cannot differ: the grasps then known are the first rows of today's
+        (same neighbourhoods), the outside level is the same, and no configuration the descent visited (its
+        path, the restored start first) lies in or near a grasp added since. The grasps enter the kernel only
+        through those two tests, so the answer is the kernel's own, bit for bit."""
+        if self._runs is None:
+            return K.descend_kernel(q0, self._A, self._B, self._C, self._boxes, self.corners, self._table,
+                                    self._sig0, self._dsig, self.L, self._gq6, self._period, self.sigma_out,
+                                    max_steps, record)
+        key = (q0.tobytes(), max_steps)
+        kept = self._runs.get(key)
+        if kept is not None and self._still_valid(*kept[:2], kept[2][3]):
+            out = kept[2]
+        else:
+            out = K.descend_kernel(q0, self._A, self._B, self._C, self._boxes, self.corners, self._table,
+                                   self._sig0, self._dsig, self.L, self._gq6, self._period, self.sigma_out,
+                                   max_steps, True)
+            self._runs[key] = (self._gq6, self.sigma_out, out)
+        if record:
+            return out
+        code, q, steps, path, npath, mu, gaps, gap_s = out
+        return code, q, steps, path[:0], 0, mu, gaps, gap_s
+
+    def _still_valid(self, gq6: np.ndarray, sigma_out: float, path: np.ndarray) -> bool:
+        if gq6 is self._gq6:
+            return True
+        n = len(gq6)
+        if sigma_out != self.sigma_out or len(self._gq6) < n or not np.array_equal(self._gq6[:n], gq6):
+            return False
+        new = self._gq6[n:]
+        if not len(new) or not len(path):
+            return bool(len(path))
+        eps = 1e-9 * self.L          # "near" a new grasp: a margin over the kernel's strict tests
+        ds = path[:, None, 3] - new[None, :, 3]
+        th = path[:, None, 2] % self._period
+        dth = np.abs(th - new[None, :, 2])
+        dth = np.minimum(dth, self._period - dth)
+        dist = np.sqrt((path[:, None, 0] - new[None, :, 0]) ** 2 + (path[:, None, 1] - new[None, :, 1]) ** 2
+                       + (self.L * dth) ** 2)
+        near = (ds >= -1e-9 * self.L - eps) & (ds <= new[None, :, 5] + eps) & (dist < new[None, :, 4] + eps)
+        return not bool(near.any())
 
     def free_path(self, qa, qb, step: float = 1e-3) -> bool:
         """True when the straight path between configurations qa and qb (theta difference wrapped to the

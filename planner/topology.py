@@ -203,7 +203,7 @@ def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPo
     L = contour.size
     known = list(grasps)
     found = [False] * len(known)
-    desc = Descender(contour, gripper, known, others=candidates)
+    desc = Descender(contour, gripper, known, others=candidates, reuse=True)
     probes: list = []
     for round_ in range(max_rounds):
         desc.set_grasps(known, candidates)
