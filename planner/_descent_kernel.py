@@ -518,7 +518,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
     h = 2e-3 * L
     tau = 2e-3 * L
     npath = 1 if record else 0
-    path = np.zeros((max_steps + 1 if record else 1, 4))
+    path = np.zeros((min(max_steps + 1, 256) if record else 1, 4))      # grown by doubling as needed
     q = q0.copy()
     path[0] = q
     # start: restore contacts the caller placed on the curve (tiny violations)
@@ -654,6 +654,10 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
             for v in range(4):
                 q[v] = qt[v]
             if record:
+                if npath >= path.shape[0]:
+                    grown = np.zeros((2 * path.shape[0], 4))
+                    grown[:npath] = path[:npath]
+                    path = grown
                 path[npath] = q
                 npath += 1
             h = min(1.6 * h, hmax)

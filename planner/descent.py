@@ -276,6 +276,7 @@ class Descender:
             out = K.descend_kernel(q0, self._A, self._B, self._C, self._boxes, self.corners, self._table,
                                    self._sig0, self._dsig, self.L, self._gq6, self._period, self.sigma_out,
                                    max_steps, True)
+            out = (*out[:3], out[3].copy(), *out[4:])    # the path's own rows, not a view of the kernel's buffer
             self._runs[key] = (self._gq6, self.sigma_out, out)
         if record:
             return out
