@@ -301,7 +301,8 @@ def _parse(data, path: Path | None, where: str, base: Path) -> Scenario:
     pick_from.update(o)
 
     # ---- [expect]
-    expect = _expectation(TABLES["expect"].read(section("expect"), "[expect]"), section("expect"))
+    ex = section("expect")
+    expect = _expectation(TABLES["expect"].read(ex, "[expect]"), ex)
     if expect.golden is not None:
         gp = Path(expect.golden)
         gp = gp if gp.is_absolute() else base / gp

@@ -1,6 +1,6 @@
 """Keys of configuration files that set fields of the pick configuration (cell.core.schema's rules, applied
 with the file's key path): :class:`Key`, :func:`read_keys`, :func:`build`, and the tables scenario files and
-experiment configs share (a vibration, in degrees; a gripper).
+experiment configs share (a vibration, in degrees; the gripper table is cell.core.config.GRIPPER_TABLE).
 
 Files give angles in degrees (``direction_deg``, ``yaw_deg``, the last entry of a pose); the dataclasses hold
 radians. A key's own rule checks the file's value, its conversion gives the field's value, and the field's
@@ -13,10 +13,10 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from cell.core.config import GRIPPER_TABLE, Vibration
+from cell.core.config import Vibration
 from cell.core.schema import ConfigError, Rule, Table, key_path, number, repath, rule_of
 
-__all__ = ["Key", "deg", "deg_last", "read_keys", "build", "VIBRATION_KEYS", "VIBRATION_TABLE", "GRIPPER_TABLE"]
+__all__ = ["Key", "deg", "deg_last", "read_keys", "build", "VIBRATION_KEYS", "VIBRATION_TABLE"]
 
 
 def deg(v: float) -> float:

@@ -116,7 +116,6 @@ def parse_experiment(data: Mapping, *, where: str = "", base_dir: str | os.PathL
 def _parse(data: Mapping, base_dir, source: str) -> Experiment:
     from cell.core.config import PickConfig
 
-    _TOP.check_keys(data, "")
     top = _TOP.read(data, "")
     sections = {k: (data[k] if k in data else {}) for k in ("grid", "displacement", "strategy", "pick", "run",
                                                              "summary")}

@@ -387,11 +387,13 @@ def outline_error_reasons(code: int, clearance: float, margin: float, error: flo
     return reasons
 
 
-def caging_certainty(plan, contour, gripper, displacement, env: Envelope | None, error: float) -> dict:
+def caging_certainty(plan, contour, gripper, displacement, env: Envelope | None, error: float,
+                     outcome: Mapping | None = None) -> dict:
     """Whether the perceived outline's error bound ``error`` (m) can change :func:`caging_outcome`'s prediction
-    (:func:`outline_error_reasons`): {"uncertain", "uncertain_reasons", "outline_error_mm"}."""
+    (:func:`outline_error_reasons`): {"uncertain", "uncertain_reasons", "outline_error_mm"}. ``outcome``: that
+    prediction when the caller has it already (caging_outcome's dict for the same arguments)."""
     d0 = np.asarray(displacement, dtype=float)
-    res = caging_outcome(plan, contour, gripper, d0, env)
+    res = outcome if outcome is not None and "code" in outcome else caging_outcome(plan, contour, gripper, d0, env)
     code = res["code"]
     zero = env is None or env.zero
     if zero:
