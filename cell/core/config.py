@@ -48,7 +48,8 @@ from planner.io import load_contour
 __all__ = [
     "Outcome", "SETUP_FAILURES", "Fault", "ConfigError", "Vibration", "PickConfig", "ObjectSpec", "CellLayout",
     "GRIPPER_DEFAULTS", "PARK_Q", "IIWA_VELOCITY_LIMITS", "MESH_MARGIN", "LIFT_RATIO", "PART_MARGIN", "PART_OUTLINE_FRACTION",
-    "FORCE_LIMIT", "PART_CLOSING_FORCE", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE", "CAMERA_MOUNT_BASE",
+    "PART_OUTLINE_RETRY_FRACTIONS", "FORCE_LIMIT", "PART_CLOSING_FORCE", "TABLE_TOP_Z", "TABLE_CENTRE", "ROBOT_BASE",
+    "CAMERA_MOUNT_BASE",
     "make_gripper_params", "object_contour", "gui_available",
 ]
 
@@ -106,6 +107,12 @@ PART_MARGIN = 0.0001
 #: the fingertip height chosen for a 3-D part: this fraction of its perceived height (at least
 #: PickConfig.fingertip_height); the slab above it is the outline planned on
 PART_OUTLINE_FRACTION = 0.3
+#: the other fractions of a 3-D part's height tried, in this order, when the grasp chosen on the default slab
+#: has a shallow contact (PickConfig.min_contact_wall) or no plan. Only higher slabs: fingertips at 12 %
+#: or 20 % of the height picked 9-11 of 19 library parts against 13 at 30 %, and the teddy's slab at 20 %
+#: (every contact on a wall) closed 2.6 mm below its sigma_0 (the rounded body's low slab is wider than what
+#: the fingers meet)
+PART_OUTLINE_RETRY_FRACTIONS = (0.4, 0.5)
 #: the finger drive's force cap (N) while closing on a prism, and for every lift
 FORCE_LIMIT = 20.0
 #: the force cap (N) while closing on a 3-D (mesh) part: close gently, then grip with FORCE_LIMIT for the lift.
@@ -374,6 +381,12 @@ class PickConfig:
     min_persistence: only grasps whose cage is at least this deep (m, elder-rule persistence, see
         planner.types.Grasp) are targets; None = max(1 mm, 3 x the perceived outline's fit residual), so
         micro-cages made by perception ripples are never chosen.
+    min_contact_wall: a 3-D part's grasp contact is *shallow* when the part rises less than this (m) above
+        the fingertips there (a sloped face crossing the fingertip height, measured in the depth image:
+        cell.pipeline.contact_walls). Grasps without shallow contacts are tried first; when the chosen one
+        still has one and outline_height is not set, the slab is re-perceived from the same frame at the
+        heights of PART_OUTLINE_RETRY_FRACTIONS; a prediction about a grasp with a shallow contact is
+        reported uncertain. 0 = off.
     layout: the cell's fixed parts (CellLayout: robot base, table, camera mount, camera calibration).
     extra_objects: more objects on the table (ObjectSpec), obstacles for the run. pick_near: table point
         (x, y) (m) naming the object to pick when the camera sees several (the nearest is taken); None =
@@ -414,6 +427,7 @@ class PickConfig:
     sigma_tolerance: float = setting(1e-3, number(gt=0.0, hi=0.05, unit="m"))
     position_tolerance: float = setting(2e-3, number(gt=0.0, hi=0.05, unit="m"))
     min_persistence: float | None = setting(None, number(0.0, 0.05, unit="m", optional=True))
+    min_contact_wall: float = setting(0.003, number(0.0, 0.05, unit="m"))
     images_dir: str | None = setting(None, Rule("text", optional=True, convert=_path_text))
     gif_fps: float = setting(10.0, number(gt=0.0, hi=60.0))
     gui: bool = setting(False, flag())
@@ -483,14 +497,17 @@ class PickConfig:
         """Whether the object to pick is a mesh part (cell.sim.parts) rather than a prism."""
         return self.object in MESHES
 
-    def outline_height_for(self, top_height: float) -> float | None:
+    def outline_height_for(self, top_height: float, fraction: float | None = None) -> float | None:
         """The outline height (m above the table, see the class doc) for a part perceived ``top_height``
-        (m) tall; None = a prism's top-face outline (fingertips at fingertip_height)."""
+        (m) tall, ``fraction`` of it for a mesh part (default PART_OUTLINE_FRACTION); None = a prism's
+        top-face outline (fingertips at fingertip_height)."""
+        if fraction is None:
+            fraction = PART_OUTLINE_FRACTION
         if self.outline_height is not None:
             return float(self.outline_height)
         if not self.is_mesh_part:
             return None
-        h = max(self.fingertip_height, PART_OUTLINE_FRACTION * float(top_height))
+        h = max(self.fingertip_height, float(fraction) * float(top_height))
         h = max(min(h, float(top_height) - MIN_SLAB), 0.5 * self.fingertip_height)
         return round(float(h), 4)       # 0.1 mm steps: a re-perceived frame gives the same slab
 

@@ -22,6 +22,7 @@ from cell.sim.disturbance import (
     fit_offsets,
     outline_error_reasons,
     plan_envelope_step,
+    shallow_contact_uncertainty,
 )
 
 log = logging.getLogger(__name__)
@@ -51,7 +52,7 @@ def _plan_key(state, cfg, spec: TrialSpec) -> str:
     h.update(repr(getattr(per, "outline_height", None)).encode())   # a mesh part's slab height (None: a prism)
     h.update(repr(cfg.params).encode())
     h.update(json.dumps([cfg.target, cfg.sigma_margin, cfg.sigma_tolerance, cfg.fingertip_height,
-                         cfg.outline_height, spec.direct_opening, spec.naive_margin]).encode())
+                         cfg.outline_height, spec.direct_opening, spec.naive_margin, cfg.min_contact_wall]).encode())
     return h.hexdigest()[:16]
 
 
@@ -204,7 +205,9 @@ def predict_outcome(plans: Plans, strategy: str, d_eff, env=None, outline_error:
 
 def _perception_check(plans, strategy, d_eff, env, basis, code, c_raw, margin, eps) -> dict:
     """Whether the perceived outline's error ``eps`` (m) can change the prediction (see predict_outcome; the rule
-    is cell.sim.disturbance.outline_error_reasons, a single pick's too)."""
+    is cell.sim.disturbance.outline_error_reasons, a single pick's too), or a shallow contact of the planned
+    grasp (PickPlan.shallow) makes a prediction that the closing ends in it uncertain
+    (cell.sim.disturbance.shallow_contact_uncertainty)."""
     from cell.sim.disturbance import Envelope
 
     reasons = []
@@ -212,6 +215,7 @@ def _perception_check(plans, strategy, d_eff, env, basis, code, c_raw, margin, e
         grown = Envelope(push=eps) if env is None or env.zero else dataclasses.replace(env, push=env.push + eps)
         code_grown = _envelope_prediction(plans, strategy, d_eff, grown, basis, margin=0.0)["code"]
         reasons = outline_error_reasons(code, c_raw, margin, eps, code_grown)
+    reasons += shallow_contact_uncertainty(code, getattr(plans.caging, "shallow", ()))
     return {"uncertain": bool(reasons), "uncertain_reasons": reasons, "outline_error_mm": eps * 1e3}
 
 

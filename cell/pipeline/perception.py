@@ -102,7 +102,10 @@ class Perception:
     per stage ("segment", "outline", "fit", "offset", "total"). fit_tol: the tolerance the fit aimed at
     (m; see :func:`perceive`). offset_error: max error (m) of the finger-radius offset's own fit (0 for
     radius 0). outline_height: in mode "slab", the height above the table (m) of the slab's bottom (the
-    fingertips' height the outline is meant for); None for the "top" and "silhouette" outlines."""
+    fingertips' height the outline is meant for); None for the "top" and "silhouette" outlines.
+    outline_z: (k,) the measured height above the table (m) of each outline point's pixel (the top surface
+    there: a wall's top where the slab's boundary is a wall, about ``outline_height`` where a sloped face
+    crosses it; cell.pipeline.contact_walls)."""
 
     contour: Contour
     finger_contour: Contour
@@ -118,6 +121,7 @@ class Perception:
     fit_tol: float = 0.0
     offset_error: float = 0.0
     outline_height: float | None = None
+    outline_z: np.ndarray | None = None
 
 
 def outline_error_bound(per: Perception, calib: CameraCalibration, table_z: float = 0.0) -> float:
@@ -399,5 +403,6 @@ def perceive(frame: Frame, calib: CameraCalibration, table_z: float = 0.0, finge
     log.debug("perceived object: height %.4f m, %s outline%s, %d outline pixels, n=%d, timings %s",
               seg.height, mode, "" if slab_h is None else f" above {slab_h * 1e3:.1f} mm", chain.shape[0],
               contour.n, timings)
+    outline_z = seg.heights[chain[:, 1], chain[:, 0]].astype(float)
     return Perception(contour, finger, float(finger_radius), seg.height, mode, chain, xy, top_edge,
-                      float(dist.max()), seg.noise_sigma, timings, fit.tol, float(offset_error), slab_h)
+                      float(dist.max()), seg.noise_sigma, timings, fit.tol, float(offset_error), slab_h, outline_z)

@@ -3,6 +3,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import logging
 import math
@@ -13,12 +14,13 @@ from typing import Any
 import numpy as np
 
 from cell.core.camera import Frame
-from cell.core.config import TABLE_TOP_Z, Fault, PickConfig
+from cell.core.config import PART_OUTLINE_RETRY_FRACTIONS, TABLE_TOP_Z, Fault, PickConfig
 from cell.core.frames import planar_apply, planar_compose, planar_inverse, planar_rot, wrap_angle
 from cell.core.gripper_params import GripperParams
 from cell.core.interfaces import CellHardware
 from cell.core.util import report_jsonable
-from cell.pipeline.perception import Perception, perceive
+from cell.pipeline.contact_walls import grasp_contact_walls, shallow_contact_reasons
+from cell.pipeline.perception import Perception, PerceptionError, perceive
 from planner import analyze
 from planner.contour import Contour
 from planner.grippers import Gripper
@@ -27,7 +29,8 @@ from planner.types import CagingReport, Grasp
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "PerceptionState", "PickPlan", "PlanError", "perceive_object", "plan_pick", "grasp_angle_tolerance", "STAGES",
+    "PerceptionState", "PickPlan", "PlanError", "perceive_object", "plan_pick", "plan_on", "grasp_angle_tolerance",
+    "STAGES",
 ]
 
 _jsonable = report_jsonable
@@ -49,13 +52,16 @@ class PerceptionState:
     perception: cell.pipeline.perception.Perception (table frame). frame: the camera frame. true_pose: object
     link pose (x, y, theta) when the image was taken (simulator ground truth). wall_s: wall seconds.
     true_state: the object's base (centre of mass) then, ((x, y, z) m, quaternion (x, y, z, w)), table frame
-    (None without ground truth): its resting pose, from which tilts and a 3-D part's motion are measured."""
+    (None without ground truth): its resting pose, from which tilts and a 3-D part's motion are measured.
+    calibration: the camera calibration the perception believed (None: not recorded); with ``frame`` it lets
+    the planning stage re-perceive a 3-D part's slab at another outline height (:func:`plan_pick`)."""
 
     perception: Perception
     frame: Frame
     true_pose: tuple[float, float, float] | None
     wall_s: float
     true_state: tuple[tuple[float, float, float], tuple[float, float, float, float]] | None = None
+    calibration: Any = None
 
 
 def perceive_object(hw: CellHardware, config: PickConfig, calibration=None) -> PerceptionState:
@@ -65,17 +71,23 @@ def perceive_object(hw: CellHardware, config: PickConfig, calibration=None) -> P
     t0 = time.perf_counter()
     frame = hw.camera.capture()
     cal = hw.camera.calibration if calibration is None else calibration
-    radius = hw.gripper.params.finger_radius + config.margin
     # a 3-D part is planned on the outline of its slab above the fingertips (config.outline_height_for)
     slab = config.outline_height_for if (config.outline_height is not None or config.is_mesh_part) else None
-    per = perceive(frame, cal, TABLE_TOP_Z, finger_radius=radius, pick_near=config.pick_near, outline_height=slab)
+    per = _perceive_frame(frame, cal, hw.gripper.params, config, slab)
     true = true_state = None
     if hw.truth is not None:
         x, y, th, _ = hw.truth.object_pose()
         true = (x, y, th)
         pos, quat = hw.truth.object_state()
         true_state = (tuple(float(v) for v in pos), tuple(float(v) for v in quat))
-    return PerceptionState(per, frame, true, time.perf_counter() - t0, true_state)
+    return PerceptionState(per, frame, true, time.perf_counter() - t0, true_state, cal)
+
+
+def _perceive_frame(frame: Frame, cal, params: GripperParams, config: PickConfig, outline_height) -> Perception:
+    """perceive() of one frame with the pick's finger radius (+ config.margin) and object choice."""
+    radius = params.finger_radius + config.margin
+    return perceive(frame, cal, TABLE_TOP_Z, finger_radius=radius, pick_near=config.pick_near,
+                    outline_height=outline_height)
 
 
 # =========================================================================================== planning
@@ -92,6 +104,11 @@ class PickPlan:
     source: 'planner.target' or 'midpoint'. external: planner.target.Plan when used.
     accept: the report's grasps that count as the planned one (closing from the target may end in any of
     them: the grasp and the younger grasps its cage absorbed below sigma_t; planner.target.Plan.success).
+    contact_walls: for a 3-D part, the wall (m) the part offers at each of the grasp's contacts
+    (cell.pipeline.contact_walls); None for a prism. shallow: one line per contact below
+    config.min_contact_wall (a prediction about this grasp is then uncertain). perception: the perception
+    planned on when the planning stage re-perceived the slab at another outline height (None: the stage's
+    own); outline_heights: the outline heights (m) tried, in order (empty for a prism or a given height).
     """
 
     grasp_index: int
@@ -108,6 +125,10 @@ class PickPlan:
     external: Any = field(default=None, repr=False)
     wall_s: float = 0.0
     accept: frozenset | None = None
+    contact_walls: tuple | None = None
+    shallow: tuple = ()
+    perception: Any = field(default=None, repr=False)
+    outline_heights: tuple = ()
 
     @property
     def accepted(self) -> frozenset:
@@ -130,6 +151,8 @@ class PickPlan:
             "angle_tolerance_deg": math.degrees(self.angle_tolerance), "source": self.source,
             "n_grasps": len(self.report.grasps), "accepted_grasps": sorted(int(k) for k in self.accepted),
             "persistence": self.grasp.persistence if self.grasp.death_sigma is not None else None,
+            "contact_walls": None if self.contact_walls is None else list(self.contact_walls),
+            "shallow_contacts": list(self.shallow), "outline_heights_tried": list(self.outline_heights),
             "grasps": [{"sigma0": g.sigma0, "sigma1": g.sigma1, "pose": g.grasp.pose} for g in self.report.grasps]})
 
 
@@ -217,11 +240,62 @@ def _target_plan(report: CagingReport, k: int, ext, config: PickConfig, t0: floa
                     time.perf_counter() - t0, accept=frozenset(int(i) for i in ext.success))
 
 
+def _with_walls(plan: PickPlan, walls: dict, config: PickConfig) -> PickPlan:
+    """``plan`` with its grasp's contact walls and shallow-contact lines (none for a prism: ``walls`` empty)."""
+    w = walls.get(plan.grasp_index)
+    if w is None:
+        return plan
+    return dataclasses.replace(plan, contact_walls=tuple(float(v) for v in w),
+                               shallow=tuple(shallow_contact_reasons(w, config.min_contact_wall)))
+
+
 #: how many of the most persistent grasps plan_pick tries for a target before it gives up
 _MAX_TARGET_TRIES = 12
 
 
 def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig) -> PickPlan:
+    """Caging analysis of the perceived (finger-radius grown) contour and the target of the best grasp
+    (:func:`plan_on`), with the outline height of a 3-D part chosen for the grasp's contacts.
+
+    A 3-D part's plan records the wall at each contact (PickPlan.contact_walls). When the chosen grasp has a
+    shallow contact (a sloped face crossing the fingertip height, cell.pipeline.contact_walls) and
+    config.outline_height leaves the height open, the slab is re-perceived from the same frame at the other
+    fractions of the part's height (PART_OUTLINE_RETRY_FRACTIONS, in order) and the first plan whose contacts
+    all stand on walls is used (PickPlan.perception holds that perception). If none is, the default slab's plan
+    is kept, its shallow contacts listed (a prediction about it is uncertain). The grasps' ranking is not
+    changed by their walls (tried: walled grasps first picked 13 of 19 library parts against 14, a walled
+    grasp with a 0.3 mm tolerance displacing a shallow one that was picked), nor is a plan-failure retried
+    at other heights (tried: the duck then planned on its head, 38 mm up, and a finger met it on the way down).
+    """
+    first = plan_on(state, params, config)
+    per = state.perception
+    retry = (config.outline_height is None and config.is_mesh_part and config.min_contact_wall > 0
+             and per.outline_height is not None and state.frame is not None and state.calibration is not None)
+    if not retry or not first.shallow:
+        return first
+    tried = [per.outline_height]
+    for frac in PART_OUTLINE_RETRY_FRACTIONS:
+        h = config.outline_height_for(per.height, frac)
+        if h is None or any(abs(h - t) < 5e-4 for t in tried):
+            continue
+        tried.append(h)
+        try:
+            alt_per = _perceive_frame(state.frame, state.calibration, params, config, h)
+            alt = plan_on(dataclasses.replace(state, perception=alt_per), params, config)
+        except (PerceptionError, PlanError) as exc:
+            log.info("outline height %.1f mm: no plan (%s)", h * 1e3, exc)
+            continue
+        if not alt.shallow:
+            log.info("outline height %.1f mm instead of %.1f mm: every contact of grasp %d stands on a wall",
+                     h * 1e3, per.outline_height * 1e3, alt.grasp_index)
+            return dataclasses.replace(alt, perception=alt_per, outline_heights=tuple(tried))
+        log.info("outline height %.1f mm: grasp %d has a shallow contact too", h * 1e3, alt.grasp_index)
+    log.info("no outline height leaves every contact on a wall: grasp %d on the %.1f mm slab (%s)",
+             first.grasp_index, per.outline_height * 1e3, "; ".join(first.shallow))
+    return dataclasses.replace(first, outline_heights=tuple(tried))
+
+
+def plan_on(state: PerceptionState, params: GripperParams, config: PickConfig) -> PickPlan:
     """Caging analysis of the perceived (finger-radius grown) contour and the target of the best grasp.
 
     Grasps are tried by persistence (CagingReport.ranked: certified grasps whose cage is at least
@@ -252,6 +326,9 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
         n_unc = sum(not g.certified for g in report.grasps)
         raise _PlanError(f"no certified grasp of the perceived object has a cage deeper than {min_pers * 1e3:.2f} mm "
                          f"({len(report.grasps)} grasp(s), {n_unc} uncertified)")
+    walls = {}
+    if per.outline_height is not None and getattr(per, "outline_z", None) is not None:
+        walls = {k: grasp_contact_walls(per, report, report.grasps[k]) for k in order}
     mod = _target_module(config.target)
     contour = report.contour
     reasons = []
@@ -283,10 +360,10 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
                 log.info("grasp %d: target only on local slices (tolerance %.2f mm); looking further", k,
                          ext.tolerance * 1e3)
                 continue
-            return _target_plan(report, k, ext, config, t0)
+            return _with_walls(_target_plan(report, k, ext, config, t0), walls, config)
         if local is not None:
             log.info("no grasp's cage is resolved by the default grid: the local target of grasp %d", local[0])
-            return _target_plan(report, local[0], local[1], config, t0)
+            return _with_walls(_target_plan(report, local[0], local[1], config, t0), walls, config)
         if config.target == "planner":
             raise _PlanError("no usable caging target: " + "; ".join(reasons))
     # the midpoint rule (config.target 'midpoint', or 'auto' when planner.target found no target)
@@ -302,8 +379,9 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
         if clr <= 2e-4:
             reasons.append(f"grasp {k}: fingers only {clr * 1e3:.2f} mm clear of the object at the target")
             continue
-        return PickPlan(k, g, tuple(float(v) for v in g.grasp.pose), float(sig_t), g.sigma0, g.sigma1, clr,
-                        float("nan"), atol, "midpoint", report, None, time.perf_counter() - t0)
+        return _with_walls(PickPlan(k, g, tuple(float(v) for v in g.grasp.pose), float(sig_t), g.sigma0, g.sigma1,
+                                    clr, float("nan"), atol, "midpoint", report, None, time.perf_counter() - t0),
+                           walls, config)
     raise _PlanError("no usable caging target: " + "; ".join(reasons))
 
 

@@ -232,6 +232,8 @@ def run_pipeline(hw: CellHardware, config: PickConfig,
             run.plan = (plan_fn or plan_pick)(run.state, hw.gripper.params, config)
         except PlanError as exc:
             raise _Fault(Outcome.PLAN_FAILURE, str(exc)) from None
+        if run.plan.perception is not None:     # planned on the slab re-perceived at another outline height
+            run.state = dataclasses.replace(run.state, perception=run.plan.perception)
         run.predicted = _predict(run.plan, config.displacement)
         if run.predicted is not None:
             run.prediction = {"model": "displacement", "displacement": list(config.displacement)}

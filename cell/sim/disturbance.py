@@ -60,7 +60,8 @@ from planner.target import OUTCOME_NAMES, displaced_gripper_poses, predict
 
 __all__ = ["G", "AMPLITUDE_STEP", "Envelope", "envelope", "shake_excursion", "sim_table_gain", "push_excursion",
            "poisson_quantile", "segment_offsets", "set_offsets", "ENVELOPE_CLEARANCE", "ENVELOPE_MAX_POINTS",
-           "envelope_outcome_code", "plan_envelope_step", "fit_offsets", "caging_outcome", "cell_envelope"]
+           "envelope_outcome_code", "plan_envelope_step", "fit_offsets", "caging_outcome", "cell_envelope",
+           "shallow_contact_uncertainty"]
 
 G = 9.81                     #: m/s^2 (the simulator's gravity)
 AMPLITUDE_STEP = 5e-5        #: m, the amplitude grid of the monotone hull (amplitudes are rounded up to it)
@@ -387,11 +388,21 @@ def outline_error_reasons(code: int, clearance: float, margin: float, error: flo
     return reasons
 
 
+def shallow_contact_uncertainty(code: int, shallow) -> list[str]:
+    """Why a prediction ``code`` is uncertain because of the planned grasp's shallow contacts (PickPlan.shallow,
+    cell.pipeline.contact_walls): only a prediction that the closing ends in the planned grasp (code 0) rests
+    on those contacts; the lines say which fingers."""
+    if code != 0 or not shallow:
+        return []
+    return [f"the planned grasp has a shallow contact: {line}" for line in shallow]
+
+
 def caging_certainty(plan, contour, gripper, displacement, env: Envelope | None, error: float,
-                     outcome: Mapping | None = None) -> dict:
+                     outcome: Mapping | None = None, shallow=()) -> dict:
     """Whether the perceived outline's error bound ``error`` (m) can change :func:`caging_outcome`'s prediction
-    (:func:`outline_error_reasons`): {"uncertain", "uncertain_reasons", "outline_error_mm"}. ``outcome``: that
-    prediction when the caller has it already (caging_outcome's dict for the same arguments)."""
+    (:func:`outline_error_reasons`), or the planned grasp's ``shallow`` contacts (PickPlan.shallow) make it
+    uncertain (:func:`shallow_contact_uncertainty`): {"uncertain", "uncertain_reasons", "outline_error_mm"}.
+    ``outcome``: that prediction when the caller has it already (caging_outcome's dict for the same arguments)."""
     d0 = np.asarray(displacement, dtype=float)
     res = outcome if outcome is not None and "code" in outcome else caging_outcome(plan, contour, gripper, d0, env)
     code = res["code"]
@@ -407,6 +418,7 @@ def caging_certainty(plan, contour, gripper, displacement, env: Envelope | None,
         grown = Envelope(push=error) if zero else dataclasses.replace(env, push=env.push + error)
         code_grown = caging_outcome(plan, contour, gripper, d0, grown, margin=0.0)["code"]
         reasons = outline_error_reasons(code, clearance, margin, error, code_grown)
+    reasons += shallow_contact_uncertainty(code, shallow)
     return {"uncertain": bool(reasons), "uncertain_reasons": reasons, "outline_error_mm": error * 1e3}
 
 

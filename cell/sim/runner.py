@@ -178,7 +178,8 @@ def _prediction_certainty(cell: Cell, config: PickConfig, run: PipelineRun) -> N
     error = outline_error_bound(run.state.perception, cell.calibration)
     env = cell_envelope(config, cell)
     run.prediction = {**(run.prediction or {}), **caging_certainty(run.plan.external, report.contour, report.gripper,
-                                                                    config.displacement, env, error, run.prediction)}
+                                                                    config.displacement, env, error, run.prediction,
+                                                                    shallow=run.plan.shallow)}
 
 
 def run_pick(config: PickConfig, keep_log: bool = False) -> PickResult:
