@@ -139,9 +139,13 @@ def run_experiment(experiment: Experiment | str | os.PathLike, out: str | os.Pat
         all_recs = [r for r in read_results(res_path) if r["id"] in wanted]
         summary = write_summary(all_recs, out / SUMMARY_FILE, experiment.bins, experiment.unit)
         metrics = headline(all_recs)
-        metrics["run"] = {"backend": backend, "workers": workers, "ran": ran, "errors": n_err, "wall_s": wall,
-                          "trials_per_minute": 60.0 * ran / wall if wall > 0 else None,
+        metrics["run"] = {"backend": backend, "workers": workers, "ran": ran, "skipped": skipped, "errors": n_err,
+                          "wall_s": wall, "trials_per_minute": 60.0 * ran / wall if wall > 0 else None,
                           "total_wall_s": time.perf_counter() - t_start}
+        if ran == 0:      # a rerun over finished trials: keep the run that measured them
+            previous = _previous_run(out / METRICS_FILE)
+            if previous is not None:
+                metrics["run"], metrics["last_rerun"] = previous, metrics["run"]
         several = len({str(r["spec"].get("object")) for r in all_recs}) > 1
         if several:       # a part library: per-object numbers, table and figures (cell.experiments.objects)
             metrics["objects"] = object_metrics(all_recs)
@@ -161,6 +165,15 @@ def run_experiment(experiment: Experiment | str | os.PathLike, out: str | os.Pat
             except Exception as exc:   # figures must never lose a run's results
                 log.warning("could not draw the figures: %s", exc, exc_info=True)
     return RunResult(len(experiment.trials), skipped, ran, n_err, wall, res_path, summary, figs)
+
+
+def _previous_run(path: Path) -> dict | None:
+    """The ``run`` block of an earlier metrics.json at ``path`` that ran trials (None: none, or unreadable)."""
+    try:
+        run = json.loads(path.read_text()).get("run")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return run if isinstance(run, dict) and run.get("ran") else None
 
 
 def _rewrite(path: Path, records: list[dict]) -> None:

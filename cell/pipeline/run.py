@@ -116,6 +116,12 @@ class PickResult:
             out.append(f"plan: grasp {pl.grasp_index} of {len(pl.report.grasps)} ({pl.source}), sigma0 "
                        f"{pl.sigma0 * 1e3:.2f} mm, sigma1 {s1} mm, sigma_t {pl.sigma_t * 1e3:.2f} mm, "
                        f"pose ({pl.pose[0]:.4f}, {pl.pose[1]:.4f}, {math.degrees(pl.pose[2]):.1f} deg)")
+            if pl.outline_heights:
+                used = (pl.perception.outline_height if pl.perception is not None else pl.outline_heights[0]) * 1e3
+                tried = ", ".join(f"{h * 1e3:.1f}" for h in pl.outline_heights)
+                out.append(f"outline height {used:.1f} mm (tried {tried} mm for contacts on walls)")
+            if pl.shallow:
+                out.append("shallow contacts: " + "; ".join(pl.shallow))
         ev = self.evaluation
         if ev is not None:
             fe = ", ".join(f"{v:.2f}" for v in ev.finger_errors_mm)

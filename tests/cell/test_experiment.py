@@ -338,6 +338,9 @@ def test_kill_midway_then_resume_loses_and_duplicates_nothing(tmp_path):
     again = run_experiment(cfg, run_dir, workers=1, progress=False, figures=False)
     assert (again.skipped, again.ran) == (4, 0)
     assert len(_lines(res)) == 4
+    # ... and keeps the run block of the run that measured the trials
+    run_block = json.loads((run_dir / ex.METRICS_FILE).read_text())
+    assert run_block["run"]["ran"] == 4 - len(first) and run_block["last_rerun"]["ran"] == 0
     # summary and figures of the resumed run
     rows = list(__import__("csv").DictReader(open(run_dir / ex.SUMMARY_FILE)))
     assert sum(int(r["n"]) for r in rows) == 4
