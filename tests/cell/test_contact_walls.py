@@ -63,9 +63,10 @@ def test_only_a_prediction_of_the_planned_grasp_rests_on_its_contacts():
 
 
 # ------------------------------------------------------------------------------------ plan_pick's heights
-def _fake_planning(monkeypatch, shallow_at: set, fail_at: set = frozenset()):
+def _fake_planning(monkeypatch, shallow_at: set, fail_at: set = frozenset(), weakest: dict | None = None):
     """plan_on faked: a plan whose shallow lines depend on the perception's outline height (mm, rounded);
-    _perceive_frame faked: a perception at the asked height. Returns the heights planned on, in order."""
+    _perceive_frame faked: a perception at the asked height; ``weakest``: the weakest contact's wall (m) by
+    height (default 1 mm where shallow, 10 mm elsewhere). Returns the heights planned on, in order."""
     seen = []
 
     def perceive(frame, cal, params, config, h):
@@ -76,7 +77,8 @@ def _fake_planning(monkeypatch, shallow_at: set, fail_at: set = frozenset()):
         seen.append(h)
         if h in fail_at:
             raise PlanError(f"no plan at {h} mm")
-        return _Plan(int(h), ("finger 1 ...",) if h in shallow_at else ())
+        w = (weakest or {}).get(h, 0.001 if h in shallow_at else 0.010)
+        return _Plan(int(h), ("finger 1 ...",) if h in shallow_at else (), (0.02, w, 0.03))
 
     monkeypatch.setattr(plan_mod, "_perceive_frame", perceive)
     monkeypatch.setattr(plan_mod, "plan_on", plan_on)
@@ -87,6 +89,7 @@ def _fake_planning(monkeypatch, shallow_at: set, fail_at: set = frozenset()):
 class _Plan:
     grasp_index: int
     shallow: tuple
+    contact_walls: tuple
     perception: object = None
     outline_heights: tuple = ()
 
@@ -107,11 +110,16 @@ def test_a_shallow_contact_moves_the_slab_up_to_the_first_height_whose_contacts_
     assert plan.outline_heights == pytest.approx((0.018, 0.024, 0.030))
 
 
-def test_no_height_without_a_shallow_contact_keeps_the_default_slab_and_says_so(monkeypatch):
-    seen = _fake_planning(monkeypatch, shallow_at={18.0, 24.0, 30.0})
+def test_when_every_height_has_a_shallow_contact_the_most_wall_at_the_weakest_contact_wins(monkeypatch):
+    seen = _fake_planning(monkeypatch, shallow_at={18.0, 24.0, 30.0})        # all equal: the default slab
     plan = plan_pick(_state(), EQ, PickConfig(object="teddy"))
     assert seen == [18.0, 24.0, 30.0]
     assert plan.grasp_index == 18 and plan.perception is None and plan.shallow
+    # the teddy's measured weakest walls (18.3, 24.5, 30.6 mm slabs): the 24.5 mm slab's grasp was the one held
+    _fake_planning(monkeypatch, shallow_at={18.0, 24.0, 30.0}, weakest={18.0: 0.0011, 24.0: 0.0016, 30.0: 0.0006})
+    plan = plan_pick(_state(), EQ, PickConfig(object="teddy"))
+    assert plan.grasp_index == 24 and plan.perception.outline_height == pytest.approx(0.024) and plan.shallow
+    assert plan.outline_heights == pytest.approx((0.018, 0.024, 0.030))
 
 
 def test_a_plan_failure_on_the_default_slab_is_not_retried_at_other_heights(monkeypatch):
