@@ -351,10 +351,6 @@ class PickConfig:
         override the kind's defaults (GRIPPER_DEFAULTS).
     finger_friction: finger contact friction while approaching and closing (0 = frictionless, the theory's
         assumption). lift_friction: finger friction switched on for the lift (None: keep finger_friction).
-        lift_substeps: physics substeps per time step from the lift on (1: none). A part squeezed by the
-        fingers at the lift force with friction is a stiff contact problem: at 1/240 s the solver launched
-        the horse, the logo and random-415 of the corpus out of the parallel jaw (2.1-2.3 m/s, or spinning
-        at 87 rad/s) in the lift; 2 substeps hold the horse and the logo, and cost ~1 s of wall time a pick.
     table_friction: object-table friction coefficient. seed: seeds every random draw of the run.
     displacement: (dx, dy, dtheta) applied to the object after perception: a turn by dtheta about the
         perceived centroid, then a shift by (dx, dy) (m, m, rad; planner.target's convention).
@@ -408,7 +404,6 @@ class PickConfig:
     c: float | None = setting(None, number(gt=0.0, unit="m", optional=True))
     finger_friction: float = setting(0.0, number(0.0, 5.0))
     lift_friction: float | None = setting(1.0, number(0.0, 5.0, optional=True))
-    lift_substeps: int = setting(2, integer(1, 16))
     table_friction: float = setting(0.4, number(0.0, 5.0))
     seed: int = setting(0, integer(0))
     displacement: tuple[float, float, float] = setting(

@@ -136,11 +136,8 @@ class Cell:
         elif name == "grasp-settle":
             self.set_disturbances(False)
             self.settle_disturbances()
-        elif name == "lift":
-            if self.config.lift_friction is not None:
-                self.robot.gripper.set_finger_friction(self.config.lift_friction)
-            if self.config.lift_substeps > 1:
-                self.sim.set_substeps(self.config.lift_substeps)
+        elif name == "lift" and self.config.lift_friction is not None:
+            self.robot.gripper.set_finger_friction(self.config.lift_friction)
 
     # ------------------------------------------------------------------ stepping
     def step(self, n: int = 1) -> None:

@@ -129,14 +129,6 @@ class Simulator:
             for hook in self._after:
                 hook()
 
-    def set_substeps(self, n: int) -> None:
-        """Split every later step into ``n`` physics substeps of time_step / n (1: none); the step's length,
-        the hooks and the clock are unchanged."""
-        if not (isinstance(n, int) and n >= 1):
-            raise SimulatorError(f"substeps must be a positive int, got {n!r}")
-        self._check_open()
-        p.setPhysicsEngineParameter(numSubSteps=n if n > 1 else 0, physicsClientId=self.client)
-
     def add_step_hook(self, before: Callable[[], None] | None = None, after: Callable[[], None] | None = None) -> None:
         """Hang ``before`` / ``after`` (no-argument callables) on every physics step (disturbances, the physics
         watchdog, the telemetry recorder, ...)."""
