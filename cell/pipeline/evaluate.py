@@ -304,7 +304,8 @@ def closing_outcome(plan: PickPlan, ev: GraspEvaluation, closing: ClosingLog, co
                     lift_held: bool = False) -> tuple[Outcome, str]:
     """Where the closing ended, judged before the lift (what a caging prediction is about): LOST when the
     fingers closed on nothing (the part escaped), GRASPED_OTHER off the planned grasp (another grasp, sigma
-    or pose beyond the tolerances outside its valley), else GRASPED_PREDICTED. ``lift_held``: the reason
+    beyond its tolerance unless the part sits on the grasp's own contacts (:func:`same_contacts`), or pose
+    beyond the tolerances outside its valley), else GRASPED_PREDICTED. ``lift_held``: the reason
     adds that the lift held (:func:`classify`)."""
     if closing.closed_on_nothing:
         return Outcome.LOST, "the fingers closed to the stroke limit on nothing"
@@ -314,9 +315,14 @@ def closing_outcome(plan: PickPlan, ev: GraspEvaluation, closing: ClosingLog, co
         return Outcome.GRASPED_OTHER, (f"held in grasp {ev.nearest_grasp} (fingers {ev.nearest_distance_mm:.1f} mm "
                                        f"from it), not the planned {planned}")
     tol = config.sigma_tolerance * 1e3
+    same = ""
     if abs(ev.sigma_error_mm) > tol:
-        return Outcome.GRASPED_OTHER, (f"held near grasp {plan.grasp_index} but sigma is {ev.sigma_error_mm:+.2f} mm "
-                                       f"off sigma_0 (tolerance {tol:.2f} mm)")
+        worst_contact = same_contacts(ev, tol)
+        if worst_contact is None:
+            return Outcome.GRASPED_OTHER, (f"held near grasp {plan.grasp_index} but sigma is "
+                                           f"{ev.sigma_error_mm:+.2f} mm off sigma_0 (tolerance {tol:.2f} mm)")
+        same = (f"; sigma {ev.sigma_error_mm:+.2f} mm off, but every predicted contact holds within "
+                f"{worst_contact:.2f} mm (sigma is ill-conditioned at this grasp)")
     # off the grasp's pose at its sigma: still the predicted grasp when frictionless closing from the measured
     # configuration ends in it (friction stopped the fingers along a nearly flat valley of sigma leading there)
     in_valley = ev.drain_grasp in plan.accepted
@@ -336,6 +342,23 @@ def closing_outcome(plan: PickPlan, ev: GraspEvaluation, closing: ClosingLog, co
     worst = max(ev.finger_errors_mm)
     held = ", lift held" if lift_held else ""
     return Outcome.GRASPED_PREDICTED, (f"closed into grasp {plan.grasp_index}: sigma {ev.sigma_error_mm:+.2f} mm, "
-                                       f"fingers within {worst:.2f} mm of the prediction{held}{off}")
+                                       f"fingers within {worst:.2f} mm of the prediction{held}{off}{same}")
+
+
+def same_contacts(ev: GraspEvaluation, tol_mm: float) -> float | None:
+    """The largest contact error (mm) when the closing holds the part on the predicted grasp's own contacts:
+    every finger that touches at the prediction touches, within ``tol_mm`` of its predicted contact point on
+    the part, and no other finger touches; else None. A grasp is its contacts on the part: where sigma is
+    ill-conditioned (the parallel jaw's pinch between a finger and the thumb nearly on the fingers' line, whose
+    sigma moves several mm for a fraction of a mm along the part), sigma misses its tolerance while the part
+    sits in the same grasp; where it is well-conditioned a sigma error beyond the tolerance moves a contact by
+    about as much, and this does not hold."""
+    exp, touch, err = ev.expected_contacts, ev.in_contact, ev.contact_errors_mm
+    if sum(exp) < 2 or any(t and not e for t, e in zip(touch, exp)):
+        return None
+    errs = [float(c) for c, e in zip(err, exp) if e]
+    if not all(t for t, e in zip(touch, exp) if e) or not all(math.isfinite(c) and c <= tol_mm for c in errs):
+        return None
+    return max(errs)
 
 

@@ -142,7 +142,9 @@ def approach(hw: CellHardware, motion: MotionPlan, plan: PickPlan, config: PickC
 @dataclass(frozen=True)
 class ClosingLog:
     """The closing: sigma at the start and end (m), simulated duration (s), steps, whether the fingers
-    stalled (sigma stopped changing) or ran to the stroke limit (closed on nothing)."""
+    stalled (sigma stopped changing) or ran to the stroke limit touching nothing (closed on nothing; fingers
+    that reach the limit while they still touch the part, a pinch of a waist narrower than the stroke's end,
+    hold it: the grasp is judged as any other)."""
 
     sigma_start: float
     sigma_end: float
@@ -173,7 +175,7 @@ def close_gripper(hw: CellHardware, config: PickConfig, window_s: float = 0.1,
         hw.clock.tick()
         hist[k] = g.sigma()
         if hist[k] <= lower + 2e-4:
-            empty = True
+            empty = not g.contacts()
             break
         if k + 1 >= 2 * W and abs(hist[k - W + 1:k + 1].mean()
                                   - hist[k - 2 * W + 1:k - W + 1].mean()) < stall_rate * window_s:

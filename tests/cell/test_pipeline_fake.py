@@ -175,7 +175,9 @@ def test_the_closing_is_judged_before_the_lift():
 
     plan = SimpleNamespace(grasp_index=2, accepted={2})
     ev = SimpleNamespace(nearest_grasp=2, nearest_distance_mm=0.3, sigma_error_mm=0.2, position_error_mm=0.5,
-                         angle_error_deg=0.4, angle_tolerance_deg=2.0, drain_grasp=2, finger_errors_mm=(0.3, 0.2, 0.1))
+                         angle_error_deg=0.4, angle_tolerance_deg=2.0, drain_grasp=2, finger_errors_mm=(0.3, 0.2, 0.1),
+                         expected_contacts=(True, True, True), in_contact=(True, True, True),
+                         contact_errors_mm=(0.3, 0.2, 0.1))
     closing = SimpleNamespace(closed_on_nothing=False)
     slipped = SimpleNamespace(held=False, object_rise=0.0, tcp_rise=0.1, fingers_in_contact=0)
     held = SimpleNamespace(held=True, object_rise=0.1, tcp_rise=0.1, fingers_in_contact=3)
@@ -186,6 +188,72 @@ def test_the_closing_is_judged_before_the_lift():
     out, reason = classify(plan, ev, held, closing, cfg)
     assert out is Outcome.GRASPED_PREDICTED and reason.endswith("lift held")
     assert closing_outcome(plan, ev, SimpleNamespace(closed_on_nothing=True), cfg)[0] is Outcome.LOST
-    other = SimpleNamespace(**{**vars(ev), "sigma_error_mm": 2.5})
+    other = SimpleNamespace(**{**vars(ev), "sigma_error_mm": 2.5, "contact_errors_mm": (2.4, 0.2, 1.3)})
     assert closing_outcome(plan, other, closing, cfg)[0] is Outcome.GRASPED_OTHER
     assert classify(plan, other, slipped, closing, cfg)[0] is Outcome.LOST
+
+
+def test_a_pinch_on_its_own_contacts_is_the_predicted_grasp_whatever_its_sigma():
+    """closing_outcome: sigma beyond its tolerance is another grasp unless the part sits on the predicted grasp's
+    own contacts (every predicted contact touching within the tolerance, no other finger touching). Measured case:
+    blob-1 in the parallel jaw, a pinch between finger 2 and the thumb, closed 2.72 mm below sigma_0 with its
+    contacts 0.27 and 0.33 mm from the prediction (the thumb lies nearly on the fingers' line there)."""
+    from types import SimpleNamespace
+
+    from cell.core.config import Outcome, PickConfig
+    from cell.pipeline.evaluate import closing_outcome, same_contacts
+
+    plan = SimpleNamespace(grasp_index=0, accepted={0})
+    pinch = SimpleNamespace(nearest_grasp=0, nearest_distance_mm=4.2, sigma_error_mm=-2.72, position_error_mm=1.96,
+                            angle_error_deg=-3.7, angle_tolerance_deg=4.4, drain_grasp=0,
+                            finger_errors_mm=(4.22, 0.32, 0.76), expected_contacts=(False, True, True),
+                            in_contact=(False, True, True), contact_errors_mm=(float("nan"), 0.27, 0.33))
+    closing, cfg = SimpleNamespace(closed_on_nothing=False), PickConfig()
+    out, reason = closing_outcome(plan, pinch, closing, cfg)
+    assert out is Outcome.GRASPED_PREDICTED and "every predicted contact holds within 0.33 mm" in reason
+    assert same_contacts(pinch, 1.0) == 0.33
+    for change in ({"in_contact": (True, True, True)},                         # a third finger touches
+                   {"in_contact": (False, True, False)},                       # a predicted contact is lost
+                   {"contact_errors_mm": (float("nan"), 0.27, 1.2)},           # one beyond the tolerance
+                   {"expected_contacts": (False, False, True), "in_contact": (False, False, True)}):   # one contact
+        moved = SimpleNamespace(**{**vars(pinch), **change})
+        assert same_contacts(moved, 1.0) is None
+        assert closing_outcome(plan, moved, closing, cfg)[0] is Outcome.GRASPED_OTHER
+
+
+def test_fingers_at_the_stroke_limit_closed_on_nothing_only_when_they_touch_nothing():
+    """close_gripper: reaching the stroke's lower limit is 'closed on nothing' (the part escaped) only when no
+    finger touches the part there; a pinch of a waist that ends at the limit holds the part (blob-1, parallel
+    jaw: sigma_0 2.7 mm above the limit, lifted 100 mm) and is judged as a grasp."""
+    from types import SimpleNamespace
+
+    from cell.core.config import PickConfig
+    from cell.pipeline.execute import close_gripper
+
+    class Gripper:
+        sigma_lower = 0.0001
+
+        def __init__(self, touching):
+            self.s, self.touching = 0.02, touching
+
+        def move(self, sigma, speed, force):
+            self.target, self.speed = sigma, speed
+
+        def sigma(self):
+            return self.s
+
+        def contacts(self):
+            return [object()] if self.touching else []
+
+    for touching in (False, True):
+        g = Gripper(touching)
+        clock = SimpleNamespace(period=0.01, wait=lambda s: None)
+
+        def tick(g=g):
+            g.s = max(g.target, g.s - g.speed * 0.01)
+
+        clock.tick = tick
+        hw = SimpleNamespace(phase=lambda name: None, gripper=g, clock=clock)
+        log = close_gripper(hw, PickConfig())
+        assert log.sigma_end <= g.sigma_lower + 2e-4
+        assert log.closed_on_nothing is (not touching)
