@@ -261,10 +261,11 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
     shallow contact (a sloped face crossing the fingertip height, cell.pipeline.contact_walls) and
     config.outline_height leaves the height open, the slab is re-perceived from the same frame at the other
     fractions of the part's height (PART_OUTLINE_RETRY_FRACTIONS, in order) and the first plan whose contacts
-    all stand on walls is used (PickPlan.perception holds that perception). If none is, the plan whose weakest
-    contact has the most wall is used (the default slab's among equals), its shallow contacts listed (a
-    prediction about it is uncertain): the teddy's grasps at 18.3, 24.5 and 30.6 mm stand on 1.1, 1.6 and
-    0.6 mm at their weakest contacts, and only the 24.5 mm one was held in the lift. The grasps' ranking is not
+    all stand on walls is used (PickPlan.perception holds that perception). If none is, the default slab's plan
+    is kept, its shallow contacts listed (a prediction about it is uncertain). Tried and not kept: the slab whose
+    weakest contact has the most wall. Walls below the threshold differ by about the depth noise (0.5 mm), and
+    it was a draw: the teddy (1.6 mm at 24.5 mm against 1.1 mm at 18.3 mm) was then held, random_urdfs/013
+    (0.7 mm at 31.8 mm) slipped in the lift where its default slab's grasp was held. The grasps' ranking is not
     changed by their walls (tried: walled grasps first picked 13 of 19 library parts against 14, a walled
     grasp with a 0.3 mm tolerance displacing a shallow one that was picked), nor is a plan-failure retried
     at other heights (tried: the duck then planned on its head, 38 mm up, and a finger met it on the way down).
@@ -276,7 +277,6 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
     if not retry or not first.shallow:
         return first
     tried = [per.outline_height]
-    shallow_plans = [(_weakest_wall(first), first, None)]
     for frac in PART_OUTLINE_RETRY_FRACTIONS:
         h = config.outline_height_for(per.height, frac)
         if h is None or any(abs(h - t) < 5e-4 for t in tried):
@@ -293,19 +293,9 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
                      h * 1e3, per.outline_height * 1e3, alt.grasp_index)
             return dataclasses.replace(alt, perception=alt_per, outline_heights=tuple(tried))
         log.info("outline height %.1f mm: grasp %d has a shallow contact too", h * 1e3, alt.grasp_index)
-        shallow_plans.append((_weakest_wall(alt), alt, alt_per))
-    weakest, plan, plan_per = max(shallow_plans, key=lambda c: c[0])     # the first of equals: the default
-    log.info("no outline height leaves every contact on a wall: grasp %d on the %.1f mm slab, its weakest "
-             "contact on %.1f mm of wall (%s)", plan.grasp_index,
-             (plan_per or per).outline_height * 1e3, weakest * 1e3, "; ".join(plan.shallow))
-    return dataclasses.replace(plan, perception=plan_per, outline_heights=tuple(tried))
-
-
-def _weakest_wall(plan: PickPlan) -> float:
-    """The smallest wall (m) at ``plan``'s contacts (0 for a contact without one, -inf without walls)."""
-    if plan.contact_walls is None:
-        return -math.inf
-    return float(np.min(np.nan_to_num(np.asarray(plan.contact_walls, dtype=float), nan=0.0)))
+    log.info("no outline height leaves every contact on a wall: grasp %d on the %.1f mm slab (%s)",
+             first.grasp_index, per.outline_height * 1e3, "; ".join(first.shallow))
+    return dataclasses.replace(first, outline_heights=tuple(tried))
 
 
 def plan_on(state: PerceptionState, params: GripperParams, config: PickConfig) -> PickPlan:

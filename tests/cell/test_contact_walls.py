@@ -110,15 +110,13 @@ def test_a_shallow_contact_moves_the_slab_up_to_the_first_height_whose_contacts_
     assert plan.outline_heights == pytest.approx((0.018, 0.024, 0.030))
 
 
-def test_when_every_height_has_a_shallow_contact_the_most_wall_at_the_weakest_contact_wins(monkeypatch):
-    seen = _fake_planning(monkeypatch, shallow_at={18.0, 24.0, 30.0})        # all equal: the default slab
+def test_when_every_height_has_a_shallow_contact_the_default_slab_is_kept(monkeypatch):
+    # the teddy's measured weakest walls (18.3, 24.5, 30.6 mm slabs): below the threshold they differ by about the
+    # depth noise, so more of them is no reason to leave the default
+    seen = _fake_planning(monkeypatch, shallow_at={18.0, 24.0, 30.0}, weakest={18.0: 0.0011, 24.0: 0.0016, 30.0: 0.0006})
     plan = plan_pick(_state(), EQ, PickConfig(object="teddy"))
     assert seen == [18.0, 24.0, 30.0]
     assert plan.grasp_index == 18 and plan.perception is None and plan.shallow
-    # the teddy's measured weakest walls (18.3, 24.5, 30.6 mm slabs): the 24.5 mm slab's grasp was the one held
-    _fake_planning(monkeypatch, shallow_at={18.0, 24.0, 30.0}, weakest={18.0: 0.0011, 24.0: 0.0016, 30.0: 0.0006})
-    plan = plan_pick(_state(), EQ, PickConfig(object="teddy"))
-    assert plan.grasp_index == 24 and plan.perception.outline_height == pytest.approx(0.024) and plan.shallow
     assert plan.outline_heights == pytest.approx((0.018, 0.024, 0.030))
 
 
