@@ -108,10 +108,10 @@ PART_MARGIN = 0.0001
 #: PickConfig.fingertip_height); the slab above it is the outline planned on
 PART_OUTLINE_FRACTION = 0.3
 #: the other fractions of a 3-D part's height tried, in this order, when the grasp chosen on the default slab
-#: has a shallow contact (PickConfig.min_contact_wall) or no plan. Only higher slabs: fingertips at 12 %
-#: or 20 % of the height picked 9-11 of 19 library parts against 13 at 30 %, and the teddy's slab at 20 %
-#: (every contact on a wall) closed 2.6 mm below its sigma_0 (the rounded body's low slab is wider than what
-#: the fingers meet)
+#: has a shallow contact (PickConfig.min_contact_wall). Only higher slabs: fingertips at 12 % or 20 % of the
+#: height picked 9-11 of 19 library parts against 13 at 30 %, and the teddy's slab at 20 % (every contact on a
+#: wall) closed 2.6 mm below its sigma_0 (the rounded body's low slab is wider than what the fingers meet);
+#: random_urdfs/004's grasp stands on walls at 50 % and is picked there
 PART_OUTLINE_RETRY_FRACTIONS = (0.4, 0.5)
 #: the finger drive's force cap (N) while closing on a prism, and for every lift
 FORCE_LIMIT = 20.0

@@ -266,7 +266,7 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
     weakest contact has the most wall. Walls below the threshold differ by about the depth noise (0.5 mm), and
     it was a draw: the teddy (1.6 mm at 24.5 mm against 1.1 mm at 18.3 mm) was then held, random_urdfs/013
     (0.7 mm at 31.8 mm) slipped in the lift where its default slab's grasp was held. The grasps' ranking is not
-    changed by their walls (tried: walled grasps first picked 13 of 19 library parts against 14, a walled
+    changed by their walls (tried: walled grasps first picked 14 of 19 library parts against 15, a walled
     grasp with a 0.3 mm tolerance displacing a shallow one that was picked), nor is a plan-failure retried
     at other heights (tried: the duck then planned on its head, 38 mm up, and a finger met it on the way down).
     """
