@@ -240,11 +240,12 @@ def _target_plan(report: CagingReport, k: int, ext, config: PickConfig, t0: floa
                     time.perf_counter() - t0, accept=frozenset(int(i) for i in ext.success))
 
 
-def _with_walls(plan: PickPlan, walls: dict, config: PickConfig) -> PickPlan:
-    """``plan`` with its grasp's contact walls and shallow-contact lines (none for a prism: ``walls`` empty)."""
-    w = walls.get(plan.grasp_index)
-    if w is None:
+def _with_walls(plan: PickPlan, per: Perception, config: PickConfig) -> PickPlan:
+    """``plan`` with its grasp's contact walls on the perception ``per`` and its shallow-contact lines (a prism's
+    outline, or a perception without measured outline heights: ``plan`` as it is)."""
+    if per.outline_height is None or getattr(per, "outline_z", None) is None:
         return plan
+    w = grasp_contact_walls(per, plan.report, plan.grasp)
     return dataclasses.replace(plan, contact_walls=tuple(float(v) for v in w),
                                shallow=tuple(shallow_contact_reasons(w, config.min_contact_wall)))
 
@@ -329,9 +330,6 @@ def plan_on(state: PerceptionState, params: GripperParams, config: PickConfig) -
         n_unc = sum(not g.certified for g in report.grasps)
         raise _PlanError(f"no certified grasp of the perceived object has a cage deeper than {min_pers * 1e3:.2f} mm "
                          f"({len(report.grasps)} grasp(s), {n_unc} uncertified)")
-    walls = {}
-    if per.outline_height is not None and getattr(per, "outline_z", None) is not None:
-        walls = {k: grasp_contact_walls(per, report, report.grasps[k]) for k in order}
     mod = _target_module(config.target)
     contour = report.contour
     reasons = []
@@ -363,10 +361,10 @@ def plan_on(state: PerceptionState, params: GripperParams, config: PickConfig) -
                 log.info("grasp %d: target only on local slices (tolerance %.2f mm); looking further", k,
                          ext.tolerance * 1e3)
                 continue
-            return _with_walls(_target_plan(report, k, ext, config, t0), walls, config)
+            return _with_walls(_target_plan(report, k, ext, config, t0), per, config)
         if local is not None:
             log.info("no grasp's cage is resolved by the default grid: the local target of grasp %d", local[0])
-            return _with_walls(_target_plan(report, local[0], local[1], config, t0), walls, config)
+            return _with_walls(_target_plan(report, local[0], local[1], config, t0), per, config)
         if config.target == "planner":
             raise _PlanError("no usable caging target: " + "; ".join(reasons))
     # the midpoint rule (config.target 'midpoint', or 'auto' when planner.target found no target)
@@ -384,7 +382,7 @@ def plan_on(state: PerceptionState, params: GripperParams, config: PickConfig) -
             continue
         return _with_walls(PickPlan(k, g, tuple(float(v) for v in g.grasp.pose), float(sig_t), g.sigma0, g.sigma1,
                                     clr, float("nan"), atol, "midpoint", report, None, time.perf_counter() - t0),
-                           walls, config)
+                           per, config)
     raise _PlanError("no usable caging target: " + "; ".join(reasons))
 
 
