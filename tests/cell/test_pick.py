@@ -295,10 +295,16 @@ def test_finger_friction_half():
 
 
 @pytest.mark.slow
-def test_duck_mesh_runs_to_a_grasp_outcome():
+def test_duck_mesh_runs_to_a_clear_outcome():
+    """The duck's slab outline has no cage deeper than the persistence threshold (planner.bruteforce agrees,
+    BENCHMARKS.md): a plan-failure saying so, or, should perception change, a pick that reaches the lift."""
     res = run_pick(PickConfig(object="duck"))
-    assert res.outcome in (Outcome.GRASPED_PREDICTED, Outcome.GRASPED_OTHER, Outcome.LOST), res.reason
-    assert res.lift is not None
+    assert res.outcome in (Outcome.GRASPED_PREDICTED, Outcome.GRASPED_OTHER, Outcome.LOST,
+                           Outcome.PLAN_FAILURE), res.reason
+    if res.outcome is Outcome.PLAN_FAILURE:
+        assert "cage deeper than" in res.reason and res.plan is None
+    else:
+        assert res.lift is not None
 
 
 @pytest.mark.slow
