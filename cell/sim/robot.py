@@ -4,8 +4,8 @@
   ``GripperParams.driver()``); every other moving finger joint is tied to it by a PyBullet JOINT_GEAR
   constraint (PyBullet ignores ``<mimic>``) and has its default motor disabled, so a blocked finger
   stops all of them. sigma is driven by POSITION_CONTROL at a capped speed and force. The finger
-  contacts are stiff springs with ERP 0.9 (see SimGripper: PyBullet's default rigid contact let the
-  parallel-jaw bar sink up to 1.2 mm into the object).
+  contacts are springs (1e5 N/m, a compliant pad) with ERP 0.9 (see SimGripper: PyBullet's default rigid
+  contact let the parallel-jaw bar sink up to 1.2 mm into the object; a stiffer spring launched prisms).
 * :class:`Robot`: the KUKA LBR iiwa with the gripper on its flange, fixed base at ``ROBOT_BASE``.
 * :class:`Kinematics`: a kinematic copy of the robot in a private DIRECT client (never stepped), for
   FK and IK without disturbing the simulation.
@@ -37,7 +37,7 @@ __all__ = ["SimGripper", "Robot", "Kinematics", "ContactPoint", "load_gripper", 
 log = logging.getLogger(__name__)
 
 #: finger contacts (SimGripper): stiffness (N/m) and the fraction of a penetration corrected per step
-FINGER_CONTACT_STIFFNESS = 1e7
+FINGER_CONTACT_STIFFNESS = 1e5
 FINGER_CONTACT_ERP = 0.9
 
 #: load flags for gripper bodies: true cylinders (PyBullet otherwise turns URDF cylinders into polyhedra)
@@ -82,10 +82,13 @@ class SimGripper:
     and a rigid one (the parallel-jaw fingers 1, 2 on fixed joints): what is left unsolved each step turns
     into penetration that the default contact ERP of 0.2 corrects only a fifth per step, so the fixed
     fingers sat 0.3-1.2 mm inside the object and the stall sigma was 0.4-1.3 mm below sigma_0 (peanut,
-    pear, ellipse; 200 iterations removed it). A finger contact with ERP 0.9 (stiffness 1e7 N/m: 2 um
-    per 20 N) cuts that residual to about 0.1 mm and the sigma error to +0.1..+0.2 mm (table friction
-    stops the object a hair early), as for the equilateral gripper
-    (tests/cell/test_parallel_jaw.py).
+    pear, ellipse; 200 iterations removed it). A finger contact with ERP 0.9 cuts that residual to about
+    0.1 mm and the sigma error to +0.1..+0.2 mm (table friction stops the object a hair early), as for the
+    equilateral gripper (tests/cell/test_parallel_jaw.py). Its stiffness, 1e5 N/m (0.2 mm per 20 N: a
+    compliant fingertip pad), was 1e7 N/m: that rigid a squeeze with friction made the solver launch
+    concave prisms (compounds of convex pieces, 27-98 finger contact points at their seams) out of the
+    fingers in the lift (the corpus' horse, logo and random-415 in the parallel jaw, blob-4 in the
+    equilateral gripper); at 1e5 all four are held, at 1e6 only the horse.
     """
 
     def __init__(self, sim: Simulator, body: int, params: GripperParams, sigma_init: float | None = None,

@@ -7,7 +7,7 @@ import pybullet as p
 import pytest
 
 from cell.core.gripper_params import HOME_Q, GripperParams
-from cell.sim.robot import Robot, load_gripper
+from cell.sim.robot import FINGER_CONTACT_STIFFNESS, Robot, load_gripper
 from cell.sim.simulator import Simulator
 
 EQ = GripperParams(kind="equilateral", sigma_max=0.12)
@@ -69,7 +69,8 @@ def test_one_blocked_finger_stops_all_fingers(sim, finger):
     g.set_sigma(0.02, speed=0.01, force=20.0)
     log = _run(sim, g, int(0.04 / 0.01 / sim.time_step))
     final = log[-1]
-    assert final[finger] == pytest.approx(0.06, abs=2e-4)        # stopped at the obstacle
+    # stopped at the obstacle, pressed into it by the finger pad's compliance (20 N / FINGER_CONTACT_STIFFNESS)
+    assert final[finger] == pytest.approx(0.06 - 20.0 / FINGER_CONTACT_STIFFNESS, abs=1e-4)
     assert np.max(np.abs(final - final[finger])) < 1e-3            # ... and so did the others
     assert np.max(np.abs(log[-1] - log[-60])) < 1e-5               # at rest, not creeping
     contacts = g.contacts()
