@@ -105,7 +105,8 @@ def _compute_plans(key: str, state, cfg, spec: TrialSpec) -> Plans:
     if s_dir < gripper.sigma_max:
         pose = tuple(float(v) for v in g.grasp.pose)
         targets["direct"] = PickPlan(k, g, pose, float(s_dir), g.sigma0, g.sigma1, clearance(pose, s_dir),
-                                     float("nan"), caging.angle_tolerance, "direct", report, None)
+                                     float("nan"), caging.angle_tolerance, "direct", report, None,
+                                     perception=caging.perception)
         s1 = g.sigma1 if g.sigma1 is not None else gripper.sigma_max
         if s_dir < s1:
             coarse = cage_slice(report, k, float(s_dir))
@@ -120,7 +121,8 @@ def _compute_plans(key: str, state, cfg, spec: TrialSpec) -> Plans:
         c = tuple(float(v) for v in contour.centroid)
         pose = (c[0], c[1], 0.0)
         targets["naive"] = PickPlan(k, g, pose, float(s_nv), g.sigma0, g.sigma1, clearance(pose, s_nv),
-                                    float("nan"), caging.angle_tolerance, "naive", report, None)
+                                    float("nan"), caging.angle_tolerance, "naive", report, None,
+                                    perception=caging.perception)
     plans = Plans(key, caging, targets, direct_slices, {})
     plans.maps = _prediction_maps(plans)
     return plans

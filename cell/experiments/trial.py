@@ -120,13 +120,13 @@ def _trial_body(spec: TrialSpec) -> dict:
             raise PlanError(str(exc)) from None
         rec["plan_key"] = plans.key
         rec["plan"] = _plan_summary(plans.caging)
+        # the slab planned on: re-perceived at another outline height by plan_pick (every target of the scene
+        # carries it), else the stage's own
         planned_on = plans.caging.perception if plans.caging.perception is not None else state.perception
         rec["plan"]["outline_height"] = getattr(planned_on, "outline_height", None)   # m; None: a prism
         target = plans.targets.get(spec.strategy)
         if target is None:
             raise PlanError(f"no {spec.strategy} target (its opening is outside the gripper's stroke)")
-        if plans.caging.perception is not None and target.perception is None:   # the re-perceived slab (plan_pick)
-            target = dataclasses.replace(target, perception=plans.caging.perception)
         rec["target"] = {"pose": list(target.pose), "sigma_t": target.sigma_t, "clearance": target.clearance,
                          "source": target.source}
         ctx["plans"] = plans
