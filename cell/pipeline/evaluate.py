@@ -49,9 +49,10 @@ class GraspEvaluation:
     object_motion: the object's motion since perception: displacement of its perceived centroid (dx, dy)
     (m) and rotation dtheta (rad), displacement and pushing during closing included.
     drain_grasp: where the planner's frictionless closing descent from the measured final configuration (gripper
-    pose relative to the object, sigma_final, opened by drain_opened_mm until every finger clears the perceived
-    outline) ends: a grasp index, -1 outside, -2 unknown. A grasp held off its pose but in the valley of sigma
-    that drains into the predicted grasp (friction stopped the fingers on a nearly flat slope) is that grasp.
+    pose relative to the object, sigma_final, moved by drain_opened_mm until every finger clears the perceived
+    outline) ends: a grasp index, -1 outside, -2 unknown. A grasp held off its pose or its sigma_0 but in the
+    valley of sigma that drains into the predicted grasp (friction stopped the fingers on a nearly flat slope)
+    is that grasp.
     tilt_deg: the object's tilt out of the table plane since perception (deg; 0 without ground truth): a part
     the fingers tipped over is not held in a planar grasp."""
 
@@ -80,10 +81,19 @@ class GraspEvaluation:
         return _jsonable(d)
 
 
+#: how far (mm, configuration metric (x, y, L_c theta, sigma)) the measured configuration may be moved to clear
+#: the perceived outline before the drain's descent: the perception's error, not a different grasp
+DRAIN_MAX_MOVE = 2e-3
+#: the clearance (m) every finger keeps at the configuration the drain's descent starts from
+DRAIN_MARGIN = 2e-5
+
+
 def _drain_of(report, pose, sigma: float) -> tuple[int, float]:
     """Where the planner's closing descent from the measured final configuration ends: the grasp index (or
-    OUTSIDE -1 / UNKNOWN -2), after opening it just enough (0.25 mm steps, at most 2 mm) that every finger is
-    clear of the perceived outline (measured contacts sit a hair inside it). Also the opening used (mm)."""
+    OUTSIDE -1 / UNKNOWN -2), and how far (mm) the configuration was moved first so that every finger is clear
+    of the perceived outline (measured contacts sit a hair inside it: the perception's error). The move: the
+    opening raised in 0.25 mm steps (at most 2 mm); when that clears nothing (a parallel jaw's finger pair does
+    not move with sigma), the nearest free configuration (:func:`_nearest_free`), at most DRAIN_MAX_MOVE away."""
     from planner.descent import UNKNOWN, Descender
     desc = Descender(report.contour, report.gripper, [g.grasp for g in report.grasps])
     for k in range(9):
@@ -91,7 +101,35 @@ def _drain_of(report, pose, sigma: float) -> tuple[int, float]:
         gaps, _ = desc.signed_gaps(q)
         if np.all(gaps > 0):
             return int(desc.run(q, {}, record=False).label), 0.25 * k
-    return int(UNKNOWN), float("nan")
+    q, moved = _nearest_free(report, np.array([pose[0], pose[1], pose[2], sigma]))
+    if q is None:
+        return int(UNKNOWN), float("nan")
+    gaps, _ = desc.signed_gaps(q)
+    if not np.all(gaps > 0):
+        return int(UNKNOWN), float("nan")
+    return int(desc.run(q, {}, record=False).label), moved * 1e3
+
+
+def _nearest_free(report, q0: np.ndarray) -> tuple[np.ndarray | None, float]:
+    """The configuration nearest to ``q0`` (x, y, theta, sigma; metric (x, y, L_c theta, sigma), m) at which every
+    finger clears the perceived outline by DRAIN_MARGIN (SLSQP on the exact signed distances), and its distance
+    (m); (None, nan) when none lies within DRAIN_MAX_MOVE."""
+    from scipy.optimize import minimize
+
+    from planner.cage_slice import characteristic_length
+    contour, gripper = report.contour, report.gripper
+    w = np.array([1.0, 1.0, characteristic_length(contour), 1.0])
+
+    def clearance(dq):
+        q = q0 + dq / w
+        return contour.signed_distance(gripper.fingers(q[:3], q[3]).reshape(-1, 2))[0] - DRAIN_MARGIN
+
+    res = minimize(lambda dq: float(dq @ dq), np.zeros(4), jac=lambda dq: 2 * dq, method="SLSQP",
+                   constraints=[{"type": "ineq", "fun": clearance}], options={"ftol": 1e-16, "maxiter": 60})
+    moved = float(np.linalg.norm(res.x))
+    if not np.all(clearance(res.x) > -0.5 * DRAIN_MARGIN) or moved > DRAIN_MAX_MOVE:
+        return None, float("nan")
+    return q0 + res.x / w, moved
 
 
 def back_mapping(hw: CellHardware, state: PerceptionState):
@@ -304,8 +342,10 @@ def closing_outcome(plan: PickPlan, ev: GraspEvaluation, closing: ClosingLog, co
                     lift_held: bool = False) -> tuple[Outcome, str]:
     """Where the closing ended, judged before the lift (what a caging prediction is about): LOST when the
     fingers closed on nothing (the part escaped), GRASPED_OTHER off the planned grasp (another grasp, sigma
-    beyond its tolerance unless the part sits on the grasp's own contacts (:func:`same_contacts`), or pose
-    beyond the tolerances outside its valley), else GRASPED_PREDICTED. ``lift_held``: the reason
+    beyond its tolerance unless the part sits on the grasp's own contacts (:func:`same_contacts`) or the
+    fingers stopped above sigma_0 in the grasp's valley, or pose beyond the tolerances outside its valley),
+    else GRASPED_PREDICTED. The valley: frictionless closing from the measured configuration
+    (:attr:`GraspEvaluation.drain_grasp`) ends in an accepted grasp. ``lift_held``: the reason
     adds that the lift held (:func:`classify`)."""
     if closing.closed_on_nothing:
         return Outcome.LOST, "the fingers closed to the stroke limit on nothing"
@@ -314,21 +354,24 @@ def closing_outcome(plan: PickPlan, ev: GraspEvaluation, closing: ClosingLog, co
                    else f"grasps {sorted(plan.accepted)} of grasp {plan.grasp_index}'s cage")
         return Outcome.GRASPED_OTHER, (f"held in grasp {ev.nearest_grasp} (fingers {ev.nearest_distance_mm:.1f} mm "
                                        f"from it), not the planned {planned}")
-    tol = config.sigma_tolerance * 1e3
-    same = ""
-    if abs(ev.sigma_error_mm) > tol:
-        worst_contact = same_contacts(ev, tol)
-        if worst_contact is None:
-            return Outcome.GRASPED_OTHER, (f"held near grasp {plan.grasp_index} but sigma is "
-                                           f"{ev.sigma_error_mm:+.2f} mm off sigma_0 (tolerance {tol:.2f} mm)")
-        same = (f"; sigma {ev.sigma_error_mm:+.2f} mm off, but every predicted contact holds within "
-                f"{worst_contact:.2f} mm (sigma is ill-conditioned at this grasp)")
-    # off the grasp's pose at its sigma: still the predicted grasp when frictionless closing from the measured
+    # off the grasp's sigma_0 or pose: still the predicted grasp when frictionless closing from the measured
     # configuration ends in it (friction stopped the fingers along a nearly flat valley of sigma leading there)
     in_valley = ev.drain_grasp in plan.accepted
-    valley = (f"; {ev.position_error_mm:.2f} mm / {ev.angle_error_deg:+.1f} deg off its pose, in its valley "
-              f"(closing from the measured configuration ends in grasp {ev.drain_grasp})")
+    valley = (f"; {ev.position_error_mm:.2f} mm / {ev.angle_error_deg:+.1f} deg / sigma {ev.sigma_error_mm:+.2f} mm "
+              f"off its pose, in its valley (closing from the measured configuration ends in grasp {ev.drain_grasp})")
+    tol = config.sigma_tolerance * 1e3
+    same = ""
     off = ""
+    if abs(ev.sigma_error_mm) > tol:
+        worst_contact = same_contacts(ev, tol)
+        if worst_contact is not None:
+            same = (f"; sigma {ev.sigma_error_mm:+.2f} mm off, but every predicted contact holds within "
+                    f"{worst_contact:.2f} mm (sigma is ill-conditioned at this grasp)")
+        elif in_valley and ev.sigma_error_mm > 0:    # friction stopped it above sigma_0 on the grasp's valley
+            off = valley
+        else:
+            return Outcome.GRASPED_OTHER, (f"held near grasp {plan.grasp_index} but sigma is "
+                                           f"{ev.sigma_error_mm:+.2f} mm off sigma_0 (tolerance {tol:.2f} mm)")
     if ev.position_error_mm > config.position_tolerance * 1e3:
         if not in_valley:
             return Outcome.GRASPED_OTHER, (f"held near grasp {plan.grasp_index} but the gripper is "

@@ -188,9 +188,61 @@ def test_the_closing_is_judged_before_the_lift():
     out, reason = classify(plan, ev, held, closing, cfg)
     assert out is Outcome.GRASPED_PREDICTED and reason.endswith("lift held")
     assert closing_outcome(plan, ev, SimpleNamespace(closed_on_nothing=True), cfg)[0] is Outcome.LOST
-    other = SimpleNamespace(**{**vars(ev), "sigma_error_mm": 2.5, "contact_errors_mm": (2.4, 0.2, 1.3)})
+    other = SimpleNamespace(**{**vars(ev), "sigma_error_mm": 2.5, "contact_errors_mm": (2.4, 0.2, 1.3),
+                               "drain_grasp": 5})
     assert closing_outcome(plan, other, closing, cfg)[0] is Outcome.GRASPED_OTHER
     assert classify(plan, other, slipped, closing, cfg)[0] is Outcome.LOST
+
+
+def test_fingers_stopped_above_sigma_0_in_the_grasps_valley_hold_the_predicted_grasp():
+    """closing_outcome: a sigma more than its tolerance above sigma_0 is the predicted grasp when frictionless
+    closing from the measured configuration ends in it (friction stopped the fingers on the valley's slope);
+    not when it drains elsewhere or nowhere, and never below sigma_0 (a descent cannot end above its start).
+    Measured case: random-455 in the parallel jaw, stopped 1.39 mm above sigma_0, drains into the planned grasp."""
+    from types import SimpleNamespace
+
+    from cell.core.config import Outcome, PickConfig
+    from cell.pipeline.evaluate import closing_outcome
+
+    plan = SimpleNamespace(grasp_index=1, accepted={1, 4})
+    ev = SimpleNamespace(nearest_grasp=1, nearest_distance_mm=1.6, sigma_error_mm=1.39, position_error_mm=1.30,
+                         angle_error_deg=0.54, angle_tolerance_deg=1.0, drain_grasp=1, finger_errors_mm=(1.6, 0.9, 0.4),
+                         expected_contacts=(True, True, True), in_contact=(True, True, True),
+                         contact_errors_mm=(1.5, 0.8, 1.2))
+    closing, cfg = SimpleNamespace(closed_on_nothing=False), PickConfig()
+    out, reason = closing_outcome(plan, ev, closing, cfg)
+    assert out is Outcome.GRASPED_PREDICTED and "in its valley (closing from the measured configuration ends in " \
+        "grasp 1)" in reason and "sigma +1.39 mm" in reason
+    assert closing_outcome(plan, SimpleNamespace(**{**vars(ev), "drain_grasp": 4}), closing, cfg)[0] \
+        is Outcome.GRASPED_PREDICTED                       # an accepted grasp of the same cage
+    for change in ({"drain_grasp": 0}, {"drain_grasp": -1}, {"drain_grasp": -2}, {"sigma_error_mm": -1.39}):
+        out, reason = closing_outcome(plan, SimpleNamespace(**{**vars(ev), **change}), closing, cfg)
+        assert out is Outcome.GRASPED_OTHER and "off sigma_0" in reason, change
+
+
+def test_the_drain_moves_a_parallel_jaw_off_the_outline_when_opening_cannot():
+    """_drain_of: the parallel jaw's finger pair does not move with sigma, so when perception error leaves it a
+    fraction of a millimetre inside the perceived outline, opening clears nothing (random-762: finger 0 0.16 mm
+    inside at every opening, drain unknown). The drain then starts from the nearest free configuration: a
+    grasp's pose pushed 0.3 mm into the part drains into that grasp, moved about 0.3 mm; pushed 5 mm in, it
+    is not judged (unknown)."""
+    from cell.pipeline.evaluate import _drain_of
+    from planner import analyze
+    from planner.grippers import ParallelJawGripper
+
+    rep = analyze(shapes.pear(), ParallelJawGripper(0.04, 0.15))
+    k = next(i for i, g in enumerate(rep.grasps) if g.certified and 0 in g.grasp.contacts_dict())
+    g = rep.grasps[k]
+    pose = np.asarray(g.grasp.pose, float)
+    n = rep.contour.normal(np.array([g.grasp.contacts_dict()[0]]))[0]
+    for push, label in ((3e-4, k), (5e-3, -2)):
+        shifted = (pose[0] - push * n[0], pose[1] - push * n[1], pose[2])
+        gaps = rep.contour.signed_distance(rep.gripper.fingers(np.asarray(shifted), g.sigma0 + 2e-3))[0]
+        assert gaps[0] < 0                                    # opening the thumb does not clear finger 0
+        got, moved = _drain_of(rep, shifted, g.sigma0)
+        assert got == label
+        if label == k:
+            assert 0.25 < moved < 0.35
 
 
 def test_a_pinch_on_its_own_contacts_is_the_predicted_grasp_whatever_its_sigma():
