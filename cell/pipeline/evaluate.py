@@ -338,8 +338,23 @@ def classify(plan: PickPlan, ev: GraspEvaluation, lift: LiftCheck, closing: Clos
     return closing_outcome(plan, ev, closing, config, lift_held=True)
 
 
+#: a tilt (deg) out of the resting pose beyond which a reason for another grasp says the closing tipped the part
+TIPPED_DEG = 15.0
+
+
 def closing_outcome(plan: PickPlan, ev: GraspEvaluation, closing: ClosingLog, config: PickConfig,
                     lift_held: bool = False) -> tuple[Outcome, str]:
+    """:func:`_closing_outcome`, and for another grasp, whether the closing tipped the part (beyond TIPPED_DEG out
+    of its resting pose: a 3-D part the fingers tipped over is held, if at all, in no planar grasp)."""
+    out, reason = _closing_outcome(plan, ev, closing, config, lift_held)
+    tilt = getattr(ev, "tilt_deg", 0.0)
+    if out is Outcome.GRASPED_OTHER and tilt > TIPPED_DEG:
+        reason += f"; the closing tipped the part {tilt:.0f} deg out of its resting pose"
+    return out, reason
+
+
+def _closing_outcome(plan: PickPlan, ev: GraspEvaluation, closing: ClosingLog, config: PickConfig,
+                     lift_held: bool) -> tuple[Outcome, str]:
     """Where the closing ended, judged before the lift (what a caging prediction is about): LOST when the
     fingers closed on nothing (the part escaped), GRASPED_OTHER off the planned grasp (another grasp, sigma
     beyond its tolerance unless the part sits on the grasp's own contacts (:func:`same_contacts`) or the

@@ -218,6 +218,11 @@ def test_fingers_stopped_above_sigma_0_in_the_grasps_valley_hold_the_predicted_g
     for change in ({"drain_grasp": 0}, {"drain_grasp": -1}, {"drain_grasp": -2}, {"sigma_error_mm": -1.39}):
         out, reason = closing_outcome(plan, SimpleNamespace(**{**vars(ev), **change}), closing, cfg)
         assert out is Outcome.GRASPED_OTHER and "off sigma_0" in reason, change
+    # a part the closing tipped over (random_urdfs/065: 54 deg, sigma 9.23 mm below sigma_0) says so
+    out, reason = closing_outcome(plan, SimpleNamespace(**{**vars(ev), "sigma_error_mm": -9.23, "tilt_deg": 54.3}),
+                                  closing, cfg)
+    assert out is Outcome.GRASPED_OTHER and reason.endswith("; the closing tipped the part 54 deg out of its resting pose")
+    assert "tipped" not in closing_outcome(plan, SimpleNamespace(**{**vars(ev), "tilt_deg": 54.3}), closing, cfg)[1]
 
 
 def test_the_drain_moves_a_parallel_jaw_off_the_outline_when_opening_cannot():
