@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
+from ._slice_kernel import component_picks, label6, relabel_count, taxicab_distance
 from .contour import Contour
 from .descent import Descender
 from .grippers import Gripper
@@ -163,37 +163,43 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
     raster = _InsideRaster(contour, max(h / 4, 2e-5))
     # finger k at cell (i, j, t) = (x_i, y_j) + R(theta_t) l_k(sigma): the offsets depend on theta only
     offsets = gripper.fingers(np.c_[np.zeros((nt, 2)), th], np.full(nt, sigma))  # (nt, n, 2)
-    free = raster.free_grid(x, y, offsets)
-    labels, n = ndimage.label(free)
-    labels = _merge_periodic(labels, n)
+    free = np.ascontiguousarray(raster.free_grid(x, y, offsets))
+    # compiled passes (planner._slice_kernel), the same arrays as scipy.ndimage.label, the seam merge,
+    # distance_transform_cdt(metric="taxicab"), np.unique and value_indices did, in fewer passes over the grid
+    labels, n = label6(free)
+    labels, counts = relabel_count(labels, _periodic_roots(labels, n))
     # one descent per (large enough) component, from its deepest cell
     # chamfer distance (cheap) to pick a deep cell of each component as the descent's start
-    dist = ndimage.distance_transform_cdt(free, metric="taxicab")
-    comp_ids, sizes = np.unique(labels[labels > 0], return_counts=True)
+    dist = taxicab_distance(free)
+    comp_ids = np.nonzero(counts[1:])[0] + 1
+    sizes = counts[comp_ids]
     order = np.argsort(-sizes)
     grasps = [g.grasp for g in report.grasps]
     desc = Descender(contour, gripper, grasps)
     drain = {}
-    # the components that get descents (largest first), their deepest cells and their cells, each in one
-    # pass over the grid (per-component scans cost O(cells) each)
+    # the components that get descents (largest first), their deepest cells and the cells of their seeded
+    # checks (ranks in the C order of the component's cells), in one pass over the grid
     chosen = [int(comp_ids[k]) for k in order if sizes[k] >= min_component_cells][:max_descents]
     for k in order:
         drain[int(comp_ids[k])] = UNKNOWN
-    members = ndimage.value_indices(labels, ignore_value=0) if chosen else {}
+    slot = np.full(len(counts), -1, np.int64)
+    ranks = np.full((len(chosen), checks), -1, np.int64)
+    for s_, lab in enumerate(chosen):
+        slot[lab] = s_
+        perm = np.random.default_rng(lab).permutation(int(counts[lab]))[:checks]
+        ranks[s_, :len(perm)] = perm
+    deepest, picks = component_picks(labels, dist, slot, ranks) if chosen else (None, None)
     examined = 0
-    for lab in chosen:
-        idx = members[lab]  # the component's cells in C order: the first deepest one, as maximum_position
-        pos = [int(i[int(np.argmax(dist[idx]))]) for i in idx]
+    for s_, lab in enumerate(chosen):
+        pos = np.unravel_index(int(deepest[s_]), labels.shape)  # the first deepest cell in C order
         q0 = np.r_[x[pos[0]], y[pos[1]], th[pos[2]], sigma]
         # the grid cell is free by the raster; start the exact descent where the exact test agrees
         res = desc.run(q0, {}, record=False)
         # two more exact descents from cells of the component drawn in a seeded order: a grid component
         # whose descents end in grasps of different components of free space (the grid joins them
         # across a barrier thinner than a cell) is MIXED, never counted as a cage
-        cells = np.stack(members[lab], axis=1)
-        rng = np.random.default_rng(lab)
         labs = {int(res.label)} - {UNKNOWN}
-        for c in cells[rng.permutation(len(cells))[:checks]]:
+        for c in (np.unravel_index(int(f), labels.shape) for f in picks[s_] if f >= 0):
             r2 = desc.run(np.r_[x[c[0]], y[c[1]], th[c[2]], sigma], {}, record=False)
             if r2.label != UNKNOWN:
                 labs.add(int(r2.label))
@@ -217,7 +223,13 @@ def success_set(report: CagingReport, grasp_index: int, sigma: float) -> frozens
 
 
 def _merge_periodic(labels: np.ndarray, n: int) -> np.ndarray:
-    """Join components across the theta seam (index 0 and nt-1 are neighbours).
+    """Join components across the theta seam (index 0 and nt-1 are neighbours): ``_periodic_roots(labels, n)[labels]``."""
+    return _periodic_roots(labels, n)[labels]
+
+
+def _periodic_roots(labels: np.ndarray, n: int) -> np.ndarray:
+    """The label (n + 1,) each of 0..n takes once components are joined across the theta seam (index 0 and
+    nt-1 are neighbours).
 
     Deliberately a local union-find, not scipy's DisjointSet: the merged component keeps the label this
     union order roots it at, and the label values matter downstream (they seed each component's random
@@ -237,8 +249,7 @@ def _merge_periodic(labels: np.ndarray, n: int) -> np.ndarray:
         ru, rv = find(u), find(v)
         if ru != rv:
             parent[ru] = rv
-    roots = np.array([find(k) for k in range(n + 1)])
-    return roots[labels]
+    return np.array([find(k) for k in range(n + 1)], np.int64)
 
 
 def _component_key(report: CagingReport, k: int, sigma: float):
