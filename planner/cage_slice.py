@@ -9,6 +9,7 @@ is the point-finger contour (already grown by the finger radius).
 """
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -123,15 +124,21 @@ class CageSlice:
         ok = (ix >= 0) & (iy >= 0) & (ix < len(self.x)) & (iy < len(self.y))
         return np.stack([np.clip(ix, 0, len(self.x) - 1), np.clip(iy, 0, len(self.y) - 1), it], 1), ok
 
+    @functools.cached_property
+    def _drain_lut(self) -> np.ndarray:
+        """Component label -> drain (UNKNOWN for labels without one), built once: a slice is not changed after
+        cage_slice returns it (``labels.max()`` alone is a pass over millions of cells of a fine slice)."""
+        lut = np.full(self.labels.max() + 2, UNKNOWN, dtype=np.int64)
+        for k, d in self.drain.items():
+            lut[k] = d
+        return lut
+
     def drains(self, poses) -> np.ndarray:
         """Where closing from each gripper pose (m, 3) at this opening ends: grasp index, OUTSIDE or UNKNOWN;
         a pose with a finger inside the object gives UNKNOWN - 1 (= -3)."""
         idx, ok = self.cells(poses)
         lab = self.labels[idx[:, 0], idx[:, 1], idx[:, 2]]
-        lut = np.full(self.labels.max() + 2, UNKNOWN, dtype=np.int64)
-        for k, d in self.drain.items():
-            lut[k] = d
-        out = lut[lab]
+        out = self._drain_lut[lab]
         out[lab == 0] = UNKNOWN - 1
         out[~ok] = OUTSIDE
         return out

@@ -135,18 +135,34 @@ def _directions(n_random: int = 200, seed: int = 0) -> np.ndarray:
 def _tolerance(sl: CageSlice, grasp_index: int, pose, centroid, Lc: float, dirs: np.ndarray,
                r_max: float, fine: CageSlice | None = None) -> float:
     """Smallest first-exit radius over the directions (m in the displacement metric), marched in steps of
-    half a grid cell of the finest slice that covers the poses."""
+    half a grid cell of the finest slice that covers the poses.
+
+    The radii are looked up in blocks, nearest first, and the march stops at the first block where some
+    direction exits: the smallest first exit is in it (none before), so the answer is the one of marching
+    every radius (each pose is computed elementwise from its own direction and radius, as before)."""
     ref = fine if fine is not None else sl
     step = min(ref.steps[0], ref.steps[1]) * 0.5
     radii = np.arange(0.0, r_max + step, step)
-    disp = dirs[:, None, :] * radii[None, :, None]
-    disp = disp.reshape(-1, 3) * np.array([1.0, 1.0, 1.0 / Lc])
-    poses = displaced_gripper_poses(pose, disp, centroid)
-    ok = np.isin(_drains(sl, fine, poses), list(sl.success)).reshape(len(dirs), len(radii))
-    first_bad = np.where(~ok.all(axis=1), np.argmin(ok, axis=1), len(radii))
-    if np.any(first_bad == 0):
-        return 0.0
-    return float(radii[first_bad.min() - 1])
+    scale = np.array([1.0, 1.0, 1.0 / Lc])
+    success = list(sl.success)
+    start, block = 0, _MARCH_BLOCK
+    while start < len(radii):
+        r = radii[start:start + block]
+        disp = dirs[:, None, :] * r[None, :, None]
+        disp = disp.reshape(-1, 3) * scale
+        poses = displaced_gripper_poses(pose, disp, centroid)
+        ok = np.isin(_drains(sl, fine, poses), success).reshape(len(dirs), len(r))
+        out = ~ok.all(axis=1)
+        if out.any():
+            first_bad = start + int(np.argmin(ok[out], axis=1).min())
+            return 0.0 if first_bad == 0 else float(radii[first_bad - 1])
+        start += block
+        block *= 2
+    return float(radii[-1])
+
+
+#: radii of the first block of the tolerance march (doubling after each block without an exit)
+_MARCH_BLOCK = 8
 
 
 def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0.0005,
