@@ -13,7 +13,8 @@ local slices of a target (millions of cells). These kernels give the same arrays
 * :func:`taxicab_distance`: ``ndimage.distance_transform_cdt(free, metric="taxicab")``: the L1 distance of
   each cell to the nearest non-free cell inside the array (the array's border is not background; -1
   everywhere when there is none), by separable forward/backward sweeps, exact on a box grid;
-* :func:`relabel_count`: ``roots[labels]`` and the cell count of each label;
+* :func:`relabel_count`: the final labels in place (scipy's numbering, then the seam's roots: one table) and the
+  cell count of each label;
 * :func:`component_picks`: for each examined label, the C-order flat index of its first cell of maximal
   distance (``np.argmax`` over ``value_indices``' C-ordered members) and of its members at given ranks.
 """
@@ -55,7 +56,9 @@ def _union(parent, a, b):
 @njit(cache=True)
 def label6(free):
     """Connected components of the True cells of a 3-d boolean array, 6-connected, numbered 1..n by the C
-    order of their first cell (as scipy.ndimage.label). Returns (labels int32, n)."""
+    order of their first cell (as scipy.ndimage.label). Returns (provisional labels int32, final int32, n):
+    the labels are ``final[provisional]`` (0 off the True cells), left to the caller's one relabelling pass
+    (:func:`relabel_count`)."""
     nx, ny, nt = free.shape
     lab = np.zeros((nx, ny, nt), np.int32)
     parent = np.zeros(16, np.int64)
@@ -93,12 +96,7 @@ def label6(free):
             final[k] = n
         else:
             final[k] = final[r]
-    for i in range(nx):
-        for j in range(ny):
-            for t in range(nt):
-                if lab[i, j, t] > 0:
-                    lab[i, j, t] = final[lab[i, j, t]]
-    return lab, n
+    return lab, final, n
 
 
 @njit(cache=True)
@@ -142,18 +140,17 @@ def taxicab_distance(free):
 
 
 @njit(cache=True)
-def relabel_count(labels, roots):
-    """(roots[labels] as int64, cell count of each value 0..len(roots)-1 in it)."""
+def relabel_count(labels, table):
+    """labels[...] = table[labels] in place (int32) and the cell count of each value 0..len(table)-1."""
     nx, ny, nt = labels.shape
-    out = np.empty((nx, ny, nt), np.int64)
-    counts = np.zeros(len(roots), np.int64)
+    counts = np.zeros(len(table), np.int64)
     for i in range(nx):
         for j in range(ny):
             for t in range(nt):
-                r = roots[labels[i, j, t]]
-                out[i, j, t] = r
+                r = table[labels[i, j, t]]
+                labels[i, j, t] = r
                 counts[r] += 1
-    return out, counts
+    return counts
 
 
 @njit(cache=True)

@@ -54,6 +54,7 @@ class _InsideRaster:
         self.img = np.zeros((shape[1], shape[0]), np.uint8)
         pix = np.round((pts - self.origin) / resolution * 16).astype(np.int32)  # 4-bit sub-pixel shift
         cv2.fillPoly(self.img, [pix.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=4)
+        self._img_t = None     # the raster transposed, for the free-cell kernel (built on first use)
 
     def free_grid(self, x: np.ndarray, y: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """Cells (x_i, y_j, theta_t) where no finger is inside, for per-theta finger offsets (nt, nf, 2):
@@ -69,7 +70,9 @@ class _InsideRaster:
             row[:, :, k] = np.round((y[:, None] + offsets[None, :, k, 1] - self.origin[1]) / self.h).astype(np.int64)
         np.clip(col, 0, self.img.shape[1] - 1, out=col)
         np.clip(row, 0, self.img.shape[0] - 1, out=row)
-        return free_cells(self.img, col, row)
+        if self._img_t is None:
+            self._img_t = np.ascontiguousarray(self.img.T)
+        return free_cells(self._img_t, col, row)
 
     def contains(self, p: np.ndarray) -> np.ndarray:
         ij = np.round((p - self.origin) / self.h).astype(np.int64)
@@ -173,8 +176,9 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
     free = np.ascontiguousarray(raster.free_grid(x, y, offsets))
     # compiled passes (planner._slice_kernel), the same arrays as scipy.ndimage.label, the seam merge,
     # distance_transform_cdt(metric="taxicab"), np.unique and value_indices did, in fewer passes over the grid
-    labels, n = label6(free)
-    labels, counts = relabel_count(labels, _periodic_roots(labels, n))
+    labels, final, n = label6(free)       # ndimage.label's labels are final[labels]
+    seam = (final[labels[..., 0]], final[labels[..., -1]])
+    counts = relabel_count(labels, _periodic_roots(seam, n)[final].astype(np.int32))  # now the merged labels
     # one descent per (large enough) component, from its deepest cell
     # chamfer distance (cheap) to pick a deep cell of each component as the descent's start
     dist = taxicab_distance(free)
@@ -230,13 +234,13 @@ def success_set(report: CagingReport, grasp_index: int, sigma: float) -> frozens
 
 
 def _merge_periodic(labels: np.ndarray, n: int) -> np.ndarray:
-    """Join components across the theta seam (index 0 and nt-1 are neighbours): ``_periodic_roots(labels, n)[labels]``."""
-    return _periodic_roots(labels, n)[labels]
+    """Join components across the theta seam (index 0 and nt-1 are neighbours)."""
+    return _periodic_roots((labels[..., 0], labels[..., -1]), n)[labels]
 
 
-def _periodic_roots(labels: np.ndarray, n: int) -> np.ndarray:
+def _periodic_roots(seam, n: int) -> np.ndarray:
     """The label (n + 1,) each of 0..n takes once components are joined across the theta seam (index 0 and
-    nt-1 are neighbours).
+    nt-1 are neighbours); ``seam``: the labels (of ndimage.label) at theta index 0 and nt-1.
 
     Deliberately a local union-find, not scipy's DisjointSet: the merged component keeps the label this
     union order roots it at, and the label values matter downstream (they seed each component's random
@@ -250,7 +254,7 @@ def _periodic_roots(labels: np.ndarray, n: int) -> np.ndarray:
             a = parent[a]
         return a
 
-    a, b = labels[..., 0].ravel(), labels[..., -1].ravel()
+    a, b = np.ravel(seam[0]), np.ravel(seam[1])
     sel = (a > 0) & (b > 0)
     for u, v in set(zip(a[sel].tolist(), b[sel].tolist())):
         ru, rv = find(u), find(v)

@@ -367,5 +367,11 @@ def warm_up() -> float:
     d.free_path(np.array([0.0, 0.0, 0.1, 0.06]), np.array([0.001, 0.0, 0.1, 0.06]))
     from ._grid_kernel import free_cells  # the cage slice's free-cell test (planner.target)
     free_cells(np.zeros((2, 2), np.uint8), np.zeros((1, 1, 1), np.int64), np.zeros((1, 1, 1), np.int64))
+    from ._slice_kernel import component_picks, label6, relabel_count, taxicab_distance  # its labelling
+    free = np.ones((2, 2, 2), np.bool_)
+    free[0, 0, 0] = False
+    lab, final, _ = label6(free)
+    relabel_count(lab, final)
+    component_picks(lab, taxicab_distance(free), np.array([-1, 0], np.int64), np.zeros((1, 2), np.int64))
     _WARM = True
     return time.perf_counter() - t0
