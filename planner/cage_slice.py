@@ -106,9 +106,31 @@ class CageSlice:
     drain: dict
     gripper: Gripper = field(repr=False)
     success: frozenset = frozenset()
+    #: components whose descents were deferred (``cage_slice(..., defer=True)``): examined on first lookup
+    pending: _Pending | None = field(default=None, repr=False, compare=False)
+
+    def complete(self) -> CageSlice:
+        """Examine every deferred component (the slice is then the one an eager cage_slice returns); self."""
+        if self.pending is not None:
+            self._resolve(list(self.pending.todo))
+        return self
+
+    def _resolve(self, labs) -> None:
+        p = self.pending
+        for lab in labs:
+            s_ = p.todo.pop(int(lab), None)
+            if s_ is None:
+                continue
+            d = p.examine(s_, int(lab))
+            self.drain[int(lab)] = d
+            if "_drain_lut" in self.__dict__:
+                self.__dict__["_drain_lut"][int(lab)] = d
+        if not p.todo:
+            object.__setattr__(self, "pending", None)   # drops the descender, keeps the slice picklable
 
     @property
     def in_cage(self) -> np.ndarray:
+        self.complete()
         good = [lab for lab, d in self.drain.items() if d in self.success]
         return np.isin(self.labels, good)
 
@@ -129,8 +151,8 @@ class CageSlice:
 
     @functools.cached_property
     def _drain_lut(self) -> np.ndarray:
-        """Component label -> drain (UNKNOWN for labels without one), built once: a slice is not changed after
-        cage_slice returns it (``labels.max()`` alone is a pass over millions of cells of a fine slice)."""
+        """Component label -> drain (UNKNOWN for labels without one), built once (``labels.max()`` alone is a
+        pass over millions of cells of a fine slice); a deferred component's entry is set when it is examined."""
         lut = np.full(self.labels.max() + 2, UNKNOWN, dtype=np.int64)
         for k, d in self.drain.items():
             lut[k] = d
@@ -141,6 +163,8 @@ class CageSlice:
         a pose with a finger inside the object gives UNKNOWN - 1 (= -3)."""
         idx, ok = self.cells(poses)
         lab = self.labels[idx[:, 0], idx[:, 1], idx[:, 2]]
+        if self.pending is not None and self.pending.todo:
+            self._resolve(np.unique(lab[ok]).tolist())
         out = self._drain_lut[lab]
         out[lab == 0] = UNKNOWN - 1
         out[~ok] = OUTSIDE
@@ -149,12 +173,14 @@ class CageSlice:
 
 def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step: float | None = None,
                theta_steps: int | None = None, box=None, min_component_cells: int = 6,
-               max_descents: int = 40, checks: int = 2) -> CageSlice:
+               max_descents: int = 40, checks: int = 2, defer: bool = False) -> CageSlice:
     """Label the free (x, y, theta) configurations at opening ``sigma`` by where closing from them ends.
 
     The grid covers the contour's bounding box (every pose whose fingers can surround the object) or
     ``box`` = ((xmin, xmax), (ymin, ymax)) in metres; theta always covers one symmetry period.
-    Default steps: L/120 in x and y (L = contour size), 2 degrees in theta."""
+    Default steps: L/120 in x and y (L = contour size), 2 degrees in theta. ``defer``: a component's descents
+    run when a lookup (``drains``) first meets it, the rest on ``complete()`` or ``in_cage`` (its ``drain``
+    dict holds UNKNOWN for the components not examined yet)."""
     contour, gripper = report.contour, report.gripper
     check_grasp(report, grasp_index)
     L = contour.size
@@ -200,8 +226,9 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
         perm = np.random.default_rng(lab).permutation(int(counts[lab]))[:checks]
         ranks[s_, :len(perm)] = perm
     deepest, picks = component_picks(labels, dist, slot, ranks) if chosen else (None, None)
-    examined = 0
-    for s_, lab in enumerate(chosen):
+
+    def examine(s_: int, lab: int) -> int:
+        """Where component ``lab`` (the s_-th chosen) drains: descents from its deepest cell and its checks."""
         pos = np.unravel_index(int(deepest[s_]), labels.shape)  # the first deepest cell in C order
         q0 = np.r_[x[pos[0]], y[pos[1]], th[pos[2]], sigma]
         # the grid cell is free by the raster; start the exact descent where the exact test agrees
@@ -217,13 +244,29 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
                 if res.label == UNKNOWN:
                     res = r2
         if len(labs) > 1 and len({_component_key(report, k, sigma) for k in labs}) > 1:
-            drain[lab] = MIXED
-        else:
-            drain[lab] = int(res.label)
-        examined += 1
-    log.debug("cage slice sigma=%.5f: %d components, %d examined", sigma, len(comp_ids), examined)
+            return MIXED
+        return int(res.label)
+
+    pending = None
+    if defer and chosen:
+        pending = _Pending(examine, {lab: s_ for s_, lab in enumerate(chosen)})
+    else:
+        for s_, lab in enumerate(chosen):
+            drain[lab] = examine(s_, lab)
+    log.debug("cage slice sigma=%.5f: %d components, %d %s", sigma, len(comp_ids), len(chosen),
+              "to examine on lookup" if pending else "examined")
     return CageSlice(grasp_index=grasp_index, sigma=float(sigma), x=x, y=y, theta=th, labels=labels, drain=drain,
-                     gripper=gripper, success=success_set(report, grasp_index, sigma))
+                     gripper=gripper, success=success_set(report, grasp_index, sigma), pending=pending)
+
+
+@dataclass
+class _Pending:
+    """A deferred slice's component examinations: ``examine(slot, label)`` -> drain, and the labels to do
+    (label -> slot). Each examination is independent of the others (its own descents from its own cells), so
+    running some, later or never changes no examined component's drain."""
+
+    examine: object
+    todo: dict
 
 
 def success_set(report: CagingReport, grasp_index: int, sigma: float) -> frozenset:

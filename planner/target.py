@@ -238,6 +238,7 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
         if best is None or tol > best[0]:
             best = (tol, sig, pose, clr, sl, fine)
     tol, sig, pose, clr, sl, fine = best
+    fine.complete()     # every component examined, as an eager slice: the plan's predictions look it up
     dirs_xy = np.c_[np.cos(np.linspace(0, 2 * np.pi, 72, endpoint=False)),
                     np.sin(np.linspace(0, 2 * np.pi, 72, endpoint=False)), np.zeros(72)]
     tol_xy = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs_xy, r_max=contour.size / 2, fine=fine)
@@ -361,11 +362,14 @@ def _cage_depth(cage: np.ndarray, sampling) -> tuple[np.ndarray, tuple[int, int,
 
 def _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine):
     """Tolerance re-marched on a local slice at 1/refine of the grid step (twice the theta resolution)
-    around ``pose``. Returns (tolerance, fine slice, reach of its box)."""
+    around ``pose``. Returns (tolerance, fine slice, reach of its box); the fine slice's components met by
+    the march only are examined (``cage_slice(..., defer=True)``: ``complete()`` it to keep it)."""
     h = sl.steps[0]
     reach = 2.5 * tol0 + 6 * h
     box = ((pose[0] - reach, pose[0] + reach), (pose[1] - reach, pose[1] + reach))
-    fine = cage_slice(report, grasp_index, sl.sigma, xy_step=h / refine, theta_steps=len(sl.theta) * 2, box=box)
+    # deferred descents: the march examines the components it meets; the plan's own fine slice is completed
+    fine = cage_slice(report, grasp_index, sl.sigma, xy_step=h / refine, theta_steps=len(sl.theta) * 2, box=box,
+                      defer=True)
     tol = _tolerance(sl, grasp_index, pose, tuple(report.contour.centroid), Lc, dirs, r_max=reach, fine=fine)
     return tol, fine, reach
 

@@ -355,3 +355,23 @@ def test_descent_from_an_infeasible_start_with_a_touching_finger(perceived_191_p
     assert d.min() < -1e-4 and np.min(np.abs(d)) < 1e-9
     res = Descender(r.contour, r.gripper, [x.grasp for x in r.grasps]).run(q, {}, record=False)
     assert res.status == "infeasible-start" and res.label == -2 and res.multipliers == {}
+
+
+def test_a_deferred_slice_answers_as_the_eager_one(pear_eq):
+    """cage_slice(..., defer=True) examines a component when a lookup meets it: its lookups, and once
+    completed its drains, are the eager slice's."""
+    from planner.cage_slice import cage_slice
+
+    r, plan = pear_eq
+    h = plan.slice.steps[0]
+    box = ((plan.pose[0] - 8 * h, plan.pose[0] + 8 * h), (plan.pose[1] - 8 * h, plan.pose[1] + 8 * h))
+    kw = dict(xy_step=h / 2, theta_steps=2 * len(plan.slice.theta), box=box)
+    eager = cage_slice(r, 0, plan.sigma_t, **kw)
+    lazy = cage_slice(r, 0, plan.sigma_t, defer=True, **kw)
+    assert lazy.pending is not None and eager.pending is None
+    rng = np.random.default_rng(2)
+    poses = np.asarray(plan.pose) + rng.normal(scale=[3 * h, 3 * h, 0.2], size=(300, 3))
+    assert np.array_equal(lazy.drains(poses), eager.drains(poses))
+    assert np.array_equal(lazy.in_cage, eager.in_cage) and lazy.pending is None
+    assert list(lazy.drain.items()) == list(eager.drain.items())
+    assert np.array_equal(lazy.drains(poses), eager.drains(poses))
