@@ -173,14 +173,16 @@ class CageSlice:
 
 def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step: float | None = None,
                theta_steps: int | None = None, box=None, min_component_cells: int = 6,
-               max_descents: int = 40, checks: int = 2, defer: bool = False) -> CageSlice:
+               max_descents: int = 40, checks: int = 2, defer: bool = False,
+               descender: Descender | None = None) -> CageSlice:
     """Label the free (x, y, theta) configurations at opening ``sigma`` by where closing from them ends.
 
     The grid covers the contour's bounding box (every pose whose fingers can surround the object) or
     ``box`` = ((xmin, xmax), (ymin, ymax)) in metres; theta always covers one symmetry period.
     Default steps: L/120 in x and y (L = contour size), 2 degrees in theta. ``defer``: a component's descents
     run when a lookup (``drains``) first meets it, the rest on ``complete()`` or ``in_cage`` (its ``drain``
-    dict holds UNKNOWN for the components not examined yet)."""
+    dict holds UNKNOWN for the components not examined yet). ``descender``: a Descender of the report's contour,
+    gripper and grasps to use (one is made otherwise; a caller making many slices shares one)."""
     contour, gripper = report.contour, report.gripper
     check_grasp(report, grasp_index)
     L = contour.size
@@ -211,8 +213,17 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
     comp_ids = np.nonzero(counts[1:])[0] + 1
     sizes = counts[comp_ids]
     order = np.argsort(-sizes)
-    grasps = [g.grasp for g in report.grasps]
-    desc = Descender(contour, gripper, grasps)
+    desc = descender if descender is not None else Descender(contour, gripper, [g.grasp for g in report.grasps])
+    runs = {}
+
+    def descend(q0):
+        """desc.run(q0): the descent is a function of its start, so a start met twice (a component's deepest
+        cell drawn again as a check) is descended once."""
+        key = q0.tobytes()
+        if key not in runs:
+            runs[key] = desc.run(q0, {}, record=False)
+        return runs[key]
+
     drain = {}
     # the components that get descents (largest first), their deepest cells and the cells of their seeded
     # checks (ranks in the C order of the component's cells), in one pass over the grid
@@ -232,13 +243,13 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
         pos = np.unravel_index(int(deepest[s_]), labels.shape)  # the first deepest cell in C order
         q0 = np.r_[x[pos[0]], y[pos[1]], th[pos[2]], sigma]
         # the grid cell is free by the raster; start the exact descent where the exact test agrees
-        res = desc.run(q0, {}, record=False)
+        res = descend(q0)
         # two more exact descents from cells of the component drawn in a seeded order: a grid component
         # whose descents end in grasps of different components of free space (the grid joins them
         # across a barrier thinner than a cell) is MIXED, never counted as a cage
         labs = {int(res.label)} - {UNKNOWN}
         for c in (np.unravel_index(int(f), labels.shape) for f in picks[s_] if f >= 0):
-            r2 = desc.run(np.r_[x[c[0]], y[c[1]], th[c[2]], sigma], {}, record=False)
+            r2 = descend(np.r_[x[c[0]], y[c[1]], th[c[2]], sigma])
             if r2.label != UNKNOWN:
                 labs.add(int(r2.label))
                 if res.label == UNKNOWN:

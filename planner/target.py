@@ -200,8 +200,11 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     h = xy_step if xy_step is not None else contour.size / 120
     seen = _SearchStats()
     local = False
+    # one descender for every slice of this search (the same contour, gripper and grasps each time)
+    desc = Descender(contour, gripper, [x.grasp for x in report.grasps])
     cands = _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma, Lc, dirs, centroid, seen,
-                              lambda sig: cage_slice(report, grasp_index, sig, xy_step=xy_step), stop_early=True)
+                              lambda sig: cage_slice(report, grasp_index, sig, xy_step=xy_step, descender=desc),
+                              stop_early=True)
     if not cands:
         # the cage may be too small for the grid (a parallel jaw's cage a few mm and degrees across is a handful
         # of cells, split by the 6-connected labelling and below the components examined): the same search on
@@ -213,7 +216,8 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
         seen.local_step = h / refine
         cands = _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma, Lc, dirs, centroid, seen,
                                   lambda sig: cage_slice(report, grasp_index, sig, xy_step=h / refine,
-                                                         theta_steps=nt * refine, box=box), stop_early=False)
+                                                         theta_steps=nt * refine, box=box, descender=desc),
+                                  stop_early=False)
         if cands:
             log.info("grasp %d: no target on the cage slices (step %.2f mm); %d candidates on local slices of "
                      "step %.2f mm", grasp_index, h * 1e3, len(cands), h / refine * 1e3)
@@ -234,7 +238,7 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     cands.sort(key=lambda cnd: -cnd[0])
     best = None
     for tol0, sig, pose, clr, sl in cands[:3]:
-        tol, fine, reach = _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine_best)
+        tol, fine, reach = _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine_best, desc)
         if best is None or tol > best[0]:
             best = (tol, sig, pose, clr, sl, fine)
     tol, sig, pose, clr, sl, fine = best
@@ -245,7 +249,7 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     tol_th = _tolerance(sl, grasp_index, pose, centroid, Lc, np.array([[0, 0, 1.0], [0, 0, -1.0]]),
                         r_max=Lc * math.pi, fine=fine) / Lc
     tol = min(tol, tol_xy, Lc * tol_th)  # the ball cannot exceed the pure-translation/rotation radii
-    naive = naive_tolerance(report, grasp_index, char_length=Lc, xy_step=xy_step, refine=refine)
+    naive = naive_tolerance(report, grasp_index, char_length=Lc, xy_step=xy_step, refine=refine, descender=desc)
     return Plan(grasp_index=grasp_index, grasp=g, pose=pose, sigma_t=sig, tolerance=tol, tolerance_xy=tol_xy,
                 tolerance_theta=tol_th, clearance=clr, char_length=Lc, centroid=centroid, slice=sl,
                 fine_slice=fine, naive_tolerance=naive, candidates=tuple(c[:4] for c in cands[:10]), local=local)
@@ -360,7 +364,7 @@ def _cage_depth(cage: np.ndarray, sampling) -> tuple[np.ndarray, tuple[int, int,
     return depth, (int(lo[0]), int(lo[1]), int(ks[0]))
 
 
-def _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine):
+def _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine, descender=None):
     """Tolerance re-marched on a local slice at 1/refine of the grid step (twice the theta resolution)
     around ``pose``. Returns (tolerance, fine slice, reach of its box); the fine slice's components met by
     the march only are examined (``cage_slice(..., defer=True)``: ``complete()`` it to keep it)."""
@@ -369,25 +373,26 @@ def _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine):
     box = ((pose[0] - reach, pose[0] + reach), (pose[1] - reach, pose[1] + reach))
     # deferred descents: the march examines the components it meets; the plan's own fine slice is completed
     fine = cage_slice(report, grasp_index, sl.sigma, xy_step=h / refine, theta_steps=len(sl.theta) * 2, box=box,
-                      defer=True)
+                      defer=True, descender=descender)
     tol = _tolerance(sl, grasp_index, pose, tuple(report.contour.centroid), Lc, dirs, r_max=reach, fine=fine)
     return tol, fine, reach
 
 
 def naive_tolerance(report: CagingReport, grasp_index: int, *, char_length: float | None = None,
-                    xy_step: float | None = None, refine: int = 4) -> float:
+                    xy_step: float | None = None, refine: int = 4, descender: Descender | None = None) -> float:
     """Tolerance (m, same metric and refinement) of the naive target: the grasp's own pose opened halfway
-    to the top of its cage (:func:`cage_top`); NaN when the cage has no top below sigma_max."""
+    to the top of its cage (:func:`cage_top`); NaN when the cage has no top below sigma_max. ``descender``: the
+    slices' Descender (see :func:`cage_slice`)."""
     g = check_grasp(report, grasp_index)
     if not g.certified or g.death_sigma is None:
         return float("nan")
     Lc = characteristic_length(report.contour) if char_length is None else char_length
     sig = 0.5 * (g.sigma0 + g.death_sigma)
-    sl = cage_slice(report, grasp_index, sig, xy_step=xy_step)
+    sl = cage_slice(report, grasp_index, sig, xy_step=xy_step, descender=descender)
     dirs = _directions()
     tol0 = _tolerance(sl, grasp_index, g.grasp.pose, tuple(report.contour.centroid), Lc, dirs,
                       r_max=report.contour.size / 2)
-    return _refined_tolerance(report, grasp_index, sl, g.grasp.pose, tol0, Lc, dirs, refine)[0]
+    return _refined_tolerance(report, grasp_index, sl, g.grasp.pose, tol0, Lc, dirs, refine, descender)[0]
 
 
 #: default persistence threshold (m) below which a cage is not worth a target: depth that a perception
