@@ -388,7 +388,8 @@ def naive_tolerance(report: CagingReport, grasp_index: int, *, char_length: floa
         return float("nan")
     Lc = characteristic_length(report.contour) if char_length is None else char_length
     sig = 0.5 * (g.sigma0 + g.death_sigma)
-    sl = cage_slice(report, grasp_index, sig, xy_step=xy_step, descender=descender)
+    # only marched (no in_cage): the components the marches meet are examined (see cage_slice's defer)
+    sl = cage_slice(report, grasp_index, sig, xy_step=xy_step, descender=descender, defer=True)
     dirs = _directions()
     tol0 = _tolerance(sl, grasp_index, g.grasp.pose, tuple(report.contour.centroid), Lc, dirs,
                       r_max=report.contour.size / 2)
