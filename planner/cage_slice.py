@@ -115,22 +115,37 @@ class CageSlice:
             self._resolve(list(self.pending.todo))
         return self
 
-    def _resolve(self, labs) -> None:
+    def _resolve(self, labs, membership: bool = False) -> None:
+        """Examine the deferred components among ``labs``. ``membership``: only as far as whether they drain
+        into ``success``: a component whose first descent ends in a known place outside it (OUTSIDE or another
+        grasp) drains there or is MIXED, in neither case into success, so its check descents wait (its drain
+        stays UNKNOWN, also outside success, until a full examination)."""
         p = self.pending
         for lab in labs:
-            s_ = p.todo.pop(int(lab), None)
+            lab = int(lab)
+            s_ = p.todo.get(lab)
             if s_ is None:
                 continue
-            d = p.examine(s_, int(lab))
-            self.drain[int(lab)] = d
+            if membership:
+                if lab in p.not_success:
+                    continue
+                first = p.first(s_)
+                if first != UNKNOWN and first not in self.success:
+                    p.not_success.add(lab)
+                    continue
+            del p.todo[lab]
+            p.not_success.discard(lab)
+            d = p.examine(s_, lab)
+            self.drain[lab] = d
             if "_drain_lut" in self.__dict__:
-                self.__dict__["_drain_lut"][int(lab)] = d
+                self.__dict__["_drain_lut"][lab] = d
         if not p.todo:
             object.__setattr__(self, "pending", None)   # drops the descender, keeps the slice picklable
 
     @property
     def in_cage(self) -> np.ndarray:
-        self.complete()
+        if self.pending is not None:
+            self._resolve(list(self.pending.todo), membership=True)
         good = [lab for lab, d in self.drain.items() if d in self.success]
         return np.isin(self.labels, good)
 
@@ -161,10 +176,20 @@ class CageSlice:
     def drains(self, poses) -> np.ndarray:
         """Where closing from each gripper pose (m, 3) at this opening ends: grasp index, OUTSIDE or UNKNOWN;
         a pose with a finger inside the object gives UNKNOWN - 1 (= -3)."""
+        return self._lookup(poses, membership=False)
+
+    def closes_into(self, poses, success) -> np.ndarray:
+        """``np.isin(self.drains(poses), list(success))`` for a ``success`` within this slice's (a deferred
+        slice then examines the components met only as far as that answer needs)."""
+        if not set(success) <= self.success:
+            return np.isin(self.drains(poses), list(success))
+        return np.isin(self._lookup(poses, membership=True), list(success))
+
+    def _lookup(self, poses, membership: bool) -> np.ndarray:
         idx, ok = self.cells(poses)
         lab = self.labels[idx[:, 0], idx[:, 1], idx[:, 2]]
-        if self.pending is not None and self.pending.todo:
-            self._resolve(np.unique(lab[ok]).tolist())
+        if self.pending is not None:
+            self._resolve(np.unique(lab[ok]).tolist(), membership=membership)
         out = self._drain_lut[lab]
         out[lab == 0] = UNKNOWN - 1
         out[~ok] = OUTSIDE
@@ -181,7 +206,8 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
     ``box`` = ((xmin, xmax), (ymin, ymax)) in metres; theta always covers one symmetry period.
     Default steps: L/120 in x and y (L = contour size), 2 degrees in theta. ``defer``: a component's descents
     run when a lookup (``drains``) first meets it, the rest on ``complete()`` or ``in_cage`` (its ``drain``
-    dict holds UNKNOWN for the components not examined yet). ``descender``: a Descender of the report's contour,
+    dict holds UNKNOWN for the components not examined yet; ``in_cage`` and ``closes_into`` examine them only as
+    far as membership of the success set needs). ``descender``: a Descender of the report's contour,
     gripper and grasps to use (one is made otherwise; a caller making many slices shares one)."""
     contour, gripper = report.contour, report.gripper
     check_grasp(report, grasp_index)
@@ -238,12 +264,16 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
         ranks[s_, :len(perm)] = perm
     deepest, picks = component_picks(labels, dist, slot, ranks) if chosen else (None, None)
 
-    def examine(s_: int, lab: int) -> int:
-        """Where component ``lab`` (the s_-th chosen) drains: descents from its deepest cell and its checks."""
+    def first(s_: int):
+        """The descent from the s_-th chosen component's deepest cell."""
         pos = np.unravel_index(int(deepest[s_]), labels.shape)  # the first deepest cell in C order
         q0 = np.r_[x[pos[0]], y[pos[1]], th[pos[2]], sigma]
         # the grid cell is free by the raster; start the exact descent where the exact test agrees
-        res = descend(q0)
+        return descend(q0)
+
+    def examine(s_: int, lab: int) -> int:
+        """Where component ``lab`` (the s_-th chosen) drains: descents from its deepest cell and its checks."""
+        res = first(s_)
         # two more exact descents from cells of the component drawn in a seeded order: a grid component
         # whose descents end in grasps of different components of free space (the grid joins them
         # across a barrier thinner than a cell) is MIXED, never counted as a cage
@@ -260,7 +290,7 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
 
     pending = None
     if defer and chosen:
-        pending = _Pending(examine, {lab: s_ for s_, lab in enumerate(chosen)})
+        pending = _Pending(examine, lambda s_: int(first(s_).label), {lab: s_ for s_, lab in enumerate(chosen)})
     else:
         for s_, lab in enumerate(chosen):
             drain[lab] = examine(s_, lab)
@@ -272,12 +302,16 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
 
 @dataclass
 class _Pending:
-    """A deferred slice's component examinations: ``examine(slot, label)`` -> drain, and the labels to do
-    (label -> slot). Each examination is independent of the others (its own descents from its own cells), so
-    running some, later or never changes no examined component's drain."""
+    """A deferred slice's component examinations: ``examine(slot, label)`` -> drain, ``first(slot)`` -> the
+    label its first descent ends in (the same descent examine starts with: run once), the labels to do
+    (label -> slot) and those of them known not to drain into the slice's success set. Each examination is
+    independent of the others (its own descents from its own cells), so running some, later or never changes
+    no examined component's drain."""
 
     examine: object
+    first: object
     todo: dict
+    not_success: set = field(default_factory=set)
 
 
 def success_set(report: CagingReport, grasp_index: int, sigma: float) -> frozenset:

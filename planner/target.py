@@ -106,6 +106,17 @@ def _outcomes_from_drain(drain: np.ndarray, success) -> np.ndarray:
     return out
 
 
+def _closes_into(coarse: CageSlice, fine: CageSlice | None, poses) -> np.ndarray:
+    """``np.isin(_drains(coarse, fine, poses), list(coarse.success))``, with the slices' membership lookups."""
+    poses = np.asarray(poses, float).reshape(-1, 3)
+    out = coarse.closes_into(poses, coarse.success)
+    if fine is not None:
+        _, ok = fine.cells(poses)
+        if ok.any():
+            out[ok] = fine.closes_into(poses[ok], coarse.success)
+    return out
+
+
 def _drains(coarse: CageSlice, fine: CageSlice | None, poses) -> np.ndarray:
     poses = np.asarray(poses, float).reshape(-1, 3)
     out = coarse.drains(poses)
@@ -144,14 +155,13 @@ def _tolerance(sl: CageSlice, grasp_index: int, pose, centroid, Lc: float, dirs:
     step = min(ref.steps[0], ref.steps[1]) * 0.5
     radii = np.arange(0.0, r_max + step, step)
     scale = np.array([1.0, 1.0, 1.0 / Lc])
-    success = list(sl.success)
     start, block = 0, _MARCH_BLOCK
     while start < len(radii):
         r = radii[start:start + block]
         disp = dirs[:, None, :] * r[None, :, None]
         disp = disp.reshape(-1, 3) * scale
         poses = displaced_gripper_poses(pose, disp, centroid)
-        ok = np.isin(_drains(sl, fine, poses), success).reshape(len(dirs), len(r))
+        ok = _closes_into(sl, fine, poses).reshape(len(dirs), len(r))
         out = ~ok.all(axis=1)
         if out.any():
             first_bad = start + int(np.argmin(ok[out], axis=1).min())
@@ -203,8 +213,8 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     # one descender for every slice of this search (the same contour, gripper and grasps each time)
     desc = Descender(contour, gripper, [x.grasp for x in report.grasps])
     cands = _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma, Lc, dirs, centroid, seen,
-                              lambda sig: cage_slice(report, grasp_index, sig, xy_step=xy_step, descender=desc),
-                              stop_early=True)
+                              lambda sig: cage_slice(report, grasp_index, sig, xy_step=xy_step, descender=desc,
+                                                     defer=True), stop_early=True)
     if not cands:
         # the cage may be too small for the grid (a parallel jaw's cage a few mm and degrees across is a handful
         # of cells, split by the 6-connected labelling and below the components examined): the same search on
@@ -216,7 +226,8 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
         seen.local_step = h / refine
         cands = _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma, Lc, dirs, centroid, seen,
                                   lambda sig: cage_slice(report, grasp_index, sig, xy_step=h / refine,
-                                                         theta_steps=nt * refine, box=box, descender=desc),
+                                                         theta_steps=nt * refine, box=box, descender=desc,
+                                                         defer=True),
                                   stop_early=False)
         if cands:
             log.info("grasp %d: no target on the cage slices (step %.2f mm); %d candidates on local slices of "
@@ -242,7 +253,10 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
         if best is None or tol > best[0]:
             best = (tol, sig, pose, clr, sl, fine)
     tol, sig, pose, clr, sl, fine = best
-    fine.complete()     # every component examined, as an eager slice: the plan's predictions look it up
+    # the search's slices examined their components only as far as its membership lookups needed (cage_slice's
+    # defer); the plan's own two are completed: every component examined, as eager slices, for predictions
+    sl.complete()
+    fine.complete()
     dirs_xy = np.c_[np.cos(np.linspace(0, 2 * np.pi, 72, endpoint=False)),
                     np.sin(np.linspace(0, 2 * np.pi, 72, endpoint=False)), np.zeros(72)]
     tol_xy = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs_xy, r_max=contour.size / 2, fine=fine)

@@ -358,20 +358,29 @@ def test_descent_from_an_infeasible_start_with_a_touching_finger(perceived_191_p
 
 
 def test_a_deferred_slice_answers_as_the_eager_one(pear_eq):
-    """cage_slice(..., defer=True) examines a component when a lookup meets it: its lookups, and once
-    completed its drains, are the eager slice's."""
+    """cage_slice(..., defer=True) examines a component when a lookup meets it (membership lookups only as far
+    as they need): its answers, and once completed its drains, are the eager slice's."""
     from planner.cage_slice import cage_slice
 
     r, plan = pear_eq
     h = plan.slice.steps[0]
-    box = ((plan.pose[0] - 8 * h, plan.pose[0] + 8 * h), (plan.pose[1] - 8 * h, plan.pose[1] + 8 * h))
-    kw = dict(xy_step=h / 2, theta_steps=2 * len(plan.slice.theta), box=box)
-    eager = cage_slice(r, 0, plan.sigma_t, **kw)
-    lazy = cage_slice(r, 0, plan.sigma_t, defer=True, **kw)
-    assert lazy.pending is not None and eager.pending is None
     rng = np.random.default_rng(2)
-    poses = np.asarray(plan.pose) + rng.normal(scale=[3 * h, 3 * h, 0.2], size=(300, 3))
-    assert np.array_equal(lazy.drains(poses), eager.drains(poses))
-    assert np.array_equal(lazy.in_cage, eager.in_cage) and lazy.pending is None
-    assert list(lazy.drain.items()) == list(eager.drain.items())
-    assert np.array_equal(lazy.drains(poses), eager.drains(poses))
+    for box, step, nt in [(((plan.pose[0] - 8 * h, plan.pose[0] + 8 * h), (plan.pose[1] - 8 * h, plan.pose[1] + 8 * h)),
+                           h / 2, 2 * len(plan.slice.theta)), (None, None, None)]:
+        kw = dict(xy_step=step, theta_steps=nt, box=box)
+        eager = cage_slice(r, 0, plan.sigma_t, **kw)
+        assert eager.pending is None
+        poses = np.asarray(plan.pose) + rng.normal(scale=[3 * h, 3 * h, 0.2], size=(300, 3))
+        for first in ("drains", "closes_into", "in_cage"):
+            lazy = cage_slice(r, 0, plan.sigma_t, defer=True, **kw)
+            if first == "drains":
+                assert np.array_equal(lazy.drains(poses), eager.drains(poses))
+            elif first == "closes_into":
+                assert np.array_equal(lazy.closes_into(poses, lazy.success),
+                                      np.isin(eager.drains(poses), list(eager.success)))
+            assert np.array_equal(lazy.in_cage, eager.in_cage)
+            assert np.array_equal(lazy.closes_into(poses, lazy.success),
+                                  np.isin(eager.drains(poses), list(eager.success)))
+            assert lazy.complete() is lazy and lazy.pending is None
+            assert list(lazy.drain.items()) == list(eager.drain.items())
+            assert np.array_equal(lazy.drains(poses), eager.drains(poses))
