@@ -9,14 +9,15 @@ is the point-finger contour (already grown by the finger radius).
 """
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
+from ._slice_kernel import component_picks, label6, relabel_count, taxicab_distance
 from .contour import Contour
 from .descent import Descender
 from .grippers import Gripper
@@ -53,6 +54,7 @@ class _InsideRaster:
         self.img = np.zeros((shape[1], shape[0]), np.uint8)
         pix = np.round((pts - self.origin) / resolution * 16).astype(np.int32)  # 4-bit sub-pixel shift
         cv2.fillPoly(self.img, [pix.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=4)
+        self._img_t = None     # the raster transposed, for the free-cell kernel (built on first use)
 
     def free_grid(self, x: np.ndarray, y: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """Cells (x_i, y_j, theta_t) where no finger is inside, for per-theta finger offsets (nt, nf, 2):
@@ -68,7 +70,9 @@ class _InsideRaster:
             row[:, :, k] = np.round((y[:, None] + offsets[None, :, k, 1] - self.origin[1]) / self.h).astype(np.int64)
         np.clip(col, 0, self.img.shape[1] - 1, out=col)
         np.clip(row, 0, self.img.shape[0] - 1, out=row)
-        return free_cells(self.img, col, row)
+        if self._img_t is None:
+            self._img_t = np.ascontiguousarray(self.img.T)
+        return free_cells(self._img_t, col, row)
 
     def contains(self, p: np.ndarray) -> np.ndarray:
         ij = np.round((p - self.origin) / self.h).astype(np.int64)
@@ -102,9 +106,46 @@ class CageSlice:
     drain: dict
     gripper: Gripper = field(repr=False)
     success: frozenset = frozenset()
+    #: components whose descents were deferred (``cage_slice(..., defer=True)``): examined on first lookup
+    pending: _Pending | None = field(default=None, repr=False, compare=False)
+
+    def complete(self) -> CageSlice:
+        """Examine every deferred component (the slice is then the one an eager cage_slice returns); self."""
+        if self.pending is not None:
+            self._resolve(list(self.pending.todo))
+        return self
+
+    def _resolve(self, labs, membership: bool = False) -> None:
+        """Examine the deferred components among ``labs``. ``membership``: only as far as whether they drain
+        into ``success``: a component whose first descent ends in a known place outside it (OUTSIDE or another
+        grasp) drains there or is MIXED, in neither case into success, so its check descents wait (its drain
+        stays UNKNOWN, also outside success, until a full examination)."""
+        p = self.pending
+        for lab in labs:
+            lab = int(lab)
+            s_ = p.todo.get(lab)
+            if s_ is None:
+                continue
+            if membership:
+                if lab in p.not_success:
+                    continue
+                first = p.first(s_)
+                if first != UNKNOWN and first not in self.success:
+                    p.not_success.add(lab)
+                    continue
+            del p.todo[lab]
+            p.not_success.discard(lab)
+            d = p.examine(s_, lab)
+            self.drain[lab] = d
+            if "_drain_lut" in self.__dict__:
+                self.__dict__["_drain_lut"][lab] = d
+        if not p.todo:
+            object.__setattr__(self, "pending", None)   # drops the descender, keeps the slice picklable
 
     @property
     def in_cage(self) -> np.ndarray:
+        if self.pending is not None:
+            self._resolve(list(self.pending.todo), membership=True)
         good = [lab for lab, d in self.drain.items() if d in self.success]
         return np.isin(self.labels, good)
 
@@ -123,15 +164,33 @@ class CageSlice:
         ok = (ix >= 0) & (iy >= 0) & (ix < len(self.x)) & (iy < len(self.y))
         return np.stack([np.clip(ix, 0, len(self.x) - 1), np.clip(iy, 0, len(self.y) - 1), it], 1), ok
 
-    def drains(self, poses) -> np.ndarray:
-        """Where closing from each gripper pose (m, 3) at this opening ends: grasp index, OUTSIDE or UNKNOWN;
-        a pose with a finger inside the object gives UNKNOWN - 1 (= -3)."""
-        idx, ok = self.cells(poses)
-        lab = self.labels[idx[:, 0], idx[:, 1], idx[:, 2]]
+    @functools.cached_property
+    def _drain_lut(self) -> np.ndarray:
+        """Component label -> drain (UNKNOWN for labels without one), built once (``labels.max()`` alone is a
+        pass over millions of cells of a fine slice); a deferred component's entry is set when it is examined."""
         lut = np.full(self.labels.max() + 2, UNKNOWN, dtype=np.int64)
         for k, d in self.drain.items():
             lut[k] = d
-        out = lut[lab]
+        return lut
+
+    def drains(self, poses) -> np.ndarray:
+        """Where closing from each gripper pose (m, 3) at this opening ends: grasp index, OUTSIDE or UNKNOWN;
+        a pose with a finger inside the object gives UNKNOWN - 1 (= -3)."""
+        return self._lookup(poses, membership=False)
+
+    def closes_into(self, poses, success) -> np.ndarray:
+        """``np.isin(self.drains(poses), list(success))`` for a ``success`` within this slice's (a deferred
+        slice then examines the components met only as far as that answer needs)."""
+        if not set(success) <= self.success:
+            return np.isin(self.drains(poses), list(success))
+        return np.isin(self._lookup(poses, membership=True), list(success))
+
+    def _lookup(self, poses, membership: bool) -> np.ndarray:
+        idx, ok = self.cells(poses)
+        lab = self.labels[idx[:, 0], idx[:, 1], idx[:, 2]]
+        if self.pending is not None:
+            self._resolve(np.unique(lab[ok]).tolist(), membership=membership)
+        out = self._drain_lut[lab]
         out[lab == 0] = UNKNOWN - 1
         out[~ok] = OUTSIDE
         return out
@@ -139,12 +198,17 @@ class CageSlice:
 
 def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step: float | None = None,
                theta_steps: int | None = None, box=None, min_component_cells: int = 6,
-               max_descents: int = 40, checks: int = 2) -> CageSlice:
+               max_descents: int = 40, checks: int = 2, defer: bool = False,
+               descender: Descender | None = None) -> CageSlice:
     """Label the free (x, y, theta) configurations at opening ``sigma`` by where closing from them ends.
 
     The grid covers the contour's bounding box (every pose whose fingers can surround the object) or
     ``box`` = ((xmin, xmax), (ymin, ymax)) in metres; theta always covers one symmetry period.
-    Default steps: L/120 in x and y (L = contour size), 2 degrees in theta."""
+    Default steps: L/120 in x and y (L = contour size), 2 degrees in theta. ``defer``: a component's descents
+    run when a lookup (``drains``) first meets it, the rest on ``complete()`` or ``in_cage`` (its ``drain``
+    dict holds UNKNOWN for the components not examined yet; ``in_cage`` and ``closes_into`` examine them only as
+    far as membership of the success set needs). ``descender``: a Descender of the report's contour,
+    gripper and grasps to use (one is made otherwise; a caller making many slices shares one)."""
     contour, gripper = report.contour, report.gripper
     check_grasp(report, grasp_index)
     L = contour.size
@@ -163,50 +227,91 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
     raster = _InsideRaster(contour, max(h / 4, 2e-5))
     # finger k at cell (i, j, t) = (x_i, y_j) + R(theta_t) l_k(sigma): the offsets depend on theta only
     offsets = gripper.fingers(np.c_[np.zeros((nt, 2)), th], np.full(nt, sigma))  # (nt, n, 2)
-    free = raster.free_grid(x, y, offsets)
-    labels, n = ndimage.label(free)
-    labels = _merge_periodic(labels, n)
+    free = np.ascontiguousarray(raster.free_grid(x, y, offsets))
+    # compiled passes (planner._slice_kernel), the same arrays as scipy.ndimage.label, the seam merge,
+    # distance_transform_cdt(metric="taxicab"), np.unique and value_indices did, in fewer passes over the grid
+    labels, final, n = label6(free)       # ndimage.label's labels are final[labels]
+    seam = (final[labels[..., 0]], final[labels[..., -1]])
+    counts = relabel_count(labels, _periodic_roots(seam, n)[final].astype(np.int32))  # now the merged labels
     # one descent per (large enough) component, from its deepest cell
     # chamfer distance (cheap) to pick a deep cell of each component as the descent's start
-    dist = ndimage.distance_transform_cdt(free, metric="taxicab")
-    comp_ids, sizes = np.unique(labels[labels > 0], return_counts=True)
+    dist = taxicab_distance(free)
+    comp_ids = np.nonzero(counts[1:])[0] + 1
+    sizes = counts[comp_ids]
     order = np.argsort(-sizes)
-    grasps = [g.grasp for g in report.grasps]
-    desc = Descender(contour, gripper, grasps)
+    desc = descender if descender is not None else Descender(contour, gripper, [g.grasp for g in report.grasps])
+    runs = {}
+
+    def descend(q0):
+        """desc.run(q0): the descent is a function of its start, so a start met twice (a component's deepest
+        cell drawn again as a check) is descended once."""
+        key = q0.tobytes()
+        if key not in runs:
+            runs[key] = desc.run(q0, {}, record=False)
+        return runs[key]
+
     drain = {}
-    # the components that get descents (largest first), their deepest cells and their cells, each in one
-    # pass over the grid (per-component scans cost O(cells) each)
+    # the components that get descents (largest first), their deepest cells and the cells of their seeded
+    # checks (ranks in the C order of the component's cells), in one pass over the grid
     chosen = [int(comp_ids[k]) for k in order if sizes[k] >= min_component_cells][:max_descents]
     for k in order:
         drain[int(comp_ids[k])] = UNKNOWN
-    members = ndimage.value_indices(labels, ignore_value=0) if chosen else {}
-    examined = 0
-    for lab in chosen:
-        idx = members[lab]  # the component's cells in C order: the first deepest one, as maximum_position
-        pos = [int(i[int(np.argmax(dist[idx]))]) for i in idx]
+    slot = np.full(len(counts), -1, np.int64)
+    ranks = np.full((len(chosen), checks), -1, np.int64)
+    for s_, lab in enumerate(chosen):
+        slot[lab] = s_
+        perm = np.random.default_rng(lab).permutation(int(counts[lab]))[:checks]
+        ranks[s_, :len(perm)] = perm
+    deepest, picks = component_picks(labels, dist, slot, ranks) if chosen else (None, None)
+
+    def first(s_: int):
+        """The descent from the s_-th chosen component's deepest cell."""
+        pos = np.unravel_index(int(deepest[s_]), labels.shape)  # the first deepest cell in C order
         q0 = np.r_[x[pos[0]], y[pos[1]], th[pos[2]], sigma]
         # the grid cell is free by the raster; start the exact descent where the exact test agrees
-        res = desc.run(q0, {}, record=False)
+        return descend(q0)
+
+    def examine(s_: int, lab: int) -> int:
+        """Where component ``lab`` (the s_-th chosen) drains: descents from its deepest cell and its checks."""
+        res = first(s_)
         # two more exact descents from cells of the component drawn in a seeded order: a grid component
         # whose descents end in grasps of different components of free space (the grid joins them
         # across a barrier thinner than a cell) is MIXED, never counted as a cage
-        cells = np.stack(members[lab], axis=1)
-        rng = np.random.default_rng(lab)
         labs = {int(res.label)} - {UNKNOWN}
-        for c in cells[rng.permutation(len(cells))[:checks]]:
-            r2 = desc.run(np.r_[x[c[0]], y[c[1]], th[c[2]], sigma], {}, record=False)
+        for c in (np.unravel_index(int(f), labels.shape) for f in picks[s_] if f >= 0):
+            r2 = descend(np.r_[x[c[0]], y[c[1]], th[c[2]], sigma])
             if r2.label != UNKNOWN:
                 labs.add(int(r2.label))
                 if res.label == UNKNOWN:
                     res = r2
         if len(labs) > 1 and len({_component_key(report, k, sigma) for k in labs}) > 1:
-            drain[lab] = MIXED
-        else:
-            drain[lab] = int(res.label)
-        examined += 1
-    log.debug("cage slice sigma=%.5f: %d components, %d examined", sigma, len(comp_ids), examined)
+            return MIXED
+        return int(res.label)
+
+    pending = None
+    if defer and chosen:
+        pending = _Pending(examine, lambda s_: int(first(s_).label), {lab: s_ for s_, lab in enumerate(chosen)})
+    else:
+        for s_, lab in enumerate(chosen):
+            drain[lab] = examine(s_, lab)
+    log.debug("cage slice sigma=%.5f: %d components, %d %s", sigma, len(comp_ids), len(chosen),
+              "to examine on lookup" if pending else "examined")
     return CageSlice(grasp_index=grasp_index, sigma=float(sigma), x=x, y=y, theta=th, labels=labels, drain=drain,
-                     gripper=gripper, success=success_set(report, grasp_index, sigma))
+                     gripper=gripper, success=success_set(report, grasp_index, sigma), pending=pending)
+
+
+@dataclass
+class _Pending:
+    """A deferred slice's component examinations: ``examine(slot, label)`` -> drain, ``first(slot)`` -> the
+    label its first descent ends in (the same descent examine starts with: run once), the labels to do
+    (label -> slot) and those of them known not to drain into the slice's success set. Each examination is
+    independent of the others (its own descents from its own cells), so running some, later or never changes
+    no examined component's drain."""
+
+    examine: object
+    first: object
+    todo: dict
+    not_success: set = field(default_factory=set)
 
 
 def success_set(report: CagingReport, grasp_index: int, sigma: float) -> frozenset:
@@ -217,7 +322,13 @@ def success_set(report: CagingReport, grasp_index: int, sigma: float) -> frozens
 
 
 def _merge_periodic(labels: np.ndarray, n: int) -> np.ndarray:
-    """Join components across the theta seam (index 0 and nt-1 are neighbours).
+    """Join components across the theta seam (index 0 and nt-1 are neighbours)."""
+    return _periodic_roots((labels[..., 0], labels[..., -1]), n)[labels]
+
+
+def _periodic_roots(seam, n: int) -> np.ndarray:
+    """The label (n + 1,) each of 0..n takes once components are joined across the theta seam (index 0 and
+    nt-1 are neighbours); ``seam``: the labels (of ndimage.label) at theta index 0 and nt-1.
 
     Deliberately a local union-find, not scipy's DisjointSet: the merged component keeps the label this
     union order roots it at, and the label values matter downstream (they seed each component's random
@@ -231,14 +342,13 @@ def _merge_periodic(labels: np.ndarray, n: int) -> np.ndarray:
             a = parent[a]
         return a
 
-    a, b = labels[..., 0].ravel(), labels[..., -1].ravel()
+    a, b = np.ravel(seam[0]), np.ravel(seam[1])
     sel = (a > 0) & (b > 0)
     for u, v in set(zip(a[sel].tolist(), b[sel].tolist())):
         ru, rv = find(u), find(v)
         if ru != rv:
             parent[ru] = rv
-    roots = np.array([find(k) for k in range(n + 1)])
-    return roots[labels]
+    return np.array([find(k) for k in range(n + 1)], np.int64)
 
 
 def _component_key(report: CagingReport, k: int, sigma: float):

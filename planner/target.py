@@ -106,6 +106,17 @@ def _outcomes_from_drain(drain: np.ndarray, success) -> np.ndarray:
     return out
 
 
+def _closes_into(coarse: CageSlice, fine: CageSlice | None, poses) -> np.ndarray:
+    """``np.isin(_drains(coarse, fine, poses), list(coarse.success))``, with the slices' membership lookups."""
+    poses = np.asarray(poses, float).reshape(-1, 3)
+    out = coarse.closes_into(poses, coarse.success)
+    if fine is not None:
+        _, ok = fine.cells(poses)
+        if ok.any():
+            out[ok] = fine.closes_into(poses[ok], coarse.success)
+    return out
+
+
 def _drains(coarse: CageSlice, fine: CageSlice | None, poses) -> np.ndarray:
     poses = np.asarray(poses, float).reshape(-1, 3)
     out = coarse.drains(poses)
@@ -135,18 +146,33 @@ def _directions(n_random: int = 200, seed: int = 0) -> np.ndarray:
 def _tolerance(sl: CageSlice, grasp_index: int, pose, centroid, Lc: float, dirs: np.ndarray,
                r_max: float, fine: CageSlice | None = None) -> float:
     """Smallest first-exit radius over the directions (m in the displacement metric), marched in steps of
-    half a grid cell of the finest slice that covers the poses."""
+    half a grid cell of the finest slice that covers the poses.
+
+    The radii are looked up in blocks, nearest first, and the march stops at the first block where some
+    direction exits: the smallest first exit is in it (none before), so the answer is the one of marching
+    every radius (each pose is computed elementwise from its own direction and radius, as before)."""
     ref = fine if fine is not None else sl
     step = min(ref.steps[0], ref.steps[1]) * 0.5
     radii = np.arange(0.0, r_max + step, step)
-    disp = dirs[:, None, :] * radii[None, :, None]
-    disp = disp.reshape(-1, 3) * np.array([1.0, 1.0, 1.0 / Lc])
-    poses = displaced_gripper_poses(pose, disp, centroid)
-    ok = np.isin(_drains(sl, fine, poses), list(sl.success)).reshape(len(dirs), len(radii))
-    first_bad = np.where(~ok.all(axis=1), np.argmin(ok, axis=1), len(radii))
-    if np.any(first_bad == 0):
-        return 0.0
-    return float(radii[first_bad.min() - 1])
+    scale = np.array([1.0, 1.0, 1.0 / Lc])
+    start, block = 0, _MARCH_BLOCK
+    while start < len(radii):
+        r = radii[start:start + block]
+        disp = dirs[:, None, :] * r[None, :, None]
+        disp = disp.reshape(-1, 3) * scale
+        poses = displaced_gripper_poses(pose, disp, centroid)
+        ok = _closes_into(sl, fine, poses).reshape(len(dirs), len(r))
+        out = ~ok.all(axis=1)
+        if out.any():
+            first_bad = start + int(np.argmin(ok[out], axis=1).min())
+            return 0.0 if first_bad == 0 else float(radii[first_bad - 1])
+        start += block
+        block *= 2
+    return float(radii[-1])
+
+
+#: radii of the first block of the tolerance march (doubling after each block without an exit)
+_MARCH_BLOCK = 8
 
 
 def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0.0005,
@@ -184,8 +210,11 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     h = xy_step if xy_step is not None else contour.size / 120
     seen = _SearchStats()
     local = False
+    # one descender for every slice of this search (the same contour, gripper and grasps each time)
+    desc = Descender(contour, gripper, [x.grasp for x in report.grasps])
     cands = _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma, Lc, dirs, centroid, seen,
-                              lambda sig: cage_slice(report, grasp_index, sig, xy_step=xy_step), stop_early=True)
+                              lambda sig: cage_slice(report, grasp_index, sig, xy_step=xy_step, descender=desc,
+                                                     defer=True), stop_early=True)
     if not cands:
         # the cage may be too small for the grid (a parallel jaw's cage a few mm and degrees across is a handful
         # of cells, split by the 6-connected labelling and below the components examined): the same search on
@@ -197,7 +226,9 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
         seen.local_step = h / refine
         cands = _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma, Lc, dirs, centroid, seen,
                                   lambda sig: cage_slice(report, grasp_index, sig, xy_step=h / refine,
-                                                         theta_steps=nt * refine, box=box), stop_early=False)
+                                                         theta_steps=nt * refine, box=box, descender=desc,
+                                                         defer=True),
+                                  stop_early=False)
         if cands:
             log.info("grasp %d: no target on the cage slices (step %.2f mm); %d candidates on local slices of "
                      "step %.2f mm", grasp_index, h * 1e3, len(cands), h / refine * 1e3)
@@ -218,17 +249,21 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     cands.sort(key=lambda cnd: -cnd[0])
     best = None
     for tol0, sig, pose, clr, sl in cands[:3]:
-        tol, fine, reach = _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine_best)
+        tol, fine, reach = _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine_best, desc)
         if best is None or tol > best[0]:
             best = (tol, sig, pose, clr, sl, fine)
     tol, sig, pose, clr, sl, fine = best
+    # the search's slices examined their components only as far as its membership lookups needed (cage_slice's
+    # defer); the plan's own two are completed: every component examined, as eager slices, for predictions
+    sl.complete()
+    fine.complete()
     dirs_xy = np.c_[np.cos(np.linspace(0, 2 * np.pi, 72, endpoint=False)),
                     np.sin(np.linspace(0, 2 * np.pi, 72, endpoint=False)), np.zeros(72)]
     tol_xy = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs_xy, r_max=contour.size / 2, fine=fine)
     tol_th = _tolerance(sl, grasp_index, pose, centroid, Lc, np.array([[0, 0, 1.0], [0, 0, -1.0]]),
                         r_max=Lc * math.pi, fine=fine) / Lc
     tol = min(tol, tol_xy, Lc * tol_th)  # the ball cannot exceed the pure-translation/rotation radii
-    naive = naive_tolerance(report, grasp_index, char_length=Lc, xy_step=xy_step, refine=refine)
+    naive = naive_tolerance(report, grasp_index, char_length=Lc, xy_step=xy_step, refine=refine, descender=desc)
     return Plan(grasp_index=grasp_index, grasp=g, pose=pose, sigma_t=sig, tolerance=tol, tolerance_xy=tol_xy,
                 tolerance_theta=tol_th, clearance=clr, char_length=Lc, centroid=centroid, slice=sl,
                 fine_slice=fine, naive_tolerance=naive, candidates=tuple(c[:4] for c in cands[:10]), local=local)
@@ -343,31 +378,36 @@ def _cage_depth(cage: np.ndarray, sampling) -> tuple[np.ndarray, tuple[int, int,
     return depth, (int(lo[0]), int(lo[1]), int(ks[0]))
 
 
-def _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine):
+def _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine, descender=None):
     """Tolerance re-marched on a local slice at 1/refine of the grid step (twice the theta resolution)
-    around ``pose``. Returns (tolerance, fine slice, reach of its box)."""
+    around ``pose``. Returns (tolerance, fine slice, reach of its box); the fine slice's components met by
+    the march only are examined (``cage_slice(..., defer=True)``: ``complete()`` it to keep it)."""
     h = sl.steps[0]
     reach = 2.5 * tol0 + 6 * h
     box = ((pose[0] - reach, pose[0] + reach), (pose[1] - reach, pose[1] + reach))
-    fine = cage_slice(report, grasp_index, sl.sigma, xy_step=h / refine, theta_steps=len(sl.theta) * 2, box=box)
+    # deferred descents: the march examines the components it meets; the plan's own fine slice is completed
+    fine = cage_slice(report, grasp_index, sl.sigma, xy_step=h / refine, theta_steps=len(sl.theta) * 2, box=box,
+                      defer=True, descender=descender)
     tol = _tolerance(sl, grasp_index, pose, tuple(report.contour.centroid), Lc, dirs, r_max=reach, fine=fine)
     return tol, fine, reach
 
 
 def naive_tolerance(report: CagingReport, grasp_index: int, *, char_length: float | None = None,
-                    xy_step: float | None = None, refine: int = 4) -> float:
+                    xy_step: float | None = None, refine: int = 4, descender: Descender | None = None) -> float:
     """Tolerance (m, same metric and refinement) of the naive target: the grasp's own pose opened halfway
-    to the top of its cage (:func:`cage_top`); NaN when the cage has no top below sigma_max."""
+    to the top of its cage (:func:`cage_top`); NaN when the cage has no top below sigma_max. ``descender``: the
+    slices' Descender (see :func:`cage_slice`)."""
     g = check_grasp(report, grasp_index)
     if not g.certified or g.death_sigma is None:
         return float("nan")
     Lc = characteristic_length(report.contour) if char_length is None else char_length
     sig = 0.5 * (g.sigma0 + g.death_sigma)
-    sl = cage_slice(report, grasp_index, sig, xy_step=xy_step)
+    # only marched (no in_cage): the components the marches meet are examined (see cage_slice's defer)
+    sl = cage_slice(report, grasp_index, sig, xy_step=xy_step, descender=descender, defer=True)
     dirs = _directions()
     tol0 = _tolerance(sl, grasp_index, g.grasp.pose, tuple(report.contour.centroid), Lc, dirs,
                       r_max=report.contour.size / 2)
-    return _refined_tolerance(report, grasp_index, sl, g.grasp.pose, tol0, Lc, dirs, refine)[0]
+    return _refined_tolerance(report, grasp_index, sl, g.grasp.pose, tol0, Lc, dirs, refine, descender)[0]
 
 
 #: default persistence threshold (m) below which a cage is not worth a target: depth that a perception
