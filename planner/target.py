@@ -245,11 +245,18 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
                           f"object inside the cage (the best of its deepest cage cells: {seen.best_clearance * 1e3:.2f} mm, "
                           f"on the {where}): "
                           "reduce the margin or the finger radius")
-    # the best few on the coarse slices, re-measured on fine local slices
+    # the best few on the coarse slices, re-measured on fine local slices: one per coarse slice, whose box
+    # covers each of its candidates' reach (the best few often share an opening and most of their boxes)
     cands.sort(key=lambda cnd: -cnd[0])
     best = None
-    for tol0, sig, pose, clr, sl in cands[:3]:
-        tol, fine, reach = _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine_best, desc)
+    top3 = cands[:3]
+    fines = {}
+    for tol0, sig, pose, clr, sl in top3:
+        if id(sl) not in fines:
+            mine = [(c[0], c[2]) for c in top3 if c[4] is sl]
+            fines[id(sl)] = _fine_slice(report, grasp_index, sl, mine, refine_best, desc)
+        fine = fines[id(sl)]
+        tol = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs, r_max=_fine_reach(sl, tol0), fine=fine)
         if best is None or tol > best[0]:
             best = (tol, sig, pose, clr, sl, fine)
     tol, sig, pose, clr, sl, fine = best
@@ -378,16 +385,28 @@ def _cage_depth(cage: np.ndarray, sampling) -> tuple[np.ndarray, tuple[int, int,
     return depth, (int(lo[0]), int(lo[1]), int(ks[0]))
 
 
+def _fine_reach(sl, tol0: float) -> float:
+    """Half-width (m) of the fine local box around a candidate whose coarse tolerance is ``tol0``, and the
+    largest radius its fine march examines."""
+    return 2.5 * tol0 + 6 * sl.steps[0]
+
+
+def _fine_slice(report, grasp_index, sl, candidates, refine, descender=None):
+    """The local slice at 1/refine of ``sl``'s grid step (twice its theta resolution) on the box covering every
+    ``candidates`` (tol0, pose) within its reach (:func:`_fine_reach`). Its components met by a march only are
+    examined (``cage_slice(..., defer=True)``: ``complete()`` it to keep it)."""
+    h = sl.steps[0]
+    lo = np.min([np.asarray(p[:2]) - _fine_reach(sl, t) for t, p in candidates], axis=0)
+    hi = np.max([np.asarray(p[:2]) + _fine_reach(sl, t) for t, p in candidates], axis=0)
+    return cage_slice(report, grasp_index, sl.sigma, xy_step=h / refine, theta_steps=len(sl.theta) * 2,
+                      box=((lo[0], hi[0]), (lo[1], hi[1])), defer=True, descender=descender)
+
+
 def _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine, descender=None):
     """Tolerance re-marched on a local slice at 1/refine of the grid step (twice the theta resolution)
-    around ``pose``. Returns (tolerance, fine slice, reach of its box); the fine slice's components met by
-    the march only are examined (``cage_slice(..., defer=True)``: ``complete()`` it to keep it)."""
-    h = sl.steps[0]
-    reach = 2.5 * tol0 + 6 * h
-    box = ((pose[0] - reach, pose[0] + reach), (pose[1] - reach, pose[1] + reach))
-    # deferred descents: the march examines the components it meets; the plan's own fine slice is completed
-    fine = cage_slice(report, grasp_index, sl.sigma, xy_step=h / refine, theta_steps=len(sl.theta) * 2, box=box,
-                      defer=True, descender=descender)
+    around ``pose`` (:func:`_fine_slice`). Returns (tolerance, fine slice, reach of its box)."""
+    reach = _fine_reach(sl, tol0)
+    fine = _fine_slice(report, grasp_index, sl, [(tol0, pose)], refine, descender)
     tol = _tolerance(sl, grasp_index, pose, tuple(report.contour.centroid), Lc, dirs, r_max=reach, fine=fine)
     return tol, fine, reach
 
