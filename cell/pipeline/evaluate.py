@@ -81,7 +81,7 @@ class GraspEvaluation:
         return _jsonable(d)
 
 
-#: how far (mm, configuration metric (x, y, L_c theta, sigma)) the measured configuration may be moved to clear
+#: how far (m, configuration metric (x, y, L_c theta, sigma)) the measured configuration may be moved to clear
 #: the perceived outline before the drain's descent: the perception's error, not a different grasp
 DRAIN_MAX_MOVE = 2e-3
 #: the clearance (m) every finger keeps at the configuration the drain's descent starts from
