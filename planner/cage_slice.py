@@ -321,11 +321,6 @@ def success_set(report: CagingReport, grasp_index: int, sigma: float) -> frozens
     return frozenset() if OUTSIDE in group else frozenset(int(k) for k in group)
 
 
-def _merge_periodic(labels: np.ndarray, n: int) -> np.ndarray:
-    """Join components across the theta seam (index 0 and nt-1 are neighbours)."""
-    return _periodic_roots((labels[..., 0], labels[..., -1]), n)[labels]
-
-
 def _periodic_roots(seam, n: int) -> np.ndarray:
     """The label (n + 1,) each of 0..n takes once components are joined across the theta seam (index 0 and
     nt-1 are neighbours); ``seam``: the labels (of ndimage.label) at theta index 0 and nt-1.

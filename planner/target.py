@@ -402,15 +402,6 @@ def _fine_slice(report, grasp_index, sl, candidates, refine, descender=None):
                       box=((lo[0], hi[0]), (lo[1], hi[1])), defer=True, descender=descender)
 
 
-def _refined_tolerance(report, grasp_index, sl, pose, tol0, Lc, dirs, refine, descender=None):
-    """Tolerance re-marched on a local slice at 1/refine of the grid step (twice the theta resolution)
-    around ``pose`` (:func:`_fine_slice`). Returns (tolerance, fine slice, reach of its box)."""
-    reach = _fine_reach(sl, tol0)
-    fine = _fine_slice(report, grasp_index, sl, [(tol0, pose)], refine, descender)
-    tol = _tolerance(sl, grasp_index, pose, tuple(report.contour.centroid), Lc, dirs, r_max=reach, fine=fine)
-    return tol, fine, reach
-
-
 def naive_tolerance(report: CagingReport, grasp_index: int, *, char_length: float | None = None,
                     xy_step: float | None = None, refine: int = 4, descender: Descender | None = None) -> float:
     """Tolerance (m, same metric and refinement) of the naive target: the grasp's own pose opened halfway
@@ -426,7 +417,10 @@ def naive_tolerance(report: CagingReport, grasp_index: int, *, char_length: floa
     dirs = _directions()
     tol0 = _tolerance(sl, grasp_index, g.grasp.pose, tuple(report.contour.centroid), Lc, dirs,
                       r_max=report.contour.size / 2)
-    return _refined_tolerance(report, grasp_index, sl, g.grasp.pose, tol0, Lc, dirs, refine, descender)[0]
+    # re-marched on a fine local slice around the pose, as the target's best candidates are
+    fine = _fine_slice(report, grasp_index, sl, [(tol0, g.grasp.pose)], refine, descender)
+    return _tolerance(sl, grasp_index, g.grasp.pose, tuple(report.contour.centroid), Lc, dirs,
+                      r_max=_fine_reach(sl, tol0), fine=fine)
 
 
 #: default persistence threshold (m) below which a cage is not worth a target: depth that a perception

@@ -94,6 +94,7 @@ def _drain_of(report, pose, sigma: float) -> tuple[int, float]:
     of the perceived outline (measured contacts sit a hair inside it: the perception's error). The move: the
     opening raised in 0.25 mm steps (at most 2 mm); when that clears nothing (a parallel jaw's finger pair does
     not move with sigma), the nearest free configuration (:func:`_nearest_free`), at most DRAIN_MAX_MOVE away."""
+    from planner.cage_slice import characteristic_length
     from planner.descent import UNKNOWN, Descender
     desc = Descender(report.contour, report.gripper, [g.grasp for g in report.grasps])
     for k in range(9):
@@ -101,35 +102,27 @@ def _drain_of(report, pose, sigma: float) -> tuple[int, float]:
         gaps, _ = desc.signed_gaps(q)
         if np.all(gaps > 0):
             return int(desc.run(q, {}, record=False).label), 0.25 * k
-    q, moved = _nearest_free(report, np.array([pose[0], pose[1], pose[2], sigma]))
+    q, moved = _nearest_free(lambda q: desc.signed_gaps(q)[0], np.array([pose[0], pose[1], pose[2], sigma]),
+                             characteristic_length(report.contour))
     if q is None:
-        return int(UNKNOWN), float("nan")
-    gaps, _ = desc.signed_gaps(q)
-    if not np.all(gaps > 0):
         return int(UNKNOWN), float("nan")
     return int(desc.run(q, {}, record=False).label), moved * 1e3
 
 
-def _nearest_free(report, q0: np.ndarray) -> tuple[np.ndarray | None, float]:
-    """The configuration nearest to ``q0`` (x, y, theta, sigma; metric (x, y, L_c theta, sigma), m) at which every
-    finger clears the perceived outline by DRAIN_MARGIN (SLSQP on the exact signed distances), and its distance
-    (m); (None, nan) when none lies within DRAIN_MAX_MOVE."""
+def _nearest_free(gaps, q0: np.ndarray, char_length: float) -> tuple[np.ndarray | None, float]:
+    """The configuration nearest to ``q0`` (x, y, theta, sigma; metric (x, y, L_c theta, sigma), m, L_c =
+    ``char_length``) at which every finger's gap (``gaps(q)``: the descent's exact signed distances, m) is
+    positive, DRAIN_MARGIN sought (SLSQP), and its distance (m); (None, nan) when the answer leaves a finger
+    inside or lies farther than DRAIN_MAX_MOVE."""
     from scipy.optimize import minimize
-
-    from planner.cage_slice import characteristic_length
-    contour, gripper = report.contour, report.gripper
-    w = np.array([1.0, 1.0, characteristic_length(contour), 1.0])
-
-    def clearance(dq):
-        q = q0 + dq / w
-        return contour.signed_distance(gripper.fingers(q[:3], q[3]).reshape(-1, 2))[0] - DRAIN_MARGIN
-
+    w = np.array([1.0, 1.0, char_length, 1.0])
     res = minimize(lambda dq: float(dq @ dq), np.zeros(4), jac=lambda dq: 2 * dq, method="SLSQP",
-                   constraints=[{"type": "ineq", "fun": clearance}], options={"ftol": 1e-16, "maxiter": 60})
-    moved = float(np.linalg.norm(res.x))
-    if not np.all(clearance(res.x) > -0.5 * DRAIN_MARGIN) or moved > DRAIN_MAX_MOVE:
+                   constraints=[{"type": "ineq", "fun": lambda dq: gaps(q0 + dq / w) - DRAIN_MARGIN}],
+                   options={"ftol": 1e-16, "maxiter": 60})
+    q, moved = q0 + res.x / w, float(np.linalg.norm(res.x))
+    if not np.all(gaps(q) > 0) or moved > DRAIN_MAX_MOVE:
         return None, float("nan")
-    return q0 + res.x / w, moved
+    return q, moved
 
 
 def back_mapping(hw: CellHardware, state: PerceptionState):
@@ -347,9 +340,8 @@ def closing_outcome(plan: PickPlan, ev: GraspEvaluation, closing: ClosingLog, co
     """:func:`_closing_outcome`, and for another grasp, whether the closing tipped the part (beyond TIPPED_DEG out
     of its resting pose: a 3-D part the fingers tipped over is held, if at all, in no planar grasp)."""
     out, reason = _closing_outcome(plan, ev, closing, config, lift_held)
-    tilt = getattr(ev, "tilt_deg", 0.0)
-    if out is Outcome.GRASPED_OTHER and tilt > TIPPED_DEG:
-        reason += f"; the closing tipped the part {tilt:.0f} deg out of its resting pose"
+    if out is Outcome.GRASPED_OTHER and ev.tilt_deg > TIPPED_DEG:
+        reason += f"; the closing tipped the part {ev.tilt_deg:.0f} deg out of its resting pose"
     return out, reason
 
 

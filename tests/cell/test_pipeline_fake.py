@@ -174,7 +174,7 @@ def test_the_closing_is_judged_before_the_lift():
     from cell.pipeline.evaluate import classify, closing_outcome
 
     plan = SimpleNamespace(grasp_index=2, accepted={2})
-    ev = SimpleNamespace(nearest_grasp=2, nearest_distance_mm=0.3, sigma_error_mm=0.2, position_error_mm=0.5,
+    ev = SimpleNamespace(tilt_deg=0.0, nearest_grasp=2, nearest_distance_mm=0.3, sigma_error_mm=0.2, position_error_mm=0.5,
                          angle_error_deg=0.4, angle_tolerance_deg=2.0, drain_grasp=2, finger_errors_mm=(0.3, 0.2, 0.1),
                          expected_contacts=(True, True, True), in_contact=(True, True, True),
                          contact_errors_mm=(0.3, 0.2, 0.1))
@@ -205,7 +205,7 @@ def test_fingers_stopped_above_sigma_0_in_the_grasps_valley_hold_the_predicted_g
     from cell.pipeline.evaluate import closing_outcome
 
     plan = SimpleNamespace(grasp_index=1, accepted={1, 4})
-    ev = SimpleNamespace(nearest_grasp=1, nearest_distance_mm=1.6, sigma_error_mm=1.39, position_error_mm=1.30,
+    ev = SimpleNamespace(tilt_deg=0.0, nearest_grasp=1, nearest_distance_mm=1.6, sigma_error_mm=1.39, position_error_mm=1.30,
                          angle_error_deg=0.54, angle_tolerance_deg=1.0, drain_grasp=1, finger_errors_mm=(1.6, 0.9, 0.4),
                          expected_contacts=(True, True, True), in_contact=(True, True, True),
                          contact_errors_mm=(1.5, 0.8, 1.2))
@@ -261,7 +261,7 @@ def test_a_pinch_on_its_own_contacts_is_the_predicted_grasp_whatever_its_sigma()
     from cell.pipeline.evaluate import closing_outcome, same_contacts
 
     plan = SimpleNamespace(grasp_index=0, accepted={0})
-    pinch = SimpleNamespace(nearest_grasp=0, nearest_distance_mm=4.2, sigma_error_mm=-2.72, position_error_mm=1.96,
+    pinch = SimpleNamespace(tilt_deg=0.0, nearest_grasp=0, nearest_distance_mm=4.2, sigma_error_mm=-2.72, position_error_mm=1.96,
                             angle_error_deg=-3.7, angle_tolerance_deg=4.4, drain_grasp=0,
                             finger_errors_mm=(4.22, 0.32, 0.76), expected_contacts=(False, True, True),
                             in_contact=(False, True, True), contact_errors_mm=(float("nan"), 0.27, 0.33))

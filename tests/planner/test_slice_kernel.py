@@ -6,9 +6,14 @@ from scipy import ndimage
 
 from planner._grid_kernel import free_cells
 from planner._slice_kernel import component_picks, label6, relabel_count, taxicab_distance
-from planner.cage_slice import _merge_periodic, _periodic_roots
+from planner.cage_slice import _periodic_roots
 
 SHAPES = [(30, 20, 17), (1, 5, 3), (40, 1, 1), (7, 9, 24)]
+
+
+def _merge_periodic(labels: np.ndarray, n: int) -> np.ndarray:
+    """ndimage.label's labels joined across the theta seam (the reference the kernels are held to)."""
+    return _periodic_roots((labels[..., 0], labels[..., -1]), n)[labels]
 
 
 def _arrays():
