@@ -64,7 +64,8 @@ class Plan:
 
     pose: gripper pose (x, y, theta) at the target, object frame; sigma_t: opening at the target (m).
     tolerance: radius (m, metric with L_c) of the ball of object displacements (dx, dy, L_c dtheta) that all
-        still close into the grasp; tolerance_xy (m): pure translations; tolerance_theta (rad): pure rotations.
+        still close into the grasp with every finger at least plan_target's ``tolerance_margin`` clear of the
+        contour; tolerance_xy (m): pure translations; tolerance_theta (rad): pure rotations.
     clearance: smallest finger-to-contour distance at the target (m, point-finger contour: physical edge
         clearance for fingers of the contour's offset radius).
     slice: the labelled cage slice at sigma_t used for predictions (a local one around the grasp when ``local``).
@@ -144,9 +145,12 @@ def _directions(n_random: int = 200, seed: int = 0) -> np.ndarray:
 
 
 def _tolerance(sl: CageSlice, grasp_index: int, pose, centroid, Lc: float, dirs: np.ndarray,
-               r_max: float, fine: CageSlice | None = None) -> float:
+               r_max: float, fine: CageSlice | None = None, contour=None, min_clearance: float = 0.0) -> float:
     """Smallest first-exit radius over the directions (m in the displacement metric), marched in steps of
-    half a grid cell of the finest slice that covers the poses.
+    half a grid cell of the finest slice that covers the poses. A displaced pose exits when it does not close
+    into the grasp or, with ``contour`` (the point-finger contour) given, when a finger comes within
+    ``min_clearance`` (m) of it (the target's own margin: a displacement the plan survives leaves the fingers
+    as clear of the perceived outline as the target must be).
 
     The radii are looked up in blocks, nearest first, and the march stops at the first block where some
     direction exits: the smallest first exit is in it (none before), so the answer is the one of marching
@@ -161,7 +165,10 @@ def _tolerance(sl: CageSlice, grasp_index: int, pose, centroid, Lc: float, dirs:
         disp = dirs[:, None, :] * r[None, :, None]
         disp = disp.reshape(-1, 3) * scale
         poses = displaced_gripper_poses(pose, disp, centroid)
-        ok = _closes_into(sl, fine, poses).reshape(len(dirs), len(r))
+        ok = _closes_into(sl, fine, poses)
+        if contour is not None and min_clearance > 0 and ok.any():
+            ok[ok] = _finger_clearance(contour, sl.gripper, poses[ok], sl.sigma) >= min_clearance
+        ok = ok.reshape(len(dirs), len(r))
         out = ~ok.all(axis=1)
         if out.any():
             first_bad = start + int(np.argmin(ok[out], axis=1).min())
@@ -171,6 +178,14 @@ def _tolerance(sl: CageSlice, grasp_index: int, pose, centroid, Lc: float, dirs:
     return float(radii[-1])
 
 
+def _finger_clearance(contour, gripper, poses, sigma: float) -> np.ndarray:
+    """Exact clearance (m) of the nearest finger to the point-finger ``contour`` at each pose (n, 3), opening
+    ``sigma``: the signed distance of the finger centres (negative inside)."""
+    poses = np.asarray(poses, float).reshape(-1, 3)
+    F = gripper.fingers(poses, np.full(len(poses), float(sigma)))
+    return contour.signed_distance(F.reshape(-1, 2))[0].reshape(len(poses), -1).min(axis=1)
+
+
 #: radii of the first block of the tolerance march (doubling after each block without an exit)
 _MARCH_BLOCK = 8
 
@@ -178,7 +193,7 @@ _MARCH_BLOCK = 8
 def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0.0005,
                 puncture_margin: float = 0.15, sigma_max_margin: float = 0.002, char_length: float | None = None,
                 n_sigma: int = 6, xy_step: float | None = None, refine: int = 4,
-                candidates_per_sigma: int = 20) -> Plan:
+                candidates_per_sigma: int = 20, tolerance_margin: float | None = None) -> Plan:
     """The target (pose, sigma_t) inside grasp ``grasp_index``'s cage that maximises the displacement
     tolerance, subject to: every finger at least ``margin`` (m) from the (point-finger) contour at the
     target, sigma_t at most sigma_1 - puncture_margin * (sigma_1 - sigma_0) with sigma_1 the cage's top
@@ -187,7 +202,10 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     sigma_max - sigma_max_margin. Candidates: ``n_sigma`` openings in (sigma_0, that bound]; at each, the
     ``candidates_per_sigma`` cells of the cage slice deepest in the (x, y, L_c theta) metric that clear the margin;
     the winner has the largest
-    displacement tolerance (smallest first-exit radius over 226 directions)."""
+    displacement tolerance (smallest first-exit radius over 226 directions). A displacement counts as survived
+    when the displaced configuration closes into the grasp with every finger at least ``tolerance_margin`` (m;
+    None: ``margin``) from the contour: the tolerance never includes a displacement the target itself would be
+    refused for."""
     g = check_grasp(report, grasp_index)
     contour, gripper = report.contour, report.gripper
     if not g.certified:
@@ -212,9 +230,11 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     local = False
     # one descender for every slice of this search (the same contour, gripper and grasps each time)
     desc = Descender(contour, gripper, [x.grasp for x in report.grasps])
+    tm = margin if tolerance_margin is None else float(tolerance_margin)
+    clear = {"contour": contour, "min_clearance": tm}
     cands = _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma, Lc, dirs, centroid, seen,
                               lambda sig: cage_slice(report, grasp_index, sig, xy_step=xy_step, descender=desc,
-                                                     defer=True), stop_early=True)
+                                                     defer=True), stop_early=True, clear=clear)
     if not cands:
         # the cage may be too small for the grid (a parallel jaw's cage a few mm and degrees across is a handful
         # of cells, split by the 6-connected labelling and below the components examined): the same search on
@@ -228,7 +248,7 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
                                   lambda sig: cage_slice(report, grasp_index, sig, xy_step=h / refine,
                                                          theta_steps=nt * refine, box=box, descender=desc,
                                                          defer=True),
-                                  stop_early=False)
+                                  stop_early=False, clear=clear)
         if cands:
             log.info("grasp %d: no target on the cage slices (step %.2f mm); %d candidates on local slices of "
                      "step %.2f mm", grasp_index, h * 1e3, len(cands), h / refine * 1e3)
@@ -256,7 +276,7 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
             mine = [(c[0], c[2]) for c in top3 if c[4] is sl]
             fines[id(sl)] = _fine_slice(report, grasp_index, sl, mine, refine_best, desc)
         fine = fines[id(sl)]
-        tol = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs, r_max=_fine_reach(sl, tol0), fine=fine)
+        tol = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs, r_max=_fine_reach(sl, tol0), fine=fine, **clear)
         if best is None or tol > best[0]:
             best = (tol, sig, pose, clr, sl, fine)
     tol, sig, pose, clr, sl, fine = best
@@ -266,11 +286,12 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     fine.complete()
     dirs_xy = np.c_[np.cos(np.linspace(0, 2 * np.pi, 72, endpoint=False)),
                     np.sin(np.linspace(0, 2 * np.pi, 72, endpoint=False)), np.zeros(72)]
-    tol_xy = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs_xy, r_max=contour.size / 2, fine=fine)
+    tol_xy = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs_xy, r_max=contour.size / 2, fine=fine, **clear)
     tol_th = _tolerance(sl, grasp_index, pose, centroid, Lc, np.array([[0, 0, 1.0], [0, 0, -1.0]]),
-                        r_max=Lc * math.pi, fine=fine) / Lc
+                        r_max=Lc * math.pi, fine=fine, **clear) / Lc
     tol = min(tol, tol_xy, Lc * tol_th)  # the ball cannot exceed the pure-translation/rotation radii
-    naive = naive_tolerance(report, grasp_index, char_length=Lc, xy_step=xy_step, refine=refine, descender=desc)
+    naive = naive_tolerance(report, grasp_index, char_length=Lc, xy_step=xy_step, refine=refine, descender=desc,
+                            tolerance_margin=tm)
     return Plan(grasp_index=grasp_index, grasp=g, pose=pose, sigma_t=sig, tolerance=tol, tolerance_xy=tol_xy,
                 tolerance_theta=tol_th, clearance=clr, char_length=Lc, centroid=centroid, slice=sl,
                 fine_slice=fine, naive_tolerance=naive, candidates=tuple(c[:4] for c in cands[:10]), local=local)
@@ -291,11 +312,13 @@ class _SearchStats:
 
 
 def _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma, Lc, dirs, centroid,
-                      seen: _SearchStats, make_slice, stop_early: bool) -> list:
+                      seen: _SearchStats, make_slice, stop_early: bool, clear=None) -> list:
     """Candidate targets (tolerance, sigma, pose, clearance, slice) on the slices ``make_slice(sigma)`` at each
     opening of ``sigmas`` (highest first): the cage cells deepest in the (x, y, L_c theta) metric whose fingers
     clear ``margin``, plus the grasp pose itself when it does. ``stop_early``: stop at the first slice with no
-    candidate when none was found above it (the cage slices are nested: a lower one is no wider)."""
+    candidate when none was found above it (the cage slices are nested: a lower one is no wider). ``clear``:
+    :func:`_tolerance`'s finger-clearance arguments."""
+    clear = clear or {}
     g = report.grasps[grasp_index]
     contour, gripper = report.contour, report.gripper
     cands = []
@@ -328,7 +351,7 @@ def _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma,
         if g_clr >= margin:
             todo.append((tuple(float(v) for v in gpose), g_clr, 2 * dx))
         for pose, clr, dep in todo:
-            tol = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs, r_max=4 * dep + 4 * dx)
+            tol = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs, r_max=4 * dep + 4 * dx, **clear)
             cands.append((tol, float(sig), pose, clr, sl))
         if not cands and stop_early:
             break      # not even the top slice has a cell clearing the margin: the lower ones will not
@@ -403,10 +426,11 @@ def _fine_slice(report, grasp_index, sl, candidates, refine, descender=None):
 
 
 def naive_tolerance(report: CagingReport, grasp_index: int, *, char_length: float | None = None,
-                    xy_step: float | None = None, refine: int = 4, descender: Descender | None = None) -> float:
-    """Tolerance (m, same metric and refinement) of the naive target: the grasp's own pose opened halfway
-    to the top of its cage (:func:`cage_top`); NaN when the cage has no top below sigma_max. ``descender``: the
-    slices' Descender (see :func:`cage_slice`)."""
+                    xy_step: float | None = None, refine: int = 4, descender: Descender | None = None,
+                    tolerance_margin: float = 0.0005) -> float:
+    """Tolerance (m, same metric, refinement and finger ``tolerance_margin`` as :func:`plan_target`'s) of the
+    naive target: the grasp's own pose opened halfway to the top of its cage (:func:`cage_top`); NaN when the
+    cage has no top below sigma_max. ``descender``: the slices' Descender (see :func:`cage_slice`)."""
     g = check_grasp(report, grasp_index)
     if not g.certified or g.death_sigma is None:
         return float("nan")
@@ -415,12 +439,13 @@ def naive_tolerance(report: CagingReport, grasp_index: int, *, char_length: floa
     # only marched (no in_cage): the components the marches meet are examined (see cage_slice's defer)
     sl = cage_slice(report, grasp_index, sig, xy_step=xy_step, descender=descender, defer=True)
     dirs = _directions()
+    clear = {"contour": report.contour, "min_clearance": float(tolerance_margin)}
     tol0 = _tolerance(sl, grasp_index, g.grasp.pose, tuple(report.contour.centroid), Lc, dirs,
-                      r_max=report.contour.size / 2)
+                      r_max=report.contour.size / 2, **clear)
     # re-marched on a fine local slice around the pose, as the target's best candidates are
     fine = _fine_slice(report, grasp_index, sl, [(tol0, g.grasp.pose)], refine, descender)
     return _tolerance(sl, grasp_index, g.grasp.pose, tuple(report.contour.centroid), Lc, dirs,
-                      r_max=_fine_reach(sl, tol0), fine=fine)
+                      r_max=_fine_reach(sl, tol0), fine=fine, **clear)
 
 
 #: default persistence threshold (m) below which a cage is not worth a target: depth that a perception

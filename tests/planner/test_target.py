@@ -177,7 +177,9 @@ def test_membership_agrees_with_brute_force_labelling():
     r = analyze(pear(), ParallelJawGripper(0.07, 0.15))
     g = r.grasps[0]
     period = r.gripper.symmetry_period
-    plan = plan_target(r, 0)
+    # sampled around the target of a zero finger margin in the tolerance: the pose deepest in the free cage,
+    # where the default slice's cells (about 0.8 mm) resolve the cage around the samples (this tests membership)
+    plan = plan_target(r, 0, tolerance_margin=0.0)
     # a finer grid around the target (the cage is ~2 mm wide in places: the default 1.4 mm grid has no cells
     # two steps inside it); the box faces count as the outside, so the box is wide enough to hold the cage
     h, ds, half = 6e-4, 6e-4, 0.03
@@ -235,6 +237,26 @@ def test_target_on_a_perceived_l_shape_has_a_real_tolerance():
 # ----------------------------------------------------------------------------- cages too small for the grid
 def _exact_clearance(report, pose, sigma) -> float:
     return float(report.contour.signed_distance(report.gripper.fingers(np.asarray(pose), sigma))[0].min())
+
+
+def test_tolerance_keeps_the_fingers_as_clear_as_the_target(pear_eq):
+    """The tolerance counts a displacement as survived only with every finger at least the target's margin
+    (0.5 mm) clear of the contour: displaced by 0.95 x the tolerance in any of 226 directions, every finger is
+    that clear (exact distances) and the closing ends in the grasp; with a zero margin the ball is larger, and a
+    displacement just beyond it brings some finger within the margin or out of the cage."""
+    r, p = pear_eq
+    d = _directions()
+    disp = 0.95 * p.tolerance * d * np.array([1.0, 1.0, 1.0 / p.char_length])
+    poses = displaced_gripper_poses(p.pose, disp, p.centroid)
+    clr = r.contour.signed_distance(r.gripper.fingers(poses, p.sigma_t))[0].min(axis=1)
+    assert clr.min() >= 0.0005 - 1e-9
+    assert all(lab in p.success for lab in _exact_drain(r, poses[::8], p.sigma_t))
+    p0 = plan_target(r, 0, tolerance_margin=0.0)
+    assert p0.tolerance > p.tolerance
+    out = displaced_gripper_poses(p.pose, 1.2 * p.tolerance * d * np.array([1.0, 1.0, 1.0 / p.char_length]),
+                                  p.centroid)
+    clr_out = r.contour.signed_distance(r.gripper.fingers(out, p.sigma_t))[0].min(axis=1)
+    assert clr_out.min() < 0.0005 or not all(lab in p.success for lab in _exact_drain(r, out, p.sigma_t))
 
 
 def test_a_cage_the_grid_cannot_resolve_gets_a_target_on_local_slices():
@@ -338,7 +360,9 @@ def test_perceived_parallel_jaw_part_gets_its_target(perceived_191_pj):
     assert p.local
     assert in_cage(r, 0, [p.pose + (p.sigma_t,)], method="descent")[0]
     assert p.clearance >= 0.0005 and p.clearance == pytest.approx(_exact_clearance(r, p.pose, p.sigma_t))
-    assert p.tolerance > 0.4e-3
+    # the cage is a few tenths of a mm wide around the target: its 0.71 mm finger clearance leaves about 0.2 mm of
+    # displacement before a finger comes within the 0.5 mm margin (0.5 mm of displacement at a zero margin)
+    assert p.tolerance > 0.15e-3
     d = _directions(16, seed=5)[26:]
     disp = 0.9 * p.tolerance * d * np.array([1.0, 1.0, 1.0 / p.char_length])
     poses = displaced_gripper_poses(p.pose, disp, p.centroid)
