@@ -714,3 +714,27 @@ def min_gap_along(qa, dq, m, A, B, C, boxes, corners, table, sig0, dsig):
             if gaps[f] < worst:
                 worst = gaps[f]
     return worst
+
+
+@njit(cache=True)
+def point_gaps(P, A, B, C, boxes, corners, out):
+    """True signed distance (m, positive outside) of each point P[i] (m, 2) to the curve, as
+    :func:`constraints` computes a finger's gap (a sharp concave spot's wedge included); -inf where no
+    closest point was found (so that a clearance test fails)."""
+    fs = np.empty(MAX_FEET + 2)
+    fd = np.empty(MAX_FEET + 2)
+    fn = np.empty((MAX_FEET + 2, 2))
+    fr = np.empty((MAX_FEET + 2, 2))
+    n = A.shape[0]
+    for i in range(P.shape[0]):
+        nf = feet(P[i, 0], P[i, 1], A, B, C, boxes, 0.0, fs, fd, fn, fr)
+        if nf == 0:
+            out[i] = -np.inf
+            continue
+        g = fd[0]
+        ci = _corner_of(fs[0], corners, n)
+        if ci >= 0:
+            d1 = (P[i, 0] - corners[ci, 3]) * corners[ci, 5] + (P[i, 1] - corners[ci, 4]) * corners[ci, 6]
+            d2 = (P[i, 0] - corners[ci, 7]) * corners[ci, 9] + (P[i, 1] - corners[ci, 8]) * corners[ci, 10]
+            g = min(d1, d2)
+        out[i] = g

@@ -330,6 +330,14 @@ class Descender:
                 return int(k)
         return UNKNOWN
 
+    def point_gaps(self, points) -> np.ndarray:
+        """True signed distance (m, positive outside) of each point (..., 2) to the contour, as a finger's gap
+        of :meth:`signed_gaps` (compiled; about 1 us a point)."""
+        P = np.ascontiguousarray(np.asarray(points, float).reshape(-1, 2))
+        out = np.empty(len(P))
+        K.point_gaps(P, self._A, self._B, self._C, self._boxes, self.corners, out)
+        return out.reshape(np.shape(points)[:-1])
+
     def signed_gaps(self, q) -> tuple[np.ndarray, np.ndarray]:
         """True signed distance (m, positive outside) of every finger at q and its closest parameter."""
         q = np.asarray(q, float)

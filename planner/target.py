@@ -145,30 +145,58 @@ def _directions(n_random: int = 200, seed: int = 0) -> np.ndarray:
 
 
 def _tolerance(sl: CageSlice, grasp_index: int, pose, centroid, Lc: float, dirs: np.ndarray,
-               r_max: float, fine: CageSlice | None = None, contour=None, min_clearance: float = 0.0) -> float:
+               r_max: float, fine: CageSlice | None = None, gaps=None, min_clearance: float = 0.0) -> float:
     """Smallest first-exit radius over the directions (m in the displacement metric), marched in steps of
     half a grid cell of the finest slice that covers the poses. A displaced pose exits when it does not close
-    into the grasp or, with ``contour`` (the point-finger contour) given, when a finger comes within
-    ``min_clearance`` (m) of it (the target's own margin: a displacement the plan survives leaves the fingers
-    as clear of the perceived outline as the target must be).
+    into the grasp or, with ``gaps`` given (points (..., 2) -> exact signed distance to the point-finger
+    contour, Descender.point_gaps), when a finger comes within ``min_clearance`` (m) of the contour (the
+    target's own margin: a displacement the plan survives leaves the fingers as clear of the perceived outline
+    as the target must be).
 
     The radii are looked up in blocks, nearest first, and the march stops at the first block where some
     direction exits: the smallest first exit is in it (none before), so the answer is the one of marching
-    every radius (each pose is computed elementwise from its own direction and radius, as before)."""
+    every radius (each pose is computed elementwise from its own direction and radius, as before). The
+    clearance is checked radius by radius up to the block's first exit from the cage, and only where a bound
+    cannot certify it: between the displacements r1 u and r u (u a unit direction of the metric) a finger at
+    distance rho from the centroid moves at most (r - r1) (|u_xy| + |u_theta| (rho + r |u_xy|) / L_c), so its
+    last evaluated clearance minus that bound, when at least min_clearance, certifies it."""
     ref = fine if fine is not None else sl
     step = min(ref.steps[0], ref.steps[1]) * 0.5
     radii = np.arange(0.0, r_max + step, step)
     scale = np.array([1.0, 1.0, 1.0 / Lc])
+    check = gaps is not None and min_clearance > 0
+    if check:
+        F0 = sl.gripper.fingers(np.asarray(pose, float), sl.sigma)
+        rho = np.linalg.norm(F0 - np.asarray(centroid, float), axis=1)             # (nf,)
+        u_xy, u_th = np.linalg.norm(dirs[:, :2], axis=1)[:, None], np.abs(dirs[:, 2])[:, None]
+        c_last = np.repeat(gaps(F0)[None, :], len(dirs), axis=0)                    # (dirs, nf) last evaluated
+        r_last = np.zeros_like(c_last)
     start, block = 0, _MARCH_BLOCK
     while start < len(radii):
         r = radii[start:start + block]
         disp = dirs[:, None, :] * r[None, :, None]
         disp = disp.reshape(-1, 3) * scale
         poses = displaced_gripper_poses(pose, disp, centroid)
-        ok = _closes_into(sl, fine, poses)
-        if contour is not None and min_clearance > 0 and ok.any():
-            ok[ok] = _finger_clearance(contour, sl.gripper, poses[ok], sl.sigma) >= min_clearance
-        ok = ok.reshape(len(dirs), len(r))
+        ok = _closes_into(sl, fine, poses).reshape(len(dirs), len(r))
+        if check:
+            poses3 = poses.reshape(len(dirs), len(r), 3)
+            cage_out = np.nonzero(~ok.all(axis=0))[0]
+            for j in range(cage_out[0] if len(cage_out) else len(r)):
+                move = u_xy + u_th * (rho[None, :] + r[j] * u_xy) / Lc
+                need = c_last - (r[j] - r_last) * move < min_clearance           # (dirs, nf)
+                rows = np.nonzero(need.any(axis=1))[0]
+                if not len(rows):
+                    continue
+                w = need[rows]
+                F = sl.gripper.fingers(poses3[rows, j], np.full(len(rows), sl.sigma))
+                g = gaps(F[w])
+                c_rows, r_rows = c_last[rows], r_last[rows]
+                c_rows[w], r_rows[w] = g, r[j]
+                c_last[rows], r_last[rows] = c_rows, r_rows
+                bad = g < min_clearance
+                if bad.any():
+                    ok[rows[np.nonzero(w)[0][bad]], j] = False
+                    break
         out = ~ok.all(axis=1)
         if out.any():
             first_bad = start + int(np.argmin(ok[out], axis=1).min())
@@ -178,13 +206,8 @@ def _tolerance(sl: CageSlice, grasp_index: int, pose, centroid, Lc: float, dirs:
     return float(radii[-1])
 
 
-def _finger_clearance(contour, gripper, poses, sigma: float) -> np.ndarray:
-    """Exact clearance (m) of the nearest finger to the point-finger ``contour`` at each pose (n, 3), opening
-    ``sigma``: the signed distance of the finger centres (negative inside)."""
-    poses = np.asarray(poses, float).reshape(-1, 3)
-    F = gripper.fingers(poses, np.full(len(poses), float(sigma)))
-    return contour.signed_distance(F.reshape(-1, 2))[0].reshape(len(poses), -1).min(axis=1)
-
+#: candidates re-measured on fine local slices (the best by their coarse tolerance)
+_TOP_CANDIDATES = 3
 
 #: radii of the first block of the tolerance march (doubling after each block without an exit)
 _MARCH_BLOCK = 8
@@ -231,7 +254,7 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     # one descender for every slice of this search (the same contour, gripper and grasps each time)
     desc = Descender(contour, gripper, [x.grasp for x in report.grasps])
     tm = margin if tolerance_margin is None else float(tolerance_margin)
-    clear = {"contour": contour, "min_clearance": tm}
+    clear = {"gaps": desc.point_gaps, "min_clearance": tm}
     cands = _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma, Lc, dirs, centroid, seen,
                               lambda sig: cage_slice(report, grasp_index, sig, xy_step=xy_step, descender=desc,
                                                      defer=True), stop_early=True, clear=clear)
@@ -269,7 +292,7 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     # covers each of its candidates' reach (the best few often share an opening and most of their boxes)
     cands.sort(key=lambda cnd: -cnd[0])
     best = None
-    top3 = cands[:3]
+    top3 = cands[:_TOP_CANDIDATES]
     fines = {}
     for tol0, sig, pose, clr, sl in top3:
         if id(sl) not in fines:
@@ -317,8 +340,8 @@ def _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma,
     opening of ``sigmas`` (highest first): the cage cells deepest in the (x, y, L_c theta) metric whose fingers
     clear ``margin``, plus the grasp pose itself when it does. ``stop_early``: stop at the first slice with no
     candidate when none was found above it (the cage slices are nested: a lower one is no wider). ``clear``:
-    :func:`_tolerance`'s finger-clearance arguments."""
-    clear = clear or {}
+    :func:`_tolerance`'s finger-clearance arguments: the candidates' tolerances then count it, computed only for
+    as many as :func:`_best_with_clearance` needs."""
     g = report.grasps[grasp_index]
     contour, gripper = report.contour, report.gripper
     cands = []
@@ -351,11 +374,31 @@ def _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma,
         if g_clr >= margin:
             todo.append((tuple(float(v) for v in gpose), g_clr, 2 * dx))
         for pose, clr, dep in todo:
-            tol = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs, r_max=4 * dep + 4 * dx, **clear)
-            cands.append((tol, float(sig), pose, clr, sl))
+            tol = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs, r_max=4 * dep + 4 * dx)
+            cands.append((tol, float(sig), pose, clr, sl, 4 * dep + 4 * dx))
         if not cands and stop_early:
             break      # not even the top slice has a cell clearing the margin: the lower ones will not
-    return cands
+    if clear and cands:
+        cands = _best_with_clearance(cands, grasp_index, centroid, Lc, dirs, clear)
+    return [c[:5] for c in cands]
+
+
+def _best_with_clearance(cands, grasp_index, centroid, Lc, dirs, clear, keep: int = _TOP_CANDIDATES) -> list:
+    """The candidates (tolerance of the cage alone, sigma, pose, clearance, slice, march radius) with their
+    tolerances re-marched with the finger clearance (:func:`_tolerance` with ``clear``), best cage tolerance first,
+    until the next one's cage tolerance (an upper bound: the clearance only adds exits) cannot beat the
+    ``keep``-th best found: the ``keep`` best by the re-marched tolerance are exactly those of marching every
+    candidate. Returns the re-marched ones."""
+    order = sorted(range(len(cands)), key=lambda q: -cands[q][0])
+    done: list = []
+    for q in order:
+        tol_cage, sig, pose, clr, sl, r_max = cands[q]
+        if len(done) >= keep and tol_cage < sorted((c[1][0] for c in done), reverse=True)[keep - 1]:
+            break
+        tol = _tolerance(sl, grasp_index, pose, centroid, Lc, dirs, r_max=r_max, **clear)
+        done.append((q, (tol, sig, pose, clr, sl, r_max)))
+    # in the candidates' own order (the caller's stable sort breaks ties of the tolerance as before)
+    return [c for _, c in sorted(done, key=lambda t: t[0])]
 
 
 class NotCagedError(TargetError):
@@ -437,9 +480,11 @@ def naive_tolerance(report: CagingReport, grasp_index: int, *, char_length: floa
     Lc = characteristic_length(report.contour) if char_length is None else char_length
     sig = 0.5 * (g.sigma0 + g.death_sigma)
     # only marched (no in_cage): the components the marches meet are examined (see cage_slice's defer)
+    if descender is None:
+        descender = Descender(report.contour, report.gripper, [x.grasp for x in report.grasps])
     sl = cage_slice(report, grasp_index, sig, xy_step=xy_step, descender=descender, defer=True)
     dirs = _directions()
-    clear = {"contour": report.contour, "min_clearance": float(tolerance_margin)}
+    clear = {"gaps": descender.point_gaps, "min_clearance": float(tolerance_margin)}
     tol0 = _tolerance(sl, grasp_index, g.grasp.pose, tuple(report.contour.centroid), Lc, dirs,
                       r_max=report.contour.size / 2, **clear)
     # re-marched on a fine local slice around the pose, as the target's best candidates are
