@@ -193,3 +193,21 @@ def test_a_finger_beside_an_offset_wedge_is_not_held_by_its_lines():
     assert all(g.certified for g in r.grasps), [g.uncertified_reason for g in r.grasps if not g.certified][:1]
     bound = r.caging_bound
     assert all(g.escape is None or g.escape.sigma <= bound + 1e-9 for g in r.grasps)
+
+
+@pytest.mark.parametrize("stem", ["teddy", "u-bracket", "keyhole-plate"])
+def test_point_gaps_are_the_exact_signed_distance_outside_the_part(stem):
+    """Descender.point_gaps (the compiled gaps the target's tolerance checks the finger margin with) equals the
+    contour's exact signed distance at every point outside the grown outline, and has its sign inside (where a
+    sharp concave spot's wedge may give another negative value)."""
+    from planner.analysis import prepare_contour
+    from planner.offset import offset_contour
+
+    c = offset_contour(prepare_contour(load_contour(ROOT / "data" / "corpus" / f"{stem}.contour.json")), 0.005)
+    d = Descender(c, EquilateralGripper(0.12), [])
+    P = np.random.default_rng(3).uniform(-0.6, 0.6, (20000, 2)) * c.size + np.asarray(c.centroid)
+    g, s = d.point_gaps(P), c.signed_distance(P)[0]
+    out = s > 0
+    assert out.sum() > 10000 and (~out).sum() > 1000
+    np.testing.assert_allclose(g[out], s[out], rtol=0, atol=1e-12)
+    assert np.all(g[~out] <= 0)
