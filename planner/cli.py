@@ -344,7 +344,8 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=EPILOG)
     common(p)
     p.add_argument("--grasp", type=int, default=None, help="grasp to target (default: the most tolerant)")
-    p.add_argument("--margin", type=float, default=0.0005, help="finger clearance at the target and at every displacement the tolerance counts, m, >= 0 "
+    p.add_argument("--margin", type=float, default=0.0005,
+                   help="finger clearance at the target and at every displacement the tolerance counts, m, >= 0 "
                         "(default 0.0005)")
     p.add_argument("--puncture-margin", type=float, default=0.15,
                    help="keep sigma_t below sigma_1 - this fraction of the cage depth, strictly between 0 and 1 "
