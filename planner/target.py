@@ -128,12 +128,19 @@ def _drains(coarse: CageSlice, fine: CageSlice | None, poses) -> np.ndarray:
     return out
 
 
-def predict(plan: Plan, displacements) -> np.ndarray:
+def predict(plan: Plan, displacements, contour=None, margin: float = 0.0) -> np.ndarray:
     """Predicted outcome of closing from the plan's target after the object was displaced by each
     (dx, dy, dtheta) (m, 3): PREDICTED, OTHER_GRASP, ESCAPES or FINGER_ON_OBJECT (a finger lands on the
-    object as it comes down). Vectorised (slice lookups)."""
+    object as it comes down). Vectorised (slice lookups). With ``contour`` (the plan's point-finger contour)
+    and ``margin`` (m) > 0, FINGER_ON_OBJECT wherever a finger comes within ``margin`` of it (exact distance:
+    the finger clearance plan_target's ``margin`` asks of the target and of its tolerance)."""
     poses = displaced_gripper_poses(plan.pose, displacements, plan.centroid)
-    return _outcomes_from_drain(plan.drains(poses), plan.success)
+    out = _outcomes_from_drain(plan.drains(poses), plan.success)
+    if contour is not None and margin > 0:
+        F = plan.slice.gripper.fingers(poses, np.full(len(poses), plan.sigma_t))
+        clr = contour.signed_distance(F.reshape(-1, 2))[0].reshape(len(poses), -1).min(axis=1)
+        out[clr <= margin] = FINGER_ON_OBJECT
+    return out
 
 
 def _directions(n_random: int = 200, seed: int = 0) -> np.ndarray:

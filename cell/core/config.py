@@ -107,6 +107,12 @@ PART_MARGIN = 0.0001
 #: the fingertip height chosen for a 3-D part: this fraction of its perceived height (at least
 #: PickConfig.fingertip_height); the slab above it is the outline planned on
 PART_OUTLINE_FRACTION = 0.3
+#: m: the finger clearance every prediction asks for (planner.target's default target margin, which its
+#: tolerance counts too): a finger passing closer to the perceived outline on the way down is predicted to land
+#: on the part. It covers the descent's planned path deviation (0.2 mm), the opening's 0.2 mm tolerance before
+#: the descent and the arm's tracking: on the prism experiments every finger planned within 0.3 mm of the
+#: perceived pear touched it (14 of 14), none planned 0.3-0.5 mm away (0 of 2)
+PREDICTION_FINGER_MARGIN = 5e-4
 #: the other fractions of a 3-D part's height tried, in this order, when the grasp chosen on the default slab
 #: has a shallow contact (PickConfig.min_contact_wall). Only higher slabs: fingertips at 12 % or 20 % of the
 #: height picked 9-11 of 19 library parts against 13 at 30 %, and the teddy's slab at 20 % (every contact on a

@@ -165,7 +165,7 @@ def predict_outcome(plans: Plans, strategy: str, d_eff, env=None, outline_error:
     pose = displaced_gripper_poses(target.pose, [d_eff], centroid)[0]
     F = gripper.fingers(pose, target.sigma_t)
     clr = float(contour.signed_distance(F)[0].min())
-    if clr <= 0:
+    if clr <= ENVELOPE_CLEARANCE:          # a finger within the prediction's finger margin lands on the part
         code_d, label = 3, None
     else:
         res = descend(contour, gripper, np.r_[pose, target.sigma_t], {}, [gr.grasp for gr in report.grasps])
@@ -180,8 +180,9 @@ def predict_outcome(plans: Plans, strategy: str, d_eff, env=None, outline_error:
         slice_code = int(_slices_predict(plans.direct_slices, k, [pose])[0])
     if slice_code is None:
         code, basis = code_d, "descent"
-    elif clr <= 0:
-        # the slice is a raster (cells of ~0.3 mm): the exact finger-object test decides a finger landing
+    elif clr <= ENVELOPE_CLEARANCE:
+        # the slice is a raster (cells of ~0.3 mm): the exact finger-object test, with the prediction's finger
+        # margin, decides a finger landing
         code, basis = 3, "cage-slice"
     else:
         code, basis = slice_code, "cage-slice"
@@ -192,7 +193,7 @@ def predict_outcome(plans: Plans, strategy: str, d_eff, env=None, outline_error:
            "target_clearance_mm": clr * 1e3,
            "predicted_nominal": OUTCOME_NAMES[code], "disturbance_model": "none", "envelope": None,
            "predicted_any_direction": None, "success_fraction_any_direction": None}
-    c_raw, margin = clr, 0.0
+    c_raw, margin = clr, ENVELOPE_CLEARANCE
     if env is not None and not env.zero:
         ev = _envelope_prediction(plans, strategy, d_eff, env, basis)
         code = ev["code"]
@@ -364,7 +365,8 @@ def _prediction_maps(plans: Plans) -> dict:
     g = np.linspace(-R, R, 121)
     DX, DY = np.meshgrid(g, g, indexing="xy")
     disp = np.c_[DX.ravel(), DY.ravel(), np.zeros(DX.size)]
-    maps = {"grid": g, "caging": predict(ext, disp).reshape(DX.shape).astype(np.int8),
+    caging = predict(ext, disp, cp.report.contour, ENVELOPE_CLEARANCE)          # the predictions' finger margin
+    maps = {"grid": g, "caging": caging.reshape(DX.shape).astype(np.int8),
             "tolerance": ext.tolerance, "tolerance_xy": ext.tolerance_xy, "tolerance_theta": ext.tolerance_theta,
             "char_length": ext.char_length, "sigma0": cp.sigma0,
             "sigma1": cp.sigma1 if cp.sigma1 is not None else float("nan"), "sigma_t": cp.sigma_t}

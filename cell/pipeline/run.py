@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from cell.core.config import SETUP_FAILURES, ConfigError, Fault, Outcome, PickConfig
+from cell.core.config import PREDICTION_FINGER_MARGIN, SETUP_FAILURES, ConfigError, Fault, Outcome, PickConfig
 from cell.core.frames import planar_apply, planar_compose, planar_inverse, planar_rot, wrap_angle
 from cell.core.gripper_params import GripperParams
 from cell.core.interfaces import CellHardware
@@ -178,7 +178,7 @@ def _predict(plan: PickPlan, displacement) -> str | None:
         return None
     mod = importlib.import_module("planner.target")
     try:
-        code = int(mod.predict(plan.external, [list(displacement)])[0])
+        code = int(mod.predict(plan.external, [list(displacement)], plan.report.contour, PREDICTION_FINGER_MARGIN)[0])
         return getattr(mod, "OUTCOME_NAMES", {}).get(code, str(code))
     except Exception as exc:  # a prediction is informative only
         log.info("planner.target.predict failed: %s", exc)

@@ -56,6 +56,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from cell.core.config import PREDICTION_FINGER_MARGIN
 from planner.target import OUTCOME_NAMES, displaced_gripper_poses, predict
 
 __all__ = ["G", "AMPLITUDE_STEP", "Envelope", "envelope", "shake_excursion", "sim_table_gain", "push_excursion",
@@ -311,9 +312,10 @@ def set_offsets(direction: float | None, lo: float, hi: float, radius: float, st
     return P[d <= radius + step / math.sqrt(2) + 1e-12]
 
 
-#: m: an envelope point counts as clear of the part only if every finger is this far from the perceived
-#: outline (planner.target's default target margin; the cage slice's free space has no such margin)
-ENVELOPE_CLEARANCE = 5e-4
+#: m: an envelope point (and a displacement without disturbance) counts as clear of the part only if every finger
+#: is this far from the perceived outline (cell.core.config.PREDICTION_FINGER_MARGIN; the cage slice's free space
+#: has no such margin)
+ENVELOPE_CLEARANCE = PREDICTION_FINGER_MARGIN
 #: at most this many envelope points per set test (the lattice step doubles until it fits)
 ENVELOPE_MAX_POINTS = 20000
 
@@ -355,10 +357,11 @@ def caging_outcome(plan, contour, gripper, displacement, env: Envelope | None,
     ``plan`` (a planner.target.Plan of the planner's ``contour`` and ``gripper``) at its opening, every finger
     ``margin`` (m, default ENVELOPE_CLEARANCE) clear of the perceived outline.
     Returns {"code", "outcome" (planner.target's name), "samples", "step_mm", "min_clearance_mm",
-    "envelope" (env.to_dict())}; with a zero envelope the cage slice's own answer for the displacement."""
+    "envelope" (env.to_dict())}; with a zero envelope the cage slice's own answer for the displacement, with the
+    same finger ``margin``."""
     d0 = np.asarray(displacement, dtype=float)
     if env is None or env.zero:
-        code = int(predict(plan, [list(d0)])[0])
+        code = int(predict(plan, [list(d0)], contour, margin)[0])
         return {"code": code, "outcome": OUTCOME_NAMES.get(code, str(code)), "samples": 1, "step_mm": 0.0,
                 "min_clearance_mm": None, "envelope": None if env is None else env.to_dict()}
     offs, step = fit_offsets(env.offsets, plan_envelope_step(plan))
@@ -410,7 +413,7 @@ def caging_certainty(plan, contour, gripper, displacement, env: Envelope | None,
     if zero:
         pose = displaced_gripper_poses(plan.pose, [d0], tuple(float(v) for v in contour.centroid))
         clearance = float(contour.signed_distance(gripper.fingers(pose, plan.sigma_t))[0].min())
-        margin = 0.0
+        margin = ENVELOPE_CLEARANCE
     else:
         clearance, margin = res["min_clearance_mm"] * 1e-3, ENVELOPE_CLEARANCE
     reasons = []

@@ -10,6 +10,7 @@ import pytest
 
 from cell.core.config import Vibration
 from cell.sim.disturbance import (
+    ENVELOPE_CLEARANCE,
     G,
     envelope,
     poisson_quantile,
@@ -158,8 +159,13 @@ def test_zero_envelope_leaves_the_old_prediction_unchanged(pear_plans):
             assert predict_outcome(plans, "caging", d, env) == old
         assert old["disturbance_model"] == "none" and old["envelope"] is None and not old["uncertain"]
         assert old["predicted"] == old["predicted_nominal"]
-        if old["target_clearance_mm"] > 0:
-            assert old["predicted"] == OUTCOME_NAMES[int(predict(plan, [d])[0])]
+        # the cage slice's answer with the predictions' finger margin (a finger closer lands on the part)
+        contour = plans.caging.report.contour
+        assert old["predicted"] == OUTCOME_NAMES[int(predict(plan, [d], contour, ENVELOPE_CLEARANCE)[0])]
+        if old["target_clearance_mm"] <= ENVELOPE_CLEARANCE * 1e3:
+            assert old["predicted"] == "finger-on-object"
+        elif np.linalg.norm([d[0], d[1], d[2] * plan.char_length]) < t:
+            assert old["predicted"] == "predicted-grasp"      # inside the tolerance (which counts the margin)
 
 
 def test_a_larger_amplitude_never_predicts_success_where_a_smaller_one_does_not(pear_plans):
