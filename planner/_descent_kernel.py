@@ -290,19 +290,22 @@ def qp_step(G, d, m, lin, Minv, tau, dq, mu):
     Mt = np.empty((4, 4))
     rhs = np.empty(4)
     x = np.empty(4)
+    full = 1 << m
     for size in range(0, min(4, m) + 1):
-        for mask in range(1 << m):
-            # popcount
-            c = 0
-            mm = mask
-            while mm:
-                c += mm & 1
-                mm >>= 1
-            if c != size:
-                continue
+        # the masks of this many rows in increasing order (Gosper's hack: the next larger integer with the same
+        # popcount), as a scan of every mask filtered by its popcount would visit them
+        mask = (1 << size) - 1
+        while mask < full:
+            cur = mask
+            if mask == 0:
+                mask = full
+            else:
+                low = mask & -mask
+                ripple = mask + low
+                mask = (((ripple ^ mask) >> 2) // low) | ripple
             ns = 0
             for r in range(m):
-                if (mask >> r) & 1:
+                if (cur >> r) & 1:
                     sel[ns] = r
                     ns += 1
             # (G_S M^-1 G_S^T) mu_S = G_S M^-1 lin - d_S / tau
@@ -335,7 +338,7 @@ def qp_step(G, d, m, lin, Minv, tau, dq, mu):
                 dq[v] = tau * Minv[v] * acc
             ok = True
             for r in range(m):
-                if (mask >> r) & 1:
+                if (cur >> r) & 1:
                     continue
                 acc = d[r]
                 for v in range(4):

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ._plist_kernel import overlapping_triples
 from .contour import Contour
 from .grippers import Gripper
 from .stratum3_equations import RES_TOL, Equations, check_inputs, illinois, wrap
@@ -118,9 +119,8 @@ def _slice_linear(eq: Equations, f: int, g: int, AB, svals: np.ndarray):
     a, b, c = contour.coefficients
     P = contour.eval(svals)  # (S, 2)
     AP = P @ A.T
-    hull = AP[:, None, None, :] + (contour.bezier @ B.T)[None]  # (S, n, 3, 2)
-    lo, hi = hull.min(axis=2), hull.max(axis=2)
-    si, jj, kk = _overlapping_spans(lo, hi, contour.span_boxes)
+    # triples (slice, span j, span k): span j's hull image AP + bezier B^T on the slice overlaps span k's box
+    si, jj, kk = overlapping_triples(AP, contour.bezier @ B.T, contour.span_boxes, 8)
     al = AP[si] + a[jj] @ B.T
     be = b[jj] @ B.T
     ga = c[jj] @ B.T
@@ -149,27 +149,9 @@ def _slice_linear(eq: Equations, f: int, g: int, AB, svals: np.ndarray):
     s[:, f] = svals[si[ok]]
     s[:, g] = jj[ok] + np.clip(u[ok], 0.0, 1.0)
     s[:, k] = kk[ok] + np.clip(v[ok], 0.0, 1.0)
-    log.debug("slice %d (quartic): %d span pairs, %d quartics kept, %d roots", f, lo.shape[0] * n * n, rows.size,
+    log.debug("slice %d (quartic): %d span pairs, %d quartics kept, %d roots", f, svals.size * n * n, rows.size,
               s.shape[0])
     return wrap(s, n)
-
-
-def _overlapping_spans(lo: np.ndarray, hi: np.ndarray, bx: np.ndarray, block: int = 8):
-    """Indices (a, b, k) of every box [lo, hi][a, b] (A, B, 2) overlapping span box bx[k] (n, 2, 2), in
-    lexicographic order (as ``np.nonzero`` of the full (A, B, n) overlap): first against the union boxes of
-    ``block`` consecutive spans, then span by span inside the blocks that overlap."""
-    n = bx.shape[0]
-    nb = -(-n // block)
-    pad = np.concatenate([bx, np.repeat(bx[-1:], nb * block - n, axis=0)]).reshape(nb, block, 2, 2)
-    bb = np.stack([pad[:, :, 0].min(axis=1), pad[:, :, 1].max(axis=1)], axis=1)  # (nb, 2, 2)
-    a, b, blk = np.nonzero(_boxes_overlap(lo, hi, bb))
-    k = (blk[:, None] * block + np.arange(block)[None, :]).ravel()
-    a, b = np.repeat(a, block), np.repeat(b, block)
-    ok = k < n
-    a, b, k = a[ok], b[ok], k[ok]
-    l, h = lo[a, b], hi[a, b]
-    hit = ((l[:, 0] <= bx[k, 1, 0]) & (h[:, 0] >= bx[k, 0, 0]) & (l[:, 1] <= bx[k, 1, 1]) & (h[:, 1] >= bx[k, 0, 1]))
-    return a[hit], b[hit], k[hit]
 
 
 def _boxes_overlap(lo: np.ndarray, hi: np.ndarray, bx: np.ndarray) -> np.ndarray:

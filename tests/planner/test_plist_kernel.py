@@ -1,0 +1,33 @@
+"""The PLIST's compiled span-pair pruning gives the numpy broadcast's triples, in order (planner._plist_kernel)."""
+import numpy as np
+import pytest
+
+from planner import shapes
+from planner._plist_kernel import overlapping_triples
+from planner.grippers import EquilateralGripper
+
+
+def _reference(AP, bezB, bx):
+    """The full (S, n, n) overlap of the hull boxes with the span boxes (the numpy code the kernel replaced)."""
+    hull = AP[:, None, None, :] + bezB[None]
+    lo, hi = hull.min(axis=2), hull.max(axis=2)
+    ov = ((lo[..., None, 0] <= bx[:, 1, 0]) & (hi[..., None, 0] >= bx[:, 0, 0])
+          & (lo[..., None, 1] <= bx[:, 1, 1]) & (hi[..., None, 1] >= bx[:, 0, 1]))
+    return np.nonzero(ov)
+
+
+@pytest.mark.parametrize("name", ["pear", "star", "rounded_l"])
+@pytest.mark.parametrize("block", [1, 3, 8])
+def test_triples_match_numpy(name, block):
+    c = getattr(shapes, name)()
+    g = EquilateralGripper(sigma_max=0.2)
+    svals = np.arange(c.n * 8) / 8
+    for f in range(3):
+        A, B = (np.asarray(M, float) for M in g.linear_third_finger(f, (f + 1) % 3))
+        AP = c.eval(svals) @ A.T
+        bezB = c.bezier @ B.T
+        got = overlapping_triples(AP, bezB, c.span_boxes, block)
+        ref = _reference(AP, bezB, c.span_boxes)
+        assert got[0].size > 0
+        for x, y in zip(got, ref):
+            assert np.array_equal(x, y)
