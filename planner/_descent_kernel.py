@@ -4,8 +4,12 @@ B-spline and a sequential-QP descent of sigma through free space.
 Everything here works on plain arrays (metres, radians, object frame):
 
 * ``A, B, C``: (n, 2) power coefficients of the spans, r_i(u) = A_i + B_i u + C_i u^2, u in [0, 1).
-* ``boxes``: (n, 4) bounding boxes (xmin, ymin, xmax, ymax) of each span's Bezier control polygon (the
-  span lies inside it: convex-hull property).
+* ``spans``: the span index, a tuple (boxes, gm, gi, pstart, pidx, bstart, bidx) made by
+  :func:`planner.descent.span_index`: ``boxes`` (n, 4) bounding boxes (xmin, ymin, xmax, ymax) of each
+  span's Bezier control polygon (the span lies inside it: convex-hull property), and a uniform grid over
+  them (origin gm[:2], cell side gm[2], m; gi = (nx, ny) cells, cell c = ix ny + iy) listing per cell, in CSR
+  form, the span start points A_i in it (pstart, pidx) and the spans whose box meets it (bstart, bidx,
+  ascending). The grid only prunes: the closest points found are those of a scan of every span.
 * ``table``: (m, k, 2) finger positions in the gripper frame at the openings ``sig0 + j * dsig``; the
   gripper's fingers are interpolated linearly between rows (exact for the shipped grippers, whose
   fingers are affine in sigma).
@@ -124,31 +128,132 @@ def _box_dist2(px, py, box):
 
 
 @njit(cache=True)
-def feet(px, py, A, B, C, boxes, window, feet_s, feet_d, feet_n, feet_r):
+def _cell(x, x0, cs, nc):
+    """Grid cell of coordinate x (cells of side cs from x0), clamped to [0, nc - 1]."""
+    c = math.floor((x - x0) / cs)
+    if c < 0:
+        return 0
+    if c > nc - 1:
+        return nc - 1
+    return int(c)
+
+
+@njit(cache=True)
+def _nearest_start2(px, py, A, spans):
+    """min_i |A_i - p|^2 (m^2) over the span start points, the same float as a scan of all of them (the min
+    of the same squared distances): rings of grid cells around p's cell until every point not yet seen lies
+    farther than the best so far; a scan of all when p lies off the grid."""
+    gm, gi, pstart, pidx = spans[1], spans[2], spans[3], spans[4]
+    n = A.shape[0]
+    x0, y0, cs = gm[0], gm[1], gm[2]
+    nx, ny = gi[0], gi[1]
+    best = np.inf
+    fx = (px - x0) / cs
+    fy = (py - y0) / cs
+    if not (fx >= 0.0 and fy >= 0.0 and fx < nx and fy < ny):
+        for i in range(n):
+            dx = A[i, 0] - px
+            dy = A[i, 1] - py
+            d2 = dx * dx + dy * dy
+            if d2 < best:
+                best = d2
+        return best
+    cx = int(math.floor(fx))
+    cy = int(math.floor(fy))
+    r = 0
+    while True:
+        for ix in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
+            edge_x = ix == cx - r or ix == cx + r
+            for iy in range(max(cy - r, 0), min(cy + r, ny - 1) + 1):
+                if not edge_x and iy != cy - r and iy != cy + r:
+                    continue            # inside the ring: seen at a smaller r
+                c = ix * ny + iy
+                for t in range(pstart[c], pstart[c + 1]):
+                    i = pidx[t]
+                    dx = A[i, 0] - px
+                    dy = A[i, 1] - py
+                    d2 = dx * dx + dy * dy
+                    if d2 < best:
+                        best = d2
+        if cx - r <= 0 and cy - r <= 0 and cx + r >= nx - 1 and cy + r >= ny - 1:
+            return best                    # every cell seen
+        # every point not yet seen lies outside the (2 r + 1)^2 cells around p's cell
+        dmin = min(px - (x0 + (cx - r) * cs), x0 + (cx + r + 1) * cs - px,
+                   py - (y0 + (cy - r) * cs), y0 + (cy + r + 1) * cs - py) - 1e-9 * cs
+        if dmin > 0.0 and dmin * dmin > best * (1.0 + 1e-9):
+            return best
+        r += 1
+
+
+@njit(cache=True)
+def _spans_near(px, py, lim, spans, ids):
+    """Writes into ``ids`` (ascending, each once) a superset of the spans whose box lies within ``lim`` (m)
+    of p in each coordinate: the spans listed in the grid cells that the square of half-side lim around p
+    meets (every span when that square meets many cells). Returns the count."""
+    gm, gi, bstart, bidx = spans[1], spans[2], spans[5], spans[6]
+    n = ids.shape[0]
+    x0, y0, cs = gm[0], gm[1], gm[2]
+    nx, ny = gi[0], gi[1]
+    hs = lim * (1.0 + 1e-9) + 1e-9 * cs
+    if not (abs(px - x0) < 1e6 * cs and abs(py - y0) < 1e6 * cs and hs < 1e6 * cs):
+        for i in range(n):
+            ids[i] = i
+        return n
+    ix0, ix1 = _cell(px - hs, x0, cs, nx), _cell(px + hs, x0, cs, nx)
+    iy0, iy1 = _cell(py - hs, y0, cs, ny), _cell(py + hs, y0, cs, ny)
+    if (ix1 - ix0 + 1) * (iy1 - iy0 + 1) > 36:
+        for i in range(n):
+            ids[i] = i
+        return n
+    m = 0
+    for ix in range(ix0, ix1 + 1):
+        for iy in range(iy0, iy1 + 1):
+            c = ix * ny + iy
+            for t in range(bstart[c], bstart[c + 1]):
+                j = bidx[t]
+                # insertion into the sorted ids, skipping a span already there
+                k = m
+                while k > 0 and ids[k - 1] > j:
+                    k -= 1
+                if k > 0 and ids[k - 1] == j:
+                    continue
+                for u in range(m, k, -1):
+                    ids[u] = ids[u - 1]
+                ids[k] = j
+                m += 1
+    return m
+
+
+@njit(cache=True)
+def feet(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r):
     """Local closest points ("feet") of point p on the curve: every local minimum of |p - r(s)| whose
     distance is within ``window`` (m) of the global minimum. Fills ``feet_s`` (parameters), ``feet_d``
     (signed distances (p - r) . n_out, positive outside), ``feet_n`` (outward unit normals) and ``feet_r``
     (foot points), sorted by distance; the global closest point is entry 0. Returns the count (<= the
-    arrays' length)."""
+    arrays' length). ``spans``: the span index (module docstring)."""
     n = A.shape[0]
+    return _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, np.empty(3), np.empty(3 * n),
+                      np.empty(3 * n), np.empty(n, np.int64))
+
+
+@njit(cache=True)
+def _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, roots, cand_s, cand_d2, ids):
+    """:func:`feet` with its scratch arrays given (roots (3,), cand_s and cand_d2 (3 n,), ids (n,) int64), so
+    that a caller querying several points allocates them once."""
+    n = A.shape[0]
+    boxes = spans[0]
     cap = feet_s.shape[0]
     best2 = np.inf
     # spans pruned by their boxes: a span whose box is farther than the nearest span start point (a point of
-    # the curve: an upper bound of the distance) plus the window cannot hold a foot that matters
-    roots = np.empty(3)
-    ub2 = np.inf
-    for i in range(n):
-        dx = A[i, 0] - px
-        dy = A[i, 1] - py
-        d2 = dx * dx + dy * dy
-        if d2 < ub2:
-            ub2 = d2
+    # the curve: an upper bound of the distance) plus the window cannot hold a foot that matters (the grid
+    # gives the same bound and, in increasing order, the same spans as a scan of all)
+    ub2 = _nearest_start2(px, py, A, spans)
     lim = math.sqrt(ub2) + window
     lim2 = lim * lim
-    cand_s = np.empty(3 * n)
-    cand_d2 = np.empty(3 * n)
     nc = 0
-    for i in range(n):
+    nid = _spans_near(px, py, lim, spans, ids)
+    for t_ in range(nid):
+        i = ids[t_]
         if _box_dist2(px, py, boxes[i]) > lim2:
             continue
         ax = A[i, 0] - px
@@ -246,10 +351,13 @@ def fingers_at(q, table, sig0, dsig, F, Fs):
 
 
 @njit(cache=True)
-def _solve_small(Mt, rhs, k, out):
-    """Solve the k x k system Mt x = rhs (Gaussian elimination with partial pivoting); False if singular."""
-    a = Mt[:k, :k].copy()
-    b = rhs[:k].copy()
+def _solve_small(Mt, rhs, k, out, a, b):
+    """Solve the k x k system Mt x = rhs (Gaussian elimination with partial pivoting); False if singular.
+    ``a`` (>= k x k) and ``b`` (>= k) are scratch: the copies of Mt and rhs eliminated in place."""
+    for i in range(k):
+        for j in range(k):
+            a[i, j] = Mt[i, j]
+        b[i] = rhs[i]
     scale = 0.0
     for i in range(k):
         for j in range(k):
@@ -290,6 +398,8 @@ def qp_step(G, d, m, lin, Minv, tau, dq, mu):
     Mt = np.empty((4, 4))
     rhs = np.empty(4)
     x = np.empty(4)
+    wa = np.empty((4, 4))
+    wb = np.empty(4)
     full = 1 << m
     for size in range(0, min(4, m) + 1):
         # the masks of this many rows in increasing order (Gosper's hack: the next larger integer with the same
@@ -322,7 +432,7 @@ def qp_step(G, d, m, lin, Minv, tau, dq, mu):
                         acc += G[ra, v] * Minv[v] * G[rb, v]
                     Mt[a, b] = acc
             if ns > 0:
-                if not _solve_small(Mt, rhs, ns, x):
+                if not _solve_small(Mt, rhs, ns, x, wa, wb):
                     continue
                 ok = True
                 for a in range(ns):
@@ -358,7 +468,7 @@ def qp_step(G, d, m, lin, Minv, tau, dq, mu):
 
 
 @njit(cache=True)
-def constraints(q, A, B, C, boxes, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
+def constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
                  gaps, gap_s, F, Fs):
     """Linearised non-penetration rows at q: for each finger, its local feet facing it within
     ``window`` of its distance; row G . dq >= -d with d the distance to the foot's tangent line.
@@ -376,11 +486,13 @@ def constraints(q, A, B, C, boxes, corners, table, sig0, dsig, window, active_to
     fd = np.empty(MAX_FEET + 2)
     fn = np.empty((MAX_FEET + 2, 2))
     fr = np.empty((MAX_FEET + 2, 2))
+    n = A.shape[0]
+    roots, cand_s, cand_d2, ids = np.empty(3), np.empty(3 * n), np.empty(3 * n), np.empty(n, np.int64)
     m = 0
     _c = math.cos(q[2])
     _s = math.sin(q[2])
     for f in range(k):
-        nf = feet(F[f, 0], F[f, 1], A, B, C, boxes, window, fs, fd, fn, fr)
+        nf = _feet_into(F[f, 0], F[f, 1], A, B, C, spans, window, fs, fd, fn, fr, roots, cand_s, cand_d2, ids)
         gaps[f] = fd[0]
         gap_s[f] = fs[0]
         relx = F[f, 0] - q[0]
@@ -490,7 +602,7 @@ def _workspace(k):
 
 
 @njit(cache=True)
-def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, period, sigma_out,
+def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, period, sigma_out,
                    max_steps, record):
     """Monotone closing descent of sigma in free space from q0 (see planner.descent).
 
@@ -525,7 +637,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
     q = q0.copy()
     path[0] = q
     # start: restore contacts the caller placed on the curve (tiny violations)
-    m = constraints(q, A, B, C, boxes, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
+    m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
                      gaps, gap_s, F, Fs)
     for _it in range(6):
         worst = 0.0
@@ -537,7 +649,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
             break
         for v in range(4):
             q[v] += dq[v]
-        m = constraints(q, A, B, C, boxes, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
+        m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
                          gaps, gap_s, F, Fs)
     worst = 0.0
     for f in range(k):
@@ -550,6 +662,9 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
     slow_count = 0
     steps = 0
     code = CODE_MAX_STEPS
+    # the rows at q are those the last accepted step's check left in G2.. (same q, same window): no recompute
+    reuse = False
+    m2 = 0
     while steps < max_steps:
         steps += 1
         if q[3] <= sigma_out:
@@ -571,8 +686,21 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
         if hit >= 0:
             code = hit
             break
-        m = constraints(q, A, B, C, boxes, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol, G, d,
-                         owner, foot_s, gaps, gap_s, F, Fs)
+        if reuse:
+            m = m2
+            for r in range(m):
+                for v in range(4):
+                    G[r, v] = G2[r, v]
+                d[r] = d2[r]
+                owner[r] = owner2[r]
+                foot_s[r] = foot2[r]
+            for f in range(k):
+                gaps[f] = gaps2[f]
+                gap_s[f] = gap_s2[f]
+        else:
+            m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol, G, d,
+                             owner, foot_s, gaps, gap_s, F, Fs)
+        reuse = False
         # the current configuration is accepted (every finger within pen_tol of free): a contact a hair inside
         # counts as touching, or the QP would spend the step pushing it out, raising sigma at small steps
         for r in range(m):
@@ -614,7 +742,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
         # second-order correction: project back onto the linearised free space at the trial point,
         # never above the current sigma
         for soc in range(4):
-            m2 = constraints(qt, A, B, C, boxes, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol,
+            m2 = constraints(qt, A, B, C, spans, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol,
                               G2, d2, owner2, foot2, gaps2, gap_s2, F, Fs)
             worst = 0.0
             for f in range(k):
@@ -623,7 +751,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
                 # and the straight segment between q and qt: its midpoint must be free too
                 for v in range(4):
                     qm[v] = 0.5 * (q[v] + qt[v])
-                constraints(qm, A, B, C, boxes, corners, table, sig0, dsig, active_tol, active_tol,
+                constraints(qm, A, B, C, spans, corners, table, sig0, dsig, active_tol, active_tol,
                              Gm, dm, ownm, footm, gapsm, gap_sm, Fm, Fsm)
                 mid_ok = True
                 for f in range(k):
@@ -663,7 +791,11 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
                     path = grown
                 path[npath] = q
                 npath += 1
-            h = min(1.6 * h, hmax)
+            h_next = min(1.6 * h, hmax)
+            # F, Fs and G2.. hold the rows at the accepted q for the window 2 h + active_tol: reused when the
+            # next window is the same (h at hmax)
+            reuse = h_next == h
+            h = h_next
             tau = min(1.6 * tau, 10.0 * L)
             if slow_ref - q[3] > 1e-9 * L:
                 slow_ref = q[3]
@@ -681,7 +813,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
                 # no step is accepted: a point where the best step within 1e-3 L would lower sigma by less than
                 # 1e-11 L (slope 1e-8, e.g. a finger in a wedge while another sits on the penetration
                 # tolerance, so that every step, however small, is rejected) is a minimum, not a stall
-                m = constraints(q, A, B, C, boxes, corners, table, sig0, dsig, 2e-3 * L, active_tol, G, d, owner,
+                m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, 2e-3 * L, active_tol, G, d, owner,
                                  foot_s, gaps, gap_s, F, Fs)
                 for r in range(m):
                     if d[r] < 0.0:
@@ -690,7 +822,7 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
                     code = CODE_CONVERGED
                 break
     # final state
-    m = constraints(q, A, B, C, boxes, corners, table, sig0, dsig, active_tol, active_tol, G, d, owner, foot_s,
+    m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, active_tol, active_tol, G, d, owner, foot_s,
                      gaps, gap_s, F, Fs)
     qp_step(G, d, m, lin, Minv, 1e-6 * L, dq, mu)
     mu_f = np.zeros(k)
@@ -700,20 +832,35 @@ def descend_kernel(q0, A, B, C, boxes, corners, table, sig0, dsig, L, grasps, pe
 
 
 @njit(cache=True)
-def min_gap_along(qa, dq, m, A, B, C, boxes, corners, table, sig0, dsig):
+def min_gap_along(qa, dq, m, A, B, C, spans, corners, table, sig0, dsig, floor):
     """Smallest true finger gap (m) at the m - 1 interior points qa + t dq, t = 1/m .. (m-1)/m, of a straight
-    path in configuration space (the endpoints are not checked)."""
+    path in configuration space (the endpoints are not checked); as soon as a gap below ``floor`` (m) is
+    found, that gap (the path is blocked: which blocking point is reported does not matter). The points are
+    visited coarse to fine (strides of halving powers of two: each once), so a blocked path is found after
+    a few points. Each point's gaps are the ones the full scan computes."""
     k = table.shape[1]
     G, d, owner, foot_s, gaps, gap_s, F, Fs = _workspace(k)
     q = np.zeros(4)
     worst = np.inf
-    for i in range(1, m):
-        t = i / m
-        for v in range(4):
-            q[v] = qa[v] + t * dq[v]
-        constraints(q, A, B, C, boxes, corners, table, sig0, dsig, 0.0, 0.0, G, d, owner, foot_s,
-                     gaps, gap_s, F, Fs)
-        for f in range(k):
-            if gaps[f] < worst:
-                worst = gaps[f]
+    stride = 1
+    while 2 * stride < m:
+        stride *= 2
+    first = True
+    while stride >= 1:
+        i = stride
+        step = stride if first else 2 * stride
+        while i < m:
+            t = i / m
+            for v in range(4):
+                q[v] = qa[v] + t * dq[v]
+            constraints(q, A, B, C, spans, corners, table, sig0, dsig, 0.0, 0.0, G, d, owner, foot_s,
+                         gaps, gap_s, F, Fs)
+            for f in range(k):
+                if gaps[f] < worst:
+                    worst = gaps[f]
+            if worst < floor:
+                return worst
+            i += step
+        first = False
+        stride //= 2
     return worst

@@ -45,7 +45,7 @@ from .types import CriticalPoint
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Descender", "DescentResult", "OUTSIDE", "UNKNOWN", "warm_up", "descend"]
+__all__ = ["Descender", "DescentResult", "OUTSIDE", "UNKNOWN", "warm_up", "descend", "span_index"]
 
 OUTSIDE = -1
 UNKNOWN = -2
@@ -153,6 +153,40 @@ def _finger_table(gripper: Gripper, sigma_hi: float) -> tuple[np.ndarray, float,
     return np.ascontiguousarray(tab), 0.0, float(sig[1] - sig[0])
 
 
+def span_index(A: np.ndarray, boxes: np.ndarray) -> tuple:
+    """The kernel's span index (see planner._descent_kernel): the span boxes (n, 4) and a uniform grid over
+    them (cells about the mean box size, at most 4096) listing per cell the span start points A_i (n, 2)
+    in it and the spans whose box meets it (CSR, ascending), so that a closest-point query examines the
+    spans near the point only. Metres, object frame."""
+    n = A.shape[0]
+    lo = boxes[:, :2].min(axis=0)
+    hi = boxes[:, 2:].max(axis=0)
+    ext = np.maximum(hi - lo, 1e-12)
+    cs = max(float(np.mean(np.max(boxes[:, 2:] - boxes[:, :2], axis=1))), float(ext.max()) / 64, 1e-12)
+    nx, ny = (int(v) for v in np.ceil(ext / cs) + 1)
+    x0, y0 = lo - 0.5 * cs
+
+    def cell(x, x0_, nc):
+        return np.clip(np.floor((x - x0_) / cs), 0, nc - 1).astype(np.int64)
+
+    pc = cell(A[:, 0], x0, nx) * ny + cell(A[:, 1], y0, ny)
+    pidx = np.argsort(pc, kind="stable").astype(np.int64)
+    pstart = np.searchsorted(pc[pidx], np.arange(nx * ny + 1)).astype(np.int64)
+    ix0, ix1 = cell(boxes[:, 0], x0, nx), cell(boxes[:, 2], x0, nx)
+    iy0, iy1 = cell(boxes[:, 1], y0, ny), cell(boxes[:, 3], y0, ny)
+    cells, ids = [], []
+    for i in range(n):
+        gx, gy = np.meshgrid(np.arange(ix0[i], ix1[i] + 1), np.arange(iy0[i], iy1[i] + 1), indexing="ij")
+        cells.append((gx * ny + gy).ravel())
+        ids.append(np.full(gx.size, i, np.int64))
+    bc, bi = np.concatenate(cells), np.concatenate(ids)
+    order = np.lexsort((bi, bc))
+    bidx = np.ascontiguousarray(bi[order])
+    bstart = np.searchsorted(bc[order], np.arange(nx * ny + 1)).astype(np.int64)
+    gm = np.array([x0, y0, cs], float)
+    return (np.ascontiguousarray(boxes, float), gm, np.array([nx, ny], np.int64), pstart, pidx, bstart, bidx)
+
+
 class Descender:
     """Closing descents on one contour for one gripper, ending at the given known grasps.
 
@@ -173,6 +207,7 @@ class Descender:
         self._C = np.ascontiguousarray(c, float)
         bz = contour.bezier  # (n, 3, 2)
         self._boxes = np.ascontiguousarray(np.c_[bz.min(axis=1), bz.max(axis=1)])
+        self._spans = span_index(self._A, self._boxes)
         self.corners = sharp_concave_spots(contour, _SHARP * self.L)
         self._table, self._sig0, self._dsig = _finger_table(gripper, 2.0 * max(gripper.sigma_max, contour.size))
         self._period = float(gripper.symmetry_period)
@@ -265,7 +300,7 @@ class Descender:
         path, the restored start first) lies in or near a grasp added since. The grasps enter the kernel only
         through those two tests, so the answer is the kernel's own, bit for bit."""
         if self._runs is None:
-            return K.descend_kernel(q0, self._A, self._B, self._C, self._boxes, self.corners, self._table,
+            return K.descend_kernel(q0, self._A, self._B, self._C, self._spans, self.corners, self._table,
                                     self._sig0, self._dsig, self.L, self._gq6, self._period, self.sigma_out,
                                     max_steps, record)
         key = (q0.tobytes(), max_steps)
@@ -273,7 +308,7 @@ class Descender:
         if kept is not None and self._still_valid(*kept[:2], kept[2][3]):
             out = kept[2]
         else:
-            out = K.descend_kernel(q0, self._A, self._B, self._C, self._boxes, self.corners, self._table,
+            out = K.descend_kernel(q0, self._A, self._B, self._C, self._spans, self.corners, self._table,
                                    self._sig0, self._dsig, self.L, self._gq6, self._period, self.sigma_out,
                                    max_steps, True)
             out = (*out[:3], out[3].copy(), *out[4:])    # the path's own rows, not a view of the kernel's buffer
@@ -310,9 +345,10 @@ class Descender:
         d[2] = (d[2] + 0.5 * self._period) % self._period - 0.5 * self._period
         dist = np.sqrt(d[0] ** 2 + d[1] ** 2 + (self.L * d[2]) ** 2 + d[3] ** 2)
         m = max(2, int(np.ceil(dist / (step * self.L))))
-        worst = K.min_gap_along(qa, d, m, self._A, self._B, self._C, self._boxes, self.corners, self._table,
-                                self._sig0, self._dsig)
-        return bool(worst >= -1e-7 * self.L)
+        floor = -1e-7 * self.L
+        worst = K.min_gap_along(qa, d, m, self._A, self._B, self._C, self._spans, self.corners, self._table,
+                                self._sig0, self._dsig, floor)
+        return bool(worst >= floor)
 
     def family_member(self, q, tol: float = 1e-7) -> int:
         """A known grasp at the same opening as the stationary configuration q (within ``tol`` L) joined to
@@ -337,7 +373,7 @@ class Descender:
         gaps, gs = np.zeros(k), np.zeros(k)
         G = np.zeros((k * K.MAX_FEET + 1, 4))
         d, own, fs = np.zeros(len(G)), np.zeros(len(G), np.int64), np.zeros(len(G))
-        K.constraints(q, self._A, self._B, self._C, self._boxes, self.corners, self._table, self._sig0, self._dsig,
+        K.constraints(q, self._A, self._B, self._C, self._spans, self.corners, self._table, self._sig0, self._dsig,
                        1e-9, 1e-9, G, d, own, fs, gaps, gs, np.zeros((k, 2)), np.zeros((k, 2)))
         return gaps, gs
 
