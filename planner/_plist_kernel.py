@@ -8,34 +8,68 @@ boxes. :func:`overlapping_triples` gives the same triples, in the same (lexicogr
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
+from numba.cpython.unsafe.numbers import trailing_zeros
 
 __all__ = ["overlapping_triples"]
 
+_GRID = 32
+_MAX_CELLS = 48     # a hull box meeting more cells than this is tested against every span
+
 
 @njit(cache=True)
-def overlapping_triples(AP, bezB, bx, block):
+def _cell(x, x0, inv, nc):
+    """Grid cell of coordinate x (origin x0, 1 / cell side inv), clamped to [0, nc - 1] (monotone in x)."""
+    c = math.floor((x - x0) * inv)
+    if c < 0.0:
+        return 0
+    if c > nc - 1:
+        return nc - 1
+    return int(c)
+
+
+@njit(cache=True)
+def overlapping_triples(AP, bezB, bx):
     """Triples (a, j, k) (int64 arrays, lexicographic order) with the box of the three points ``AP[a] +
     bezB[j, p]`` (AP (S, 2), bezB (n, 3, 2); metres, object frame) overlapping span box ``bx[k]`` (n, 2, 2:
     [[xmin, ymin], [xmax, ymax]]), closed intervals: what ``np.nonzero`` of the full (S, n, n) overlap gives.
-    Span boxes are first tested in unions of ``block`` consecutive spans (an exact prefilter: a span's box
-    lies in its block's). The sums and the min/max are the numpy ones (the same floats)."""
+
+    The hull box is AP[a] + the min / max of bezB[j] (the same floats as the min / max of the three sums:
+    rounding is monotone). Candidate spans k come from a 32 x 32 grid over the span boxes (per cell a bitset of
+    the spans whose box meets it; a box meeting a cell range the hull box also meets is a candidate, so no
+    overlapping span is missed), in increasing k, each then tested exactly."""
     S = AP.shape[0]
     n = bezB.shape[0]
-    nb = (n + block - 1) // block
-    bb = np.empty((nb, 4))
-    for q in range(nb):
-        bb[q, 0] = np.inf
-        bb[q, 1] = np.inf
-        bb[q, 2] = -np.inf
-        bb[q, 3] = -np.inf
-        for k in range(q * block, min(n, (q + 1) * block)):
-            bb[q, 0] = min(bb[q, 0], bx[k, 0, 0])
-            bb[q, 1] = min(bb[q, 1], bx[k, 0, 1])
-            bb[q, 2] = max(bb[q, 2], bx[k, 1, 0])
-            bb[q, 3] = max(bb[q, 3], bx[k, 1, 1])
-        # a short last block is padded with copies of the last span (as the numpy code): same union
+    nw = (n + 63) // 64
+    gx0 = np.inf
+    gy0 = np.inf
+    gx1 = -np.inf
+    gy1 = -np.inf
+    for k in range(n):
+        gx0 = min(gx0, bx[k, 0, 0])
+        gy0 = min(gy0, bx[k, 0, 1])
+        gx1 = max(gx1, bx[k, 1, 0])
+        gy1 = max(gy1, bx[k, 1, 1])
+    G = _GRID
+    invx = G / max(gx1 - gx0, 1e-300)
+    invy = G / max(gy1 - gy0, 1e-300)
+    bits = np.zeros((G, G, nw), np.uint64)
+    one = np.uint64(1)
+    for k in range(n):
+        for ix in range(_cell(bx[k, 0, 0], gx0, invx, G), _cell(bx[k, 1, 0], gx0, invx, G) + 1):
+            for iy in range(_cell(bx[k, 0, 1], gy0, invy, G), _cell(bx[k, 1, 1], gy0, invy, G) + 1):
+                bits[ix, iy, k // 64] |= one << np.uint64(k % 64)
+    # per span j: min / max of its hull image's control points
+    rel = np.empty((n, 4))
+    for j in range(n):
+        rel[j, 0] = min(bezB[j, 0, 0], min(bezB[j, 1, 0], bezB[j, 2, 0]))
+        rel[j, 1] = max(bezB[j, 0, 0], max(bezB[j, 1, 0], bezB[j, 2, 0]))
+        rel[j, 2] = min(bezB[j, 0, 1], min(bezB[j, 1, 1], bezB[j, 2, 1]))
+        rel[j, 3] = max(bezB[j, 0, 1], max(bezB[j, 1, 1], bezB[j, 2, 1]))
+    acc = np.empty(nw, np.uint64)
     cap = 1024
     oa = np.empty(cap, np.int64)
     oj = np.empty(cap, np.int64)
@@ -45,20 +79,31 @@ def overlapping_triples(AP, bezB, bx, block):
         px = AP[a, 0]
         py = AP[a, 1]
         for j in range(n):
-            x0 = px + bezB[j, 0, 0]
-            x1 = px + bezB[j, 1, 0]
-            x2 = px + bezB[j, 2, 0]
-            y0 = py + bezB[j, 0, 1]
-            y1 = py + bezB[j, 1, 1]
-            y2 = py + bezB[j, 2, 1]
-            lx = min(x0, min(x1, x2))
-            hx = max(x0, max(x1, x2))
-            ly = min(y0, min(y1, y2))
-            hy = max(y0, max(y1, y2))
-            for q in range(nb):
-                if not (lx <= bb[q, 2] and hx >= bb[q, 0] and ly <= bb[q, 3] and hy >= bb[q, 1]):
-                    continue
-                for k in range(q * block, min(n, (q + 1) * block)):
+            lx = px + rel[j, 0]
+            hx = px + rel[j, 1]
+            ly = py + rel[j, 2]
+            hy = py + rel[j, 3]
+            if lx > gx1 or hx < gx0 or ly > gy1 or hy < gy0:
+                continue                   # meets no span box
+            ix0, ix1 = _cell(lx, gx0, invx, G), _cell(hx, gx0, invx, G)
+            iy0, iy1 = _cell(ly, gy0, invy, G), _cell(hy, gy0, invy, G)
+            if (ix1 - ix0 + 1) * (iy1 - iy0 + 1) > _MAX_CELLS:
+                for w in range(nw):
+                    acc[w] = ~np.uint64(0)
+            else:
+                for w in range(nw):
+                    acc[w] = np.uint64(0)
+                for ix in range(ix0, ix1 + 1):
+                    for iy in range(iy0, iy1 + 1):
+                        for w in range(nw):
+                            acc[w] |= bits[ix, iy, w]
+            for w in range(nw):
+                word = acc[w]
+                while word != np.uint64(0):
+                    k = w * 64 + int(trailing_zeros(word))
+                    word &= word - one              # clear the lowest set bit
+                    if k >= n:
+                        break
                     if lx <= bx[k, 1, 0] and hx >= bx[k, 0, 0] and ly <= bx[k, 1, 1] and hy >= bx[k, 0, 1]:
                         if m == cap:
                             cap *= 2

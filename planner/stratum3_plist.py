@@ -120,7 +120,7 @@ def _slice_linear(eq: Equations, f: int, g: int, AB, svals: np.ndarray):
     P = contour.eval(svals)  # (S, 2)
     AP = P @ A.T
     # triples (slice, span j, span k): span j's hull image AP + bezier B^T on the slice overlaps span k's box
-    si, jj, kk = overlapping_triples(AP, contour.bezier @ B.T, contour.span_boxes, 8)
+    si, jj, kk = overlapping_triples(AP, contour.bezier @ B.T, contour.span_boxes)
     al = AP[si] + a[jj] @ B.T
     be = b[jj] @ B.T
     ga = c[jj] @ B.T

@@ -16,17 +16,16 @@ def _reference(AP, bezB, bx):
     return np.nonzero(ov)
 
 
-@pytest.mark.parametrize("name", ["pear", "star", "rounded_l"])
-@pytest.mark.parametrize("block", [1, 3, 8])
-def test_triples_match_numpy(name, block):
-    c = getattr(shapes, name)()
+@pytest.mark.parametrize("name", ["pear", "star", "rounded_l", "star-150"])
+def test_triples_match_numpy(name):
+    c = shapes.star(n=150) if name == "star-150" else getattr(shapes, name)()   # 150 spans: 3 bitset words
     g = EquilateralGripper(sigma_max=0.2)
     svals = np.arange(c.n * 8) / 8
     for f in range(3):
         A, B = (np.asarray(M, float) for M in g.linear_third_finger(f, (f + 1) % 3))
         AP = c.eval(svals) @ A.T
         bezB = c.bezier @ B.T
-        got = overlapping_triples(AP, bezB, c.span_boxes, block)
+        got = overlapping_triples(AP, bezB, c.span_boxes)
         ref = _reference(AP, bezB, c.span_boxes)
         assert got[0].size > 0
         for x, y in zip(got, ref):
