@@ -174,12 +174,12 @@ def span_index(A: np.ndarray, boxes: np.ndarray) -> tuple:
     pstart = np.searchsorted(pc[pidx], np.arange(nx * ny + 1)).astype(np.int64)
     ix0, ix1 = cell(boxes[:, 0], x0, nx), cell(boxes[:, 2], x0, nx)
     iy0, iy1 = cell(boxes[:, 1], y0, ny), cell(boxes[:, 3], y0, ny)
-    cells, ids = [], []
-    for i in range(n):
-        gx, gy = np.meshgrid(np.arange(ix0[i], ix1[i] + 1), np.arange(iy0[i], iy1[i] + 1), indexing="ij")
-        cells.append((gx * ny + gy).ravel())
-        ids.append(np.full(gx.size, i, np.int64))
-    bc, bi = np.concatenate(cells), np.concatenate(ids)
+    # every (cell, span) pair of each span's cell rectangle
+    wy = iy1 - iy0 + 1
+    cnt = (ix1 - ix0 + 1) * wy
+    bi = np.repeat(np.arange(n, dtype=np.int64), cnt)
+    off = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    bc = (ix0[bi] + off // wy[bi]) * ny + iy0[bi] + off % wy[bi]
     order = np.lexsort((bi, bc))
     bidx = np.ascontiguousarray(bi[order])
     bstart = np.searchsorted(bc[order], np.arange(nx * ny + 1)).astype(np.int64)

@@ -58,14 +58,15 @@ def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: l
         # until the start lies below the saddle (a side that cannot get below it is left out)
         delta0 = min(np.sqrt(2 * eps / max(abs(lam), 1e-300)), 0.05)
         deltas = delta0 * 0.5 ** np.arange(30)      # every halving at once; the first that works is used
-        for sign in (+1, -1):
-            si = (cp.contacts[0] + sign * deltas * e[0]) % contour.n
-            sj = (cp.contacts[1] + sign * deltas * e[1]) % contour.n
-            pose, sigma, valid = gripper.pose_from_pair(i, j, contour.eval(si), contour.eval(sj))
-            ok = np.asarray(valid, bool) & (cp.sigma - 1e-6 * L < sigma) & (sigma < cp.sigma)
-            if ok.any():
-                t = int(np.argmax(ok))
-                starts.append((np.r_[pose[t], sigma[t]], {i: float(si[t]), j: float(sj[t])}))
+        steps = np.array([[1.0], [-1.0]]) * deltas  # both sides at once (row 0: +e, row 1: -e), elementwise
+        si = (cp.contacts[0] + steps * e[0]) % contour.n
+        sj = (cp.contacts[1] + steps * e[1]) % contour.n
+        pose, sigma, valid = gripper.pose_from_pair(i, j, contour.eval(si), contour.eval(sj))
+        ok = np.asarray(valid, bool) & (cp.sigma - 1e-6 * L < sigma) & (sigma < cp.sigma)
+        for side in range(2):
+            if ok[side].any():
+                t = int(np.argmax(ok[side]))
+                starts.append((np.r_[pose[side, t], sigma[side, t]], {i: float(si[side, t]), j: float(sj[side, t])}))
         return starts
     # three-finger maximum: walk along its chain to both sides
     ch = chains[cp.chain]
