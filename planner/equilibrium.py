@@ -16,7 +16,7 @@ import numpy as np
 from .contour import Contour
 from .grippers import Gripper
 
-__all__ = ["contact_multipliers", "contact_multipliers_batch", "constraint_gradients"]
+__all__ = ["contact_multipliers", "contact_multipliers_batch", "contact_multipliers_rows", "constraint_gradients"]
 
 
 def constraint_gradients(contour: Contour, gripper: Gripper, pose, sigma, fingers, contacts) -> np.ndarray:
@@ -32,7 +32,29 @@ def contact_multipliers(contour: Contour, gripper: Gripper, pose, sigma, fingers
     of that least-squares solve (0 at an exact critical point). ``length_scale`` (m) weights theta
     (default: the contour size) so the residual is dimensionless."""
     G = constraint_gradients(contour, gripper, pose, sigma, fingers, contacts)  # (m, 4)
-    L = contour.size if length_scale is None else float(length_scale)
+    return _multipliers(G, contour.size if length_scale is None else float(length_scale))
+
+
+def contact_multipliers_rows(contour: Contour, gripper: Gripper, poses, sigmas, fingers, contacts
+                             ) -> list[tuple[np.ndarray, float]]:
+    """:func:`contact_multipliers` of each of m configurations (poses (m, 3), sigmas (m,), contacts (m, k)
+    curve parameters) with the same touching ``fingers``: the finger Jacobians and contact normals of all rows
+    in one evaluation (elementwise: each row's are the single call's), then each row's own least-squares
+    solve, so every row's answer is the single call's. Returns [(mu, residual)] per row."""
+    poses = np.asarray(poses, float).reshape(-1, 3)
+    sigmas = np.asarray(sigmas, float).reshape(-1)
+    if poses.shape[0] == 0:
+        return []
+    J = gripper.finger_jacobian(poses, sigmas)  # (m, n, 2, 4)
+    nrm = contour.normal(np.asarray(contacts, dtype=float).reshape(poses.shape[0], -1))  # (m, k, 2) outward
+    L = contour.size
+    return [_multipliers(np.stack([nrm[r, a] @ J[r, f] for a, f in enumerate(fingers)]), L)
+            for r in range(poses.shape[0])]
+
+
+def _multipliers(G: np.ndarray, L: float) -> tuple[np.ndarray, float]:
+    """mu with grad sigma = sum mu_a G_a (G (k, 4) rows grad d_a) in the metric that weights theta by L (m),
+    least squares, and its relative residual."""
     W = np.diag([1.0, 1.0, 1.0 / L, 1.0])  # metric scaling of theta -> metres
     A = (G @ W).T  # (4, m)
     e = W @ np.array([0.0, 0.0, 0.0, 1.0])

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .contour import Contour
-from .equilibrium import contact_multipliers
+from .equilibrium import contact_multipliers_rows
 from .grippers import Gripper
 from .stratum3_equations import RES_TOL, Equations, check_inputs, illinois, unwrap_diff, walk_to
 from .types import THREE_FINGER, ContactChain, CriticalPoint
@@ -224,8 +224,7 @@ def three_finger_critical_points(contour: Contour, gripper: Gripper, chains) -> 
             cand.add(ci, float(pos[a]), float(pos_next[a] - pos[a]), z[a], dz, col, ga, gb,
                      "single" if single[a] else "double")
     if flat_states:
-        for (zz, index, ci, pos) in flat_states:
-            out.append(_cp_from_state(eq, zz, index, 0.0, True, ci, pos))
+        out.extend(_cps_from_states(eq, [(zz, index, 0.0, True, ci, pos) for (zz, index, ci, pos) in flat_states]))
     if cand.chain:
         out.extend(_refine(eq, cand))
     out = [c for c in out if c.sigma <= gripper.sigma_max]
@@ -234,18 +233,22 @@ def three_finger_critical_points(contour: Contour, gripper: Gripper, chains) -> 
     return out
 
 
-def _cp_from_state(eq: Equations, z: np.ndarray, index: int, h2: float, degenerate: bool, chain: int,
-                   position: float) -> CriticalPoint:
-    z = eq.normalise(z[None])[0]
-    pose = z[:3]
-    s = z[4:7]
-    mu, _res = contact_multipliers(eq.contour, eq.gripper, pose, z[3], (0, 1, 2), s)
-    return CriticalPoint(kind=THREE_FINGER, fingers=(0, 1, 2), contacts=tuple(float(x) for x in s),
-                         pose=tuple(float(x) for x in pose), sigma=float(z[3]), index=int(index),
-                         multipliers=tuple(float(x) for x in mu),
-                         is_equilibrium=bool(np.all(mu > MULTIPLIER_TOL)),
-                         hessian_eigs=(float(h2),), degenerate=bool(degenerate), chain=int(chain),
-                         chain_position=float(position))
+def _cps_from_states(eq: Equations, items: list) -> list[CriticalPoint]:
+    """The critical points at states z, one per item (z (7,), index, h2, degenerate, chain, position), with
+    their KKT multipliers (:func:`planner.equilibrium.contact_multipliers_rows`: each the single call's)."""
+    if not items:
+        return []
+    Z = eq.normalise(np.stack([it[0] for it in items]))
+    mus = contact_multipliers_rows(eq.contour, eq.gripper, Z[:, :3], Z[:, 3], (0, 1, 2), Z[:, 4:7])
+    out = []
+    for z, (mu, _res), (_, index, h2, degenerate, chain, position) in zip(Z, mus, items):
+        out.append(CriticalPoint(kind=THREE_FINGER, fingers=(0, 1, 2), contacts=tuple(float(x) for x in z[4:7]),
+                                 pose=tuple(float(x) for x in z[:3]), sigma=float(z[3]), index=int(index),
+                                 multipliers=tuple(float(x) for x in mu),
+                                 is_equilibrium=bool(np.all(mu > MULTIPLIER_TOL)),
+                                 hessian_eigs=(float(h2),), degenerate=bool(degenerate), chain=int(chain),
+                                 chain_position=float(position)))
+    return out
 
 
 def _refine(eq: Equations, cand: _Candidates) -> list[CriticalPoint]:
@@ -323,6 +326,7 @@ def _refine(eq: Equations, cand: _Candidates) -> list[CriticalPoint]:
         _, _, gp = evaluate(lam + dl, bk, z)
         _, _, gm = evaluate(lam - dl, bk, z)
         h2 = (gp - gm) / (2 * dl) / dc[bk] ** 2
+        items = []
         for r in range(bk.size):
             k = bk[r]
             if not err[r] < RES_TOL:
@@ -330,17 +334,18 @@ def _refine(eq: Equations, cand: _Candidates) -> list[CriticalPoint]:
                 continue
             index = 0 if (flo[r] < 0 or fhi[r] > 0) else 1  # d sigma/d lambda from - to +: minimum
             hh = float(h2[r]) if np.isfinite(h2[r]) else 0.0
-            out.append(_cp_from_state(eq, z[r], index, hh, abs(hh) < 1e-9 * eq.L, int(chain_id[k]),
-                                      float(pos0[k] + lam[r] * dpos[k])))
+            items.append((z[r], index, hh, abs(hh) < 1e-9 * eq.L, int(chain_id[k]), float(pos0[k] + lam[r] * dpos[k])))
+        out.extend(_cps_from_states(eq, items))
     pts = np.nonzero(np.char.startswith(kind.astype(str), "point"))[0]
     if pts.size:
         dl = 1e-5 / np.maximum(np.abs(dc[pts]), 1e-12)
         _, _, gp = evaluate(dl, pts, za[pts])
         _, _, gm = evaluate(-dl, pts, za[pts])
         h2 = (gp - gm) / (2 * dl) / dc[pts] ** 2
+        items = []
         for r, k in enumerate(pts):
             index = 0 if kind[k] == "point" else 1
             hh = float(h2[r]) if np.isfinite(h2[r]) else 0.0
-            out.append(_cp_from_state(eq, za[k], index, hh, abs(hh) < 1e-9 * eq.L, int(chain_id[k]),
-                                      float(pos0[k])))
+            items.append((za[k], index, hh, abs(hh) < 1e-9 * eq.L, int(chain_id[k]), float(pos0[k])))
+        out.extend(_cps_from_states(eq, items))
     return out

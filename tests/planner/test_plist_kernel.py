@@ -1,4 +1,5 @@
-"""The PLIST's compiled span-pair pruning gives the numpy broadcast's triples, in order (planner._plist_kernel)."""
+"""The PLIST's compiled span-pair pruning gives the numpy broadcast's triples, in order (planner._plist_kernel); the
+batched multipliers of F_123's critical points are the single calls'."""
 import numpy as np
 import pytest
 
@@ -30,3 +31,18 @@ def test_triples_match_numpy(name):
         assert got[0].size > 0
         for x, y in zip(got, ref):
             assert np.array_equal(x, y)
+
+
+def test_multiplier_rows_are_the_single_calls():
+    """planner.equilibrium.contact_multipliers_rows: each row's multipliers are contact_multipliers', bit for bit."""
+    from planner.equilibrium import contact_multipliers, contact_multipliers_rows
+    c = shapes.pear()
+    g = EquilateralGripper(sigma_max=0.2)
+    rng = np.random.default_rng(5)
+    poses = np.c_[rng.normal(scale=0.01, size=(9, 2)), rng.random(9) * 6.3]
+    sig = 0.03 + 0.02 * rng.random(9)
+    S = rng.random((9, 3)) * c.n
+    rows = contact_multipliers_rows(c, g, poses, sig, (0, 1, 2), S)
+    for k, (mu, res) in enumerate(rows):
+        mu1, res1 = contact_multipliers(c, g, poses[k], sig[k], (0, 1, 2), S[k])
+        assert np.array_equal(mu, mu1) and res == res1
