@@ -4,7 +4,8 @@ The quartic slices of F_123 (:func:`planner.stratum3_plist._slice_linear`) keep 
 k) when the box of span j's third-finger image on slice a (the image of its Bezier hull, ``AP[a] + bezB[j]``)
 overlaps span k's box. With numpy this was the (S, n, 3, 2) hull, its min/max over the three control points
 and two broadcast overlap tests (against blocks of spans, then span by span): several full passes over S n
-boxes. :func:`overlapping_triples` gives the same triples, in the same (lexicographic) order, in one pass.
+boxes. :func:`overlapping_triples` gives the same triples, in the same (lexicographic) order, in one pass,
+taking the candidate spans of each hull box from a grid over the span boxes.
 """
 from __future__ import annotations
 

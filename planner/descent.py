@@ -155,7 +155,7 @@ def _finger_table(gripper: Gripper, sigma_hi: float) -> tuple[np.ndarray, float,
 
 def span_index(A: np.ndarray, boxes: np.ndarray) -> tuple:
     """The kernel's span index (see planner._descent_kernel): the span boxes (n, 4) and a uniform grid over
-    them (cells about the mean box size, at most 4096) listing per cell the span start points A_i (n, 2)
+    them (cells of about the mean box size, at most 65 per side) listing per cell the span start points A_i (n, 2)
     in it and the spans whose box meets it (CSR, ascending), so that a closest-point query examines the
     spans near the point only. Metres, object frame."""
     n = A.shape[0]
