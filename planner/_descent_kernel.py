@@ -867,17 +867,18 @@ def min_gap_along(qa, dq, m, A, B, C, spans, corners, table, sig0, dsig, floor):
 
 
 @njit(cache=True)
-def point_gaps(P, A, B, C, boxes, corners, out):
+def point_gaps(P, A, B, C, spans, corners, out):
     """True signed distance (m, positive outside) of each point P[i] (m, 2) to the curve, as
     :func:`constraints` computes a finger's gap (a sharp concave spot's wedge included); -inf where no
-    closest point was found (so that a clearance test fails)."""
+    closest point was found (so that a clearance test fails). ``spans``: the span index (module docstring)."""
     fs = np.empty(MAX_FEET + 2)
     fd = np.empty(MAX_FEET + 2)
     fn = np.empty((MAX_FEET + 2, 2))
     fr = np.empty((MAX_FEET + 2, 2))
     n = A.shape[0]
+    roots, cand_s, cand_d2, ids = np.empty(3), np.empty(3 * n), np.empty(3 * n), np.empty(n, np.int64)
     for i in range(P.shape[0]):
-        nf = feet(P[i, 0], P[i, 1], A, B, C, boxes, 0.0, fs, fd, fn, fr)
+        nf = _feet_into(P[i, 0], P[i, 1], A, B, C, spans, 0.0, fs, fd, fn, fr, roots, cand_s, cand_d2, ids)
         if nf == 0:
             out[i] = -np.inf
             continue

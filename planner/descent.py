@@ -371,7 +371,7 @@ class Descender:
         of :meth:`signed_gaps` (compiled; about 1 us a point)."""
         P = np.ascontiguousarray(np.asarray(points, float).reshape(-1, 2))
         out = np.empty(len(P))
-        K.point_gaps(P, self._A, self._B, self._C, self._boxes, self.corners, out)
+        K.point_gaps(P, self._A, self._B, self._C, self._spans, self.corners, out)
         return out.reshape(np.shape(points)[:-1])
 
     def signed_gaps(self, q) -> tuple[np.ndarray, np.ndarray]:
