@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .contour import Contour, polygon_signed_area
+from .contour import Contour, ContourError, polygon_signed_area
 from .fit import FitResult, fit_search
 
 __all__ = ["offset_contour", "minkowski_boundary", "MinkowskiBoundary"]
@@ -164,6 +164,11 @@ def _offset_samples(c: Contour, rho: float) -> np.ndarray:
     return np.interp(u, cum, np.append(s, c.n))
 
 
+#: tolerance factors tried in turn when no fit is both simple and within the tolerance (the bound the result's
+#: ``tol`` then reports)
+_RELAX_FACTORS = (1.5, 2.0, 3.0)
+
+
 def offset_contour(contour: Contour, rho: float, tol: float = 1e-4, n_control: int | None = None, *,
                    input_error: float = 0.0, max_control: int | None = None,
                    full_output: bool = False) -> Contour | FitResult:
@@ -177,10 +182,12 @@ def offset_contour(contour: Contour, rho: float, tol: float = 1e-4, n_control: i
     inside it; sharp concave corners are pinned (see the module docstring). The tolerance is
     ``max(tol, input_error / 2)``: ``input_error`` (m) is how well ``contour`` itself is known (e.g. the
     max error of its own fit to measured points), a bound the offset need not beat. If no fit meets the
-    tolerance, the best simple, non-penetrating fit found is returned and its error logged (WARNING);
-    ``full_output`` returns the :class:`planner.fit.FitResult` (achieved ``max_error``, ``tol``) instead
-    of the Contour. rho == 0 returns ``contour`` unchanged (a FitResult with zero error with
-    ``full_output``); rho < 0 or a non-positive tol raise ValueError."""
+    tolerance, the best simple, non-penetrating fit found is returned and its error logged (WARNING); if no fit
+    is both simple and within rho - tolerance of the object (a slot barely wider than 2 rho pinches the grown
+    boundary), the search is repeated with the tolerance 1.5, 2 and 3 times larger (WARNING; the FitResult's
+    ``tol`` is the bound used) before ContourError; ``full_output`` returns the :class:`planner.fit.FitResult`
+    (achieved ``max_error``, ``tol``) instead of the Contour. rho == 0 returns ``contour`` unchanged (a FitResult
+    with zero error with ``full_output``); rho < 0 or a non-positive tol raise ValueError."""
     _check_contour(contour)
     if not np.isfinite(rho) or rho < 0:
         raise ValueError(f"finger radius rho must be a finite length >= 0 (m), got {rho!r}")
@@ -205,9 +212,20 @@ def offset_contour(contour: Contour, rho: float, tol: float = 1e-4, n_control: i
 
     if max_control is None:
         max_control = max(96, 2 * c.n + 4 * mb.corner_index.size)
-    res = fit_search(mb.points, n_control=n_control, tol=tol_eff, max_control=max_control, accept=grown_ok,
-                      corners=(mb.corner_index, mb.corner_direction), relax=True,
-                      start_n=None if n_control is not None else c.n + 2 * mb.corner_index.size)
+    tols = [tol_eff * f for f in (1.0,) + _RELAX_FACTORS]
+    for i, tol_eff in enumerate(tols):       # grown_ok reads tol_eff: the bound of this attempt
+        try:
+            res = fit_search(mb.points, n_control=n_control, tol=tol_eff, max_control=max_control, accept=grown_ok,
+                             corners=(mb.corner_index, mb.corner_direction), relax=True,
+                             start_n=None if n_control is not None else c.n + 2 * mb.corner_index.size)
+            break
+        except ContourError as exc:
+            # no fit both simple and within rho - tol of the object: a slightly looser bound often has one (a
+            # slot barely wider than 2 rho pinches the grown boundary, and the tight bound leaves no room)
+            if n_control is not None or i == len(tols) - 1:
+                raise
+            log.warning("offset by rho=%.4g m: no simple fit within %.3g m (%s); trying %.3g m", rho, tol_eff,
+                        str(exc).splitlines()[0], tols[i + 1])
     if not res.met:
         log.warning("offset by rho=%.4g m: tolerance %.3g m not met, best fit %.3g m with %d control points",
                     rho, tol_eff, res.max_error, res.n)

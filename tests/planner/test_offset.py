@@ -231,3 +231,22 @@ def test_measure_offset_time_for_a_24_span_contour(record_property):
     record_property("offset_24_spans_s", dt)
     log.info("offset of the 24-span peanut by 10 mm: n=%d in %.3f s", o.n, dt)
     assert_at_distance_rho(o, c, 0.01)
+
+
+def test_a_pinched_grown_outline_is_fitted_within_a_looser_bound():
+    """random-466 grown by 5 mm (a slot barely wider than 2 rho pinches the grown boundary): no fit is both
+    simple and within 0.1 mm, so the search is repeated with a looser bound; the result is simple, holds the
+    object, keeps every finger centre at least rho - tol from it, and reports the bound it met."""
+    from pathlib import Path
+
+    from planner.fit import polyline_crossings
+    from planner.io import load_contour
+
+    c = load_contour(Path(__file__).resolve().parents[2] / "data" / "corpus" / "random-466.contour.json")
+    res = offset_contour(c, 0.005, full_output=True)
+    o = res.contour
+    assert 1e-4 < res.tol <= 3e-4 and res.met and res.max_error <= res.tol
+    assert o.is_ccw and polyline_crossings(o.sample(24)[1]) == []
+    _, inner = c.sample(32)
+    assert o.contains(inner).all()
+    assert o.closest(inner)[1].min() >= 0.005 - res.tol
