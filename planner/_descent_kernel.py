@@ -482,12 +482,8 @@ def constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_to
     Returns the number of rows."""
     k = table.shape[1]
     fingers_at(q, table, sig0, dsig, F, Fs)
-    fs = np.empty(MAX_FEET + 2)
-    fd = np.empty(MAX_FEET + 2)
-    fn = np.empty((MAX_FEET + 2, 2))
-    fr = np.empty((MAX_FEET + 2, 2))
     n = A.shape[0]
-    roots, cand_s, cand_d2, ids = np.empty(3), np.empty(3 * n), np.empty(3 * n), np.empty(n, np.int64)
+    fs, fd, fn, fr, roots, cand_s, cand_d2, ids = _feet_scratch(n)
     m = 0
     _c = math.cos(q[2])
     _s = math.sin(q[2])
@@ -502,8 +498,7 @@ def constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_to
             ci = _corner_of(fs[t], corners, A.shape[0])
             if ci >= 0:
                 # the wedge of a sharp concave spot: two rows, the gap is the nearer line
-                d1 = (F[f, 0] - corners[ci, 3]) * corners[ci, 5] + (F[f, 1] - corners[ci, 4]) * corners[ci, 6]
-                d2 = (F[f, 0] - corners[ci, 7]) * corners[ci, 9] + (F[f, 1] - corners[ci, 8]) * corners[ci, 10]
+                d1, d2 = _wedge_distances(F[f, 0], F[f, 1], corners, ci)
                 if t == 0:
                     gaps[f] = min(d1, d2)
                     gap_s[f] = corners[ci, 2]
@@ -566,6 +561,23 @@ def _row(G, m, nx, ny, relx, rely, fsx, fsy):
     G[m, 1] = ny
     G[m, 2] = -nx * rely + ny * relx
     G[m, 3] = nx * fsx + ny * fsy
+
+
+@njit(cache=True)
+def _feet_scratch(n):
+    """Scratch arrays of :func:`_feet_into` for a curve of n spans: (feet_s, feet_d, feet_n, feet_r, roots,
+    cand_s, cand_d2, ids), allocated once per kernel call."""
+    return (np.empty(MAX_FEET + 2), np.empty(MAX_FEET + 2), np.empty((MAX_FEET + 2, 2)), np.empty((MAX_FEET + 2, 2)),
+            np.empty(3), np.empty(3 * n), np.empty(3 * n), np.empty(n, np.int64))
+
+
+@njit(cache=True)
+def _wedge_distances(px, py, corners, ci):
+    """Signed distances (m) of point p to the two tangent lines of sharp concave spot ``ci`` (rows of
+    ``corners``: see :func:`constraints`), positive on the free side."""
+    d1 = (px - corners[ci, 3]) * corners[ci, 5] + (py - corners[ci, 4]) * corners[ci, 6]
+    d2 = (px - corners[ci, 7]) * corners[ci, 9] + (py - corners[ci, 8]) * corners[ci, 10]
+    return d1, d2
 
 
 @njit(cache=True)
@@ -871,12 +883,8 @@ def point_gaps(P, A, B, C, spans, corners, out):
     """True signed distance (m, positive outside) of each point P[i] (m, 2) to the curve, as
     :func:`constraints` computes a finger's gap (a sharp concave spot's wedge included); -inf where no
     closest point was found (so that a clearance test fails). ``spans``: the span index (module docstring)."""
-    fs = np.empty(MAX_FEET + 2)
-    fd = np.empty(MAX_FEET + 2)
-    fn = np.empty((MAX_FEET + 2, 2))
-    fr = np.empty((MAX_FEET + 2, 2))
     n = A.shape[0]
-    roots, cand_s, cand_d2, ids = np.empty(3), np.empty(3 * n), np.empty(3 * n), np.empty(n, np.int64)
+    fs, fd, fn, fr, roots, cand_s, cand_d2, ids = _feet_scratch(n)
     for i in range(P.shape[0]):
         nf = _feet_into(P[i, 0], P[i, 1], A, B, C, spans, 0.0, fs, fd, fn, fr, roots, cand_s, cand_d2, ids)
         if nf == 0:
@@ -885,7 +893,6 @@ def point_gaps(P, A, B, C, spans, corners, out):
         g = fd[0]
         ci = _corner_of(fs[0], corners, n)
         if ci >= 0:
-            d1 = (P[i, 0] - corners[ci, 3]) * corners[ci, 5] + (P[i, 1] - corners[ci, 4]) * corners[ci, 6]
-            d2 = (P[i, 0] - corners[ci, 7]) * corners[ci, 9] + (P[i, 1] - corners[ci, 8]) * corners[ci, 10]
+            d1, d2 = _wedge_distances(P[i, 0], P[i, 1], corners, ci)
             g = min(d1, d2)
         out[i] = g
