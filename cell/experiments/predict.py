@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from cell.experiments.spec import TrialSpec
+from cell.pipeline.shallow_slip import slip_prediction, slip_reason
 from cell.sim.disturbance import (
     ENVELOPE_CLEARANCE,
     cell_envelope,
@@ -38,6 +39,8 @@ class Plans:
     targets: dict
     direct_slices: tuple | None
     maps: dict
+    sigma_tolerance: float = 1e-3       # m: the evaluation's |sigma - sigma_0| bound (PickConfig.sigma_tolerance)
+    min_contact_wall: float = 3e-3      # m: PickConfig.min_contact_wall (the slip slab's height above the tips)
 
 
 PLAN_CACHE: OrderedDict[str, Plans | Exception] = OrderedDict()
@@ -123,7 +126,7 @@ def _compute_plans(key: str, state, cfg, spec: TrialSpec) -> Plans:
         targets["naive"] = PickPlan(k, g, pose, float(s_nv), g.sigma0, g.sigma1, clearance(pose, s_nv),
                                     float("nan"), caging.angle_tolerance, "naive", report, None,
                                     perception=caging.perception)
-    plans = Plans(key, caging, targets, direct_slices, {})
+    plans = Plans(key, caging, targets, direct_slices, {}, cfg.sigma_tolerance, cfg.min_contact_wall)
     plans.maps = _prediction_maps(plans)
     return plans
 
@@ -202,7 +205,20 @@ def predict_outcome(plans: Plans, strategy: str, d_eff, env=None, outline_error:
                    success_fraction_any_direction=ev["success_fraction"],
                    guaranteed=bool(basis == "cage-slice" and code == 0 and in_cage_level))
         c_raw, margin = ev["envelope"]["min_clearance_mm"] * 1e-3, ENVELOPE_CLEARANCE
+    slip = None
+    if env is not None and not env.zero and code == 0:
+        # a disturbed part may slip past a shallow contact (cell.pipeline.shallow_slip)
+        slip = slip_prediction(getattr(plans.caging, "slip_contour", None), target, d_eff, centroid,
+                               plans.sigma_tolerance)
+        if slip is not None and slip.off:
+            code = 1
+            out.update(predicted=OUTCOME_NAMES[code], guaranteed=False,
+                       disturbance_model=out["disturbance_model"] + " + shallow slip")
+    out["shallow_slip"] = None if slip is None else slip.to_dict()
     out.update(_perception_check(plans, strategy, d_eff, env, basis, code, c_raw, margin, outline_error))
+    if slip is not None and slip.off:
+        out["uncertain"] = True
+        out["uncertain_reasons"] = [*out["uncertain_reasons"], slip_reason(slip, plans.min_contact_wall)]
     return out
 
 

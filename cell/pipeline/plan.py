@@ -109,6 +109,8 @@ class PickPlan:
     config.min_contact_wall (a prediction about this grasp is then uncertain). perception: the perception
     planned on when the planning stage re-perceived the slab at another outline height (None: the stage's
     own); outline_heights: the outline heights (m) tried, in order (empty for a prism or a given height).
+    slip_contour: for a grasp with a shallow contact, the finger contour of the slab config.min_contact_wall
+    higher, where a disturbed part's fingers may close instead (cell.pipeline.shallow_slip); else None.
     """
 
     grasp_index: int
@@ -129,6 +131,7 @@ class PickPlan:
     shallow: tuple = ()
     perception: Any = field(default=None, repr=False)
     outline_heights: tuple = ()
+    slip_contour: Any = field(default=None, repr=False)
 
     @property
     def accepted(self) -> frozenset:
@@ -276,7 +279,7 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
     retry = (config.outline_height is None and config.is_mesh_part and config.min_contact_wall > 0
              and per.outline_height is not None and state.frame is not None and state.calibration is not None)
     if not retry or not first.shallow:
-        return first
+        return _with_slip(first, state, params, config)
     tried = [per.outline_height]
     for frac in PART_OUTLINE_RETRY_FRACTIONS:
         h = config.outline_height_for(per.height, frac)
@@ -292,11 +295,22 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
         if not alt.shallow:
             log.info("outline height %.1f mm instead of %.1f mm: every contact of grasp %d stands on a wall",
                      h * 1e3, per.outline_height * 1e3, alt.grasp_index)
-            return dataclasses.replace(alt, perception=alt_per, outline_heights=tuple(tried))
+            return dataclasses.replace(alt, perception=alt_per, outline_heights=tuple(tried))   # no shallow contact
         log.info("outline height %.1f mm: grasp %d has a shallow contact too", h * 1e3, alt.grasp_index)
     log.info("no outline height leaves every contact on a wall: grasp %d on the %.1f mm slab (%s)",
              first.grasp_index, per.outline_height * 1e3, "; ".join(first.shallow))
-    return dataclasses.replace(first, outline_heights=tuple(tried))
+    return _with_slip(dataclasses.replace(first, outline_heights=tuple(tried)), state, params, config)
+
+
+def _with_slip(plan: PickPlan, state: PerceptionState, params: GripperParams, config: PickConfig) -> PickPlan:
+    """``plan`` with its slip slab's finger contour (cell.pipeline.shallow_slip) when its grasp has a shallow
+    contact and the frame is at hand; else ``plan`` as it is."""
+    if not plan.shallow or state.frame is None:
+        return plan
+    from cell.pipeline.shallow_slip import slip_contour
+
+    per = plan.perception if plan.perception is not None else state.perception
+    return dataclasses.replace(plan, slip_contour=slip_contour(state.frame, state.calibration, per, params, config))
 
 
 def plan_on(state: PerceptionState, params: GripperParams, config: PickConfig) -> PickPlan:

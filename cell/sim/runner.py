@@ -55,10 +55,12 @@ from cell.pipeline.evaluate import GraspEvaluation, motion_since_perception
 from cell.pipeline.perception import outline_error_bound
 from cell.pipeline.plan import PerceptionState, PickPlan
 from cell.pipeline.run import PickResult, PipelineRun, run_pipeline
+from cell.pipeline.shallow_slip import slip_prediction, slip_reason
 from cell.sim.cell import Cell, apply_displacement, build_cell
 from cell.sim.devices import CONTACT_CHANNELS
 from cell.sim.disturbance import caging_certainty, caging_outcome, cell_envelope
 from cell.sim.render import render
+from planner.target import OUTCOME_NAMES
 
 log = logging.getLogger(__name__)
 
@@ -169,6 +171,15 @@ def _predict_with_disturbance(cell: Cell, config: PickConfig, run: PipelineRun) 
     res = caging_outcome(run.plan.external, report.contour, report.gripper, config.displacement, env)
     run.predicted = res["outcome"]
     run.prediction = {"model": "displacement + envelope", "displacement": list(config.displacement), **res}
+    slip = None
+    if res["code"] == 0:    # a disturbed part may slip past a shallow contact (cell.pipeline.shallow_slip)
+        slip = slip_prediction(run.plan.slip_contour, run.plan, config.displacement, report.contour.centroid,
+                               config.sigma_tolerance)
+    run.prediction["shallow_slip"] = None if slip is None else slip.to_dict()
+    if slip is not None and slip.off:
+        run.predicted = OUTCOME_NAMES[1]
+        run.prediction.update(model="displacement + envelope + shallow slip", outcome=run.predicted,
+                              slip_reason=slip_reason(slip, config.min_contact_wall))
 
 
 def _prediction_certainty(cell: Cell, config: PickConfig, run: PipelineRun) -> None:
@@ -180,6 +191,9 @@ def _prediction_certainty(cell: Cell, config: PickConfig, run: PipelineRun) -> N
     run.prediction = {**(run.prediction or {}), **caging_certainty(run.plan.external, report.contour, report.gripper,
                                                                     config.displacement, env, error, run.prediction,
                                                                     shallow=run.plan.shallow)}
+    if run.prediction.get("slip_reason"):  # the shallow-slip model changed the slice's answer (code 0, judged above)
+        run.prediction.update(code=1, uncertain=True,
+                              uncertain_reasons=[*run.prediction["uncertain_reasons"], run.prediction["slip_reason"]])
 
 
 def run_pick(config: PickConfig, keep_log: bool = False) -> PickResult:

@@ -70,7 +70,7 @@ def _fake_planning(monkeypatch, shallow_at: set, fail_at: set = frozenset(), wea
     seen = []
 
     def perceive(frame, cal, params, config, h):
-        return SimpleNamespace(outline_height=h, height=0.06)
+        return SimpleNamespace(outline_height=h, height=0.06, finger_contour=None)
 
     def plan_on(state, params, config):
         h = round(state.perception.outline_height * 1e3, 1)
@@ -92,6 +92,7 @@ class _Plan:
     contact_walls: tuple
     perception: object = None
     outline_heights: tuple = ()
+    slip_contour: object = None
 
 
 EQ = GripperParams(kind="equilateral")
