@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from cell.experiments.spec import TrialSpec
+from cell.pipeline.contact_walls import finger_margins
 from cell.pipeline.shallow_slip import slip_prediction, slip_reason
 from cell.sim.disturbance import (
     ENVELOPE_CLEARANCE,
@@ -41,6 +42,7 @@ class Plans:
     maps: dict
     sigma_tolerance: float = 1e-3       # m: the evaluation's |sigma - sigma_0| bound (PickConfig.sigma_tolerance)
     min_contact_wall: float = 3e-3      # m: PickConfig.min_contact_wall (the slip slab's height above the tips)
+    perception: Any = None              # the perception planned on (its walls set the fingers' margins)
 
 
 PLAN_CACHE: OrderedDict[str, Plans | Exception] = OrderedDict()
@@ -126,7 +128,8 @@ def _compute_plans(key: str, state, cfg, spec: TrialSpec) -> Plans:
         targets["naive"] = PickPlan(k, g, pose, float(s_nv), g.sigma0, g.sigma1, clearance(pose, s_nv),
                                     float("nan"), caging.angle_tolerance, "naive", report, None,
                                     perception=caging.perception)
-    plans = Plans(key, caging, targets, direct_slices, {}, cfg.sigma_tolerance, cfg.min_contact_wall)
+    planned_on = caging.perception if caging.perception is not None else state.perception
+    plans = Plans(key, caging, targets, direct_slices, {}, cfg.sigma_tolerance, cfg.min_contact_wall, planned_on)
     plans.maps = _prediction_maps(plans)
     return plans
 
@@ -167,8 +170,12 @@ def predict_outcome(plans: Plans, strategy: str, d_eff, env=None, outline_error:
     centroid = tuple(float(v) for v in contour.centroid)
     pose = displaced_gripper_poses(target.pose, [d_eff], centroid)[0]
     F = gripper.fingers(pose, target.sigma_t)
-    clr = float(contour.signed_distance(F)[0].min())
-    if clr <= ENVELOPE_CLEARANCE:          # a finger within the prediction's finger margin lands on the part
+    clr_f = contour.signed_distance(F)[0]
+    clr = float(clr_f.min())
+    # a finger within the prediction's finger margin lands on the part (no margin beside a sloped face:
+    # cell.pipeline.contact_walls.finger_margins)
+    lands = bool(np.any(clr_f <= finger_margins(plans.perception, F, ENVELOPE_CLEARANCE, plans.min_contact_wall)))
+    if lands:
         code_d, label = 3, None
     else:
         res = descend(contour, gripper, np.r_[pose, target.sigma_t], {}, [gr.grasp for gr in report.grasps])
@@ -183,10 +190,13 @@ def predict_outcome(plans: Plans, strategy: str, d_eff, env=None, outline_error:
         slice_code = int(_slices_predict(plans.direct_slices, k, [pose])[0])
     if slice_code is None:
         code, basis = code_d, "descent"
-    elif clr <= ENVELOPE_CLEARANCE:
+    elif lands:
         # the slice is a raster (cells of ~0.3 mm): the exact finger-object test, with the prediction's finger
         # margin, decides a finger landing
         code, basis = 3, "cage-slice"
+    elif slice_code == 3:
+        # the raster's cell touches the part where the exact test finds every finger clear: the descent decides
+        code, basis = code_d, "descent"
     else:
         code, basis = slice_code, "cage-slice"
     out = {"predicted": OUTCOME_NAMES[code], "predicted_basis": basis,

@@ -23,7 +23,8 @@ import numpy as np
 from cell.pipeline.perception import Perception
 from planner.types import CagingReport, Grasp
 
-__all__ = ["contact_points", "contact_walls", "grasp_contact_walls", "shallow_contact_reasons", "WALL_RADIUS"]
+__all__ = ["contact_points", "contact_walls", "finger_margins", "grasp_contact_walls", "shallow_contact_reasons",
+           "WALL_RADIUS"]
 
 #: outline points within this distance (m) of a contact count for its wall (3 pixels at the shipped camera's
 #: 0.5 mm footprint: the boundary pixels the contact's neighbourhood spans)
@@ -68,4 +69,26 @@ def shallow_contact_reasons(walls: np.ndarray | None, min_wall: float) -> list[s
         elif w < min_wall:
             out.append(f"finger {k + 1} touches a sloped face: {w * 1e3:.1f} mm of the part above the fingertips "
                        f"at its contact (below {min_wall * 1e3:.1f} mm; the planar model assumes a wall there)")
+    return out
+
+
+def finger_margins(per: Perception | None, fingers, margin: float, min_wall: float) -> np.ndarray:
+    """(n,) the clearance (m) a prediction asks of each finger centre of ``fingers`` (n, 2; table frame) to the
+    perceived finger contour before it counts as landing on the part: ``margin`` where the outline point
+    nearest the finger stands on a wall (at least ``min_wall`` high, or no wall measured: a prism), 0 (the
+    exact test) where it is a sloped face crossing the fingertip height. The margin covers the arm's path
+    deviation on the way down, which a finger passing a wall meets over the wall's whole height; a sloped
+    face reaches out to the outline only at the fingertip height, which the finger reaches at the end of the
+    descent, settled (measured on configs/parts.toml without shake: fingers planned 0.09-0.46 mm from a
+    sloped face's outline 0.75-1.05 mm high never touched it, 3 of 3; beside walls 7.7-41 mm high every finger
+    planned inside the outline touched, 14 of 14)."""
+    F = np.atleast_2d(np.asarray(fingers, dtype=float))
+    out = np.full(len(F), float(margin))
+    if per is None or min_wall <= 0:
+        return out
+    s, _ = per.contour.closest(F)
+    w = contact_walls(per, np.atleast_2d(per.contour.eval(s)))
+    if w is None:
+        return out
+    out[np.asarray(w < min_wall)] = 0.0           # NaN (no outline point near) compares False: the margin
     return out

@@ -12,16 +12,20 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from cell.core.config import PREDICTION_FINGER_MARGIN, SETUP_FAILURES, ConfigError, Fault, Outcome, PickConfig
 from cell.core.frames import planar_apply, planar_compose, planar_inverse, planar_rot, wrap_angle
 from cell.core.gripper_params import GripperParams
 from cell.core.interfaces import CellHardware
 from cell.core.util import report_jsonable
+from cell.pipeline.contact_walls import finger_margins
 from cell.pipeline.evaluate import GraspEvaluation, LiftCheck, classify, evaluate_grasp, lift_object
 from cell.pipeline.execute import ClosingLog, MotionPlan, approach, close_gripper, plan_motion
 from cell.pipeline.motion import IKError, TrajectoryError
 from cell.pipeline.perception import PerceptionError
 from cell.pipeline.plan import PerceptionState, PickPlan, PlanError, perceive_object, plan_pick
+from planner.descent import descend
 
 log = logging.getLogger(__name__)
 
@@ -172,13 +176,26 @@ class PipelineRun:
     timings: dict = field(default_factory=dict)
 
 
-def _predict(plan: PickPlan, displacement) -> str | None:
-    """planner.target's predicted outcome for the configured displacement (None if not applicable)."""
+def _predict(plan: PickPlan, displacement, per, config: PickConfig) -> str | None:
+    """planner.target's predicted outcome for the configured displacement (None if not applicable): the cage
+    slice, with the exact finger test (PREDICTION_FINGER_MARGIN, none beside a sloped face of the perception
+    ``per`` planned on: cell.pipeline.contact_walls.finger_margins) deciding a finger landing on the part."""
     if plan.external is None or not any(displacement):
         return None
     mod = importlib.import_module("planner.target")
     try:
-        code = int(mod.predict(plan.external, [list(displacement)], plan.report.contour, PREDICTION_FINGER_MARGIN)[0])
+        ext = plan.external
+        code = int(mod.predict(ext, [list(displacement)])[0])
+        pose = mod.displaced_gripper_poses(ext.pose, [list(displacement)], ext.centroid)[0]
+        F = plan.report.gripper.fingers(pose, ext.sigma_t)
+        clr = plan.report.contour.signed_distance(F)[0]
+        margins = finger_margins(per, F, PREDICTION_FINGER_MARGIN, config.min_contact_wall)
+        if np.any(clr <= margins):
+            code = 3                                            # FINGER_ON_OBJECT
+        elif code == 3:     # the slice's raster cell touches the part where the exact test finds the fingers clear
+            res = descend(plan.report.contour, plan.report.gripper, np.r_[pose, ext.sigma_t], {},
+                          [g.grasp for g in plan.report.grasps])
+            code = 0 if int(res.label) in plan.accepted else (1 if res.label >= 0 else 2)
         return getattr(mod, "OUTCOME_NAMES", {}).get(code, str(code))
     except Exception as exc:  # a prediction is informative only
         log.info("planner.target.predict failed: %s", exc)
@@ -240,7 +257,7 @@ def run_pipeline(hw: CellHardware, config: PickConfig,
             raise _Fault(Outcome.PLAN_FAILURE, str(exc)) from None
         if run.plan.perception is not None:     # planned on the slab re-perceived at another outline height
             run.state = dataclasses.replace(run.state, perception=run.plan.perception)
-        run.predicted = _predict(run.plan, config.displacement)
+        run.predicted = _predict(run.plan, config.displacement, run.state.perception, config)
         if run.predicted is not None:
             run.prediction = {"model": "displacement", "displacement": list(config.displacement)}
         phase("planning_s", t0)

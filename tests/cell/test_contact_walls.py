@@ -163,3 +163,21 @@ def test_the_depth_image_tells_the_teddys_sloped_limb_from_the_mugs_wall(sim):
     # the lying teddy's limbs cross the fingertip height on sloped faces (measured: 35 % of its outline shallow),
     # its belly is a wall
     assert np.mean(walls["teddy"] < 0.003) > 0.2 and np.nanmax(walls["teddy"]) > 0.02
+
+
+def test_a_finger_beside_a_sloped_face_gets_no_margin_and_one_beside_a_wall_or_a_prism_does():
+    from cell.pipeline.contact_walls import finger_margins
+    from planner.shapes import circle
+
+    c = circle(radius=0.03)
+    s = np.linspace(0.0, c.n, 400, endpoint=False)
+    xy = c.eval(s)
+    a = np.arctan2(xy[:, 1] - c.centroid[1], xy[:, 0] - c.centroid[0])
+    z = np.where(np.abs(a) < 0.2, 0.011, 0.025)          # a sloped sector about angle 0, a 15 mm wall elsewhere
+    per = SimpleNamespace(contour=c, outline_height=0.010, outline_z=z, outline_xy=xy)
+    fingers = c.centroid + np.array([[0.0302, 0.0], [0.0, 0.0302], [-0.0302, 0.0]])
+    assert finger_margins(per, fingers, 5e-4, 0.003) == pytest.approx([0.0, 5e-4, 5e-4])
+    assert finger_margins(per, fingers, 5e-4, 0.0) == pytest.approx([5e-4] * 3)              # rule off
+    prism = SimpleNamespace(contour=c, outline_height=None, outline_z=None, outline_xy=xy)
+    assert finger_margins(prism, fingers, 5e-4, 0.003) == pytest.approx([5e-4] * 3)
+    assert finger_margins(None, fingers, 5e-4, 0.003) == pytest.approx([5e-4] * 3)

@@ -140,7 +140,8 @@ def pear_plans():
     g = report.grasps[k]
     target = SimpleNamespace(report=report, grasp_index=k, pose=plan.pose, sigma_t=plan.sigma_t,
                              sigma1=g.sigma1, external=plan)
-    return SimpleNamespace(targets={"caging": target}, caging=target, direct_slices=None), plan
+    return SimpleNamespace(targets={"caging": target}, caging=target, direct_slices=None,
+                           sigma_tolerance=1e-3, min_contact_wall=3e-3, perception=None), plan
 
 
 def _shake(A, direction=None):
