@@ -305,12 +305,13 @@ def plan_pick(state: PerceptionState, params: GripperParams, config: PickConfig)
 def _with_slip(plan: PickPlan, state: PerceptionState, params: GripperParams, config: PickConfig) -> PickPlan:
     """``plan`` with its slip slab's finger contour (cell.pipeline.shallow_slip) when its grasp has a shallow
     contact and the frame is at hand; else ``plan`` as it is."""
-    if not plan.shallow or state.frame is None:
+    if not plan.shallow or state.frame is None or state.calibration is None:
         return plan
     from cell.pipeline.shallow_slip import slip_contour
 
     per = plan.perception if plan.perception is not None else state.perception
-    return dataclasses.replace(plan, slip_contour=slip_contour(state.frame, state.calibration, per, params, config))
+    contour = slip_contour(lambda h: _perceive_frame(state.frame, state.calibration, params, config, h), per, config)
+    return dataclasses.replace(plan, slip_contour=contour)
 
 
 def plan_on(state: PerceptionState, params: GripperParams, config: PickConfig) -> PickPlan:

@@ -30,18 +30,18 @@ log = logging.getLogger(__name__)
 __all__ = ["SlipClosing", "slip_closing", "slip_contour", "slip_prediction", "slip_reason"]
 
 
-def slip_contour(frame, calibration, perception, params, config):
+def slip_contour(perceive_at, perception, config):
     """The finger contour (planner.contour.Contour, table frame) of the slab ``config.min_contact_wall`` above
-    ``perception``'s outline height, re-perceived from ``frame``; None for a prism's outline, a zero
-    min_contact_wall, or when that slab cannot be perceived (logged)."""
+    ``perception``'s outline height, from ``perceive_at(height)`` (the planning stage's re-perception of the
+    same camera frame at that outline height, m); None for a prism's outline, a zero min_contact_wall, or when
+    that slab cannot be perceived (logged)."""
     from cell.pipeline.perception import PerceptionError
-    from cell.pipeline.plan import _perceive_frame
 
     h = getattr(perception, "outline_height", None)
-    if h is None or frame is None or calibration is None or config.min_contact_wall <= 0:
+    if h is None or config.min_contact_wall <= 0:
         return None
     try:
-        return _perceive_frame(frame, calibration, params, config, h + config.min_contact_wall).finger_contour
+        return perceive_at(h + config.min_contact_wall).finger_contour
     except (PerceptionError, ValueError) as exc:
         log.info("no slab %.1f mm above the fingertips for the shallow-slip model: %s",
                  config.min_contact_wall * 1e3, exc)
