@@ -3,8 +3,9 @@ left to the caller (without a display matplotlib falls back to a headless one by
 
 * ``success_vs_displacement.png``: success rate (observed grasped-predicted) against the effective
   displacement magnitude per strategy, 95 % Wilson intervals, one panel per condition;
-* ``tolerance_region.png``: per strategy, the predicted outcome of object displacements (dx, dy) at
-  dtheta = 0 (the cage slice at the strategy's opening, from the first perceived scene), the tolerance
+* ``tolerance_region.png``: per strategy (columns) and disturbance level (rows), the predicted outcome of
+  object displacements (dx, dy) at dtheta = 0 (the cage slice at the strategy's opening, from the first
+  perceived scene; under a shake or pushes that map swept by the row's displacement envelope), the tolerance
   circle, and every trial with |dtheta| below half a degree drawn at its effective displacement,
   coloured by its observed outcome (a black ring: prediction and physics disagree; a diamond: an uncertain
   prediction, one the perceived outline's error can change);
@@ -136,77 +137,101 @@ def _row_cond(r: dict) -> list:
             r["push_force"], r["depth_noise"], r["calibration_error"]]
 
 
+def _disturbance_key(r: dict) -> str:
+    """A record's disturbance level (its vibration settings; "" for none) as a sortable key."""
+    vib = (r.get("disturbance") or {}).get("vibration") or (r.get("spec") or {}).get("vibration") or {}
+    return json.dumps({k: vib[k] for k in sorted(vib)}) if vib else ""
+
+
+def _disturbance_label(key: str) -> str:
+    if not key:
+        return "no disturbance"
+    vib = json.loads(key)
+    parts = []
+    if vib.get("amplitude"):
+        parts.append(f"shake {vib['amplitude'] * 1e3:g} mm at {vib.get('frequency', 0):g} Hz")
+    if vib.get("push_force"):
+        parts.append(f"pushes {vib['push_force']:g} N at {vib.get('push_rate', 0):g} /s")
+    return ", ".join(parts) or "disturbance " + key
+
+
+def _row_envelope(rs: Sequence[dict]) -> tuple[np.ndarray, str] | None:
+    """The translations (k, 2; m) one row's envelope predictions swept, for its background, and a label: the
+    segment [lo, hi] u of the shake when every trial of the row shares one axis (grown by the pushes' radius
+    as a ring of points), else the disc of the largest any-axis radius. None without an envelope."""
+    envs = [(r.get("prediction") or {}).get("envelope") for r in rs]
+    envs = [e for e in envs if e]
+    if not envs:
+        return None
+    dirs = {round(float(e["direction"]), 6) for e in envs if e.get("direction") is not None}
+    push = max(float(e.get("push_mm", 0.0)) for e in envs) * 1e-3
+    ring = [(0.0, 0.0)] if push <= 0 else [(push * math.cos(a), push * math.sin(a))
+                                          for a in np.linspace(0, 2 * math.pi, 16, endpoint=False)] + [(0.0, 0.0)]
+    if len(dirs) == 1 and all(e.get("shake_lo_mm") is not None for e in envs):
+        d = next(iter(dirs))
+        lo = min(float(e["shake_lo_mm"]) for e in envs) * 1e-3
+        hi = max(float(e["shake_hi_mm"]) for e in envs) * 1e-3
+        t = np.linspace(lo, hi, 41)
+        seg = np.c_[t * math.cos(d), t * math.sin(d)]
+        pts = (seg[:, None, :] + np.asarray(ring)[None, :, :]).reshape(-1, 2)
+        return pts, (f"background: the cage slice swept by the envelope (shake {lo * 1e3:+.2f}..{hi * 1e3:+.2f} mm "
+                     f"along {math.degrees(d):.0f} deg" + (f", pushes {push * 1e3:.2f} mm" if push > 0 else "") + ")")
+    rad = max(float(e.get("radius_mm", 0.0)) for e in envs) * 1e-3
+    a = np.linspace(0, 2 * math.pi, 48, endpoint=False)
+    pts = np.vstack([[(0.0, 0.0)]] + [np.c_[f * rad * np.cos(a), f * rad * np.sin(a)] for f in (0.25, 0.5, 0.75, 1.0)])
+    return pts, f"background: the cage slice swept by any-axis envelope (disc of {rad * 1e3:.2f} mm)"
+
+
+def _swept_map(codes: np.ndarray, grid: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """The outcome map of a displacement plus every translation of ``offsets`` (m), by the envelope's rule
+    (cell.sim.disturbance.envelope_outcome_code: 0 when every translation gives 0, else 3 if any gives 3,
+    else the most frequent other code), with the map's own codes looked up at the nearest grid cell; beyond
+    the grid a translation counts as ESCAPES (2)."""
+    h = float(grid[1] - grid[0])
+    n = len(grid)
+    shifts = {(int(round(ox / h)), int(round(oy / h))) for ox, oy in offsets}
+    big = np.full((n + 2 * n, n + 2 * n), 2, dtype=np.int8)
+    big[n:2 * n, n:2 * n] = codes
+    all0 = np.ones((n, n), bool)
+    any3 = np.zeros((n, n), bool)
+    counts = np.zeros((4, n, n), np.int32)
+    for sx, sy in shifts:                     # map rows are dy, columns dx
+        if abs(sx) >= n or abs(sy) >= n:
+            win = np.full((n, n), 2, np.int8)
+        else:
+            win = big[n + sy:2 * n + sy, n + sx:2 * n + sx]
+        all0 &= win == 0
+        any3 |= win == 3
+        for c in (1, 2):
+            counts[c] += win == c
+    out = np.where(counts[2] > counts[1], 2, 1).astype(np.int8)
+    out[any3] = 3
+    out[all0] = 0
+    return out
+
+
 def plot_tolerance_region(records: Sequence[dict], maps: dict, out: str | Path, name: str = "") -> Path:
-    """Predicted outcome of displacements (dx, dy) at dtheta = 0 per strategy with the trials' observed
-    outcomes drawn on it (first scene's map; the other scenes' predicted-region boundaries as thin lines)."""
+    """Predicted outcome of displacements (dx, dy) at dtheta = 0 per strategy (columns) and disturbance level
+    (rows: no disturbance, then each vibration / push setting) with the trials' observed outcomes drawn on it
+    (first scene's map; the other scenes' predicted-region boundaries as thin lines). A disturbed row's
+    background is the first scene's map swept by that row's displacement envelope (:func:`_swept_map`), on
+    the map's own grid: the trials' own predictions test the envelope against the exact outline."""
     out = Path(out)
     strategies = [s for s in STRATEGIES if any(r.get("strategy") == s for r in records)]
-    ncols = max(1, len(strategies))
-    fig, axes = plt.subplots(1, ncols, figsize=(max(5.2 * ncols, 8.0), 6.4), squeeze=False, layout="constrained")
+    levels = sorted({_disturbance_key(r) for r in records if not is_error(r)}) or [""]
+    ncols, nrows = max(1, len(strategies)), len(levels)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(max(5.2 * ncols, 8.0), 4.9 * nrows + 1.2), squeeze=False,
+                             layout="constrained")
     keys = []
     for r in records:
         k = r.get("plan_key")
         if k and k in maps and k not in keys:
             keys.append(k)
     cmap = matplotlib.colors.ListedColormap([CLASS_COLORS[c] for c in PREDICTED_CLASSES])
-    for ax, s in zip(axes.ravel(), strategies):
-        rs = [r for r in records if r.get("strategy") == s and not is_error(r)]
-        pts = []
-        for r in rs:
-            d = (r.get("disturbance") or {}).get("effective_displacement")
-            if d is None or abs(d[2]) > _ROT_LIMIT:
-                continue
-            pts.append((d[0], d[1], r))
-        R = 0.0
-        if keys:
-            m0 = maps[keys[0]]
-            g = m0["grid"]
-            R = float(g[-1])
-            field = "caging" if s == "caging" else s
-            if field in m0:
-                ax.imshow(m0[field], origin="lower", extent=[g[0] * 1e3, g[-1] * 1e3, g[0] * 1e3, g[-1] * 1e3],
-                          cmap=cmap, vmin=-0.5, vmax=3.5, interpolation="nearest", alpha=0.35)
-                for k in keys[1:]:
-                    mk = maps[k]
-                    if field in mk:
-                        gk = mk["grid"] * 1e3
-                        ax.contour(gk, gk, (mk[field] == 0).astype(float), levels=[0.5], colors="tab:green",
-                                   linewidths=0.6, alpha=0.7)
-                basis = "cage slice" if s != "naive" else ""
-                ax.text(0.01, 0.01, f"background: prediction ({basis or 'n/a'}) of scene 1"
-                        + (f", green lines: the other {len(keys) - 1} scene(s)" if len(keys) > 1 else ""),
-                        transform=ax.transAxes, fontsize=6.5)
-            else:
-                ax.text(0.5, 0.97, "no cage at this opening (above sigma_1):\npredictions by closing descent per trial",
-                        transform=ax.transAxes, ha="center", va="top", fontsize=7)
-            tol = float(m0["tolerance_xy"])
-            ax.add_patch(plt.Circle((0, 0), tol * 1e3, fill=False, ec="k", ls="--", lw=1.0))
-            ax.add_patch(plt.Circle((0, 0), float(m0["tolerance"]) * 1e3, fill=False, ec="k", ls=":", lw=0.8))
-        # markers: one per trial; trials at the same displacement (seeds) spread on a tiny ring
-        by_pos: dict = {}
-        for x, y, r in pts:
-            by_pos.setdefault((round(x, 6), round(y, 6)), []).append(r)
-        ring = 0.035 * max(R, max([math.hypot(x, y) for x, y, _ in pts] + [1e-3])) * 1e3
-        for (x, y), group in by_pos.items():
-            for i, r in enumerate(sorted(group, key=lambda r: r["seed"])):
-                a = 2 * math.pi * i / len(group)
-                ox, oy = (ring * math.cos(a), ring * math.sin(a)) if len(group) > 1 else (0.0, 0.0)
-                col = CLASS_COLORS[r.get("observed_class", "failure")]
-                unc = bool((r.get("prediction") or {}).get("uncertain"))
-                ax.scatter([x * 1e3 + ox], [y * 1e3 + oy], s=22, c=[col], linewidths=1.0, zorder=3,
-                           marker="D" if unc else "o", edgecolors="k" if not r.get("agree") else "none")
-        lim = 1.05 * max(R, max([math.hypot(x, y) for x, y, _ in pts] + [1e-3])) * 1e3
-        ax.set_xlim(-lim, lim)
-        ax.set_ylim(-lim, lim)
-        ax.set_aspect("equal")
-        n_agree = sum(bool(r.get("agree")) for _, _, r in pts)
-        n_succ = sum(r.get("observed") == "grasped-predicted" for _, _, r in pts)
-        n_unc = sum(bool((r.get("prediction") or {}).get("uncertain")) for _, _, r in pts)
-        ax.set_title(f"{s}: {len(pts)} trials (|dtheta| < 0.5 deg), {n_succ} reached the grasp,\n"
-                     f"prediction agrees in {n_agree}; {n_unc} uncertain (the outline's error can change them)",
-                     fontsize=8.5)
-        ax.set_xlabel("object dx (mm, effective)")
-        ax.set_ylabel("object dy (mm)")
+    for row, level in enumerate(levels):
+        for ax, s in zip(axes[row], strategies):
+            rs = [r for r in records if r.get("strategy") == s and not is_error(r) and _disturbance_key(r) == level]
+            _region_panel(ax, s, rs, maps, keys, cmap, _disturbance_label(level) if nrows > 1 else "")
     handles = [matplotlib.lines.Line2D([], [], ls="", marker="o", color=CLASS_COLORS[c], label=f"observed {c}")
                for c in OBSERVED_CLASSES]
     handles += [matplotlib.patches.Patch(color=CLASS_COLORS[c], alpha=0.35, label=f"predicted {c}")
@@ -222,6 +247,71 @@ def plot_tolerance_region(records: Sequence[dict], maps: dict, out: str | Path, 
     fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return out
+
+
+def _region_panel(ax, s: str, rs: Sequence[dict], maps: dict, keys: list, cmap, level: str) -> None:
+    """One panel of :func:`plot_tolerance_region`: strategy ``s``, the records ``rs`` of one disturbance level."""
+    pts = []
+    for r in rs:
+        d = (r.get("disturbance") or {}).get("effective_displacement")
+        if d is None or abs(d[2]) > _ROT_LIMIT:
+            continue
+        pts.append((d[0], d[1], r))
+    R = 0.0
+    if keys:
+        m0 = maps[keys[0]]
+        g = m0["grid"]
+        R = float(g[-1])
+        field = "caging" if s == "caging" else s
+        if field in m0:
+            env = _row_envelope(rs)
+            base = np.asarray(m0[field])
+            shown = base if env is None else _swept_map(base, np.asarray(g), env[0])
+            ax.imshow(shown, origin="lower", extent=[g[0] * 1e3, g[-1] * 1e3, g[0] * 1e3, g[-1] * 1e3],
+                      cmap=cmap, vmin=-0.5, vmax=3.5, interpolation="nearest", alpha=0.35)
+            for k in keys[1:]:
+                mk = maps[k]
+                if field in mk:
+                    gk = np.asarray(mk["grid"])
+                    ck = np.asarray(mk[field]) if env is None else _swept_map(np.asarray(mk[field]), gk, env[0])
+                    ax.contour(gk * 1e3, gk * 1e3, (ck == 0).astype(float), levels=[0.5], colors="tab:green",
+                               linewidths=0.6, alpha=0.7)
+            basis = "cage slice" if s != "naive" else ""
+            text = (f"background: prediction ({basis or 'n/a'}) of scene 1" if env is None
+                    else env[1].replace(" (", ",\n(", 1) + ", scene 1")
+            ax.text(0.01, 0.01, text + (f"; green lines: the other {len(keys) - 1} scene(s)" if len(keys) > 1 else ""),
+                    transform=ax.transAxes, fontsize=6.5, va="bottom")
+        else:
+            ax.text(0.5, 0.97, "no cage at this opening (above sigma_1):\npredictions by closing descent per trial",
+                    transform=ax.transAxes, ha="center", va="top", fontsize=7)
+        tol = float(m0["tolerance_xy"])
+        ax.add_patch(plt.Circle((0, 0), tol * 1e3, fill=False, ec="k", ls="--", lw=1.0))
+        ax.add_patch(plt.Circle((0, 0), float(m0["tolerance"]) * 1e3, fill=False, ec="k", ls=":", lw=0.8))
+    # markers: one per trial; trials at the same displacement (seeds) spread on a tiny ring
+    by_pos: dict = {}
+    for x, y, r in pts:
+        by_pos.setdefault((round(x, 6), round(y, 6)), []).append(r)
+    ring = 0.035 * max(R, max([math.hypot(x, y) for x, y, _ in pts] + [1e-3])) * 1e3
+    for (x, y), group in by_pos.items():
+        for i, r in enumerate(sorted(group, key=lambda r: r["seed"])):
+            a = 2 * math.pi * i / len(group)
+            ox, oy = (ring * math.cos(a), ring * math.sin(a)) if len(group) > 1 else (0.0, 0.0)
+            col = CLASS_COLORS[r.get("observed_class", "failure")]
+            unc = bool((r.get("prediction") or {}).get("uncertain"))
+            ax.scatter([x * 1e3 + ox], [y * 1e3 + oy], s=22, c=[col], linewidths=1.0, zorder=3,
+                       marker="D" if unc else "o", edgecolors="k" if not r.get("agree") else "none")
+    lim = 1.05 * max(R, max([math.hypot(x, y) for x, y, _ in pts] + [1e-3])) * 1e3
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim, lim)
+    ax.set_aspect("equal")
+    n_agree = sum(bool(r.get("agree")) for _, _, r in pts)
+    n_succ = sum(r.get("observed") == "grasped-predicted" for _, _, r in pts)
+    n_unc = sum(bool((r.get("prediction") or {}).get("uncertain")) for _, _, r in pts)
+    ax.set_title((f"{level}\n" if level else "") + f"{s}: {len(pts)} trials (|dtheta| < 0.5 deg), {n_succ} reached "
+                 f"the grasp,\nprediction agrees in {n_agree}; {n_unc} uncertain (the outline's error can change them)",
+                 fontsize=8.5)
+    ax.set_xlabel("object dx (mm, effective)")
+    ax.set_ylabel("object dy (mm)")
 
 
 def plot_confusion(records: Sequence[dict], out: str | Path, name: str = "") -> Path:

@@ -392,6 +392,21 @@ def _prediction_maps(plans: Plans) -> dict:
     DX, DY = np.meshgrid(g, g, indexing="xy")
     disp = np.c_[DX.ravel(), DY.ravel(), np.zeros(DX.size)]
     caging = predict(ext, disp, cp.report.contour, ENVELOPE_CLEARANCE)          # the predictions' finger margin
+    # no margin beside a sloped face (cell.pipeline.contact_walls.finger_margins), as in predict_outcome: the
+    # cells whose landing came from a finger within the margin only, and beside a sloped face, are looked up again
+    poses = displaced_gripper_poses(ext.pose, disp, ext.centroid)
+    F = cp.report.gripper.fingers(poses, np.full(len(poses), ext.sigma_t))              # (N, k, 2)
+    clr = cp.report.contour.signed_distance(F.reshape(-1, 2))[0].reshape(F.shape[:2])
+    near = (clr > 0.0) & (clr <= ENVELOPE_CLEARANCE)
+    cells = np.nonzero((caging == 3) & near.any(axis=1) & ~((clr <= 0.0).any(axis=1)))[0]
+    if len(cells) and plans.perception is not None:
+        m = np.full(F.shape[:2], ENVELOPE_CLEARANCE)
+        rows, fingers = np.nonzero(near[cells])
+        m[cells[rows], fingers] = finger_margins(plans.perception, F[cells[rows], fingers], ENVELOPE_CLEARANCE,
+                                                 plans.min_contact_wall)
+        clear = ~(clr[cells] <= m[cells]).any(axis=1)
+        if clear.any():
+            caging[cells[clear]] = predict(ext, disp[cells[clear]])       # the slice decides (a raster 3 stays)
     maps = {"grid": g, "caging": caging.reshape(DX.shape).astype(np.int8),
             "tolerance": ext.tolerance, "tolerance_xy": ext.tolerance_xy, "tolerance_theta": ext.tolerance_theta,
             "char_length": ext.char_length, "sigma0": cp.sigma0,
