@@ -26,7 +26,9 @@ refined again on local grids 8x and 16x finer (``brute_force_cages(relative_erro
 match is that error plus 0.05 mm for the analysis.
 
 Every persistent brute-force cage is reported with a status: ``matched``; a disagreement (``no-grasp``,
-``death-early``, ``death-off``, ``death-missed``, ``death-unexplained``, ``reference-above-bound``); or
+``death-early``, ``death-off``, ``death-missed``, ``death-unexplained``, ``reference-above-bound``);
+``reference-not-a-birth`` for a cage no grasp matches whose birth the analysis disproves (:func:`birth_certificate`:
+a checked closing path from just above the reference's birth configuration to below its birth); or
 ``unresolved`` when even the finest local grid leaves its error above 1 / depth-factor of its depth (its
 match against the analysis is still recorded in ``match_status``, at the error reached). A cage is
 ``checked`` when it is resolved and did not reach the box edge.
@@ -192,6 +194,40 @@ def match_outline(report, bf, gripper, depth_factor: float, bound=None) -> dict:
     return dict(cages=cages, analytic_only=missing)
 
 
+#: a certificate path's configurations are re-checked at this many points per segment between them
+CERT_SAMPLES = 21
+#: m: the deepest finger penetration a certificate path may show (the curve's own evaluation noise)
+CERT_PENETRATION = 1e-9
+
+
+def birth_certificate(contour, gripper, pose, sigma_b: float, tol: float, grasps) -> dict | None:
+    """Proof that no cage is born at (pose, sigma_b) within ``tol``: a closing path from (pose, sigma_b + tol)
+    that is monotone in sigma, keeps every finger out of the object (exact signed distance at
+    CERT_SAMPLES points of every straight segment between its configurations, at most CERT_PENETRATION
+    inside) and ends below sigma_b - tol. The configuration at sigma_b + tol then lies in a component of
+    that sublevel set that already holds a configuration at the lower end, so it was born below
+    sigma_b - tol: the reference's birth is a grid artefact (a closing motion finer than its cells, e.g. a
+    finger leaving the curve tangentially). The path comes from the planner's descent
+    (planner.descent.Descender) and is judged only by the re-check. None when no such path is found (the
+    start is not free, the descent does not get below sigma_b - tol, or the re-check fails)."""
+    from planner.descent import Descender
+
+    q0 = np.r_[np.asarray(pose, float), float(sigma_b) + float(tol)]
+    if float(contour.signed_distance(gripper.fingers(q0[:3], q0[3]))[0].min()) <= 0.0:
+        return None
+    res = Descender(contour, gripper, [g.grasp for g in grasps]).run(q0, record=True)
+    P = np.asarray(res.path, float)
+    if len(P) < 2 or P[-1, 3] >= sigma_b - tol or np.any(np.diff(P[:, 3]) > 0.0):
+        return None
+    t = np.linspace(0.0, 1.0, CERT_SAMPLES)
+    Q = (P[:-1, None, :] + t[None, :, None] * (P[1:, None, :] - P[:-1, None, :])).reshape(-1, 4)
+    worst = float(contour.signed_distance(gripper.fingers(Q[:, :3], Q[:, 3]).reshape(-1, 2))[0].min())
+    if worst < -CERT_PENETRATION:
+        return None
+    return dict(start_sigma=float(q0[3]), end_sigma=float(P[-1, 3]), end_status=res.status, end_label=int(res.label),
+                steps=int(len(P) - 1), worst_gap=worst)
+
+
 def _match_cage(rec: dict, e, report, bf, gripper, grasps, used: set, thr: float, pose_tol, top: float) -> None:
     """Match one brute-force cage ``e`` with a grasp and its death with the grasp's merge chain; writes
     ``status`` (and the matched grasp and the differences) into ``rec``."""
@@ -208,6 +244,9 @@ def _match_cage(rec: dict, e, report, bf, gripper, grasps, used: set, thr: float
         rec.update(status="no-grasp", grasp=None,
                    nearest_sigma0=None if near is None else near.sigma0,
                    nearest_pose=None if near is None else list(near.grasp.pose))
+        cert = birth_certificate(report.contour, gripper, e.birth_pose, e.birth_sigma, tb, grasps)
+        if cert is not None:
+            rec.update(status="reference-not-a-birth", certificate=cert)
         return
     _, pd, k = min(cands)
     g = grasps[k]
@@ -332,11 +371,13 @@ def crosscheck(path: Path, gname: str, finger_radius: float, grid: str, depth_fa
 def summary_row(r: dict) -> dict:
     cages = r.get("cages", [])
     chk = [c for c in cages if c["checked"]]
-    bad = [c for c in chk if c["status"] != "matched"]
+    bad = [c for c in chk if c["status"] not in ("matched", "reference-not-a-birth")]
+    refuted = [c for c in chk if c["status"] == "reference-not-a-birth"]
     unres = [c for c in cages if not c["resolved"]]
     return dict(outline=r["outline"], gripper=r["gripper"], status=r["status"], spans=r.get("spans"),
-                grasps=len(r.get("grasps", [])), bf=len(cages), checked=len(chk), matched=len(chk) - len(bad),
-                unmatched=bad, unresolved=unres, analytic_only=r.get("analytic_only", []),
+                grasps=len(r.get("grasps", [])), bf=len(cages), checked=len(chk),
+                matched=len(chk) - len(bad) - len(refuted), refuted=refuted, unmatched=bad, unresolved=unres,
+                analytic_only=r.get("analytic_only", []),
                 max_error_fraction=max((c["error_fraction"] for c in chk), default=None),
                 violations=r.get("bound_violations", []), t_analysis=r.get("t_analysis"),
                 t_bruteforce=r.get("t_bruteforce"))
@@ -364,6 +405,9 @@ def print_table(results: list[dict], file=sys.stdout) -> None:
                        if c.get("grasp") is not None else "no grasp"))
 
         um = "; ".join(cage(c) for c in s["unmatched"] + s["unresolved"])
+        if s["refuted"]:
+            um += ("; " if um else "") + "reference births disproved: " + ", ".join(
+                f"{_mm(c['birth_sigma'])} (path to {_mm(c['certificate']['end_sigma'])})" for c in s["refuted"])
         if s["analytic_only"]:
             um += ("; " if um else "") + "analytic-only: " + ", ".join(
                 f"s0 {_mm(a['sigma0'])} s1 {_mm(a['sigma1'])}" for a in s["analytic_only"])

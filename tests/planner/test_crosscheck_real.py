@@ -12,7 +12,10 @@ Contract, equilateral and two-finger grippers:
    that cannot be resolved is reported ``unresolved`` and fails here (it would otherwise be accepted at a
    tolerance comparable to its depth);
 2. every resolved cage is matched by an analytic grasp (sigma_0 within the birth error + 0.05 mm, the pose
-   within three cells or in the cage's component) and its death by the grasp's puncture, or by a later merge
+   within three cells or in the cage's component), or its birth is disproved (``reference-not-a-birth``: a
+   closing path from just above the reference's birth configuration, monotone in sigma and checked
+   penetration-free densely by the exact signed distance, ends below its birth); a matched cage's death is
+   matched by the grasp's puncture, or by a later merge
    of the grasp's group when every grasp merged before it is too shallow for the reference (the escape when
    the reference says it merged with the outside). The tolerance is the reference's own grid error on the
    grid the estimate comes from (see the script's docstring);
@@ -95,6 +98,11 @@ def _check(path: Path, gname: str, bruteforce: bool = True) -> None:
         end = c["death_sigma"] if c["death_sigma"] is not None else None
         tol = c["birth_tol"] + c["death_tol"]
         assert tol <= c["depth"] / DEPTH_FACTOR + 1e-12, info  # the tolerance is a small part of the depth
+        if c["status"] == "reference-not-a-birth":   # the reference's birth disproved by a checked closing path
+            cert = c["certificate"]
+            assert cert["worst_gap"] >= -1e-9 and cert["end_sigma"] < c["birth_sigma"] - c["birth_tol"], info
+            assert cert["start_sigma"] <= c["birth_sigma"] + c["birth_tol"] + 1e-12, info
+            continue
         assert c["status"] == "matched", (
             f"brute-force cage born at {c['birth_sigma'] * 1e3:.3f} mm (death {end}) not matched: "
             f"{c['status']}\n{info}")
@@ -136,3 +144,29 @@ def test_script_uses_the_reference_unpatched():
     cc = _script()
     assert not hasattr(cc, "capped_reference_error") and not hasattr(cc, "polygon_signed_distance")
     assert reference() == before
+
+
+def test_a_reference_birth_is_disproved_only_by_a_checked_closing_path_below_it():
+    # random-762, two-finger: the reference's grid sees a cage born at 27.334 +- 0.176 mm where a closing motion
+    # lets finger 2 leave the curve tangentially (its gap stays below 0.07 mm over 0.6 mm of sigma) and slides
+    # down to the grasp at 17.23 mm
+    from planner.analysis import prepare_contour
+    from planner.io import load_contour, load_gripper
+    from planner.offset import offset_contour
+
+    cc = _script()
+    g = load_gripper(ROOT / "data" / "grippers" / "two-finger.gripper.json")
+    c = prepare_contour(offset_contour(prepare_contour(load_contour(CORPUS / "random-762.contour.json")), FINGER_RADIUS))
+    pose = (-0.03108851991298149, -0.029071124297463453, 2.563077708628923)
+    cert = cc.birth_certificate(c, g, pose, 0.027333661806217515, 1.7633585129194542e-4, [])
+    assert cert is not None
+    assert cert["end_sigma"] < 0.0175 and cert["worst_gap"] >= -1e-9 and cert["steps"] > 10
+    # a true minimum cannot be disproved: from just above the grasp the closing returns to it
+    from planner import analyze
+
+    r = analyze(c, g)
+    k = min(range(len(r.grasps)), key=lambda i: r.grasps[i].sigma0)
+    gr = r.grasps[k]
+    assert cc.birth_certificate(c, g, gr.grasp.pose, gr.sigma0, 1e-4, r.grasps) is None
+    # nor a start with a finger inside the object
+    assert cc.birth_certificate(c, g, gr.grasp.pose, gr.sigma0 - 3e-3, 1e-4, []) is None
