@@ -267,6 +267,9 @@ def _region_panel(ax, s: str, rs: Sequence[dict], maps: dict, keys: list, cmap, 
             env = _row_envelope(rs)
             base = np.asarray(m0[field])
             shown = base if env is None else _swept_map(base, np.asarray(g), env[0])
+            slip = env is not None and s == "caging" and "caging_slip" in m0
+            if slip:      # a disturbed part slips past the grasp's shallow contact there (prediction.shallow_slip)
+                shown = np.where((shown == 0) & (np.asarray(m0["caging_slip"]) == 1), 1, shown).astype(np.int8)
             ax.imshow(shown, origin="lower", extent=[g[0] * 1e3, g[-1] * 1e3, g[0] * 1e3, g[-1] * 1e3],
                       cmap=cmap, vmin=-0.5, vmax=3.5, interpolation="nearest", alpha=0.35)
             for k in keys[1:]:
@@ -278,7 +281,8 @@ def _region_panel(ax, s: str, rs: Sequence[dict], maps: dict, keys: list, cmap, 
                                linewidths=0.6, alpha=0.7)
             basis = "cage slice" if s != "naive" else ""
             text = (f"background: prediction ({basis or 'n/a'}) of scene 1" if env is None
-                    else env[1].replace(" (", ",\n(", 1) + ", scene 1")
+                    else env[1].replace(" (", ",\n(", 1) + ", scene 1"
+                    + (",\nother-grasp where the shallow contact slips" if slip else ""))
             ax.text(0.01, 0.01, text + (f"; green lines: the other {len(keys) - 1} scene(s)" if len(keys) > 1 else ""),
                     transform=ax.transAxes, fontsize=6.5, va="bottom")
         else:

@@ -379,6 +379,33 @@ def disturbance_envelope(cfg, cell):
     return cell_envelope(cfg, cell)
 
 
+#: the shallow-slip map is evaluated on every _SLIP_STRIDE-th grid cell (each is a closing descent) and filled in
+_SLIP_STRIDE = 3
+
+
+def _slip_map(plans: Plans, disp: np.ndarray, shape, where: np.ndarray) -> np.ndarray | None:
+    """(shape) int8: 1 where the caging target, displaced by ``disp`` (rows of the map grid), closes more than the
+    sigma tolerance off its grasp on the slip slab (cell.pipeline.shallow_slip): there a disturbed trial is
+    predicted ``other-grasp``. Evaluated on a grid _SLIP_STRIDE times coarser, only at cells of ``where`` (bool,
+    ``shape``: the predicted region), and repeated; None without a slip slab."""
+    cp = plans.caging
+    contour = getattr(cp, "slip_contour", None)
+    if contour is None:
+        return None
+    centroid = tuple(float(v) for v in cp.report.contour.centroid)
+    n0, n1 = shape
+    idx = np.arange(n0 * n1).reshape(shape)[::_SLIP_STRIDE, ::_SLIP_STRIDE]
+    coarse = np.zeros(idx.shape, np.int8)
+    inside = where[::_SLIP_STRIDE, ::_SLIP_STRIDE]
+    for (a, b), i in np.ndenumerate(idx):
+        if not inside[a, b]:
+            continue
+        res = slip_prediction(contour, cp, disp[i], centroid, plans.sigma_tolerance)
+        coarse[a, b] = 1 if res is not None and res.off else 0
+    full = np.repeat(np.repeat(coarse, _SLIP_STRIDE, axis=0), _SLIP_STRIDE, axis=1)
+    return full[:n0, :n1].copy()
+
+
 def _prediction_maps(plans: Plans) -> dict:
     """Predicted outcome codes on a (dx, dy) grid at dtheta = 0 for the caging and direct targets (figures)."""
     from planner.target import displaced_gripper_poses, predict
@@ -411,6 +438,9 @@ def _prediction_maps(plans: Plans) -> dict:
             "tolerance": ext.tolerance, "tolerance_xy": ext.tolerance_xy, "tolerance_theta": ext.tolerance_theta,
             "char_length": ext.char_length, "sigma0": cp.sigma0,
             "sigma1": cp.sigma1 if cp.sigma1 is not None else float("nan"), "sigma_t": cp.sigma_t}
+    slip = _slip_map(plans, disp, DX.shape, maps["caging"] == 0)
+    if slip is not None:
+        maps["caging_slip"] = slip
     if plans.direct_slices is not None:
         t = plans.targets["direct"]
         poses = displaced_gripper_poses(t.pose, disp, tuple(t.report.contour.centroid))

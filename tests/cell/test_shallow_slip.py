@@ -111,3 +111,22 @@ def test_the_shaken_teddy_slips_off_its_shallow_grasp_and_random_urdfs_008_does_
                            cfg.sigma_tolerance)
     assert slip is not None and slip.off is off
     assert slip.sigma_end < plan.sigma0 + 1e-4        # the higher slab is never wider at the contacts
+
+
+@pytest.mark.parametrize("shrink, expect", [(1.5e-3, 1), (0.5e-3, 0)])
+def test_the_slip_map_marks_the_displacements_whose_closing_ends_off_the_grasp(shrink, expect):
+    from cell.experiments.predict import _slip_map
+
+    planned = circle(radius=0.04)
+    g = EquilateralGripper(0.12)
+    cp = SimpleNamespace(slip_contour=circle(radius=0.04 - shrink), report=SimpleNamespace(contour=planned, gripper=g),
+                         pose=(0.0, 0.0, 0.3), sigma_t=0.05, sigma0=_radius(planned))
+    plans = SimpleNamespace(caging=cp, sigma_tolerance=1e-3)
+    grid = np.linspace(-1e-3, 1e-3, 7)
+    DX, DY = np.meshgrid(grid, grid, indexing="xy")
+    disp = np.c_[DX.ravel(), DY.ravel(), np.zeros(DX.size)]
+    where = np.ones(DX.shape, bool)
+    where[:, :3] = False                              # outside the predicted region: not evaluated
+    m = _slip_map(plans, disp, DX.shape, where)
+    assert m.shape == DX.shape and (m[:, 3:] == expect).all() and (m[:, :3] == 0).all()
+    assert _slip_map(SimpleNamespace(caging=SimpleNamespace(slip_contour=None)), disp, DX.shape, where) is None
