@@ -178,9 +178,12 @@ def _fold_families(grasps: list[Grasp], topo, L: float):
     roots = sorted({root(k) for k in range(n)})
     new_index = {r: i for i, r in enumerate(roots)}
     sizes = {r: 0 for r in roots}
+    members: dict[int, list] = {r: list(grasps[r].members) for r in roots}
     for k in range(n):
         sizes[root(k)] += grasps[k].family_size
-    kept = [replace(grasps[r], family_size=sizes[r]) for r in roots]
+        if root(k) != k:
+            members[root(k)] += [grasps[k].grasp, *grasps[k].members]
+    kept = [replace(grasps[r], family_size=sizes[r], members=tuple(members[r])) for r in roots]
 
     def remap(x):
         return new_index[root(x)] if isinstance(x, int) and 0 <= x < n else x

@@ -19,7 +19,7 @@ import numpy as np
 
 from ._slice_kernel import component_picks, label6, relabel_count, taxicab_distance
 from .contour import Contour
-from .descent import Descender
+from .descent import Descender, report_descender
 from .grippers import Gripper
 from .topology import OUTSIDE, UNKNOWN
 from .types import CagingReport, Grasp
@@ -239,7 +239,7 @@ def cage_slice(report: CagingReport, grasp_index: int, sigma: float, *, xy_step:
     comp_ids = np.nonzero(counts[1:])[0] + 1
     sizes = counts[comp_ids]
     order = np.argsort(-sizes)
-    desc = descender if descender is not None else Descender(contour, gripper, [g.grasp for g in report.grasps])
+    desc = descender if descender is not None else report_descender(report, contour)
     runs = {}
 
     def descend(q0):
@@ -371,7 +371,7 @@ def in_cage(report: CagingReport, grasp_index: int, configs, method: str = "desc
     out = np.zeros(len(configs), bool)
     below = (configs[:, 3] < sigma1) & (configs[:, 3] > 0)
     if method == "descent":
-        desc = Descender(report.contour, report.gripper, [x.grasp for x in report.grasps])
+        desc = report_descender(report)
         F = report.gripper.fingers(configs[:, :3], configs[:, 3])
         d, _ = report.contour.signed_distance(F)
         free = np.all(d > 0, axis=1)

@@ -33,7 +33,9 @@ its multipliers, so it can be certified and added as a grasp). The kernel is com
 from __future__ import annotations
 
 import logging
+import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,7 +47,7 @@ from .types import CriticalPoint
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Descender", "DescentResult", "OUTSIDE", "UNKNOWN", "warm_up", "descend", "span_index"]
+__all__ = ["Descender", "DescentResult", "OUTSIDE", "UNKNOWN", "warm_up", "descend", "report_descender", "span_index"]
 
 OUTSIDE = -1
 UNKNOWN = -2
@@ -194,8 +196,12 @@ class Descender:
     ``length_scale``: L of the metric (default the contour size, m)."""
 
     def __init__(self, contour: Contour, gripper: Gripper, grasps: list[CriticalPoint],
-                 length_scale: float | None = None, others: list[CriticalPoint] = (), reuse: bool = False):
+                 length_scale: float | None = None, others: list[CriticalPoint] = (), reuse: bool = False,
+                 aliases: Sequence[tuple[CriticalPoint, int]] = ()):
         self.c = contour
+        # (stationary point, grasp index): a descent that stops at the point ends in that grasp (the minima a
+        # report folded into one of its grasps, Grasp.members)
+        self._aliases = list(aliases)
         # reuse: keep every descent's kernel output and reuse it after set_grasps when it is provably the same
         # (see _kernel); for the topological check, whose rounds rerun the same starts with more grasps
         self._runs: dict | None = {} if reuse else None
@@ -277,6 +283,8 @@ class Descender:
                 label = self._match(q)
                 if label == UNKNOWN:
                     label = self.family_member(q)
+                if label == UNKNOWN and self._aliases:
+                    label = self._alias(q)
         touching = {f: float(gap_s[f]) for f in range(len(gaps)) if abs(gaps[f]) < 1e-6 * self.L}
         pose, contacts = self.g.canonical_pose(q[:3], touching)
         # an infeasible start returns no multipliers (the kernel's mu is empty): none are reported
@@ -350,6 +358,23 @@ class Descender:
                                 self._sig0, self._dsig, floor)
         return bool(worst >= floor)
 
+    def _alias(self, q, tol: float = 1e-7, pose_tol: float = 0.01) -> int:
+        """The grasp index of the alias (folded member) at the stationary configuration q: its sigma within
+        ``tol`` L and its canonical pose within ``pose_tol`` L (x, y, L theta; :meth:`_match`'s) of q's, nearest
+        first; UNKNOWN else."""
+        pose, _ = self.g.canonical_pose(np.asarray(q[:3], float))
+        best, label = math.inf, UNKNOWN
+        for cp, k in self._aliases:
+            if abs(cp.sigma - q[3]) > tol * self.L:
+                continue
+            ap, _ = self.g.canonical_pose(np.asarray(cp.pose, float))
+            dth = abs((ap[2] - pose[2]) % self._period)
+            dth = min(dth, self._period - dth)
+            dist = math.sqrt((ap[0] - pose[0]) ** 2 + (ap[1] - pose[1]) ** 2 + (self.L * dth) ** 2)
+            if dist < pose_tol * self.L and dist < best:
+                best, label = dist, int(k)
+        return label
+
     def family_member(self, q, tol: float = 1e-7) -> int:
         """A known grasp at the same opening as the stationary configuration q (within ``tol`` L) joined to
         it by a free straight path at that opening (fingers sliding along parallel flat sides or an arc: one
@@ -390,6 +415,14 @@ def descend(contour: Contour, gripper: Gripper, q0, contacts: dict, grasps: list
             max_steps: int = 20000) -> DescentResult:
     """One descent from q0 (see :class:`Descender`)."""
     return Descender(contour, gripper, grasps).run(q0, contacts, max_steps=max_steps)
+
+
+def report_descender(report, contour: Contour | None = None) -> Descender:
+    """The Descender of a CagingReport's grasps (labels are indices into ``report.grasps``), the minima folded
+    into each (Grasp.members) counting as that grasp; on ``contour`` (default the report's own)."""
+    aliases = [(m, k) for k, g in enumerate(report.grasps) for m in getattr(g, "members", ())]
+    return Descender(report.contour if contour is None else contour, report.gripper,
+                     [g.grasp for g in report.grasps], aliases=aliases)
 
 
 _WARM = False

@@ -41,7 +41,7 @@ from .cage_slice import (
     in_cage,
     success_set,
 )
-from .descent import Descender
+from .descent import Descender, report_descender
 from .topology import OUTSIDE, UNKNOWN
 from .types import CagingReport, Grasp
 
@@ -259,7 +259,7 @@ def plan_target(report: CagingReport, grasp_index: int = 0, *, margin: float = 0
     seen = _SearchStats()
     local = False
     # one descender for every slice of this search (the same contour, gripper and grasps each time)
-    desc = Descender(contour, gripper, [x.grasp for x in report.grasps])
+    desc = report_descender(report, contour)
     tm = margin if tolerance_margin is None else float(tolerance_margin)
     clear = {"gaps": desc.point_gaps, "min_clearance": tm}
     cands = _slice_candidates(report, grasp_index, sigmas, margin, candidates_per_sigma, Lc, dirs, centroid, seen,
@@ -428,7 +428,7 @@ def _check_neighbourhood(report: CagingReport, grasp_index: int, top: float) -> 
     F = gripper.fingers(np.repeat(pose[None], len(sig), axis=0), sig)
     if contour.signed_distance(F.reshape(-1, 2))[0].min() < -1e-6 * contour.size:
         return
-    res = Descender(contour, gripper, [x.grasp for x in report.grasps]).run(np.r_[pose, sig[-1]], {}, record=False)
+    res = report_descender(report, contour).run(np.r_[pose, sig[-1]], {}, record=False)
     if res.label == UNKNOWN:
         return
     ok = success_set(report, grasp_index, float(sig[-1])) | {grasp_index}
@@ -488,7 +488,7 @@ def naive_tolerance(report: CagingReport, grasp_index: int, *, char_length: floa
     sig = 0.5 * (g.sigma0 + g.death_sigma)
     # only marched (no in_cage): the components the marches meet are examined (see cage_slice's defer)
     if descender is None:
-        descender = Descender(report.contour, report.gripper, [x.grasp for x in report.grasps])
+        descender = report_descender(report)
     sl = cage_slice(report, grasp_index, sig, xy_step=xy_step, descender=descender, defer=True)
     dirs = _directions()
     clear = {"gaps": descender.point_gaps, "min_clearance": float(tolerance_margin)}

@@ -108,6 +108,9 @@ class Grasp:
         object). An uncertified grasp is never used for a target; ``uncertified_reason`` says why.
     found_by_descent: the grasp was found by a descent of the topological check (a minimum the
         enumeration of critical points missed), certified by its positive multipliers.
+    members: the grasp critical points folded into this one (a continuous family's other members, or minima
+        whose cage joins this grasp's within 1e-6 L of their own sigma_0: ripples of a perceived outline); a
+        closing descent that stops at one of them ends in this grasp (planner.descent.report_descender).
     """
 
     grasp: CriticalPoint
@@ -119,6 +122,7 @@ class Grasp:
     certified: bool = True
     uncertified_reason: str | None = None
     found_by_descent: bool = False
+    members: tuple = ()
 
     @property
     def persistence(self) -> float:

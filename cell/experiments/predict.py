@@ -161,8 +161,8 @@ def predict_outcome(plans: Plans, strategy: str, d_eff, env=None, outline_error:
     ``uncertain`` (with ``uncertain_reasons``) when that error can change it: a finger passes within it of
     the perceived outline (``-e < clearance < max(e, the envelope's finger margin)``), or the outcome of the
     displacement (and envelope) grown by a disc of radius e, with the raw finger test, differs."""
+    from planner.descent import report_descender
     from planner.target import OUTCOME_NAMES, displaced_gripper_poses, predict
-    from planner.topology import descend
 
     target = plans.targets[strategy]
     report, k = target.report, target.grasp_index
@@ -178,7 +178,7 @@ def predict_outcome(plans: Plans, strategy: str, d_eff, env=None, outline_error:
     if lands:
         code_d, label = 3, None
     else:
-        res = descend(contour, gripper, np.r_[pose, target.sigma_t], {}, [gr.grasp for gr in report.grasps])
+        res = report_descender(report).run(np.r_[pose, target.sigma_t], {})
         label = int(res.label)
         code_d = 0 if label == k else (1 if label >= 0 else 2)
     s1 = target.sigma1 if target.sigma1 is not None else gripper.sigma_max
@@ -278,15 +278,15 @@ def _envelope_prediction(plans: Plans, strategy: str, d_eff, env, basis: str,
     PREDICTED only if every axis gives it); success_fraction: the fraction of axes that give PREDICTED;
     axes_disagree: the axes (or, for descents, the extreme points) disagree. ``margin`` (m): the finger
     clearance a point needs to count as clear (ENVELOPE_CLEARANCE; 0: the raw test)."""
+    from planner.descent import report_descender
     from planner.target import displaced_gripper_poses, predict
-    from planner.topology import descend
 
     target = plans.targets[strategy]
     report, k = target.report, target.grasp_index
     contour, gripper = report.contour, report.gripper
     centroid = tuple(float(v) for v in contour.centroid)
     d0 = np.asarray(d_eff, float)
-    grasps = [gr.grasp for gr in report.grasps]
+    desc = report_descender(report)
 
     def displaced(offs):
         D = np.repeat(d0[None, :], len(offs), 0)
@@ -310,7 +310,7 @@ def _envelope_prediction(plans: Plans, strategy: str, d_eff, env, basis: str,
         if descents:
             codes = np.full(len(D), 3, dtype=np.int64)
             for i in np.flatnonzero(clr > 0):
-                lab = int(descend(contour, gripper, np.r_[poses[i], target.sigma_t], {}, grasps).label)
+                lab = int(desc.run(np.r_[poses[i], target.sigma_t], {}, record=False).label)
                 codes[i] = 0 if lab == k else (1 if lab >= 0 else 2)
             return codes
         if strategy == "caging":

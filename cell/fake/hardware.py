@@ -36,7 +36,7 @@ from cell.core.gripper_params import GripperParams
 from cell.core.interfaces import CellHardware, FingerContact, JointState
 from planner import analyze
 from planner.contour import Contour
-from planner.descent import Descender
+from planner.descent import report_descender
 from planner.offset import offset_contour
 
 __all__ = ["FakeCamera", "FakeArm", "FakeGripper", "FakeClock", "FakeTruth", "FakeCell"]
@@ -297,7 +297,7 @@ class FakeCell:
         if self._report is None:
             self._report = analyze(self._grown, self.gripper.planner)
         q0 = np.r_[self._relative_config(), sigma_start]
-        res = Descender(self._grown, self.gripper.planner, [g.grasp for g in self._report.grasps]).run(q0, {})
+        res = report_descender(self._report, self._grown).run(q0, {})
         if res.label < 0 or not res.contacts:
             log.info("fake closing found no grasp (label %d): the fingers close on nothing", res.label)
             return -math.inf, {}

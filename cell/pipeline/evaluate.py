@@ -95,8 +95,8 @@ def _drain_of(report, pose, sigma: float) -> tuple[int, float]:
     opening raised in 0.25 mm steps (at most 2 mm); when that clears nothing (a parallel jaw's finger pair does
     not move with sigma), the nearest free configuration (:func:`_nearest_free`), at most DRAIN_MAX_MOVE away."""
     from planner.cage_slice import characteristic_length
-    from planner.descent import UNKNOWN, Descender
-    desc = Descender(report.contour, report.gripper, [g.grasp for g in report.grasps])
+    from planner.descent import UNKNOWN, report_descender
+    desc = report_descender(report)
     for k in range(9):
         q = np.array([pose[0], pose[1], pose[2], sigma + 2.5e-4 * k])
         gaps, _ = desc.signed_gaps(q)

@@ -25,7 +25,7 @@ from cell.pipeline.execute import ClosingLog, MotionPlan, approach, close_grippe
 from cell.pipeline.motion import IKError, TrajectoryError
 from cell.pipeline.perception import PerceptionError
 from cell.pipeline.plan import PerceptionState, PickPlan, PlanError, perceive_object, plan_pick
-from planner.descent import descend
+from planner.descent import report_descender
 
 log = logging.getLogger(__name__)
 
@@ -193,8 +193,7 @@ def _predict(plan: PickPlan, displacement, per, config: PickConfig) -> str | Non
         if np.any(clr <= margins):
             code = 3                                            # FINGER_ON_OBJECT
         elif code == 3:     # the slice's raster cell touches the part where the exact test finds the fingers clear
-            res = descend(plan.report.contour, plan.report.gripper, np.r_[pose, ext.sigma_t], {},
-                          [g.grasp for g in plan.report.grasps])
+            res = report_descender(plan.report).run(np.r_[pose, ext.sigma_t], {}, record=False)
             code = 0 if int(res.label) in plan.accepted else (1 if res.label >= 0 else 2)
         return getattr(mod, "OUTCOME_NAMES", {}).get(code, str(code))
     except Exception as exc:  # a prediction is informative only

@@ -127,3 +127,29 @@ def test_grasps_satisfy_equilibrium_and_contacts_on_curve():
                 free = [k for k in range(gripper.n_fingers) if k not in cp.fingers]
                 if free:
                     assert r.contour.signed_distance(F[free])[0].min() > 0
+
+
+def test_a_closing_that_stops_at_a_folded_ripple_minimum_ends_in_the_grasp_it_was_folded_into():
+    # the grown slab outline random_urdfs/002 gave in a shaken pick (configs/parts.toml): a three-finger minimum
+    # at 36.7545 mm whose cage joins grasp 4's (36.7297 mm, 7.4 mm away along a nearly flat valley) 74 nm above
+    # it is folded into grasp 4; the evaluation's closing descent from the measured grasp stopped there
+    from pathlib import Path
+
+    import numpy as np
+
+    from planner import analyze
+    from planner.descent import UNKNOWN, Descender, report_descender
+    from planner.grippers import EquilateralGripper
+    from planner.io import load_contour
+
+    c = load_contour(Path(__file__).parent / "data" / "perceived-random-002-grown.contour.json")
+    r = analyze(c, EquilateralGripper(0.12))
+    folded = [(k, m) for k, g in enumerate(r.grasps) for m in g.members if abs(m.sigma - 0.0367545) < 1e-6]
+    assert len(folded) == 1
+    k, m = folded[0]
+    assert r.grasps[k].sigma0 < m.sigma and m.index == 0 and m.is_equilibrium
+    q = np.array([0.5581574685470789, -0.006208512537266683, -0.8672522071974867, 0.03710627091545924])
+    plain = Descender(r.contour, r.gripper, [g.grasp for g in r.grasps]).run(q, {}, record=False)
+    assert plain.label == UNKNOWN and plain.status == "minimum" and abs(plain.sigma - m.sigma) < 1e-8
+    res = report_descender(r).run(q, {}, record=False)
+    assert res.label == k and res.status == "minimum"
