@@ -107,12 +107,16 @@ PART_MARGIN = 0.0001
 #: the fingertip height chosen for a 3-D part: this fraction of its perceived height (at least
 #: PickConfig.fingertip_height); the slab above it is the outline planned on
 PART_OUTLINE_FRACTION = 0.3
-#: m: the finger clearance every prediction asks for (planner.target's default target margin, which its
-#: tolerance counts too): a finger passing closer to the perceived outline on the way down is predicted to land
-#: on the part. It covers the descent's planned path deviation (0.2 mm), the opening's 0.2 mm tolerance before
-#: the descent and the arm's tracking: on the prism experiments every finger planned within 0.3 mm of the
-#: perceived pear touched it (14 of 14), none planned 0.3-0.5 mm away (0 of 2)
-PREDICTION_FINGER_MARGIN = 5e-4
+#: m: the finger clearance every prediction asks for: a finger passing closer to the perceived outline on the
+#: way down (beside a wall; cell.pipeline.contact_walls.finger_margins) is predicted to land on the part. The
+#: measured landing threshold of the cell's descent (path deviation up to 0.2 mm, opening within 0.2 mm): on the
+#: prism experiments every finger planned within 0.3 mm of the perceived pear touched it (14 of 14), none planned
+#: 0.3-0.5 mm away (0 of 2); on the library parts, without shake, every finger planned inside a wall's outline
+#: touched (14 of 14), none of those planned 0.27-0.54 mm beside one did (0 of 5); shaken, fingers planned 0.02,
+#: 0.23 and 0.25 mm from a wall's outline at the envelope's worst point touched, 0.39 and 0.50 mm did not (and 0.14,
+#: 0.18 mm did not either). planner.target's own target margin (0.5 mm, which its tolerance counts) is a
+#: safety margin above it: a displacement inside the tolerance is predicted clear with 0.2 mm to spare.
+PREDICTION_FINGER_MARGIN = 3e-4
 #: the other fractions of a 3-D part's height tried, in this order, when the grasp chosen on the default slab
 #: has a shallow contact (PickConfig.min_contact_wall). Only higher slabs: fingertips at 12 % or 20 % of the
 #: height picked 9-11 of 19 library parts against 13 at 30 %, and the teddy's slab at 20 % (every contact on a
