@@ -1,39 +1,33 @@
-import logging, numpy as np
-import planner.bruteforce_refine as R
+"""random-123, equilateral: the reference of random123_reference.py, printing the records of every fine sweep its
+refinement runs (why the death refinement "did not find the cage")."""
 
-orig = R.sweep
+import logging
+import sys
+from pathlib import Path
+
+import planner.bruteforce_refine as refine
+
+sys.path.insert(0, str(Path(__file__).parent))
+import random123_reference  # noqa: E402
+
+_sweep = refine.sweep
 
 
-def sw(sub, *a, **k):
-    out = orig(sub, *a, **k)
-    if sub.sigma_layers > 0 and sub.sigma_min > 0.03:
-        print(
-            "fine sweep: sigma %.3f..%.3f step %.3f mm, cells %.2e, thr %.3f mm"
-            % (
-                sub.sigma_min * 1e3,
-                (sub.sigma_min + sub.sigma_step * (sub.sigma_layers - 1)) * 1e3,
-                sub.sigma_step * 1e3,
-                sub.nx * sub.ny * sub.theta_steps * sub.sigma_layers,
-                out["thr"] * 1e3,
-            )
-        )
+def _logged_sweep(sub, *args, **kwargs):
+    out = _sweep(sub, *args, **kwargs)
+    if sub.sigma_min > 0.03:
+        top = sub.sigma_min + sub.sigma_step * (sub.sigma_layers - 1)
+        cells = sub.nx * sub.ny * sub.theta_steps * sub.sigma_layers
+        print(f"fine sweep: sigma {sub.sigma_min * 1e3:.3f}..{top * 1e3:.3f} step {sub.sigma_step * 1e3:.3f} mm, "
+              f"cells {cells:.2e}, thr {out['thr'] * 1e3:.3f} mm")
         for r in out["records"]:
-            print(
-                "   rec birth %.3f death %s vanished %s boundary %s merged %s"
-                % (
-                    r["birth_sigma"] * 1e3,
-                    None if r["death_sigma"] is None else "%.3f" % (r["death_sigma"] * 1e3),
-                    r["vanished"],
-                    r["boundary_death"],
-                    r.get("merged_with"),
-                )
-            )
+            death = None if r["death_sigma"] is None else f"{r['death_sigma'] * 1e3:.3f}"
+            print(f"   rec birth {r['birth_sigma'] * 1e3:.3f} death {death} vanished {r['vanished']} "
+                  f"boundary {r['boundary_death']} merged {r.get('merged_with')}")
     return out
 
 
-R.sweep = sw
-exec(
-    open("benchmarks/probes/random123_reference.py")
-    .read()
-    .replace("logging.basicConfig(level=logging.INFO", "logging.basicConfig(level=logging.WARNING")
-)
+refine.sweep = _logged_sweep
+
+if __name__ == "__main__":
+    random123_reference.main(logging.WARNING)
