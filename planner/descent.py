@@ -33,7 +33,6 @@ its multipliers, so it can be certified and added as a grasp). The kernel is com
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -199,9 +198,6 @@ class Descender:
                  length_scale: float | None = None, others: list[CriticalPoint] = (), reuse: bool = False,
                  aliases: Sequence[tuple[CriticalPoint, int]] = ()):
         self.c = contour
-        # (stationary point, grasp index): a descent that stops at the point ends in that grasp (the minima a
-        # report folded into one of its grasps, Grasp.members)
-        self._aliases = list(aliases)
         # reuse: keep every descent's kernel output and reuse it after set_grasps when it is provably the same
         # (see _kernel); for the topological check, whose rounds rerun the same starts with more grasps
         self._runs: dict | None = {} if reuse else None
@@ -218,6 +214,10 @@ class Descender:
         self._table, self._sig0, self._dsig = _finger_table(gripper, 2.0 * max(gripper.sigma_max, contour.size))
         self._period = float(gripper.symmetry_period)
         self.set_grasps(grasps, others)
+        # aliases (stationary point, grasp index): a descent that stops at the point ends in that grasp (the minima
+        # a report folded into one of its grasps, Grasp.members); canonical rows as the grasps'
+        self._alias_q = np.array([self._canon_row(cp) for cp, _ in aliases], float).reshape(-1, 4)
+        self._alias_k = np.array([int(k) for _, k in aliases], np.int64)
 
     def set_grasps(self, grasps: list[CriticalPoint], others: list[CriticalPoint] = ()) -> None:
         """Replace the known grasps (e.g. after a descent found a new one). ``others``: the other critical
@@ -258,13 +258,16 @@ class Descender:
         (x, y, L theta, 4 sigma)), or UNKNOWN."""
         if not len(self.grasps):
             return UNKNOWN
-        pose, _ = self.g.canonical_pose(np.asarray(q[:3], float))
-        dth = np.abs((pose[2] % self._period) - self._gq[:, 2])
-        dth = np.minimum(dth, self._period - dth)
-        dist = np.sqrt((pose[0] - self._gq[:, 0]) ** 2 + (pose[1] - self._gq[:, 1]) ** 2
-                       + (self.L * dth) ** 2 + (4 * (q[3] - self._gq[:, 3])) ** 2)
+        dist = np.sqrt(self._pose_distance2(q, self._gq) + (4 * (q[3] - self._gq[:, 3])) ** 2)
         k = int(np.argmin(dist))
         return k if dist[k] < min(tol * self.L, 4 * self._radius[k]) else UNKNOWN
+
+    def _pose_distance2(self, q, rows: np.ndarray) -> np.ndarray:
+        """Squared distance (m^2) in (x, y, L theta) of q's canonical pose to each canonical row (m, 4)."""
+        pose, _ = self.g.canonical_pose(np.asarray(q[:3], float))
+        dth = np.abs((pose[2] % self._period) - rows[:, 2])
+        dth = np.minimum(dth, self._period - dth)
+        return (pose[0] - rows[:, 0]) ** 2 + (pose[1] - rows[:, 1]) ** 2 + (self.L * dth) ** 2
 
     # ------------------------------------------------------------------ descent
     def run(self, q0, active0=None, max_steps: int = 20000, record: bool = True) -> DescentResult:
@@ -283,7 +286,7 @@ class Descender:
                 label = self._match(q)
                 if label == UNKNOWN:
                     label = self.family_member(q)
-                if label == UNKNOWN and self._aliases:
+                if label == UNKNOWN and len(self._alias_k):
                     label = self._alias(q)
         touching = {f: float(gap_s[f]) for f in range(len(gaps)) if abs(gaps[f]) < 1e-6 * self.L}
         pose, contacts = self.g.canonical_pose(q[:3], touching)
@@ -362,18 +365,10 @@ class Descender:
         """The grasp index of the alias (folded member) at the stationary configuration q: its sigma within
         ``tol`` L and its canonical pose within ``pose_tol`` L (x, y, L theta; :meth:`_match`'s) of q's, nearest
         first; UNKNOWN else."""
-        pose, _ = self.g.canonical_pose(np.asarray(q[:3], float))
-        best, label = math.inf, UNKNOWN
-        for cp, k in self._aliases:
-            if abs(cp.sigma - q[3]) > tol * self.L:
-                continue
-            ap, _ = self.g.canonical_pose(np.asarray(cp.pose, float))
-            dth = abs((ap[2] - pose[2]) % self._period)
-            dth = min(dth, self._period - dth)
-            dist = math.sqrt((ap[0] - pose[0]) ** 2 + (ap[1] - pose[1]) ** 2 + (self.L * dth) ** 2)
-            if dist < pose_tol * self.L and dist < best:
-                best, label = dist, int(k)
-        return label
+        dist = np.sqrt(self._pose_distance2(q, self._alias_q))
+        dist[np.abs(self._alias_q[:, 3] - q[3]) > tol * self.L] = np.inf
+        a = int(np.argmin(dist))
+        return int(self._alias_k[a]) if dist[a] < pose_tol * self.L else UNKNOWN
 
     def family_member(self, q, tol: float = 1e-7) -> int:
         """A known grasp at the same opening as the stationary configuration q (within ``tol`` L) joined to

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 
 from cell.experiments.spec import TrialSpec
-from cell.pipeline.contact_walls import finger_margins
-from cell.pipeline.shallow_slip import slip_prediction, slip_reason
+from cell.pipeline.contact_walls import fingers_land
+from cell.pipeline.shallow_slip import slip_descender, slip_prediction, slip_reason
 from cell.sim.disturbance import (
     ENVELOPE_CLEARANCE,
     cell_envelope,
@@ -174,7 +174,7 @@ def predict_outcome(plans: Plans, strategy: str, d_eff, env=None, outline_error:
     clr = float(clr_f.min())
     # a finger within the prediction's finger margin lands on the part (no margin beside a sloped face:
     # cell.pipeline.contact_walls.finger_margins)
-    lands = bool(np.any(clr_f <= finger_margins(plans.perception, F, ENVELOPE_CLEARANCE, plans.min_contact_wall)))
+    lands = bool(fingers_land(plans.perception, F, clr_f, ENVELOPE_CLEARANCE, plans.min_contact_wall))
     if lands:
         code_d, label = 3, None
     else:
@@ -397,10 +397,11 @@ def _slip_map(plans: Plans, disp: np.ndarray, shape, where: np.ndarray) -> np.nd
     idx = np.arange(n0 * n1).reshape(shape)[::_SLIP_STRIDE, ::_SLIP_STRIDE]
     coarse = np.zeros(idx.shape, np.int8)
     inside = where[::_SLIP_STRIDE, ::_SLIP_STRIDE]
+    desc = slip_descender(contour, cp.report.gripper)
     for (a, b), i in np.ndenumerate(idx):
         if not inside[a, b]:
             continue
-        res = slip_prediction(contour, cp, disp[i], centroid, plans.sigma_tolerance)
+        res = slip_prediction(contour, cp, disp[i], centroid, plans.sigma_tolerance, desc)
         coarse[a, b] = 1 if res is not None and res.off else 0
     full = np.repeat(np.repeat(coarse, _SLIP_STRIDE, axis=0), _SLIP_STRIDE, axis=1)
     return full[:n0, :n1].copy()
@@ -418,22 +419,13 @@ def _prediction_maps(plans: Plans) -> dict:
     g = np.linspace(-R, R, 121)
     DX, DY = np.meshgrid(g, g, indexing="xy")
     disp = np.c_[DX.ravel(), DY.ravel(), np.zeros(DX.size)]
-    caging = predict(ext, disp, cp.report.contour, ENVELOPE_CLEARANCE)          # the predictions' finger margin
-    # no margin beside a sloped face (cell.pipeline.contact_walls.finger_margins), as in predict_outcome: the
-    # cells whose landing came from a finger within the margin only, and beside a sloped face, are looked up again
+    caging = predict(ext, disp)
+    # a finger landing on the part by the predictions' own test (predict_outcome's: the finger margin, none beside
+    # a sloped face); elsewhere the slice decides (a raster cell touching the part stays a landing)
     poses = displaced_gripper_poses(ext.pose, disp, ext.centroid)
     F = cp.report.gripper.fingers(poses, np.full(len(poses), ext.sigma_t))              # (N, k, 2)
     clr = cp.report.contour.signed_distance(F.reshape(-1, 2))[0].reshape(F.shape[:2])
-    near = (clr > 0.0) & (clr <= ENVELOPE_CLEARANCE)
-    cells = np.nonzero((caging == 3) & near.any(axis=1) & ~((clr <= 0.0).any(axis=1)))[0]
-    if len(cells) and plans.perception is not None:
-        m = np.full(F.shape[:2], ENVELOPE_CLEARANCE)
-        rows, fingers = np.nonzero(near[cells])
-        m[cells[rows], fingers] = finger_margins(plans.perception, F[cells[rows], fingers], ENVELOPE_CLEARANCE,
-                                                 plans.min_contact_wall)
-        clear = ~(clr[cells] <= m[cells]).any(axis=1)
-        if clear.any():
-            caging[cells[clear]] = predict(ext, disp[cells[clear]])       # the slice decides (a raster 3 stays)
+    caging[fingers_land(plans.perception, F, clr, ENVELOPE_CLEARANCE, plans.min_contact_wall)] = 3
     maps = {"grid": g, "caging": caging.reshape(DX.shape).astype(np.int8),
             "tolerance": ext.tolerance, "tolerance_xy": ext.tolerance_xy, "tolerance_theta": ext.tolerance_theta,
             "char_length": ext.char_length, "sigma0": cp.sigma0,

@@ -23,8 +23,8 @@ import numpy as np
 from cell.pipeline.perception import Perception
 from planner.types import CagingReport, Grasp
 
-__all__ = ["contact_points", "contact_walls", "finger_margins", "grasp_contact_walls", "shallow_contact_reasons",
-           "WALL_RADIUS"]
+__all__ = ["contact_points", "contact_walls", "finger_margins", "fingers_land", "grasp_contact_walls",
+           "shallow_contact_reasons", "WALL_RADIUS"]
 
 #: outline points within this distance (m) of a contact count for its wall (3 pixels at the shipped camera's
 #: 0.5 mm footprint: the boundary pixels the contact's neighbourhood spans)
@@ -92,3 +92,17 @@ def finger_margins(per: Perception | None, fingers, margin: float, min_wall: flo
         return out
     out[np.asarray(w < min_wall)] = 0.0           # NaN (no outline point near) compares False: the margin
     return out
+
+
+def fingers_land(per: Perception | None, fingers, clearance, margin: float, min_wall: float) -> np.ndarray:
+    """(...) bool: whether a finger of each configuration lands on the part as it comes down. ``fingers``
+    (..., k, 2): finger centres (table frame, m); ``clearance`` (..., k): their signed distances (m) to the
+    perceived finger contour. A finger lands within its :func:`finger_margins` (``margin`` beside a wall, 0
+    beside a sloped face); the walls are looked up only for the fingers 0 < clearance <= margin."""
+    F = np.asarray(fingers, dtype=float)
+    c = np.asarray(clearance, dtype=float)
+    hit = c <= 0.0
+    near = (c > 0.0) & (c <= margin)
+    if near.any():
+        hit[near] = c[near] <= finger_margins(per, F[near], margin, min_wall)
+    return hit.any(axis=-1)

@@ -19,7 +19,7 @@ from cell.core.frames import planar_apply, planar_compose, planar_inverse, plana
 from cell.core.gripper_params import GripperParams
 from cell.core.interfaces import CellHardware
 from cell.core.util import report_jsonable
-from cell.pipeline.contact_walls import finger_margins
+from cell.pipeline.contact_walls import fingers_land
 from cell.pipeline.evaluate import GraspEvaluation, LiftCheck, classify, evaluate_grasp, lift_object
 from cell.pipeline.execute import ClosingLog, MotionPlan, approach, close_gripper, plan_motion
 from cell.pipeline.motion import IKError, TrajectoryError
@@ -189,8 +189,7 @@ def _predict(plan: PickPlan, displacement, per, config: PickConfig) -> str | Non
         pose = mod.displaced_gripper_poses(ext.pose, [list(displacement)], ext.centroid)[0]
         F = plan.report.gripper.fingers(pose, ext.sigma_t)
         clr = plan.report.contour.signed_distance(F)[0]
-        margins = finger_margins(per, F, PREDICTION_FINGER_MARGIN, config.min_contact_wall)
-        if np.any(clr <= margins):
+        if fingers_land(per, F, clr, PREDICTION_FINGER_MARGIN, config.min_contact_wall):
             code = 3                                            # FINGER_ON_OBJECT
         elif code == 3:     # the slice's raster cell touches the part where the exact test finds the fingers clear
             res = report_descender(plan.report).run(np.r_[pose, ext.sigma_t], {}, record=False)

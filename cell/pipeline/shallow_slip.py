@@ -27,7 +27,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SlipClosing", "slip_closing", "slip_contour", "slip_prediction", "slip_reason"]
+__all__ = ["SlipClosing", "slip_closing", "slip_contour", "slip_descender", "slip_prediction", "slip_reason"]
 
 
 def slip_contour(perceive_at, perception, config):
@@ -61,24 +61,32 @@ class SlipClosing:
         return {"sigma_end_mm": self.sigma_end * 1e3, "sigma0_mm": self.sigma0 * 1e3, "off_grasp": self.off}
 
 
-def slip_closing(contour, gripper, pose, sigma_t: float, sigma0: float, sigma_tolerance: float) -> SlipClosing | None:
-    """The closing descent (planner.topology.descend) from gripper ``pose`` (x, y, theta) at ``sigma_t`` on the
-    slip slab's finger ``contour``, to its own stationary point (no known grasps: the slab's minimum is not
-    snapped to the planned slab's grasp); None when it cannot start (a finger already inside that slab) or
-    ends outside the part."""
-    from planner.topology import descend
+def slip_descender(contour, gripper):
+    """The Descender of the slip slab's finger ``contour`` without known grasps (its own stationary points: the
+    slab's minimum is not snapped to the planned slab's grasp); one serves every :func:`slip_closing` on it."""
+    from planner.descent import Descender
 
+    return Descender(contour, gripper, [])
+
+
+def slip_closing(contour, gripper, pose, sigma_t: float, sigma0: float, sigma_tolerance: float,
+                 descender=None) -> SlipClosing | None:
+    """The closing descent from gripper ``pose`` (x, y, theta) at ``sigma_t`` on the slip slab's finger
+    ``contour`` (``descender``: its :func:`slip_descender`, made here when not given), to its own stationary
+    point; None when it cannot start (a finger already inside that slab) or ends outside the part."""
     pose = np.asarray(pose, float)
     if float(contour.signed_distance(gripper.fingers(pose, float(sigma_t)))[0].min()) < 0.0:
         return None
-    res = descend(contour, gripper, np.r_[pose, float(sigma_t)], {}, [])
+    desc = descender if descender is not None else slip_descender(contour, gripper)
+    res = desc.run(np.r_[pose, float(sigma_t)], {}, record=False)
     if res.status in ("infeasible-start", "outside"):
         return None
     s = float(res.sigma)
     return SlipClosing(s, float(sigma0), bool(abs(s - sigma0) > sigma_tolerance))
 
 
-def slip_prediction(contour, target, displacement, centroid, sigma_tolerance: float) -> SlipClosing | None:
+def slip_prediction(contour, target, displacement, centroid, sigma_tolerance: float,
+                    descender=None) -> SlipClosing | None:
     """:func:`slip_closing` from a PickPlan ``target``'s pose (opened to its sigma_t) displaced by ``displacement``
     (dx, dy, dtheta; m, m, rad, the object turned about ``centroid`` then shifted, planner.target's convention)
     on the slip slab's finger ``contour``; None without a slip contour."""
@@ -87,7 +95,8 @@ def slip_prediction(contour, target, displacement, centroid, sigma_tolerance: fl
     from planner.target import displaced_gripper_poses
 
     pose = displaced_gripper_poses(target.pose, [list(displacement)], tuple(float(v) for v in centroid))[0]
-    return slip_closing(contour, target.report.gripper, pose, target.sigma_t, target.sigma0, sigma_tolerance)
+    return slip_closing(contour, target.report.gripper, pose, target.sigma_t, target.sigma0, sigma_tolerance,
+                        descender)
 
 
 def slip_reason(slip: SlipClosing, wall: float) -> str:

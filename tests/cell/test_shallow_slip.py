@@ -2,7 +2,6 @@
 above a shallow contact, its use by plan_pick, and the rendered teddy and random_urdfs/008 it was measured on."""
 from __future__ import annotations
 
-import dataclasses
 from types import SimpleNamespace
 
 import numpy as np
@@ -11,10 +10,11 @@ import pytest
 from cell.core.config import PickConfig
 from cell.core.gripper_params import GripperParams
 from cell.pipeline import plan as plan_mod
-from cell.pipeline.plan import PerceptionState, plan_pick
+from cell.pipeline.plan import plan_pick
 from cell.pipeline.shallow_slip import slip_closing, slip_reason
 from planner.grippers import EquilateralGripper
 from planner.shapes import circle
+from tests.cell.test_contact_walls import _Plan, _state  # the same fake plan and perception state
 
 
 def _radius(contour) -> float:
@@ -45,16 +45,6 @@ def test_a_start_with_a_finger_inside_the_slab_gives_no_slip_answer():
 
 
 # ------------------------------------------------------------------------------------ plan_pick keeps the slab
-@dataclasses.dataclass(frozen=True)
-class _Plan:
-    grasp_index: int
-    shallow: tuple
-    contact_walls: tuple
-    perception: object = None
-    outline_heights: tuple = ()
-    slip_contour: object = None
-
-
 def _fake(monkeypatch, shallow: bool):
     asked = []
 
@@ -68,11 +58,6 @@ def _fake(monkeypatch, shallow: bool):
     monkeypatch.setattr(plan_mod, "_perceive_frame", perceive)
     monkeypatch.setattr(plan_mod, "plan_on", plan_on)
     return asked
-
-
-def _state(h=0.018):
-    return PerceptionState(SimpleNamespace(outline_height=h, height=0.06), frame=object(), true_pose=None,
-                           wall_s=0.0, calibration=object())
 
 
 def test_a_shallow_grasp_carries_the_finger_contour_of_the_slab_min_contact_wall_higher(monkeypatch):
