@@ -8,13 +8,13 @@ and duplicates merged. Curve parameters in [0, n); states and tangents as in
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ._plist_kernel import overlapping_triples
+from ._stratum3_kernel import real_roots_unit
 from .contour import Contour
 from .grippers import Gripper
 from .stratum3_equations import RES_TOL, Equations, check_inputs, illinois, wrap
@@ -27,6 +27,7 @@ DEFAULT_SAMPLES_PER_SPAN = 8
 
 _ROOT_WINDOW = 1e-7        # slack on local span parameters before polishing (duplicates are merged)
 _IMAG_TOL = 1e-6           # |Im| of a polynomial root still taken as real (Newton decides)
+_EDGE_SLACK = 1e-10        # extra slack of the root window against rounding at its edges
 _DEDUP_TOL = 1e-8          # curve parameter: PLIST points closer than this are one point
 _TANGENT_TOL = 1e-7        # |tangent component| across a slice plane below this: a touch, not a crossing
 _GENERIC_SAMPLES = 32      # samples per span for the generic root finder
@@ -34,56 +35,15 @@ _GENERIC_SAMPLES = 32      # samples per span for the generic root finder
 
 # ====================================================================== polynomial roots
 def _real_roots_unit(coef: np.ndarray, window: float = _ROOT_WINDOW) -> tuple[np.ndarray, np.ndarray]:
-    """Real roots in [-window, 1 + window] of polynomials with ascending coefficients ``coef`` (m, d+1),
-    d <= 4. Returns (row index, root) arrays. Rows with no sign change of the Bernstein coefficients on
-    [0, 1] are skipped; the rest by batched companion-matrix eigenvalues of their effective degree."""
-    coef = np.asarray(coef, dtype=float)
-    m, d1 = coef.shape
-    deg_max = d1 - 1
-    if m == 0:
+    """Real roots in [-window, 1 + window] (widened by _EDGE_SLACK, so that a root on the window's edge is not
+    lost to rounding) of polynomials with ascending coefficients ``coef`` (m, d+1), d <= 4. Returns (row
+    index, root) arrays sorted by row, then root. Rows with no sign change of the Bernstein coefficients on
+    [0, 1] are skipped; the rest by :func:`planner._stratum3_kernel.real_roots_unit` (a near-double root,
+    |Im| <~ _IMAG_TOL, gives candidates around it: Newton decides)."""
+    coef = np.ascontiguousarray(coef, dtype=float)
+    if coef.shape[0] == 0:
         return np.zeros(0, int), np.zeros(0)
-    scale = np.abs(coef).max(axis=1)
-    scale = np.where(scale > 0, scale, 1.0)
-    c = coef / scale[:, None]
-    # Bernstein coefficients on [0, 1]: b_k = sum_{i<=k} C(k,i)/C(d,i) c_i
-    T = np.zeros((d1, d1))
-    for k in range(d1):
-        for i in range(k + 1):
-            T[k, i] = math.comb(k, i) / math.comb(deg_max, i)
-    bern = c @ T.T
-    tol = 1e-12
-    keep = ~(np.all(bern > tol, axis=1) | np.all(bern < -tol, axis=1))
-    rows_out, roots_out = [], []
-    big = np.abs(c) > 1e-12
-    deg = np.where(big.any(axis=1), deg_max - np.argmax(big[:, ::-1], axis=1), 0)
-    for d in range(1, deg_max + 1):
-        rows = np.nonzero(keep & (deg == d))[0]
-        if rows.size == 0:
-            continue
-        lead = c[rows, d]
-        monic = c[rows, :d] / lead[:, None]  # ascending a_0..a_{d-1}
-        if d == 1:
-            r = -monic[:, 0]
-            rows_out.append(rows)
-            roots_out.append(r)
-            continue
-        C = np.zeros((rows.size, d, d))
-        C[:, np.arange(1, d), np.arange(d - 1)] = 1.0
-        C[:, :, -1] = -monic
-        ev = np.linalg.eigvals(C)  # (g, d)
-        real = np.abs(ev.imag) <= _IMAG_TOL
-        rr = ev.real
-        ok = real & (rr >= -window) & (rr <= 1 + window)
-        ri, ci = np.nonzero(ok)
-        rows_out.append(rows[ri])
-        roots_out.append(rr[ri, ci])
-    if not rows_out:
-        return np.zeros(0, int), np.zeros(0)
-    rows = np.concatenate(rows_out)
-    roots = np.concatenate(roots_out)
-    sel = (roots >= -window) & (roots <= 1 + window)
-    order = np.lexsort((roots[sel], rows[sel]))
-    return rows[sel][order], roots[sel][order]
+    return real_roots_unit(coef, window + _EDGE_SLACK, _IMAG_TOL)
 
 
 def _quadratic_roots_unit(c0, c1, c2, window: float = _ROOT_WINDOW) -> tuple[np.ndarray, np.ndarray]:
