@@ -1,11 +1,19 @@
 """Compiled kernels of the three-finger stratum F_123 (numba, cached on disk beside this package).
 
-Why numba: speed. The PLIST's quartics were solved by batched companion-matrix eigenvalues: a few hundred
-flops per row that numpy spent in per-call overhead and a general LAPACK eigen-solver. Here, per row,
-:func:`real_roots_unit`: the real roots in a window of a polynomial of degree <= 4, isolated by the real roots
-of its derivatives (linear -> quadratic -> cubic -> quartic: each monotone piece between two critical points
-holds at most one root, found by safeguarded Newton / bisection), with a local extremum where |p| is within
-what an imaginary part of ``imag_tol`` means also taken (a near-double root).
+Why numba: speed. The PLIST's quartics were solved by batched companion-matrix eigenvalues and the oriented
+tangent took seven batched 6 x 6 determinants; both are a few hundred flops per row that numpy spends in
+per-call overhead and general LAPACK paths. Here, per row:
+
+* :func:`real_roots_unit`: the real roots in a window of a polynomial of degree <= 4, isolated by the real
+  roots of its derivatives (linear -> quadratic -> cubic -> quartic: each monotone piece between two
+  critical points holds at most one root, found by safeguarded Newton / bisection), with a local extremum
+  where |p| is within what an imaginary part of ``imag_tol`` means also taken (a near-double root);
+* :func:`tangents`: the generalised cross product of the six rows of a 6 x 7 Jacobian (its direction: the
+  null vector by one Gaussian elimination with complete pivoting, the sign of the omitted minor), unit in
+  (s0, s1, s2);
+* :func:`equations`: the six equations ``fingers - r(s)`` of F_123 and their 6 x 7 Jacobian from the
+  gripper's local finger positions and their sigma derivatives (evaluated by the gripper in numpy);
+* :func:`solve_rows`: the small linear solves of the Newton iterations, many rows in one call.
 """
 from __future__ import annotations
 
@@ -14,7 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["real_roots_unit"]
+__all__ = ["real_roots_unit", "tangents", "equations", "solve_rows", "warm_up"]
 
 
 # ====================================================================== polynomial roots
@@ -233,3 +241,191 @@ def _comb(k, i):
     for t in range(i):
         v = v * (k - t) / (t + 1)
     return v
+
+
+# ====================================================================== tangent: generalised cross product
+@njit(cache=True, error_model="numpy")
+def tangents(J):
+    """Oriented tangents (m, 7) of F_123 from the equations' Jacobians J (m, 6, 7): the direction of
+    t_c = (-1)^c det(J without column c) (the generalised cross product of the six rows), divided by |t_{4:7}|
+    (unit length in the contact parameters; inf / NaN where that is 0, NaN where J is rank deficient).
+
+    One Gaussian elimination with complete pivoting per row: the column never pivoted, c*, gives the null
+    vector v (v_c* = 1, back substitution) and t = (-1)^c* det(J without c*) v, the determinant being the
+    product of the pivots times the signs of the row swaps and of the order of the pivot columns; only its
+    sign matters after the normalisation."""
+    m = J.shape[0]
+    out = np.empty((m, 7))
+    A = np.empty((6, 7))
+    perm = np.empty(7, np.int64)
+    w = np.empty(7)
+    for r in range(m):
+        for i in range(6):
+            for j in range(7):
+                A[i, j] = J[r, i, j]
+        for j in range(7):
+            perm[j] = j
+        sgn = 1.0
+        ok = True
+        for k in range(6):
+            pi, pj = k, k
+            big = -1.0
+            for i in range(k, 6):
+                for j in range(k, 7):
+                    if abs(A[i, j]) > big:
+                        big = abs(A[i, j])
+                        pi, pj = i, j
+            if not big > 0.0:
+                ok = False
+                break
+            if pi != k:
+                for j in range(7):
+                    t = A[k, j]
+                    A[k, j] = A[pi, j]
+                    A[pi, j] = t
+                sgn = -sgn
+            if pj != k:
+                for i in range(6):
+                    t = A[i, k]
+                    A[i, k] = A[i, pj]
+                    A[i, pj] = t
+                t2 = perm[k]
+                perm[k] = perm[pj]
+                perm[pj] = t2
+            piv = A[k, k]
+            if piv < 0.0:
+                sgn = -sgn
+            for i in range(k + 1, 6):
+                f = A[i, k] / piv
+                if f != 0.0:
+                    for j in range(k + 1, 7):
+                        A[i, j] -= f * A[k, j]
+        if not ok:
+            for c in range(7):
+                out[r, c] = np.nan
+            continue
+        # null vector: U[:, :6] w[:6] = -U[:, 6], w[6] = 1
+        w[6] = 1.0
+        for i in range(5, -1, -1):
+            acc = -A[i, 6]
+            for j in range(i + 1, 6):
+                acc -= A[i, j] * w[j]
+            w[i] = acc / A[i, i]
+        cs = perm[6]
+        if cs % 2:
+            sgn = -sgn
+        for i in range(6):                  # parity of the pivot columns' order
+            for j in range(i + 1, 6):
+                if perm[i] > perm[j]:
+                    sgn = -sgn
+        for j in range(7):
+            out[r, perm[j]] = sgn * w[j]
+        nrm = math.sqrt(out[r, 4] ** 2 + out[r, 5] ** 2 + out[r, 6] ** 2)
+        for c in range(7):
+            out[r, c] = out[r, c] / nrm
+    return out
+
+
+# ====================================================================== the equations and Newton solves
+@njit(cache=True)
+def equations(z, L, Ls, a, b, c, n, jac):
+    """E = fingers(x, y, theta, sigma) - r(s) (m, 6: finger k's x, y in rows 2k, 2k+1; m) of F_123 at states z
+    (m, 7), from the local finger positions L (m, 3, 2; m) and their sigma derivatives Ls (m, 3, 2), with the
+    quadratic spans r_i(u) = a_i + b_i u + c_i u^2 (n, 2 each); with ``jac`` also dE / dz (m, 6, 7), else a
+    (0, 6, 7) array. The same operations as :meth:`planner.grippers.Gripper.fingers`, ``finger_jacobian`` and
+    :meth:`planner.contour.Contour.eval`, ``d1``."""
+    m = z.shape[0]
+    E = np.empty((m, 6))
+    J = np.zeros((m if jac else 0, 6, 7))
+    for r in range(m):
+        th = z[r, 2]
+        co = math.cos(th)
+        si = math.sin(th)
+        for k in range(3):
+            s = np.mod(z[r, 4 + k], n)
+            i = min(int(math.floor(s)), n - 1)
+            u = s - i
+            lx = L[r, k, 0]
+            ly = L[r, k, 1]
+            rx = co * lx + -si * ly
+            ry = si * lx + co * ly
+            E[r, 2 * k] = (z[r, 0] + rx) - (a[i, 0] + b[i, 0] * u + c[i, 0] * u * u)
+            E[r, 2 * k + 1] = (z[r, 1] + ry) - (a[i, 1] + b[i, 1] * u + c[i, 1] * u * u)
+            if jac:
+                J[r, 2 * k, 0] = 1.0
+                J[r, 2 * k + 1, 1] = 1.0
+                J[r, 2 * k, 2] = -ry
+                J[r, 2 * k + 1, 2] = rx
+                J[r, 2 * k, 3] = co * Ls[r, k, 0] + -si * Ls[r, k, 1]
+                J[r, 2 * k + 1, 3] = si * Ls[r, k, 0] + co * Ls[r, k, 1]
+                J[r, 2 * k, 4 + k] = -(b[i, 0] + 2.0 * c[i, 0] * u)
+                J[r, 2 * k + 1, 4 + k] = -(b[i, 1] + 2.0 * c[i, 1] * u)
+    return E, J
+
+
+@njit(cache=True)
+def solve_rows(M, rhs):
+    """Solutions x (m, k) of M x = rhs for square M (m, k, k) and rhs (m, k) by LU with partial pivoting (as
+    LAPACK's gesv), and a flag (m,) True where M is exactly singular (x then undefined)."""
+    m, k, _ = M.shape
+    x = np.empty((m, k))
+    sing = np.zeros(m, np.bool_)
+    A = np.empty((k, k))
+    y = np.empty(k)
+    for r in range(m):
+        for i in range(k):
+            y[i] = rhs[r, i]
+            for j in range(k):
+                A[i, j] = M[r, i, j]
+        for q in range(k):
+            p = q
+            big = abs(A[q, q])
+            for i in range(q + 1, k):
+                if abs(A[i, q]) > big:
+                    big = abs(A[i, q])
+                    p = i
+            if big == 0.0:
+                sing[r] = True
+                break
+            if p != q:
+                for j in range(k):
+                    t = A[q, j]
+                    A[q, j] = A[p, j]
+                    A[p, j] = t
+                t = y[q]
+                y[q] = y[p]
+                y[p] = t
+            piv = A[q, q]
+            for i in range(q + 1, k):
+                f = A[i, q] / piv
+                if f != 0.0:
+                    for j in range(q + 1, k):
+                        A[i, j] -= f * A[q, j]
+                    y[i] -= f * y[q]
+        if sing[r]:
+            continue
+        for i in range(k - 1, -1, -1):
+            acc = y[i]
+            for j in range(i + 1, k):
+                acc -= A[i, j] * x[r, j]
+            x[r, i] = acc / A[i, i]
+    return x, sing
+
+
+def warm_up() -> None:
+    """Compile the kernels of F_123 (this module's and :func:`planner._plist_kernel.overlapping_triples`), or
+    load them from numba's on-disk cache: to be called before the timed analysis."""
+    from ._plist_kernel import overlapping_triples
+    overlapping_triples(np.zeros((1, 2)), np.zeros((1, 3, 2)), np.zeros((1, 2, 2)))
+    real_roots_unit(np.array([[0.25, -1.5, 1.0, 0.0, 0.0], [-0.1, 1.0, -1.0, 0.2, 0.1]]), 1e-7, 1e-6)
+    J = np.zeros((1, 6, 7))
+    J[0, :, :6] = np.eye(6)
+    J[0, 0, 6] = 1.0
+    tangents(J)
+    z = np.array([[0.0, 0.0, 0.1, 0.05, 0.5, 1.5, 2.5]])
+    L = np.ones((1, 3, 2))
+    co = np.ones((3, 2))
+    equations(z, L, L, co, co, co, 3, True)
+    equations(z, L, L, co, co, co, 3, False)
+    solve_rows(np.eye(6)[None], np.ones((1, 6)))
+    solve_rows(np.eye(7)[None], np.ones((1, 7)))

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from . import _stratum3_kernel as _k
 from .contour import Contour
 from .grippers import Gripper
 
@@ -98,8 +99,20 @@ class Equations:
         self.n = contour.n
         self.L = contour.size
         self._free = np.array([[k for k in range(7) if k != c] for c in range(7)])
+        # compiled equations when the gripper places its fingers the generic way (pose + R(theta) local)
+        cls = type(gripper)
+        self._compiled = cls.fingers is Gripper.fingers and cls.finger_jacobian is Gripper.finger_jacobian
+        self._abc = tuple(np.array(x, dtype=float) for x in contour.coefficients)  # writable: one kernel type
 
     def evaluate(self, z: np.ndarray, jac: bool = True):
+        """E(z) (m, 6; m) and, with ``jac``, dE / dz (m, 6, 7) at states z (m, 7)."""
+        if self._compiled:
+            z = np.ascontiguousarray(z, dtype=float)
+            sig = z[:, 3]
+            L = np.ascontiguousarray(self.gripper.local_fingers(sig), dtype=float)
+            Ls = np.ascontiguousarray(self.gripper.local_fingers_dsigma(sig), dtype=float) if jac else L
+            E, J = _k.equations(z, L, Ls, *self._abc, self.n, jac)
+            return (E, J) if jac else E
         q = z[:, :4]
         s = z[:, 4:7]
         F = self.gripper.fingers(q[:, :3], q[:, 3])
@@ -116,25 +129,19 @@ class Equations:
 
     def tangent(self, z: np.ndarray, J: np.ndarray | None = None) -> np.ndarray:
         """Oriented tangent (m, 7): the generalised cross product of the six gradient rows (a smooth,
-        globally consistent orientation of every component), scaled to unit length in (s0, s1, s2)."""
+        globally consistent orientation of every component), scaled to unit length in (s0, s1, s2)
+        (:func:`planner._stratum3_kernel.tangents`)."""
         if J is None:
             _, J = self.evaluate(z)
-        t = np.empty((J.shape[0], 7))
-        for c in range(7):
-            t[:, c] = (-1.0) ** c * np.linalg.det(J[:, :, self._free[c]])
-        nrm = np.linalg.norm(t[:, 4:], axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return t / nrm[:, None]
+        return _k.tangents(np.ascontiguousarray(J, dtype=float))
 
     @staticmethod
     def _solve(M: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-        try:
-            return np.linalg.solve(M, rhs[..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            out = np.zeros(rhs.shape)
-            for k in range(M.shape[0]):
-                out[k] = np.linalg.lstsq(M[k], rhs[k], rcond=None)[0]
-            return out
+        """M x = rhs row by row (compiled LU); exactly singular rows by least squares."""
+        x, sing = _k.solve_rows(np.ascontiguousarray(M, dtype=float), np.ascontiguousarray(rhs, dtype=float))
+        for k in np.nonzero(sing)[0]:
+            x[k] = np.linalg.lstsq(M[k], rhs[k], rcond=None)[0]
+        return x
 
     def _limit(self, step: np.ndarray) -> np.ndarray:
         big = np.abs(step[:, 4:7]).max(axis=1)
@@ -187,10 +194,7 @@ class Equations:
             err = np.abs(E).max(axis=1)
             Jr = np.take_along_axis(J, free[:, None, :], axis=2)
             rhs = np.stack([-E, -J[rows, :, col]], axis=-1)  # (m, 6, 2)
-            try:
-                sol = np.linalg.solve(Jr, rhs)
-            except np.linalg.LinAlgError:
-                sol = np.stack([self._solve(Jr, rhs[..., 0]), self._solve(Jr, rhs[..., 1])], axis=-1)
+            sol = np.stack([self._solve(Jr, rhs[..., 0]), self._solve(Jr, rhs[..., 1])], axis=-1)
             slope = sol[:, 3, 1]  # sigma is free column 3 (col >= 4)
             if it == iters:
                 break

@@ -1,7 +1,11 @@
 """The compiled kernels of F_123 (planner._stratum3_kernel) against their numpy definitions."""
 import numpy as np
+import pytest
 
 from planner import _stratum3_kernel as K
+from planner.grippers import EquilateralGripper, ParallelJawGripper
+from planner.shapes import ellipse
+from planner.stratum3_equations import Equations
 
 WIN = 1e-7
 
@@ -65,3 +69,38 @@ def test_roots_tangential_pair_gives_a_candidate():
         c = np.polynomial.polynomial.polymul([0.16 + b * b, -0.8, 1.0], [2.0, -1.0])
         rows, x = K.real_roots_unit(c[None, :], WIN, 1e-6)
         assert (np.abs(x - 0.4).min() < 1e-5 if x.size else False) == expect
+
+
+def test_tangents_match_the_cross_product():
+    rng = np.random.default_rng(5)
+    J = rng.normal(size=(500, 6, 7))
+    free = np.array([[k for k in range(7) if k != c] for c in range(7)])
+    t = np.stack([(-1.0) ** c * np.linalg.det(J[:, :, free[c]]) for c in range(7)], axis=1)
+    t /= np.linalg.norm(t[:, 4:], axis=1, keepdims=True)
+    u = K.tangents(J)
+    assert np.all(np.abs(u - t) <= 1e-9 * np.abs(t).max(axis=1, keepdims=True))
+    Js = J.copy()
+    Js[:, 5] = Js[:, 4]                                  # rank deficient: NaN, as 0 / 0
+    assert np.all(np.isnan(K.tangents(Js[:3])))
+
+
+@pytest.mark.parametrize("gripper", [EquilateralGripper(0.2), ParallelJawGripper(0.03, 0.2)])
+def test_equations_and_solve_match_numpy(gripper):
+    contour = ellipse(24, 0.05, 0.04)
+    eq = Equations(contour, gripper)
+    assert eq._compiled
+    rng = np.random.default_rng(6)
+    z = np.c_[rng.normal(size=(200, 2)) * 0.01, rng.uniform(0, 7, 200), rng.uniform(0.01, 0.1, 200),
+              rng.uniform(-1, 25, (200, 3))]
+    E, J = eq.evaluate(z)
+    eq._compiled = False
+    E0, J0 = eq.evaluate(z)
+    np.testing.assert_allclose(E, E0, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(J, J0, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(eq.evaluate(z, jac=False), E0, rtol=0, atol=1e-15)
+    M = J[:, :, 1:]
+    x, sing = K.solve_rows(M, E)
+    assert not sing.any()
+    np.testing.assert_allclose(x, np.linalg.solve(M, E[..., None])[..., 0], rtol=1e-10, atol=1e-12)
+    M[0] = 0.0
+    assert K.solve_rows(M, E)[1][0]
