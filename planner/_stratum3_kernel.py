@@ -13,7 +13,8 @@ per-call overhead and general LAPACK paths. Here, per row:
   (s0, s1, s2);
 * :func:`equations`: the six equations ``fingers - r(s)`` of F_123 and their 6 x 7 Jacobian from the
   gripper's local finger positions and their sigma derivatives (evaluated by the gripper in numpy);
-* :func:`solve_rows`: the small linear solves of the Newton iterations, many rows in one call.
+* :func:`solve_rows`: the small linear solves of the Newton iterations, many rows in one call;
+  :func:`fixed_slope_iteration`: one whole iteration of the critical points' Newton with the slope.
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["real_roots_unit", "tangents", "equations", "solve_rows", "warm_up"]
+__all__ = ["real_roots_unit", "tangents", "equations", "solve_rows", "fixed_slope_iteration", "warm_up"]
 
 
 # ====================================================================== polynomial roots
@@ -412,6 +413,73 @@ def solve_rows(M, rhs):
     return x, sing
 
 
+@njit(cache=True)
+def fixed_slope_iteration(z, col, L, Ls, a, b, c, n, step, clip):
+    """One iteration of :meth:`planner.stratum3_equations.Equations.solve_fixed_slope` at states z (m, 7), column
+    col (m,) held: E and J by :func:`equations`, the reduced Jacobian (the six free columns) solved by
+    :func:`solve_rows` for -E (the Newton step) and for -J[:, col] (the curve's slope). Returns (max |E| (m,;
+    NaN where E is), d sigma / d z_col (m,), Newton steps (m, 6, the free columns), singular (m,) bool,
+    stepped). With ``step`` and no singular row, z is moved in place by the Newton step, scaled so that no
+    contact parameter moves more than ``clip`` (and stepped is True); as the numpy version, to the bit."""
+    m = z.shape[0]
+    E, J = equations(z, L, Ls, a, b, c, n, True)
+    err = np.empty(m)
+    M = np.empty((m, 6, 6))
+    R1 = np.empty((m, 6))
+    R2 = np.empty((m, 6))
+    for r in range(m):
+        mx = 0.0
+        nan = False
+        for i in range(6):
+            v = abs(E[r, i])
+            if v != v:
+                nan = True
+            elif v > mx:
+                mx = v
+        err[r] = np.nan if nan else mx
+        cr = col[r]
+        for i in range(6):
+            q = 0
+            for j in range(7):
+                if j != cr:
+                    M[r, i, q] = J[r, i, j]
+                    q += 1
+            R1[r, i] = -E[r, i]
+            R2[r, i] = -J[r, i, cr]
+    x1, s1 = solve_rows(M, R1)
+    x2, s2 = solve_rows(M, R2)
+    slope = np.empty(m)
+    sing = np.zeros(m, np.bool_)
+    anys = False
+    for r in range(m):
+        slope[r] = x2[r, 3]
+        sing[r] = s1[r] or s2[r]
+        anys = anys or sing[r]
+    if not step or anys:
+        return err, slope, x1, sing, False
+    st = np.empty(7)
+    for r in range(m):
+        q = 0
+        for j in range(7):
+            if j == col[r]:
+                st[j] = 0.0
+            else:
+                st[j] = x1[r, q]
+                q += 1
+        big = 0.0
+        nan = False
+        for j in range(4, 7):
+            v = abs(st[j])
+            if v != v:
+                nan = True
+            elif v > big:
+                big = v
+        f = np.nan if nan else min(1.0, clip / max(big, 1e-300))
+        for j in range(7):
+            z[r, j] += st[j] * f
+    return err, slope, x1, sing, True
+
+
 def warm_up() -> None:
     """Compile the kernels of F_123 (this module's and :func:`planner._plist_kernel.overlapping_triples`), or
     load them from numba's on-disk cache: to be called before the timed analysis."""
@@ -429,3 +497,4 @@ def warm_up() -> None:
     equations(z, L, L, co, co, co, 3, False)
     solve_rows(np.eye(6)[None], np.ones((1, 6)))
     solve_rows(np.eye(7)[None], np.ones((1, 7)))
+    fixed_slope_iteration(z.copy(), np.array([4]), L, L, co, co, co, 3, True, 0.25)

@@ -184,12 +184,22 @@ class Equations:
     def solve_fixed_slope(self, z: np.ndarray, col, iters: int = 3):
         """Newton (``iters`` steps, warm start) with column ``col`` fixed, then the slope of the curve at the
         result: returns (z, max |E| (m), d sigma / d z_col by implicit differentiation)."""
-        z = np.array(z, dtype=float)
+        z = np.array(z, dtype=float, order="C")
         m = z.shape[0]
         col = np.broadcast_to(np.asarray(col, dtype=int), (m,))
         free = self._free[col]
         rows = np.arange(m)
+        colc = np.ascontiguousarray(col, dtype=np.int64)
         for it in range(iters + 1):
+            if self._compiled:
+                # one compiled iteration (the same floats); the numpy path below where a row is singular
+                sig = z[:, 3]
+                L = np.ascontiguousarray(self.gripper.local_fingers(sig), dtype=float)
+                Ls = np.ascontiguousarray(self.gripper.local_fingers_dsigma(sig), dtype=float)
+                err, slope, _, sing, stepped = _k.fixed_slope_iteration(z, colc, L, Ls, *self._abc, self.n,
+                                                                        it < iters, _STEP_CLIP)
+                if stepped or (it == iters and not sing.any()):
+                    continue
             E, J = self.evaluate(z)
             err = np.abs(E).max(axis=1)
             Jr = np.take_along_axis(J, free[:, None, :], axis=2)
