@@ -14,7 +14,8 @@ per-call overhead and general LAPACK paths. Here, per row:
 * :func:`equations`: the six equations ``fingers - r(s)`` of F_123 and their 6 x 7 Jacobian from the
   gripper's local finger positions and their sigma derivatives (evaluated by the gripper in numpy);
 * :func:`solve_rows`: the small linear solves of the Newton iterations, many rows in one call;
-  :func:`fixed_slope_iteration`: one whole iteration of the critical points' Newton with the slope.
+  :func:`fixed_iteration`, :func:`fixed_slope_iteration`: one whole iteration of the Newton with one
+  parameter held (the PLIST's polish; the critical points', with the slope).
 """
 from __future__ import annotations
 
@@ -23,7 +24,8 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["real_roots_unit", "tangents", "equations", "solve_rows", "fixed_slope_iteration", "warm_up"]
+__all__ = ["real_roots_unit", "tangents", "equations", "solve_rows", "fixed_slope_iteration", "fixed_iteration",
+           "warm_up"]
 
 
 # ====================================================================== polynomial roots
@@ -480,6 +482,74 @@ def fixed_slope_iteration(z, col, L, Ls, a, b, c, n, step, clip):
     return err, slope, x1, sing, True
 
 
+@njit(cache=True)
+def fixed_iteration(z, col, L, Ls, a, b, c, n, tol, clip):
+    """One iteration of :meth:`planner.stratum3_equations.Equations.solve_fixed` at states z (m, 7), column col
+    (m,) held: E and J by :func:`equations`, max |E| per row (NaN where E is), converged where that is below
+    ``tol`` (m); the other rows' reduced Newton systems by :func:`solve_rows`. Returns (max |E| (m,), converged
+    (m,) bool, stepped). When no unconverged row is singular, those rows of z are moved in place by their
+    Newton step, scaled so that no contact parameter moves more than ``clip`` (stepped True); as the numpy
+    version, to the bit."""
+    m = z.shape[0]
+    E, J = equations(z, L, Ls, a, b, c, n, True)
+    err = np.empty(m)
+    conv = np.zeros(m, np.bool_)
+    rows = np.empty(m, np.int64)
+    k = 0
+    for r in range(m):
+        mx = 0.0
+        nan = False
+        for i in range(6):
+            v = abs(E[r, i])
+            if v != v:
+                nan = True
+            elif v > mx:
+                mx = v
+        err[r] = np.nan if nan else mx
+        conv[r] = err[r] < tol
+        if not conv[r]:
+            rows[k] = r
+            k += 1
+    M = np.empty((k, 6, 6))
+    R = np.empty((k, 6))
+    for t in range(k):
+        r = rows[t]
+        cr = col[r]
+        for i in range(6):
+            q = 0
+            for j in range(7):
+                if j != cr:
+                    M[t, i, q] = J[r, i, j]
+                    q += 1
+            R[t, i] = -E[r, i]
+    x, sing = solve_rows(M, R)
+    for t in range(k):
+        if sing[t]:
+            return err, conv, False
+    st = np.empty(7)
+    for t in range(k):
+        r = rows[t]
+        q = 0
+        for j in range(7):
+            if j == col[r]:
+                st[j] = 0.0
+            else:
+                st[j] = x[t, q]
+                q += 1
+        big = 0.0
+        nan = False
+        for j in range(4, 7):
+            v = abs(st[j])
+            if v != v:
+                nan = True
+            elif v > big:
+                big = v
+        f = np.nan if nan else min(1.0, clip / max(big, 1e-300))
+        for j in range(7):
+            z[r, j] += st[j] * f
+    return err, conv, True
+
+
 def warm_up() -> None:
     """Compile the kernels of F_123 (this module's and :func:`planner._plist_kernel.overlapping_triples`), or
     load them from numba's on-disk cache: to be called before the timed analysis."""
@@ -498,3 +568,4 @@ def warm_up() -> None:
     solve_rows(np.eye(6)[None], np.ones((1, 6)))
     solve_rows(np.eye(7)[None], np.ones((1, 7)))
     fixed_slope_iteration(z.copy(), np.array([4]), L, L, co, co, co, 3, True, 0.25)
+    fixed_iteration(z.copy(), np.array([4]), L, L, co, co, co, 3, 1e-16, 0.25)

@@ -155,12 +155,27 @@ class Equations:
         m = z.shape[0]
         col = np.broadcast_to(np.asarray(col, dtype=int), (m,))
         free = self._free[col]
+        colc = np.ascontiguousarray(col, dtype=np.int64)
         err = np.full(m, np.inf)
         active = np.ones(m, bool)
         for _ in range(iters):
             idx = np.nonzero(active)[0]
             if idx.size == 0:
                 break
+            if self._compiled:
+                # one compiled iteration (the same floats); the numpy path below where a row is singular
+                zi = np.ascontiguousarray(z[idx])
+                L = np.ascontiguousarray(self.gripper.local_fingers(zi[:, 3]), dtype=float)
+                Ls = np.ascontiguousarray(self.gripper.local_fingers_dsigma(zi[:, 3]), dtype=float)
+                e, conv, stepped = _k.fixed_iteration(zi, colc[idx], L, Ls, *self._abc, self.n, 1e-14 * self.L,
+                                                      _STEP_CLIP)
+                if stepped:
+                    err[idx] = e
+                    active[idx[conv]] = False
+                    if conv.all():
+                        break
+                    z[idx] = zi
+                    continue
             E, J = self.evaluate(z[idx])
             err[idx] = np.abs(E).max(axis=1)
             conv = err[idx] < 1e-14 * self.L
