@@ -281,7 +281,8 @@ def _chains_from_links(nxt: np.ndarray) -> list[tuple[np.ndarray, bool]]:
     prev = np.full(m, -1, np.int64)
     has = nxt >= 0
     prev[nxt[has]] = np.nonzero(has)[0]
-    seen = np.zeros(m, bool)
+    seen = [False] * m
+    nx = nxt.tolist()          # Python lists: the walk is element by element
 
     def walk(p):
         """Follow nxt from p until an end or an already-visited point; returns (path, last q)."""
@@ -289,12 +290,12 @@ def _chains_from_links(nxt: np.ndarray) -> list[tuple[np.ndarray, bool]]:
         while q >= 0 and not seen[q]:
             seen[q] = True
             path.append(q)
-            q = nxt[q]
-        return np.array(path), q
+            q = nx[q]
+        return np.array(path, dtype=np.int64), q
 
     out = []
-    for p in range(m):  # arcs, from their first point
-        if prev[p] < 0 and not seen[p]:
+    for p in np.nonzero(prev < 0)[0].tolist():  # arcs, from their first point
+        if not seen[p]:
             out.append((walk(p)[0], False))
     for p in range(m):  # loops, from their lowest-index point
         if not seen[p]:
