@@ -14,7 +14,7 @@ the gripper which method applies:
 1. ``gripper.linear_third_finger(f, f+1) = (A, B)``: the third finger ``A r(s_f) + B r_j(u)`` is quadratic in
    u, so span k's implicit conic gives a quartic in u per span pair (j, k), pruned by bounding boxes (the
    image of span j's Bezier hull against span k's box) and by the Bernstein sign test, solved for all
-   surviving pairs at once by batched companion-matrix eigenvalues.
+   surviving pairs by a compiled real-root isolation (:func:`planner._stratum3_kernel.real_roots_unit`).
 2. ``gripper.fixed_pair = (i, j, c)`` (parallel jaw, Section 6): the circle ``|x - r(s_i)| = c`` against every
    span (a quartic per span), then the perpendicular bisector of the pair against every span (a quadratic),
    thumb on the layout's side; slices of s_i and s_j only, linked in (s_i, s_j) squares.
