@@ -37,6 +37,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from . import _strata2_kernel as _K
 from .contour import Contour, ContourError
 from .equilibrium import contact_multipliers_batch
 from .grippers import Gripper
@@ -373,13 +374,15 @@ def double_normals(contour) -> np.ndarray:
     fam, reps = _parallel_families(contour, P, Q, kind)
     live = ~fam
     P, Q, kind = P[live], Q[live], kind[live]
-    M1, M2 = _power_coefficients(contour, P, Q, kind)
-    B1, B2 = _to_bernstein(M1), _to_bernstein(M2)
     w0 = np.where(kind == 2, _corner_radii(contour, P, Q), -np.inf)
-    pair, box = _isolate(B1, B2, w0)
-    u = 0.5 * (box[:, 0] + box[:, 1])
-    v = 0.5 * (box[:, 2] + box[:, 3])
-    u, v, conv = _newton_local(M1[pair], M2[pair], u, v)
+    # _power_coefficients, _to_bernstein, _isolate and _newton_local in one compiled pass (same arithmetic,
+    # same box order, bit for bit: planner._strata2_kernel)
+    a, b, c = contour.coefficients
+    pair, u, v, conv, counts, early = _K.isolate_and_seed(a, b, c, P, Q, kind, w0, _MAX_DEPTH, _MAX_BOXES, 30)
+    if early >= 0:
+        log.warning("double_normals: %d live boxes at depth %d (near-degenerate shape); stopping the "
+                    "subdivision early and seeding Newton from them", int(counts[early]), int(early))
+    log.debug("double_normals: live boxes per depth %s", counts.tolist())
     eps = 1e-9
     inside = conv & (u > -eps) & (u < 1 + eps) & (v > -eps) & (v < 1 + eps)
     sa = _wrap(P[pair] + u, n)[inside]
