@@ -43,12 +43,36 @@ def rotation(theta) -> np.ndarray:
     """Rotation matrices R(theta), shape ``theta.shape + (2, 2)``."""
     theta = np.asarray(theta, dtype=float)
     c, s = np.cos(theta), np.sin(theta)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+    R = np.empty(theta.shape + (2, 2))
+    R[..., 0, 0] = c
+    R[..., 0, 1] = -s
+    R[..., 1, 0] = s
+    R[..., 1, 1] = c
+    return R
+
+
+def _rotate(theta, v) -> np.ndarray:
+    """R(theta) v for angles (...) and vectors (..., k, 2) broadcast together: (..., k, 2).
+
+    The arithmetic of ``np.einsum("...ab,...kb->...ka", rotation(theta), v)``, bit for bit (einsum sums
+    from +0: ``(R_a0 v_0 + R_a1 v_1) + 0.0`` gives the same floats, signed zeros included), without its
+    per-call cost."""
+    theta = np.asarray(theta, dtype=float)
+    c, s = np.cos(theta)[..., None], np.sin(theta)[..., None]
+    vx, vy = v[..., 0], v[..., 1]
+    x = c * vx - s * vy
+    out = np.empty(x.shape + (2,))
+    out[..., 0] = x + 0.0
+    out[..., 1] = (s * vx + c * vy) + 0.0
+    return out
 
 
 def _perp(v: np.ndarray) -> np.ndarray:
     """v turned by +90 degrees."""
-    return np.stack([-v[..., 1], v[..., 0]], axis=-1)
+    out = np.empty(v.shape)
+    out[..., 0] = -v[..., 1]
+    out[..., 1] = v[..., 0]
+    return out
 
 
 class Gripper(ABC):
@@ -113,22 +137,22 @@ class Gripper(ABC):
         pose = np.asarray(pose, dtype=float)
         sigma = np.asarray(sigma, dtype=float)
         L = self.local_fingers(sigma)
-        R = rotation(pose[..., 2])
-        return pose[..., None, :2] + np.einsum("...ab,...kb->...ka", R, L)
+        return pose[..., None, :2] + _rotate(pose[..., 2], L)
 
     def finger_jacobian(self, pose, sigma) -> np.ndarray:
         """d f_k / d(x, y, theta, sigma), shape (..., n, 2, 4)."""
         pose = np.asarray(pose, dtype=float)
         sigma = np.asarray(sigma, dtype=float)
-        R = rotation(pose[..., 2])
+        theta = pose[..., 2]
         L = self.local_fingers(sigma)
         Ls = self.local_fingers_dsigma(sigma)
-        rel = np.einsum("...ab,...kb->...ka", R, L)
+        rel = _rotate(theta, L)
         J = np.zeros(rel.shape + (4,))
         J[..., 0, 0] = 1.0
         J[..., 1, 1] = 1.0
-        J[..., :, 2] = _perp(rel)
-        J[..., :, 3] = np.einsum("...ab,...kb->...ka", R, Ls)
+        J[..., 0, 2] = -rel[..., 1]    # d f / d theta = rel turned by +90 degrees
+        J[..., 1, 2] = rel[..., 0]
+        J[..., :, 3] = _rotate(theta, Ls)
         return J
 
     def pair_distance(self, i: int, j: int, sigma) -> np.ndarray:
@@ -180,8 +204,7 @@ class Gripper(ABC):
         lv = L[..., j, :] - L[..., i, :]
         theta = np.arctan2(v[..., 1], v[..., 0]) - np.arctan2(lv[..., 1], lv[..., 0])
         theta = np.mod(theta, 2 * np.pi)
-        R = rotation(theta)
-        p = fi - np.einsum("...ab,...b->...a", R, L[..., i, :])
+        p = fi - _rotate(theta, L[..., i, None, :])[..., 0, :]
         pose = np.concatenate([p, theta[..., None]], axis=-1)
         return pose, sigma, valid
 
@@ -217,6 +240,26 @@ class Gripper(ABC):
             theta = (theta - shifts * period) % period
         pose[2] = theta
         return pose, mapping
+
+    def canonical_relabel_batch(self, poses) -> tuple[np.ndarray, list[dict[int, int]]]:
+        """:meth:`canonical_relabel` of m configurations (poses (m, 3)) at once: the same floats (the same
+        elementwise operations) and, per row, the same relabelling {old label: new label}."""
+        poses = np.array(poses, dtype=float).reshape(-1, 3)
+        period = self.symmetry_period
+        theta = poses[:, 2] % (2 * np.pi)
+        shifts = np.zeros(len(poses), dtype=int)
+        if period < 2 * np.pi - 1e-12:
+            shifts = np.floor(theta / period + 1e-12).astype(int)
+            theta = (theta - shifts * period) % period
+        poses[:, 2] = theta
+        perm = self.symmetry_permutation()
+        maps: dict[int, dict[int, int]] = {}
+        for sh in set(shifts.tolist()):
+            mapping = {k: k for k in range(self.n_fingers)}
+            for _ in range(sh):
+                mapping = {k: perm[v] for k, v in mapping.items()}
+            maps[sh] = mapping
+        return poses, [maps[sh] for sh in shifts.tolist()]
 
     def canonical_pose(self, pose, contacts: Mapping[int, float] | None = None):
         """Map a configuration to the representative with theta in [0, symmetry_period) and relabel

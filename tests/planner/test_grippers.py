@@ -150,3 +150,48 @@ def test_gripper_round_trip():
     for g in GRIPPERS:
         g2 = gripper_from_dict(g.to_dict())
         assert type(g2) is type(g) and g2.to_dict() == g.to_dict()
+
+
+# ----------------------------------------------------------------------------- explicit rotations = einsum, bit for bit
+def _einsum_rotation(theta):
+    theta = np.asarray(theta, dtype=float)
+    c, s = np.cos(theta), np.sin(theta)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+@pytest.mark.parametrize("gripper", [EquilateralGripper(0.12), ParallelJawGripper(0.05, 0.15), TwoFingerGripper(0.1)],
+                         ids=lambda g: g.type_name)
+@pytest.mark.parametrize("shape", [(), (1,), (57,), (4, 9)])
+def test_fingers_and_jacobian_are_the_einsum_formulas_bit_for_bit(gripper, shape):
+    """grippers.fingers, finger_jacobian, pose_from_pair and rotation replaced np.stack / np.einsum by explicit
+    arithmetic: the same floats (signed zeros included) as the einsum formulas they replaced."""
+    from planner.grippers import rotation
+    rng = np.random.default_rng(len(shape) + gripper.n_fingers)
+    theta = rng.uniform(-7, 7, shape)
+    theta.flat[:4] = [0.0, -0.0, np.pi, -np.pi / 2][:theta.size]
+    sigma = rng.uniform(0.0, 0.1, shape)
+    sigma.flat[:2] = [0.0, 0.05][:sigma.size]
+    pose = np.concatenate([rng.uniform(-0.1, 0.1, shape + (2,)), theta[..., None]], axis=-1)
+    bits = lambda x: np.ascontiguousarray(x).view(np.int64)  # noqa: E731
+    R = _einsum_rotation(theta)
+    assert np.array_equal(bits(rotation(theta)), bits(R))
+    L, Ls = gripper.local_fingers(sigma), gripper.local_fingers_dsigma(sigma)
+    rel = np.einsum("...ab,...kb->...ka", R, L)
+    assert np.array_equal(bits(gripper.fingers(pose, sigma)), bits(pose[..., None, :2] + rel))
+    J = np.zeros(rel.shape + (4,))
+    J[..., 0, 0] = 1.0
+    J[..., 1, 1] = 1.0
+    J[..., :, 2] = np.stack([-rel[..., 1], rel[..., 0]], axis=-1)
+    J[..., :, 3] = np.einsum("...ab,...kb->...ka", R, Ls)
+    assert np.array_equal(bits(gripper.finger_jacobian(pose, sigma)), bits(J))
+    f = gripper.fingers(pose, sigma)
+    for i, j in gripper.contact_pairs:
+        fi, fj = f[..., i, :], f[..., j, :]
+        got = gripper.pose_from_pair(i, j, fi, fj)
+        v = fj - fi
+        sig, _, _, valid = gripper.pair_sigma(i, j, np.linalg.norm(v, axis=-1))
+        Lp = gripper.local_fingers(np.where(valid, sig, max(gripper.sigma_max, 1e-3) * 0.5))
+        lv = Lp[..., j, :] - Lp[..., i, :]
+        th = np.mod(np.arctan2(v[..., 1], v[..., 0]) - np.arctan2(lv[..., 1], lv[..., 0]), 2 * np.pi)
+        p = fi - np.einsum("...ab,...b->...a", _einsum_rotation(th), Lp[..., i, :])
+        assert np.array_equal(bits(got[0]), bits(np.concatenate([p, th[..., None]], axis=-1)))
