@@ -17,6 +17,8 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import _contour_kernel as _ck
+
 __all__ = ["Contour", "ContourError"]
 
 
@@ -90,16 +92,36 @@ class Contour:
         B = self.bezier
         return np.stack([B.min(axis=1), B.max(axis=1)], axis=1)
 
+    @cached_property
+    def _abc(self) -> np.ndarray:
+        """The span coefficients (a, b, c) as one (n, 3, 2) array (for the compiled evaluators)."""
+        return np.ascontiguousarray(np.stack(self.coefficients, axis=1))
+
     def split(self, s) -> tuple[np.ndarray, np.ndarray]:
         """Span index (int array) and local parameter u in [0, 1) of curve parameters ``s``."""
-        s = np.mod(np.asarray(s, dtype=float), self.n)
+        s = np.asarray(s, dtype=float)
+        if s.ndim:
+            i, u, ok = _ck.split(s.reshape(-1), self.n)   # the numpy lines below, compiled (bit for bit)
+            if ok:
+                return i.reshape(s.shape), u.reshape(s.shape)
+        s = np.mod(s, self.n)
         i = np.floor(s).astype(int)
         i = np.minimum(i, self.n - 1)
         return i, s - i
 
+    def _curve(self, s, order: int) -> np.ndarray | None:
+        """r(s), r'(s) or r''(s) (order 0, 1, 2) from the compiled evaluator (the same floats as the numpy
+        formulas of eval, d1, d2), or None for non-finite parameters (numpy's behaviour is kept for them)."""
+        s = np.asarray(s, dtype=float)
+        out, ok = _ck.curve(self._abc, s.reshape(-1), self.n, order)
+        return out.reshape(s.shape + (2,)) if ok else None
+
     # ------------------------------------------------------------------ evaluation
     def eval(self, s) -> np.ndarray:
         """Points r(s), shape ``s.shape + (2,)``."""
+        out = self._curve(s, 0)
+        if out is not None:
+            return out
         i, u = self.split(s)
         a, b, c = self.coefficients
         u = u[..., None]
@@ -109,12 +131,18 @@ class Contour:
 
     def d1(self, s) -> np.ndarray:
         """First derivative dr/ds (metres per unit parameter)."""
+        out = self._curve(s, 1)
+        if out is not None:
+            return out
         i, u = self.split(s)
         _, b, c = self.coefficients
         return b[i] + 2.0 * c[i] * u[..., None]
 
     def d2(self, s) -> np.ndarray:
         """Second derivative d2r/ds2 (constant on each span)."""
+        out = self._curve(s, 2)
+        if out is not None:
+            return out
         i, _ = self.split(s)
         _, _, c = self.coefficients
         return np.broadcast_to(2.0 * c[i], np.shape(i) + (2,)).copy()
@@ -127,7 +155,10 @@ class Contour:
     def normal(self, s) -> np.ndarray:
         """Unit OUTWARD normal: the unit tangent turned clockwise, (t_y, -t_x)."""
         t = self.tangent(s)
-        return np.stack([t[..., 1], -t[..., 0]], axis=-1)
+        out = np.empty(t.shape)
+        out[..., 0] = t[..., 1]
+        out[..., 1] = -t[..., 0]
+        return out
 
     def curvature(self, s) -> np.ndarray:
         """Signed curvature (1/m); positive where the contour is convex (CCW orientation)."""

@@ -156,3 +156,34 @@ def test_contains_pairwise_matches_the_per_span_count():
         finally:
             pc._PAIRWISE_LIMIT = saved
         np.testing.assert_array_equal(fast, slow)
+
+
+# ----------------------------------------------------------------------------- compiled evaluators = numpy formulas
+@pytest.mark.parametrize("shape", [(), (1,), (301,), (7, 13)])
+def test_compiled_evaluators_are_the_numpy_formulas_bit_for_bit(shape):
+    """Contour.eval / d1 / d2 / split (planner._contour_kernel) give the numpy formulas' floats exactly, also
+    at the period's edges (tiny negative s wraps to n - 1 + 1.0) and for parameters far outside [0, n)."""
+    c = star()
+    n = c.n
+    rng = np.random.default_rng(len(shape))
+    s = rng.uniform(-2 * n, 3 * n, shape)
+    s.flat[:6] = [-1e-18, float(n), 0.0, -0.0, n - 1e-15, 2.5][:s.size]
+    a, b, cc = c.coefficients
+    sm = np.mod(s, n)
+    i = np.minimum(np.floor(sm).astype(int), n - 1)
+    u = sm - i
+    bits = lambda x: np.ascontiguousarray(x, dtype=float).view(np.int64)  # noqa: E731
+    gi, gu = c.split(s)
+    assert np.array_equal(gi, i) and np.array_equal(bits(gu), bits(u))
+    uu = u[..., None]
+    assert np.array_equal(bits(c.eval(s)), bits(a[i] + b[i] * uu + cc[i] * uu * uu))
+    assert np.array_equal(bits(c.d1(s)), bits(b[i] + 2.0 * cc[i] * uu))
+    assert np.array_equal(bits(c.d2(s)), bits(np.broadcast_to(2.0 * cc[i], np.shape(i) + (2,))))
+    assert c.eval(s).shape == np.shape(s) + (2,) and c.eval(list(np.ravel(s))).shape == (np.size(s), 2)
+
+
+def test_nonfinite_parameters_keep_numpy_behaviour():
+    c = star()
+    with np.errstate(invalid="ignore"), pytest.raises(IndexError):
+        c.eval(np.array([0.5, np.nan]))
+
