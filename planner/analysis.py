@@ -44,26 +44,36 @@ def _dedupe(gripper: Gripper, cps: list[CriticalPoint], L: float) -> list[Critic
     """Merge critical points that are relabelled copies of one physical configuration (same canonical
     pose and sigma), keeping one representative with theta in [0, symmetry_period)."""
     out: list[CriticalPoint] = []
+    if not cps:
+        return out
+    srt = sorted(cps, key=lambda c: c.sigma)
+    poses, mappings = gripper.canonical_relabel_batch([cp.pose for cp in srt])   # canonical_relabel per row
+    sig = np.array([cp.sigma for cp in srt], dtype=float)
+    keys_all = np.empty((len(srt), 4))          # np.r_[pose[:2], L * pose[2], sigma] per row
+    keys_all[:, :2] = poses[:, :2]
+    keys_all[:, 2] = L * poses[:, 2]
+    keys_all[:, 3] = sig
     keys: list[np.ndarray] = []
-    for cp in sorted(cps, key=lambda c: c.sigma):
-        pose, mapping = gripper.canonical_relabel(cp.pose)
-        key = np.r_[pose[:2], L * pose[2], cp.sigma]
+    win = 1e-7 * L
+    for r, cp in enumerate(srt):
+        key = keys_all[r]
         # candidates: same kind, sigma within the tolerance (out is sorted by sigma: check the tail only)
         dup = False
         for k_, o in zip(reversed(keys), reversed(out)):
-            if cp.sigma - o.sigma > 1e-7 * L:
+            if cp.sigma - o.sigma > win:
                 break
             if o.kind == cp.kind and _close(key, k_, L):
                 dup = True
                 break
         if dup:
             continue
+        mapping = mappings[r]
         new_labels = [mapping[f] for f in cp.fingers]
-        order = np.argsort(new_labels)
+        order = sorted(range(len(new_labels)), key=new_labels.__getitem__)   # distinct labels: np.argsort's order
         pick = lambda seq: tuple(seq[k] for k in order)  # noqa: E731
         out.append(CriticalPoint(
             kind=cp.kind, fingers=pick(new_labels), contacts=pick(cp.contacts),
-            pose=tuple(float(x) for x in pose), sigma=cp.sigma, index=cp.index,
+            pose=tuple(poses[r].tolist()), sigma=cp.sigma, index=cp.index,
             multipliers=pick(cp.multipliers), is_equilibrium=cp.is_equilibrium,
             hessian_eigs=cp.hessian_eigs,
             descent_directions=tuple(pick(d) for d in cp.descent_directions),

@@ -536,12 +536,20 @@ def two_finger_critical_points(contour, gripper) -> list[CriticalPoint]:
         flat = np.all(pval, axis=1) & (np.max(np.abs(np.where(pval, psig, np.inf) - sig0), axis=1)
                                        < FAMILY_RTOL * sig0[:, 0])
         mus, ress = contact_multipliers_batch(contour, gripper, pose[sel], sigma[sel], (i, j), S[rows])
-        for a, m, is_flat, mu, res in zip(rows, sel, flat, mus, ress):
+        # per point, vectorised (the same elementwise operations as the scalar tests they replace)
+        eigs_all = dsig[rows][:, None] * eig_d[rows]      # Hessian of sigma(s_i, s_j), m per parameter^2
+        index_all = np.sum(eigs_all < 0, axis=1)
+        abs_e = np.abs(eigs_all)
+        scale = np.max(abs_e, axis=1)
+        singular = (scale == 0.0) | (np.min(abs_e, axis=1) < DEGENERATE_RTOL * scale)   # _is_singular
+        mu_scale = np.max(np.abs(mus), axis=1)
+        is_eq_all = (mu_scale > 0) & np.all(mus > EQUILIBRIUM_RTOL * mu_scale[:, None], axis=1)
+        sigma_l, mus_l, eigs_l, pose_l = sigma.tolist(), mus.tolist(), eigs_all.tolist(), pose.tolist()
+        for r, (a, m, is_flat, res) in enumerate(zip(rows.tolist(), sel.tolist(), flat.tolist(), ress.tolist())):
             si, sj = float(S[a, 0]), float(S[a, 1])
-            eigs = dsig[a] * eig_d[a]           # Hessian of sigma(s_i, s_j), m per parameter^2
-            index = int(np.sum(eigs < 0))
-            degenerate = _is_singular(eigs) or bool(is_flat)
-            for e2 in joint_eigs.get(int(a), ()):  # span joint: the one-sided Hessians must agree
+            index = int(index_all[r])
+            degenerate = bool(singular[r]) or bool(is_flat)
+            for e2 in joint_eigs.get(a, ()):  # span joint: the one-sided Hessians must agree
                 degenerate |= _is_singular(e2) or int(np.sum(e2 < 0)) != index
             descent: tuple[tuple[float, ...], ...] = ()
             if index == 1:
@@ -549,17 +557,15 @@ def two_finger_critical_points(contour, gripper) -> list[CriticalPoint]:
                 if e[np.argmax(np.abs(e))] < 0:
                     e = -e
                 descent = ((float(e[0]), float(e[1])),)
-            p = pose[m]
             if res > 1e-6:
                 log.warning("two-finger critical point (s_%d, s_%d) = (%.6f, %.6f): multiplier residual %.2e",
                             i + 1, j + 1, si, sj, res)
-            mu_scale = float(np.max(np.abs(mu)))
-            is_eq = bool(mu_scale > 0 and np.all(mu > EQUILIBRIUM_RTOL * mu_scale))
+            eigs, mu, p = eigs_l[r], mus_l[r], pose_l[m]
             out.append(CriticalPoint(
                 kind=TWO_FINGER, fingers=(int(i), int(j)), contacts=(si, sj),
-                pose=(float(p[0]), float(p[1]), float(p[2])), sigma=float(sigma[m]), index=index,
-                multipliers=(float(mu[0]), float(mu[1])), is_equilibrium=is_eq,
-                hessian_eigs=(float(eigs[0]), float(eigs[1])), descent_directions=descent,
+                pose=(p[0], p[1], p[2]), sigma=sigma_l[m], index=index,
+                multipliers=(mu[0], mu[1]), is_equilibrium=bool(is_eq_all[r]),
+                hessian_eigs=(eigs[0], eigs[1]), descent_directions=descent,
                 degenerate=bool(degenerate)))
     out.sort(key=lambda c: c.sigma)
     log.debug("two_finger_critical_points: %d double normals, %s, %d kept", len(dn), stats, len(out))
@@ -600,3 +606,18 @@ def contact_space_grid(contour, gripper, i: int, j: int, m: int = 256) -> dict:
             sd, _ = contour.signed_distance(fk[ok])
             third[ok] = sd
     return {"s": s, "sigma": sigma, "third_distance": third, "fingers": (i, j)}
+
+
+def warm_up() -> float:
+    """Load (or, the first time on a machine, compile: some 10 s) the numba kernels of this stage and of the
+    contour's evaluators from numba's on-disk cache, so that no analysis pays for it; returns the seconds it
+    took (well under a second per process once cached)."""
+    import time
+
+    from .shapes import ellipse
+    t0 = time.perf_counter()
+    c = ellipse(12, 0.05, 0.03)
+    double_normals(c)
+    c.split(np.array([0.5]))
+    c.d2(np.array([0.5]))
+    return time.perf_counter() - t0
