@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["split", "curve"]
+__all__ = ["split", "curve", "contains_pairwise", "closest_newton"]
 
 
 @njit(cache=True)
@@ -64,3 +64,101 @@ def curve(abc, s, n, order):
             else:
                 out[t, d] = 2.0 * abc[i, 2, d]
     return out, True
+
+
+@njit(cache=True, error_model="numpy")
+def contains_pairwise(a, b, c, box, q):
+    """``Contour._contains_pairwise``: crossing parity of a +x ray from each point q (m, 2) against every span
+    (a, b, c (n, 2) coefficients, box (n, 2, 2) span boxes), the numpy broadcast's arithmetic element by
+    element (stable quadratic roots, half-open rule at span joints). Returns (m,) bool: strictly inside."""
+    m = q.shape[0]
+    n = a.shape[0]
+    out = np.zeros(m, np.bool_)
+    for t in range(m):
+        x0 = q[t, 0]
+        y0 = q[t, 1]
+        count = 0
+        for k in range(n):
+            if not (y0 >= box[k, 0, 1] and y0 <= box[k, 1, 1] and x0 <= box[k, 1, 0]):
+                continue
+            A = c[k, 1]
+            B = b[k, 1]
+            C = a[k, 1] - y0
+            linear = abs(A) < 1e-300
+            disc = B * B - 4 * A * C
+            ok = disc >= 0
+            sq = math.sqrt(disc if ok else 0.0)
+            qv = -0.5 * (B + math.copysign(sq, B if B != 0 else 1.0))
+            r1 = qv / A
+            r2 = C / qv if qv != 0 else -B / A - r1
+            lin = -C / B if abs(B) > 0 else math.nan
+            if linear:
+                u1 = lin
+                u2 = math.nan
+            else:
+                u1 = r1 if ok else math.nan
+                u2 = r2 if (ok and disc > 0) else math.nan
+            for h in range(2):
+                u = u1 if h == 0 else u2
+                if not (math.isfinite(u) and u >= 0.0 and u < 1.0):
+                    continue
+                xr = a[k, 0] + b[k, 0] * u + c[k, 0] * u * u
+                dy = b[k, 1] + 2 * c[k, 1] * u
+                if xr > x0 and dy != 0:
+                    count += 1
+        out[t] = count % 2 == 1
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def closest_newton(abc, n, q, s, h):
+    """The Newton polish of ``Contour.closest``: minimise |r(s) - q|^2 from the samples' parameters s (m,)
+    for points q (m, 2), steps clipped to +-h, in lock step (all points iterate until every step is below
+    1e-13, at most 8 times), the numpy loop's arithmetic element by element (its two-term einsum dot products
+    are (x0 y0 + x1 y1) + 0.0). Returns (s, distance (m,) m, ok); ok is False if some s became non-finite
+    (the caller keeps numpy's behaviour then)."""
+    m = s.shape[0]
+    s = s.copy()
+    nf = float(n)
+    d = np.empty(m)
+    for t in range(m):
+        if not math.isfinite(s[t]):
+            return s, d, False
+    for _ in range(8):
+        done = True
+        for t in range(m):
+            x = s[t] % nf
+            i = int(math.floor(x))
+            if i > n - 1:
+                i = n - 1
+            u = x - i
+            rx = (abc[i, 0, 0] + abc[i, 1, 0] * u + abc[i, 2, 0] * u * u) - q[t, 0]
+            ry = (abc[i, 0, 1] + abc[i, 1, 1] * u + abc[i, 2, 1] * u * u) - q[t, 1]
+            r1x = abc[i, 1, 0] + 2.0 * abc[i, 2, 0] * u
+            r1y = abc[i, 1, 1] + 2.0 * abc[i, 2, 1] * u
+            r2x = 2.0 * abc[i, 2, 0]
+            r2y = 2.0 * abc[i, 2, 1]
+            g = (rx * r1x + ry * r1y) + 0.0
+            H = ((r1x * r1x + r1y * r1y) + 0.0) + ((rx * r2x + ry * r2y) + 0.0)
+            step = -g / H if H > 0 else 0.0
+            if step < -h:
+                step = -h
+            elif step > h:
+                step = h
+            s[t] = (s[t] + step) % nf
+            if not math.isfinite(s[t]):
+                return s, d, False
+            if not abs(step) < 1e-13:
+                done = False
+        if done:
+            break
+    for t in range(m):
+        x = s[t] % nf
+        i = int(math.floor(x)) if math.isfinite(x) else 0
+        if i > n - 1:
+            i = n - 1
+        u = x - i
+        dx = (abc[i, 0, 0] + abc[i, 1, 0] * u + abc[i, 2, 0] * u * u) - q[t, 0]
+        dy = (abc[i, 0, 1] + abc[i, 1, 1] * u + abc[i, 2, 1] * u * u) - q[t, 1]
+        d[t] = math.sqrt(dx * dx + dy * dy)
+    return s, d, True

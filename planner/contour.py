@@ -321,7 +321,15 @@ class Contour:
 
     def _contains_pairwise(self, q: np.ndarray) -> np.ndarray:
         """:meth:`contains` for few points (m, 2): the same crossing count evaluated on all (point, span)
-        pairs at once (the same arithmetic as the per-span loop, so the same answers)."""
+        pairs at once (the same arithmetic as the per-span loop, so the same answers); compiled
+        (planner._contour_kernel.contains_pairwise: the numpy lines below, element by element)."""
+        if np.all(np.isfinite(q)):
+            a, b, c = self.coefficients
+            return _ck.contains_pairwise(a, b, c, self.span_boxes, np.ascontiguousarray(q))
+        return self._contains_pairwise_numpy(q)
+
+    def _contains_pairwise_numpy(self, q: np.ndarray) -> np.ndarray:
+        """The numpy broadcast of :meth:`_contains_pairwise` (kept for non-finite points, and as its reference)."""
         a, b, c = self.coefficients
         lo, hi = self.span_boxes[:, 0], self.span_boxes[:, 1]
         x0, y0 = q[:, 0:1], q[:, 1:2]                                    # (m, 1)
@@ -366,6 +374,15 @@ class Contour:
         _, idx = tree.query(q)
         s = ss[idx].copy()
         h = 1.0 / self._samples_per_span
+        ks, kd, ok = _ck.closest_newton(self._abc, self.n, np.ascontiguousarray(q), s, h)  # _closest_newton_numpy
+        if ok:
+            return ks.reshape(shape), kd.reshape(shape)
+        s, d = self._closest_newton_numpy(q, s, h)
+        return s.reshape(shape), d.reshape(shape)
+
+    def _closest_newton_numpy(self, q: np.ndarray, s: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """The Newton polish of :meth:`closest` in numpy (kept for non-finite values, and as the reference of
+        its compiled twin planner._contour_kernel.closest_newton): points q (m, 2), start parameters s (m,)."""
         a, b, c = self.coefficients
         for _ in range(8):
             # eval, d1 and d2 of the same s with one split (the same arithmetic as those methods)
@@ -383,7 +400,7 @@ class Contour:
             if np.all(np.abs(step) < 1e-13):
                 break
         d = np.linalg.norm(self.eval(s) - q, axis=-1)
-        return s.reshape(shape), d.reshape(shape)
+        return s, d
 
     def signed_distance(self, pts) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance (m, positive OUTSIDE) and closest parameter ``s`` for points (..., 2)."""

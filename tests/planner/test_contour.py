@@ -187,3 +187,20 @@ def test_nonfinite_parameters_keep_numpy_behaviour():
     with np.errstate(invalid="ignore"), pytest.raises(IndexError):
         c.eval(np.array([0.5, np.nan]))
 
+
+@pytest.mark.parametrize("name", ["star", "pear", "peanut", "square"])
+def test_compiled_contains_and_closest_are_the_numpy_loops(name):
+    """Contour._contains_pairwise and closest's Newton polish (planner._contour_kernel) give the numpy code's
+    answers: the same booleans and the same floats bit for bit, also for points on the curve and at joints."""
+    from planner.shapes import regular_polygon
+    c = regular_polygon(4, per_side=3) if name == "square" else {"star": star, "pear": pear, "peanut": peanut}[name]()
+    rng = np.random.default_rng(7)
+    lo, hi = c.bbox
+    pts = np.concatenate([rng.uniform(lo - 0.01, hi + 0.01, (400, 2)), c.eval(np.arange(c.n) * 1.0),
+                          c.eval(rng.uniform(0, c.n, 50)), c.control_points])
+    assert np.array_equal(c._contains_pairwise(pts), c._contains_pairwise_numpy(pts))
+    s, d = c.closest(pts)
+    tree, ss = c._kdtree
+    s0 = ss[tree.query(pts)[1]].copy()
+    rs, rd = c._closest_newton_numpy(pts, s0, 1.0 / c._samples_per_span)
+    assert np.array_equal(s.view(np.int64), rs.view(np.int64)) and np.array_equal(d.view(np.int64), rd.view(np.int64))
