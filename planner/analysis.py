@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import logging
+import math
 import time
 from dataclasses import replace
 
@@ -83,8 +84,19 @@ def _dedupe(gripper: Gripper, cps: list[CriticalPoint], L: float) -> list[Critic
 
 
 def _close(a: np.ndarray, b: np.ndarray, L: float) -> bool:
+    """Keys (x, y, L theta, sigma) within 1e-7 L (theta periodic). Decided in Python floats unless the distance
+    is within 0.1 % of the tolerance, where the numpy norm decides (the exact test this replaced)."""
+    x0, y0, t0, s0 = a.tolist()
+    x1, y1, t1, s1 = b.tolist()
+    dth = abs(((t0 - t1) / L + math.pi) % (2 * math.pi) - math.pi) * L
+    d2 = (x0 - x1) ** 2 + (y0 - y1) ** 2 + dth * dth + (s0 - s1) ** 2
+    tol = 1e-7 * L
+    if d2 < (0.999 * tol) ** 2:
+        return True
+    if d2 > (1.001 * tol) ** 2:
+        return False
     dth = abs(((a[2] - b[2]) / L + np.pi) % (2 * np.pi) - np.pi) * L
-    return float(np.linalg.norm([a[0] - b[0], a[1] - b[1], dth, a[3] - b[3]])) < 1e-7 * L
+    return float(np.linalg.norm([a[0] - b[0], a[1] - b[1], dth, a[3] - b[3]])) < tol
 
 
 def _critical_points(contour: Contour, gripper: Gripper, samples_per_span: int, timings: dict):

@@ -229,11 +229,13 @@ class Gripper(ABC):
         relabelling {old label: new label} that goes with it (identity for asymmetric grippers)."""
         pose = np.array(pose, dtype=float)
         period = self.symmetry_period
-        perm = self.symmetry_permutation()
         mapping = {k: k for k in range(self.n_fingers)}
-        theta = pose[2] % (2 * np.pi)
-        if period < 2 * np.pi - 1e-12:
-            shifts = int(np.floor(theta / period + 1e-12))
+        # Python floats: the same IEEE operations as numpy's scalars (float % is numpy's remainder), cheaper
+        theta = float(pose[2]) % (2 * math.pi)
+        if period < 2 * math.pi - 1e-12:
+            shifts = math.floor(theta / period + 1e-12)
+            if shifts:
+                perm = self.symmetry_permutation()
             for _ in range(shifts):
                 # fingers(theta)[k] == fingers(theta - period)[perm[k]]: label k becomes perm[k]
                 mapping = {k: perm[v] for k, v in mapping.items()}
@@ -251,6 +253,9 @@ class Gripper(ABC):
         if period < 2 * np.pi - 1e-12:
             shifts = np.floor(theta / period + 1e-12).astype(int)
             theta = (theta - shifts * period) % period
+        if not np.all(np.isfinite(theta)):     # canonical_relabel raises for these
+            rows = [self.canonical_relabel(p) for p in poses]
+            return np.array([r[0] for r in rows]).reshape(-1, 3), [r[1] for r in rows]
         poses[:, 2] = theta
         perm = self.symmetry_permutation()
         maps: dict[int, dict[int, int]] = {}

@@ -374,7 +374,9 @@ def double_normals(contour) -> np.ndarray:
     fam, reps = _parallel_families(contour, P, Q, kind)
     live = ~fam
     P, Q, kind = P[live], Q[live], kind[live]
-    w0 = np.where(kind == 2, _corner_radii(contour, P, Q), -np.inf)
+    w0 = np.full(len(P), -np.inf)
+    adj = kind == 2
+    w0[adj] = _corner_radii(contour, P[adj], Q[adj])    # elementwise: the same radii as on all pairs
     # _power_coefficients, _to_bernstein, _isolate and _newton_local in one compiled pass (same arithmetic,
     # same box order, bit for bit: planner._strata2_kernel)
     a, b, c = contour.coefficients
@@ -520,7 +522,8 @@ def two_finger_critical_points(contour, gripper) -> list[CriticalPoint]:
         if k is not None:
             fk = gripper.fingers(pose, np.where(keep, sigma, gripper.sigma_max))[:, k, :]
             inside = contour.contains(fk)
-            sd, _ = contour.signed_distance(fk)
+            _, dk = contour.closest(fk)
+            sd = np.where(inside, -dk, dk)      # contour.signed_distance(fk), without a second contains()
             on_curve = ~inside & (np.abs(sd) < THREE_FINGER_TOL)
             stats["forbidden"] += int(np.sum(keep & inside))
             stats["three_finger"] += int(np.sum(keep & on_curve))
