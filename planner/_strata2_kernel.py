@@ -305,3 +305,87 @@ def isolate_and_seed(a, b, c, P, Q, kind, corner_w0, max_depth, max_boxes, iters
         v[t] = 0.5 * (box[t, 2] + box[t, 3])
     u, v, conv = newton_local(M1, M2, pair, u, v, iters)
     return pair, u, v, conv, counts, early
+
+
+@njit(cache=True)
+def _point(abc, n, s):
+    """(r, r', r'') components at curve parameter s: Contour.eval / d1 / d2's arithmetic."""
+    x = s % float(n)
+    i = int(math.floor(x))
+    if i > n - 1:
+        i = n - 1
+    u = x - i
+    rx = abc[i, 0, 0] + abc[i, 1, 0] * u + abc[i, 2, 0] * u * u
+    ry = abc[i, 0, 1] + abc[i, 1, 1] * u + abc[i, 2, 1] * u * u
+    dx = abc[i, 1, 0] + 2.0 * abc[i, 2, 0] * u
+    dy = abc[i, 1, 1] + 2.0 * abc[i, 2, 1] * u
+    return rx, ry, dx, dy, 2.0 * abc[i, 2, 0], 2.0 * abc[i, 2, 1]
+
+
+@njit(cache=True)
+def _wrap1(s, n):
+    """planner.strata2._wrap of one parameter: s mod n, n itself mapped to 0 (via s - n)."""
+    s = s % float(n)
+    return s - n if s >= n else s
+
+
+@njit(cache=True, error_model="numpy")
+def polish_global(abc, n, sa, sb, iters):
+    """``planner.strata2._polish_global`` followed by ``_residuals``: lock-step Newton on F1 = D . r'(s_a),
+    F2 = D . r'(s_b) (D = r(s_a) - r(s_b), m^2 per parameter) on the curve with span coefficients abc (n, 3, 2),
+    the numpy code's arithmetic element by element (its two-term einsum dot products are (x0 y0 + x1 y1) + 0.0).
+    Returns (sa, sb, F1, F2, ok); ok is False if a parameter is or became non-finite (the caller keeps numpy's
+    behaviour then)."""
+    m = sa.shape[0]
+    sa = sa.copy()
+    sb = sb.copy()
+    f1o = np.empty(m)
+    f2o = np.empty(m)
+    for t in range(m):
+        if not (math.isfinite(sa[t]) and math.isfinite(sb[t])):
+            return sa, sb, f1o, f2o, False
+    for _ in range(iters):
+        done = True
+        for t in range(m):
+            ax, ay, dax, day, ddax, dday = _point(abc, n, sa[t])
+            bx, by, dbx, dby, ddbx, ddby = _point(abc, n, sb[t])
+            Dx = ax - bx
+            Dy = ay - by
+            f1 = (Dx * dax + Dy * day) + 0.0
+            f2 = (Dx * dbx + Dy * dby) + 0.0
+            j11 = ((dax * dax + day * day) + 0.0) + ((Dx * ddax + Dy * dday) + 0.0)
+            j12 = -((dax * dbx + day * dby) + 0.0)
+            j21 = -j12
+            j22 = -((dbx * dbx + dby * dby) + 0.0) + ((Dx * ddbx + Dy * ddby) + 0.0)
+            det = j11 * j22 - j12 * j21
+            if abs(det) > 1e-300:
+                dsa = (j22 * f1 - j12 * f2) / det
+                dsb = (-j21 * f1 + j11 * f2) / det
+            else:
+                dsa = 0.0
+                dsb = 0.0
+            if dsa < -0.05:
+                dsa = -0.05
+            elif dsa > 0.05:
+                dsa = 0.05
+            if dsb < -0.05:
+                dsb = -0.05
+            elif dsb > 0.05:
+                dsb = 0.05
+            sa[t] = _wrap1(sa[t] - dsa, n)
+            sb[t] = _wrap1(sb[t] - dsb, n)
+            if not (math.isfinite(sa[t]) and math.isfinite(sb[t])):
+                return sa, sb, f1o, f2o, False
+            step = abs(dsa) if abs(dsa) >= abs(dsb) else abs(dsb)
+            if not step < 1e-15:
+                done = False
+        if done:
+            break
+    for t in range(m):
+        ax, ay, dax, day, _, _ = _point(abc, n, sa[t])
+        bx, by, dbx, dby, _, _ = _point(abc, n, sb[t])
+        Dx = ax - bx
+        Dy = ay - by
+        f1o[t] = (Dx * dax + Dy * day) + 0.0
+        f2o[t] = (Dx * dbx + Dy * dby) + 0.0
+    return sa, sb, f1o, f2o, True

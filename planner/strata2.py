@@ -396,9 +396,15 @@ def double_normals(contour) -> np.ndarray:
     if reps:
         sa = np.concatenate([sa, _wrap(np.array([r[0] for r in reps]), n)])
         sb = np.concatenate([sb, _wrap(np.array([r[1] for r in reps]), n)])
-    if len(sa):
-        sa, sb = _polish_global(contour, sa, sb)
-    f1, f2 = _residuals(contour, sa, sb)
+    # _polish_global then _residuals, compiled (bit for bit; numpy kept for non-finite parameters)
+    ksa, ksb, f1, f2, ok = _K.polish_global(contour._abc, n, np.ascontiguousarray(sa, dtype=float),
+                                            np.ascontiguousarray(sb, dtype=float), 6)
+    if ok:
+        sa, sb = ksa, ksb
+    else:
+        if len(sa):
+            sa, sb = _polish_global(contour, sa, sb)
+        f1, f2 = _residuals(contour, sa, sb)
     good = (np.maximum(np.abs(f1), np.abs(f2)) < _RESIDUAL_TOL) & (_periodic_gap(sa, sb, n) > 1e-9)
     if np.any(~good):
         log.debug("double_normals: %d candidates failed the final residual test", int(np.sum(~good)))
@@ -623,4 +629,6 @@ def warm_up() -> float:
     double_normals(c)
     c.split(np.array([0.5]))
     c.d2(np.array([0.5]))
+    c.contains(np.zeros((1, 2)))
+    c.closest(np.zeros((1, 2)))
     return time.perf_counter() - t0

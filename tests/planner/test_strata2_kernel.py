@@ -62,3 +62,26 @@ def test_box_cap_stops_early_like_numpy():
     kpair, kbox, counts, early = K.isolate(B1.copy(), B2.copy(), w0, S2._MAX_DEPTH, cap)
     assert 0 <= early < S2._MAX_DEPTH and 4 * counts[early] > cap
     assert np.array_equal(kpair, pair) and np.array_equal(kbox, box)
+
+
+@pytest.mark.parametrize("name", sorted(SHAPES))
+def test_polish_is_the_numpy_polish_bit_for_bit(name):
+    """planner._strata2_kernel.polish_global = strata2._polish_global followed by _residuals, on the Newton
+    seeds' roots of every span pair (and on perturbed copies, which take several iterations)."""
+    c = SHAPES[name]()
+    P, Q, kind = _pairs(c)
+    a, b, cc = c.coefficients
+    w0 = np.where(kind == 2, S2._corner_radii(c, P, Q), -np.inf)
+    pair, u, v, conv, _, _ = K.isolate_and_seed(a, b, cc, P, Q, kind, w0, S2._MAX_DEPTH, S2._MAX_BOXES, 30)
+    ok = conv & (u > -1e-9) & (u < 1 + 1e-9) & (v > -1e-9) & (v < 1 + 1e-9)
+    sa, sb = S2._wrap(P[pair] + u, c.n)[ok], S2._wrap(Q[pair] + v, c.n)[ok]
+    rng = np.random.default_rng(0)
+    sa = np.concatenate([sa, S2._wrap(sa + rng.normal(0, 0.01, sa.shape), c.n)])
+    sb = np.concatenate([sb, S2._wrap(sb + rng.normal(0, 0.01, sb.shape), c.n)])
+    ra, rb = S2._polish_global(c, sa, sb)
+    r1, r2 = S2._residuals(c, ra, rb)
+    ka, kb, k1, k2, good = K.polish_global(c._abc, c.n, sa, sb, 6)
+    bits = lambda x: np.ascontiguousarray(x).view(np.int64)  # noqa: E731
+    assert good and len(sa) > 0
+    for x, y in ((ka, ra), (kb, rb), (k1, r1), (k2, r2)):
+        assert np.array_equal(bits(x), bits(y))
