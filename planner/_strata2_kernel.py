@@ -156,12 +156,12 @@ def isolate(B1, B2, corner_w0, max_depth, max_boxes):
         for t in range(pair.shape[0]):
             b1 = B1[t]
             b2 = B2[t]
-            J11 = _mid_jacobian(b1, _DE_MID, _E_MID)
-            J12 = _mid_jacobian(b1, _E_MID, _DE_MID)
-            J21 = _mid_jacobian(b2, _DE_MID, _E_MID)
-            J22 = _mid_jacobian(b2, _E_MID, _DE_MID)
             drop = _one_sign(b1) or _one_sign(b2)
-            if not drop:
+            if not drop:     # preconditioning by the adjugate of the Jacobian at the box centre
+                J11 = _mid_jacobian(b1, _DE_MID, _E_MID)
+                J12 = _mid_jacobian(b1, _E_MID, _DE_MID)
+                J21 = _mid_jacobian(b2, _DE_MID, _E_MID)
+                J22 = _mid_jacobian(b2, _E_MID, _DE_MID)
                 for i in range(4):
                     for j in range(4):
                         G[i, j] = J22 * b1[i, j] - J12 * b2[i, j]
