@@ -101,7 +101,7 @@ class Contour:
         """Span index (int array) and local parameter u in [0, 1) of curve parameters ``s``."""
         s = np.asarray(s, dtype=float)
         if s.ndim:
-            i, u, ok = _ck.split(s.reshape(-1), self.n)   # the numpy lines below, compiled (bit for bit)
+            i, u, ok = _ck.split(_flat(s), self.n)   # the numpy lines below, compiled (bit for bit)
             if ok:
                 return i.reshape(s.shape), u.reshape(s.shape)
         s = np.mod(s, self.n)
@@ -113,7 +113,7 @@ class Contour:
         """r(s), r'(s) or r''(s) (order 0, 1, 2) from the compiled evaluator (the same floats as the numpy
         formulas of eval, d1, d2), or None for non-finite parameters (numpy's behaviour is kept for them)."""
         s = np.asarray(s, dtype=float)
-        out, ok = _ck.curve(self._abc, s.reshape(-1), self.n, order)
+        out, ok = _ck.curve(self._abc, _flat(s), self.n, order)
         return out.reshape(s.shape + (2,)) if ok else None
 
     # ------------------------------------------------------------------ evaluation
@@ -325,7 +325,7 @@ class Contour:
         (planner._contour_kernel.contains_pairwise: the numpy lines below, element by element)."""
         if np.all(np.isfinite(q)):
             a, b, c = self.coefficients
-            return _ck.contains_pairwise(a, b, c, self.span_boxes, np.ascontiguousarray(q))
+            return _ck.contains_pairwise(a, b, c, self.span_boxes, _flat(q, 2))
         return self._contains_pairwise_numpy(q)
 
     def _contains_pairwise_numpy(self, q: np.ndarray) -> np.ndarray:
@@ -374,7 +374,7 @@ class Contour:
         _, idx = tree.query(q)
         s = ss[idx].copy()
         h = 1.0 / self._samples_per_span
-        ks, kd, ok = _ck.closest_newton(self._abc, self.n, np.ascontiguousarray(q), s, h)  # _closest_newton_numpy
+        ks, kd, ok = _ck.closest_newton(self._abc, self.n, _flat(q, 2), s, h)  # _closest_newton_numpy
         if ok:
             return ks.reshape(shape), kd.reshape(shape)
         s, d = self._closest_newton_numpy(q, s, h)
@@ -466,6 +466,15 @@ class Contour:
         if self.is_ccw:
             return self, False
         return self.reversed(), True
+
+
+def _flat(x: np.ndarray, cols: int = 0) -> np.ndarray:
+    """x as a writable C-contiguous float array, flat (cols 0) or (m, cols): the one array type the compiled
+    evaluators are compiled (and cached, see strata2.warm_up) for; copies only when needed."""
+    x = x.reshape(-1) if cols == 0 else x.reshape(-1, cols)
+    if x.dtype == np.float64 and x.flags.c_contiguous and x.flags.writeable:
+        return x
+    return np.array(x, dtype=np.float64, order="C")
 
 
 #: contains() evaluates all (point, span) pairs at once up to this many pairs, span by span beyond it
