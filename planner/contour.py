@@ -17,6 +17,8 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import _contour_kernel as _ck
+
 __all__ = ["Contour", "ContourError"]
 
 
@@ -90,16 +92,36 @@ class Contour:
         B = self.bezier
         return np.stack([B.min(axis=1), B.max(axis=1)], axis=1)
 
+    @cached_property
+    def _abc(self) -> np.ndarray:
+        """The span coefficients (a, b, c) as one (n, 3, 2) array (for the compiled evaluators)."""
+        return np.ascontiguousarray(np.stack(self.coefficients, axis=1))
+
     def split(self, s) -> tuple[np.ndarray, np.ndarray]:
         """Span index (int array) and local parameter u in [0, 1) of curve parameters ``s``."""
-        s = np.mod(np.asarray(s, dtype=float), self.n)
+        s = np.asarray(s, dtype=float)
+        if s.ndim:
+            i, u, ok = _ck.split(_flat(s), self.n)   # the numpy lines below, compiled (bit for bit)
+            if ok:
+                return i.reshape(s.shape), u.reshape(s.shape)
+        s = np.mod(s, self.n)
         i = np.floor(s).astype(int)
         i = np.minimum(i, self.n - 1)
         return i, s - i
 
+    def _curve(self, s, order: int) -> np.ndarray | None:
+        """r(s), r'(s) or r''(s) (order 0, 1, 2) from the compiled evaluator (the same floats as the numpy
+        formulas of eval, d1, d2), or None for non-finite parameters (numpy's behaviour is kept for them)."""
+        s = np.asarray(s, dtype=float)
+        out, ok = _ck.curve(self._abc, _flat(s), self.n, order)
+        return out.reshape(s.shape + (2,)) if ok else None
+
     # ------------------------------------------------------------------ evaluation
     def eval(self, s) -> np.ndarray:
         """Points r(s), shape ``s.shape + (2,)``."""
+        out = self._curve(s, 0)
+        if out is not None:
+            return out
         i, u = self.split(s)
         a, b, c = self.coefficients
         u = u[..., None]
@@ -109,12 +131,18 @@ class Contour:
 
     def d1(self, s) -> np.ndarray:
         """First derivative dr/ds (metres per unit parameter)."""
+        out = self._curve(s, 1)
+        if out is not None:
+            return out
         i, u = self.split(s)
         _, b, c = self.coefficients
         return b[i] + 2.0 * c[i] * u[..., None]
 
     def d2(self, s) -> np.ndarray:
         """Second derivative d2r/ds2 (constant on each span)."""
+        out = self._curve(s, 2)
+        if out is not None:
+            return out
         i, _ = self.split(s)
         _, _, c = self.coefficients
         return np.broadcast_to(2.0 * c[i], np.shape(i) + (2,)).copy()
@@ -127,7 +155,10 @@ class Contour:
     def normal(self, s) -> np.ndarray:
         """Unit OUTWARD normal: the unit tangent turned clockwise, (t_y, -t_x)."""
         t = self.tangent(s)
-        return np.stack([t[..., 1], -t[..., 0]], axis=-1)
+        out = np.empty(t.shape)
+        out[..., 0] = t[..., 1]
+        out[..., 1] = -t[..., 0]
+        return out
 
     def curvature(self, s) -> np.ndarray:
         """Signed curvature (1/m); positive where the contour is convex (CCW orientation)."""
@@ -290,7 +321,15 @@ class Contour:
 
     def _contains_pairwise(self, q: np.ndarray) -> np.ndarray:
         """:meth:`contains` for few points (m, 2): the same crossing count evaluated on all (point, span)
-        pairs at once (the same arithmetic as the per-span loop, so the same answers)."""
+        pairs at once (the same arithmetic as the per-span loop, so the same answers); compiled
+        (planner._contour_kernel.contains_pairwise: the numpy lines below, element by element)."""
+        if np.all(np.isfinite(q)):
+            a, b, c = self.coefficients
+            return _ck.contains_pairwise(a, b, c, self.span_boxes, _flat(q, 2))
+        return self._contains_pairwise_numpy(q)
+
+    def _contains_pairwise_numpy(self, q: np.ndarray) -> np.ndarray:
+        """The numpy broadcast of :meth:`_contains_pairwise` (kept for non-finite points, and as its reference)."""
         a, b, c = self.coefficients
         lo, hi = self.span_boxes[:, 0], self.span_boxes[:, 1]
         x0, y0 = q[:, 0:1], q[:, 1:2]                                    # (m, 1)
@@ -335,6 +374,15 @@ class Contour:
         _, idx = tree.query(q)
         s = ss[idx].copy()
         h = 1.0 / self._samples_per_span
+        ks, kd, ok = _ck.closest_newton(self._abc, self.n, _flat(q, 2), s, h)  # _closest_newton_numpy
+        if ok:
+            return ks.reshape(shape), kd.reshape(shape)
+        s, d = self._closest_newton_numpy(q, s, h)
+        return s.reshape(shape), d.reshape(shape)
+
+    def _closest_newton_numpy(self, q: np.ndarray, s: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """The Newton polish of :meth:`closest` in numpy (kept for non-finite values, and as the reference of
+        its compiled twin planner._contour_kernel.closest_newton): points q (m, 2), start parameters s (m,)."""
         a, b, c = self.coefficients
         for _ in range(8):
             # eval, d1 and d2 of the same s with one split (the same arithmetic as those methods)
@@ -352,7 +400,7 @@ class Contour:
             if np.all(np.abs(step) < 1e-13):
                 break
         d = np.linalg.norm(self.eval(s) - q, axis=-1)
-        return s.reshape(shape), d.reshape(shape)
+        return s, d
 
     def signed_distance(self, pts) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance (m, positive OUTSIDE) and closest parameter ``s`` for points (..., 2)."""
@@ -418,6 +466,15 @@ class Contour:
         if self.is_ccw:
             return self, False
         return self.reversed(), True
+
+
+def _flat(x: np.ndarray, cols: int = 0) -> np.ndarray:
+    """x as a writable C-contiguous float array, flat (cols 0) or (m, cols): the one array type the compiled
+    evaluators are compiled (and cached, see strata2.warm_up) for; copies only when needed."""
+    x = x.reshape(-1) if cols == 0 else x.reshape(-1, cols)
+    if x.dtype == np.float64 and x.flags.c_contiguous and x.flags.writeable:
+        return x
+    return np.array(x, dtype=np.float64, order="C")
 
 
 #: contains() evaluates all (point, span) pairs at once up to this many pairs, span by span beyond it
