@@ -121,7 +121,7 @@ def analyze(contour: Contour, gripper: Gripper, *, samples_per_span: int = 8,
     puncture of each grasp's maximal caging set. Returns a :class:`CagingReport`; raises
     :class:`PlannerError` when the object is too large for the gripper's sigma_max."""
     t_start = time.perf_counter()
-    timings: dict = {}
+    timings: dict = {"kernel_load": warm_up()}   # numba: compiled once per machine, loaded once per process
     contour = prepare_contour(contour)
     L = contour.size
     two, three, chains = _critical_points(contour, gripper, samples_per_span, timings)
@@ -134,7 +134,6 @@ def analyze(contour: Contour, gripper: Gripper, *, samples_per_span: int = 8,
     if not grasp_cps and check_size:
         _raise_if_too_large(contour, gripper, samples_per_span)
 
-    timings["kernel_load"] = warm_up()     # numba: compiled once per machine, loaded once per process
     t0 = time.perf_counter()
     topo = assign_punctures(contour, gripper, grasp_cps, candidates, chains)
     timings["topological_check"] = time.perf_counter() - t0
