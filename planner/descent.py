@@ -424,8 +424,8 @@ _WARM = False
 
 
 def warm_up() -> float:
-    """Compile the planner's kernels (descents, cage slices, F_123, two-finger strata, contour evaluators), or load them from numba's on-disk
-    cache (``__pycache__`` beside this package: a few seconds the first time on a machine, well under a second
+    """Compile the planner's kernels (descents, cage slices, F_123, two-finger strata, contour evaluators), or
+    load them from numba's on-disk cache (``__pycache__`` beside this package: a few seconds the first time on a machine, well under a second
     per process afterwards); returns the seconds it took, 0 once done in this process. :func:`planner.analyze`
     calls it and reports the time as ``timings_s["kernel_load"]``, apart from the analysis itself."""
     global _WARM
@@ -445,9 +445,9 @@ def warm_up() -> float:
     lab, final, _ = label6(free)
     relabel_count(lab, final)
     component_picks(lab, taxicab_distance(free), np.array([-1, 0], np.int64), np.zeros((1, 2), np.int64))
-    from ._stratum3_kernel import warm_up as warm_f123   # F_123's equations, tangent and Newton solves
+    from ._stratum3_kernel import warm_up as warm_f123  # F_123's equations, tangent and Newton solves
     warm_f123()
-    from .strata2 import warm_up as warm_strata2         # the two-finger strata and the contour evaluators
+    from .strata2 import warm_up as warm_strata2  # the two-finger strata and the contour evaluators
     warm_strata2()
     _WARM = True
     return time.perf_counter() - t0
