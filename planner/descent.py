@@ -426,8 +426,9 @@ _WARM = False
 def warm_up() -> float:
     """Compile the planner's kernels (descents, cage slices, F_123, two-finger strata, contour evaluators), or
     load them from numba's on-disk cache (``__pycache__`` beside this package: seconds the first time on a
-    machine, well under a second per process afterwards); returns the seconds it took, 0 once done in this process. :func:`planner.analyze`
-    calls it and reports the time as ``timings_s["kernel_load"]``, apart from the analysis itself."""
+    machine, well under a second per process afterwards); returns the seconds it took, 0 once done in this
+    process. :func:`planner.analyze` calls it first and reports the time as ``timings_s["kernel_load"]``, apart
+    from the analysis itself."""
     global _WARM
     if _WARM:
         return 0.0
