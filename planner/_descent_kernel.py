@@ -42,11 +42,11 @@ MAX_FEET = 3           # constraint rows kept per finger
 def _cubic_roots01(a3, a2, a1, a0, out):
     """Real roots of a3 u^3 + a2 u^2 + a1 u + a0 in [0, 1] (monotone pieces + safeguarded Newton).
     Writes them into ``out``; returns how many."""
-    # split [0, 1] at the roots of the derivative 3 a3 u^2 + 2 a2 u + a1
-    cuts = np.empty(4)
-    nc = 0
-    cuts[nc] = 0.0
-    nc += 1
+    # split [0, 1] at the roots of the derivative 3 a3 u^2 + 2 a2 u + a1: the pieces' ends are 0, c1, c2, 1
+    # (nc of them; scalars, no scratch array)
+    nc = 1
+    c1 = 1.0
+    c2 = 1.0
     qa, qb, qc = 3.0 * a3, 2.0 * a2, a1
     scale = abs(qa) + abs(qb) + abs(qc)
     if abs(qa) > 1e-14 * scale:
@@ -62,54 +62,64 @@ def _cubic_roots01(a3, a2, a1, a0, out):
             if r1 > r2:
                 r1, r2 = r2, r1
             if 0.0 < r1 < 1.0:
-                cuts[nc] = r1
+                c1 = r1
                 nc += 1
             if 0.0 < r2 < 1.0 and r2 != r1:
-                cuts[nc] = r2
+                if nc == 1:
+                    c1 = r2
+                else:
+                    c2 = r2
                 nc += 1
     elif abs(qb) > 1e-14 * scale:
         r = -qc / qb
         if 0.0 < r < 1.0:
-            cuts[nc] = r
+            c1 = r
             nc += 1
-    cuts[nc] = 1.0
     nc += 1
     nr = 0
     for k in range(nc - 1):
-        lo = cuts[k]
-        hi = cuts[k + 1]
-        flo = ((a3 * lo + a2) * lo + a1) * lo + a0
-        fhi = ((a3 * hi + a2) * hi + a1) * hi + a0
-        if flo == 0.0:
-            out[nr] = lo
-            nr += 1
-            continue
-        if flo * fhi > 0.0:
-            continue
-        if fhi == 0.0:
-            if k == nc - 2:
-                out[nr] = hi
-                nr += 1
-            continue
-        # safeguarded Newton on the bracket [lo, hi]
-        u = 0.5 * (lo + hi)
-        for _ in range(60):
-            f = ((a3 * u + a2) * u + a1) * u + a0
-            if (f < 0.0) == (flo < 0.0):
-                lo = u
-            else:
-                hi = u
-            df = (3.0 * a3 * u + 2.0 * a2) * u + a1
-            un = u - f / df if df != 0.0 else 0.5 * (lo + hi)
-            if not (lo < un < hi):
-                un = 0.5 * (lo + hi)
-            if abs(un - u) < 1e-16:
-                u = un
-                break
-            u = un
-        out[nr] = u
-        nr += 1
+        lo = 0.0 if k == 0 else (c1 if k == 1 else c2)
+        hi = c1 if k == 0 else (c2 if k == 1 else 1.0)
+        if k == nc - 2:
+            hi = 1.0
+        nr = _root_on(a3, a2, a1, a0, lo, hi, k == nc - 2, out, nr)
     return nr
+
+
+@njit(cache=True)
+def _root_on(a3, a2, a1, a0, lo, hi, last, out, nr):
+    """The root of the cubic on the monotone piece [lo, hi] of [0, 1], if any, appended to ``out`` at nr (a root at
+    hi only on the last piece, the next piece's lo else); returns the new count."""
+    flo = ((a3 * lo + a2) * lo + a1) * lo + a0
+    fhi = ((a3 * hi + a2) * hi + a1) * hi + a0
+    if flo == 0.0:
+        out[nr] = lo
+        return nr + 1
+    if flo * fhi > 0.0:
+        return nr
+    if fhi == 0.0:
+        if last:
+            out[nr] = hi
+            return nr + 1
+        return nr
+    # safeguarded Newton on the bracket [lo, hi]
+    u = 0.5 * (lo + hi)
+    for _ in range(60):
+        f = ((a3 * u + a2) * u + a1) * u + a0
+        if (f < 0.0) == (flo < 0.0):
+            lo = u
+        else:
+            hi = u
+        df = (3.0 * a3 * u + 2.0 * a2) * u + a1
+        un = u - f / df if df != 0.0 else 0.5 * (lo + hi)
+        if not (lo < un < hi):
+            un = 0.5 * (lo + hi)
+        if abs(un - u) < 1e-16:
+            u = un
+            break
+        u = un
+    out[nr] = u
+    return nr + 1
 
 
 @njit(cache=True)
@@ -284,9 +294,25 @@ def _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, r
     if nc == 0:
         return 0
     best = math.sqrt(best2)
-    idx = np.argsort(cand_d2[:nc])
+    if nc <= min(15, ids.shape[0]):
+        # the candidates within the window, in the order of np.argsort: for at most 15 keys numba's argsort is an
+        # insertion sort (stable, NaN last), so that the ones kept come first in that same order
+        nk = 0
+        for t in range(nc):
+            if math.sqrt(cand_d2[t]) > best + window:
+                continue
+            v = cand_d2[t]
+            j = nk
+            while j > 0 and (math.isnan(cand_d2[ids[j - 1]]) or v < cand_d2[ids[j - 1]]):
+                ids[j] = ids[j - 1]
+                j -= 1
+            ids[j] = t
+            nk += 1
+        idx = ids[:nk]
+    else:
+        idx = np.argsort(cand_d2[:nc])
     m = 0
-    for t in range(nc):
+    for t in range(idx.shape[0]):
         k = idx[t]
         d = math.sqrt(cand_d2[k])
         if d > best + window:
@@ -393,13 +419,21 @@ def qp_step(G, d, m, lin, Minv, tau, dq, mu):
     """min_dq  lin . dq + (1 / 2 tau) dq^T M dq  subject to  G[r] . dq >= -d[r] (r < m), by enumerating
     active sets of at most 4 rows (exact for this small convex QP). Writes dq and the multipliers mu
     (mu[r] = 0 off the active set); returns False when no active set satisfies the KKT conditions."""
+    return _qp(G, d, m, lin, Minv, tau, dq, mu, _qp_scratch())
+
+
+@njit(cache=True)
+def _qp_scratch():
+    """Scratch arrays of :func:`_qp`: (sel (4,) int64, Mt (4, 4), rhs (4,), x (4,), wa (4, 4), wb (4,))."""
+    return np.empty(4, np.int64), np.empty((4, 4)), np.empty(4), np.empty(4), np.empty((4, 4)), np.empty(4)
+
+
+@njit(cache=True)
+def _qp(G, d, m, lin, Minv, tau, dq, mu, scratch):
+    """:func:`qp_step` with its scratch arrays given (:func:`_qp_scratch`), allocated once by a caller that
+    solves many."""
     best_found = False
-    sel = np.empty(4, np.int64)
-    Mt = np.empty((4, 4))
-    rhs = np.empty(4)
-    x = np.empty(4)
-    wa = np.empty((4, 4))
-    wb = np.empty(4)
+    sel, Mt, rhs, x, wa, wb = scratch
     full = 1 << m
     for size in range(0, min(4, m) + 1):
         # the masks of this many rows in increasing order (Gosper's hack: the next larger integer with the same
@@ -470,6 +504,14 @@ def qp_step(G, d, m, lin, Minv, tau, dq, mu):
 @njit(cache=True)
 def constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
                  gaps, gap_s, F, Fs):
+    """Linearised non-penetration rows at q (see :func:`_constraints`); returns the number of rows."""
+    return _constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
+                        gaps, gap_s, F, Fs, _feet_scratch(A.shape[0]))
+
+
+@njit(cache=True)
+def _constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
+                 gaps, gap_s, F, Fs, scratch):
     """Linearised non-penetration rows at q: for each finger, its local feet facing it within
     ``window`` of its distance; row G . dq >= -d with d the distance to the foot's tangent line.
     Also fills gaps (true signed distance of each finger) and gap_s (its closest parameter).
@@ -479,11 +521,11 @@ def constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_to
     with P1, n1 / P2, n2 the point and outward normal where the spot begins / ends. A foot inside a spot is
     replaced by the wedge of the two tangent lines there (the spot's own nanometre-scale rounding is an
     artefact of the spline), and the finger's gap is the smaller of its distances to the two lines.
-    Returns the number of rows."""
+    ``scratch``: :func:`_feet_scratch` of the curve, allocated once by a caller that queries many q. Returns the
+    number of rows."""
     k = table.shape[1]
     fingers_at(q, table, sig0, dsig, F, Fs)
-    n = A.shape[0]
-    fs, fd, fn, fr, roots, cand_s, cand_d2, ids = _feet_scratch(n)
+    fs, fd, fn, fr, roots, cand_s, cand_d2, ids = scratch
     m = 0
     _c = math.cos(q[2])
     _s = math.sin(q[2])
@@ -638,6 +680,9 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
     pen_tol = 1e-9 * L          # a finger this far inside counts as touching (m)
     seg_tol = 1e-5 * L          # largest sagitta of a finger's chord along a concave stretch (m)
     qm = np.zeros(4)
+    qt = np.empty(4)
+    fsc = _feet_scratch(A.shape[0])
+    qsc = _qp_scratch()
     active_tol = 1e-7 * L
     active_window = 1e-4 * L    # rows this close count as touching for the step limit
     hmax = 0.02 * L             # largest finger displacement in one step (m)
@@ -649,20 +694,20 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
     q = q0.copy()
     path[0] = q
     # start: restore contacts the caller placed on the curve (tiny violations)
-    m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
-                     gaps, gap_s, F, Fs)
+    m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
+                     gaps, gap_s, F, Fs, fsc)
     for _it in range(6):
         worst = 0.0
         for f in range(k):
             worst = min(worst, gaps[f])
         if worst >= -pen_tol:
             break
-        if not qp_step(G, d, m, zero, Minv, 1.0, dq, mu):
+        if not _qp(G, d, m, zero, Minv, 1.0, dq, mu, qsc):
             break
         for v in range(4):
             q[v] += dq[v]
-        m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
-                         gaps, gap_s, F, Fs)
+        m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
+                         gaps, gap_s, F, Fs, fsc)
     worst = 0.0
     for f in range(k):
         worst = min(worst, gaps[f])
@@ -710,15 +755,15 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
                 gaps[f] = gaps2[f]
                 gap_s[f] = gap_s2[f]
         else:
-            m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol, G, d,
-                             owner, foot_s, gaps, gap_s, F, Fs)
+            m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol, G, d,
+                             owner, foot_s, gaps, gap_s, F, Fs, fsc)
         reuse = False
         # the current configuration is accepted (every finger within pen_tol of free): a contact a hair inside
         # counts as touching, or the QP would spend the step pushing it out, raising sigma at small steps
         for r in range(m):
             if d[r] < 0.0:
                 d[r] = 0.0
-        if not qp_step(G, d, m, lin, Minv, tau, dq, mu):
+        if not _qp(G, d, m, lin, Minv, tau, dq, mu, qsc):
             code = CODE_STALLED
             break
         # stationary: the best step within the trust radius barely lowers sigma (slope below 1e-10; at a
@@ -748,14 +793,13 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
                     if vf * scale > lim:
                         scale = lim / vf
         accepted = False
-        qt = np.empty(4)
         for v in range(4):
             qt[v] = q[v] + scale * dq[v]
         # second-order correction: project back onto the linearised free space at the trial point,
         # never above the current sigma
         for soc in range(4):
-            m2 = constraints(qt, A, B, C, spans, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol,
-                              G2, d2, owner2, foot2, gaps2, gap_s2, F, Fs)
+            m2 = _constraints(qt, A, B, C, spans, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol,
+                              G2, d2, owner2, foot2, gaps2, gap_s2, F, Fs, fsc)
             worst = 0.0
             for f in range(k):
                 worst = min(worst, gaps2[f])
@@ -763,8 +807,8 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
                 # and the straight segment between q and qt: its midpoint must be free too
                 for v in range(4):
                     qm[v] = 0.5 * (q[v] + qt[v])
-                constraints(qm, A, B, C, spans, corners, table, sig0, dsig, active_tol, active_tol,
-                             Gm, dm, ownm, footm, gapsm, gap_sm, Fm, Fsm)
+                _constraints(qm, A, B, C, spans, corners, table, sig0, dsig, active_tol, active_tol,
+                             Gm, dm, ownm, footm, gapsm, gap_sm, Fm, Fsm, fsc)
                 mid_ok = True
                 for f in range(k):
                     if gapsm[f] < -2.0 * seg_tol:
@@ -782,7 +826,7 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
             d2[m2] = 0.5 * (q[3] - qt[3])
             if d2[m2] <= 0.0:
                 break
-            if not qp_step(G2, d2, m2 + 1, zero, Minv, 1.0, dq2, mu2):
+            if not _qp(G2, d2, m2 + 1, zero, Minv, 1.0, dq2, mu2, qsc):
                 break
             # a correction is a small repair of the step: one that moves a finger further than the step itself
             # (nearly parallel rows, e.g. at a wedge) is no repair: reject the step instead
@@ -825,18 +869,18 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
                 # no step is accepted: a point where the best step within 1e-3 L would lower sigma by less than
                 # 1e-11 L (slope 1e-8, e.g. a finger in a wedge while another sits on the penetration
                 # tolerance, so that every step, however small, is rejected) is a minimum, not a stall
-                m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, 2e-3 * L, active_tol, G, d, owner,
-                                 foot_s, gaps, gap_s, F, Fs)
+                m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, 2e-3 * L, active_tol, G, d, owner,
+                                 foot_s, gaps, gap_s, F, Fs, fsc)
                 for r in range(m):
                     if d[r] < 0.0:
                         d[r] = 0.0
-                if qp_step(G, d, m, lin, Minv, 1e-3 * L, dq, mu) and -dq[3] < 1e-11 * L:
+                if _qp(G, d, m, lin, Minv, 1e-3 * L, dq, mu, qsc) and -dq[3] < 1e-11 * L:
                     code = CODE_CONVERGED
                 break
     # final state
-    m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, active_tol, active_tol, G, d, owner, foot_s,
-                     gaps, gap_s, F, Fs)
-    qp_step(G, d, m, lin, Minv, 1e-6 * L, dq, mu)
+    m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, active_tol, active_tol, G, d, owner, foot_s,
+                     gaps, gap_s, F, Fs, fsc)
+    _qp(G, d, m, lin, Minv, 1e-6 * L, dq, mu, qsc)
     mu_f = np.zeros(k)
     for r in range(m):
         mu_f[owner[r]] += mu[r]
@@ -852,6 +896,7 @@ def min_gap_along(qa, dq, m, A, B, C, spans, corners, table, sig0, dsig, floor):
     a few points. Each point's gaps are the ones the full scan computes."""
     k = table.shape[1]
     G, d, owner, foot_s, gaps, gap_s, F, Fs = _workspace(k)
+    fsc = _feet_scratch(A.shape[0])
     q = np.zeros(4)
     worst = np.inf
     stride = 1
@@ -865,8 +910,8 @@ def min_gap_along(qa, dq, m, A, B, C, spans, corners, table, sig0, dsig, floor):
             t = i / m
             for v in range(4):
                 q[v] = qa[v] + t * dq[v]
-            constraints(q, A, B, C, spans, corners, table, sig0, dsig, 0.0, 0.0, G, d, owner, foot_s,
-                         gaps, gap_s, F, Fs)
+            _constraints(q, A, B, C, spans, corners, table, sig0, dsig, 0.0, 0.0, G, d, owner, foot_s,
+                         gaps, gap_s, F, Fs, fsc)
             for f in range(k):
                 if gaps[f] < worst:
                     worst = gaps[f]
