@@ -39,9 +39,10 @@ MAX_FEET = 3           # constraint rows kept per finger
 
 
 @njit(cache=True)
-def _cubic_roots01(a3, a2, a1, a0, out):
+def _cubic_roots01(a3, a2, a1, a0):
     """Real roots of a3 u^3 + a2 u^2 + a1 u + a0 in [0, 1] (monotone pieces + safeguarded Newton).
-    Writes them into ``out``; returns how many."""
+    Returns (how many, the roots in increasing order; unused ones -1). Scalars only: no array to count
+    references of in the closest-point loops."""
     # split [0, 1] at the roots of the derivative 3 a3 u^2 + 2 a2 u + a1: the pieces' ends are 0, c1, c2, 1
     # (nc of them; scalars, no scratch array)
     nc = 1
@@ -77,31 +78,40 @@ def _cubic_roots01(a3, a2, a1, a0, out):
             nc += 1
     nc += 1
     nr = 0
+    r0 = -1.0
+    r1 = -1.0
+    r2 = -1.0
     for k in range(nc - 1):
         lo = 0.0 if k == 0 else (c1 if k == 1 else c2)
         hi = c1 if k == 0 else (c2 if k == 1 else 1.0)
         if k == nc - 2:
             hi = 1.0
-        nr = _root_on(a3, a2, a1, a0, lo, hi, k == nc - 2, out, nr)
-    return nr
+        u = _root_on(a3, a2, a1, a0, lo, hi, k == nc - 2)
+        if u >= 0.0:
+            if nr == 0:
+                r0 = u
+            elif nr == 1:
+                r1 = u
+            else:
+                r2 = u
+            nr += 1
+    return nr, r0, r1, r2
 
 
 @njit(cache=True)
-def _root_on(a3, a2, a1, a0, lo, hi, last, out, nr):
-    """The root of the cubic on the monotone piece [lo, hi] of [0, 1], if any, appended to ``out`` at nr (a root at
-    hi only on the last piece, the next piece's lo else); returns the new count."""
+def _root_on(a3, a2, a1, a0, lo, hi, last):
+    """The root of the cubic on the monotone piece [lo, hi] of [0, 1] (a root at hi only on the last piece, the
+    next piece's lo else), or -1 when it has none."""
     flo = ((a3 * lo + a2) * lo + a1) * lo + a0
     fhi = ((a3 * hi + a2) * hi + a1) * hi + a0
     if flo == 0.0:
-        out[nr] = lo
-        return nr + 1
+        return lo
     if flo * fhi > 0.0:
-        return nr
+        return -1.0
     if fhi == 0.0:
         if last:
-            out[nr] = hi
-            return nr + 1
-        return nr
+            return hi
+        return -1.0
     # safeguarded Newton on the bracket [lo, hi]
     u = 0.5 * (lo + hi)
     for _ in range(60):
@@ -118,22 +128,22 @@ def _root_on(a3, a2, a1, a0, lo, hi, last, out, nr):
             u = un
             break
         u = un
-    out[nr] = u
-    return nr + 1
+    return u
 
 
 @njit(cache=True)
-def _box_dist2(px, py, box):
+def _box_dist2(px, py, x0, y0, x1, y1):
+    """Squared distance (m^2) of p to the box [x0, x1] x [y0, y1]."""
     dx = 0.0
-    if px < box[0]:
-        dx = box[0] - px
-    elif px > box[2]:
-        dx = px - box[2]
+    if px < x0:
+        dx = x0 - px
+    elif px > x1:
+        dx = px - x1
     dy = 0.0
-    if py < box[1]:
-        dy = box[1] - py
-    elif py > box[3]:
-        dy = py - box[3]
+    if py < y0:
+        dy = y0 - py
+    elif py > y1:
+        dy = py - y1
     return dx * dx + dy * dy
 
 
@@ -149,15 +159,17 @@ def _cell(x, x0, cs, nc):
 
 
 @njit(cache=True)
-def _nearest_start2(px, py, A, spans):
+def _nearest_start(px, py, A, spans):
     """min_i |A_i - p|^2 (m^2) over the span start points, the same float as a scan of all of them (the min
     of the same squared distances): rings of grid cells around p's cell until every point not yet seen lies
-    farther than the best so far; a scan of all when p lies off the grid."""
+    farther than the best so far; a scan of all when p lies off the grid. Returns (that min, the index i of a
+    start point at it)."""
     gm, gi, pstart, pidx = spans[1], spans[2], spans[3], spans[4]
     n = A.shape[0]
     x0, y0, cs = gm[0], gm[1], gm[2]
     nx, ny = gi[0], gi[1]
     best = np.inf
+    ib = 0
     fx = (px - x0) / cs
     fy = (py - y0) / cs
     if not (fx >= 0.0 and fy >= 0.0 and fx < nx and fy < ny):
@@ -167,7 +179,8 @@ def _nearest_start2(px, py, A, spans):
             d2 = dx * dx + dy * dy
             if d2 < best:
                 best = d2
-        return best
+                ib = i
+        return best, ib
     cx = int(math.floor(fx))
     cy = int(math.floor(fy))
     r = 0
@@ -185,13 +198,14 @@ def _nearest_start2(px, py, A, spans):
                     d2 = dx * dx + dy * dy
                     if d2 < best:
                         best = d2
+                        ib = i
         if cx - r <= 0 and cy - r <= 0 and cx + r >= nx - 1 and cy + r >= ny - 1:
-            return best                    # every cell seen
+            return best, ib                # every cell seen
         # every point not yet seen lies outside the (2 r + 1)^2 cells around p's cell
         dmin = min(px - (x0 + (cx - r) * cs), x0 + (cx + r + 1) * cs - px,
                    py - (y0 + (cy - r) * cs), y0 + (cy + r + 1) * cs - py) - 1e-9 * cs
         if dmin > 0.0 and dmin * dmin > best * (1.0 + 1e-9):
-            return best
+            return best, ib
         r += 1
 
 
@@ -242,55 +256,97 @@ def feet(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r):
     (foot points), sorted by distance; the global closest point is entry 0. Returns the count (<= the
     arrays' length). ``spans``: the span index (module docstring)."""
     n = A.shape[0]
-    return _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, np.empty(3), np.empty(3 * n),
-                      np.empty(3 * n), np.empty(n, np.int64))
+    return _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, np.empty(3 * n), np.empty(3 * n),
+                      np.empty(n, np.int64), np.empty((2, 7)))
 
 
 @njit(cache=True)
-def _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, roots, cand_s, cand_d2, ids):
-    """:func:`feet` with its scratch arrays given (roots (3,), cand_s and cand_d2 (3 n,), ids (n,) int64), so
+def _span_minima(px, py, i, ax0, ay0, bx, by, cx, cy):
+    """The local minima of |p - r_i(u)|^2 on span i, r_i(u) = a + b u + c u^2 (roots of the cubic (r - p) . r'):
+    (count, then (s = i + u, squared distance m^2) of each of up to 3; unused ones 0). Scalars only."""
+    ax = ax0 - px
+    ay = ay0 - py
+    # d/du |r - p|^2 / 2 = (r - p) . r'  (cubic)
+    a3 = 2.0 * (cx * cx + cy * cy)
+    a2 = 3.0 * (bx * cx + by * cy)
+    a1 = bx * bx + by * by + 2.0 * (ax * cx + ay * cy)
+    a0 = ax * bx + ay * by
+    nr, u0, u1, u2 = _cubic_roots01(a3, a2, a1, a0)
+    cnt = 0
+    s0 = d0 = s1 = d1 = s2 = d2 = 0.0
+    for k in range(nr):
+        u = u0 if k == 0 else (u1 if k == 1 else u2)
+        # second derivative of the squared distance / 2: |r'|^2 + (r - p) . r''  (> 0: a minimum)
+        rx = ax + bx * u + cx * u * u
+        ry = ay + by * u + cy * u * u
+        dx1 = bx + 2 * cx * u
+        dy1 = by + 2 * cy * u
+        h2 = dx1 * dx1 + dy1 * dy1 + 2.0 * (rx * cx + ry * cy)
+        if h2 < 0.0:
+            continue
+        sv = i + min(u, 1.0 - 1e-16)
+        dv = rx * rx + ry * ry
+        if cnt == 0:
+            s0, d0 = sv, dv
+        elif cnt == 1:
+            s1, d1 = sv, dv
+        else:
+            s2, d2 = sv, dv
+        cnt += 1
+    return cnt, s0, d0, s1, d1, s2, d2
+
+
+@njit(cache=True)
+def _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, cand_s, cand_d2, ids, pre):
+    """:func:`feet` with its scratch arrays given (cand_s and cand_d2 (3 n,), ids (n,) int64, pre (2, 7)), so
     that a caller querying several points allocates them once."""
     n = A.shape[0]
     boxes = spans[0]
     cap = feet_s.shape[0]
     best2 = np.inf
-    # spans pruned by their boxes: a span whose box is farther than the nearest span start point (a point of
-    # the curve: an upper bound of the distance) plus the window cannot hold a foot that matters (the grid
-    # gives the same bound and, in increasing order, the same spans as a scan of all)
-    ub2 = _nearest_start2(px, py, A, spans)
+    # spans pruned by their boxes: a span whose box is farther than an upper bound of the distance (a point of the
+    # curve) plus the window cannot hold a foot that matters (the grid gives, in increasing order, the same spans
+    # as a scan of all). The bound: the nearest span start point A_j (grid) and the minima of the two spans
+    # meeting there (usually the closest point itself), kept in ``pre`` (row: count, then s and d2 of <= 3
+    # minima) so that the loop below takes them instead of solving those spans again. The candidates a tighter
+    # bound leaves out lie farther than it plus the window: they are never feet.
+    ub2, j = _nearest_start(px, py, A, spans)
+    j0 = j - 1 if j > 0 else n - 1
+    for w in range(2):
+        i = j0 if w == 0 else j
+        cnt, s0, d0, s1, d1, s2, d2 = _span_minima(px, py, i, A[i, 0], A[i, 1], B[i, 0], B[i, 1], C[i, 0], C[i, 1])
+        pre[w, 0] = cnt
+        pre[w, 1] = s0
+        pre[w, 2] = s1
+        pre[w, 3] = s2
+        pre[w, 4] = d0
+        pre[w, 5] = d1
+        pre[w, 6] = d2
+        for t in range(cnt):
+            if pre[w, 4 + t] < ub2:
+                ub2 = pre[w, 4 + t]
     lim = math.sqrt(ub2) + window
     lim2 = lim * lim
     nc = 0
     nid = _spans_near(px, py, lim, spans, ids)
     for t_ in range(nid):
         i = ids[t_]
-        if _box_dist2(px, py, boxes[i]) > lim2:
+        if _box_dist2(px, py, boxes[i, 0], boxes[i, 1], boxes[i, 2], boxes[i, 3]) > lim2:
             continue
-        ax = A[i, 0] - px
-        ay = A[i, 1] - py
-        bx, by, cx, cy = B[i, 0], B[i, 1], C[i, 0], C[i, 1]
-        # d/du |r - p|^2 / 2 = (r - p) . r'  (cubic)
-        a3 = 2.0 * (cx * cx + cy * cy)
-        a2 = 3.0 * (bx * cx + by * cy)
-        a1 = bx * bx + by * by + 2.0 * (ax * cx + ay * cy)
-        a0 = ax * bx + ay * by
-        nr = _cubic_roots01(a3, a2, a1, a0, roots)
-        for k in range(nr):
-            u = roots[k]
-            # second derivative of the squared distance / 2: |r'|^2 + (r - p) . r''  (> 0: a minimum)
-            rx = ax + bx * u + cx * u * u
-            ry = ay + by * u + cy * u * u
-            dx1 = bx + 2 * cx * u
-            dy1 = by + 2 * cy * u
-            h2 = dx1 * dx1 + dy1 * dy1 + 2.0 * (rx * cx + ry * cy)
-            if h2 < 0.0:
-                continue
-            d2 = rx * rx + ry * ry
-            cand_s[nc] = i + min(u, 1.0 - 1e-16)
-            cand_d2[nc] = d2
+        w = 0 if i == j0 else (1 if i == j else -1)
+        if w >= 0:
+            cnt = int(pre[w, 0])
+            s0, s1, s2, d0, d1, d2 = pre[w, 1], pre[w, 2], pre[w, 3], pre[w, 4], pre[w, 5], pre[w, 6]
+        else:
+            cnt, s0, d0, s1, d1, s2, d2 = _span_minima(px, py, i, A[i, 0], A[i, 1], B[i, 0], B[i, 1], C[i, 0], C[i, 1])
+        for t in range(cnt):
+            sv = s0 if t == 0 else (s1 if t == 1 else s2)
+            dv = d0 if t == 0 else (d1 if t == 1 else d2)
+            cand_s[nc] = sv
+            cand_d2[nc] = dv
             nc += 1
-            if d2 < best2:
-                best2 = d2
+            if dv < best2:
+                best2 = dv
     if nc == 0:
         return 0
     best = math.sqrt(best2)
@@ -525,12 +581,12 @@ def _constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_t
     number of rows."""
     k = table.shape[1]
     fingers_at(q, table, sig0, dsig, F, Fs)
-    fs, fd, fn, fr, roots, cand_s, cand_d2, ids = scratch
+    fs, fd, fn, fr, cand_s, cand_d2, ids, pre = scratch
     m = 0
     _c = math.cos(q[2])
     _s = math.sin(q[2])
     for f in range(k):
-        nf = _feet_into(F[f, 0], F[f, 1], A, B, C, spans, window, fs, fd, fn, fr, roots, cand_s, cand_d2, ids)
+        nf = _feet_into(F[f, 0], F[f, 1], A, B, C, spans, window, fs, fd, fn, fr, cand_s, cand_d2, ids, pre)
         gaps[f] = fd[0]
         gap_s[f] = fs[0]
         relx = F[f, 0] - q[0]
@@ -607,10 +663,10 @@ def _row(G, m, nx, ny, relx, rely, fsx, fsy):
 
 @njit(cache=True)
 def _feet_scratch(n):
-    """Scratch arrays of :func:`_feet_into` for a curve of n spans: (feet_s, feet_d, feet_n, feet_r, roots,
-    cand_s, cand_d2, ids), allocated once per kernel call."""
+    """Scratch arrays of :func:`_feet_into` for a curve of n spans: (feet_s, feet_d, feet_n, feet_r, cand_s,
+    cand_d2, ids, pre), allocated once per kernel call."""
     return (np.empty(MAX_FEET + 2), np.empty(MAX_FEET + 2), np.empty((MAX_FEET + 2, 2)), np.empty((MAX_FEET + 2, 2)),
-            np.empty(3), np.empty(3 * n), np.empty(3 * n), np.empty(n, np.int64))
+            np.empty(3 * n), np.empty(3 * n), np.empty(n, np.int64), np.empty((2, 7)))
 
 
 @njit(cache=True)
@@ -929,9 +985,9 @@ def point_gaps(P, A, B, C, spans, corners, out):
     :func:`constraints` computes a finger's gap (a sharp concave spot's wedge included); -inf where no
     closest point was found (so that a clearance test fails). ``spans``: the span index (module docstring)."""
     n = A.shape[0]
-    fs, fd, fn, fr, roots, cand_s, cand_d2, ids = _feet_scratch(n)
+    fs, fd, fn, fr, cand_s, cand_d2, ids, pre = _feet_scratch(n)
     for i in range(P.shape[0]):
-        nf = _feet_into(P[i, 0], P[i, 1], A, B, C, spans, 0.0, fs, fd, fn, fr, roots, cand_s, cand_d2, ids)
+        nf = _feet_into(P[i, 0], P[i, 1], A, B, C, spans, 0.0, fs, fd, fn, fr, cand_s, cand_d2, ids, pre)
         if nf == 0:
             out[i] = -np.inf
             continue
