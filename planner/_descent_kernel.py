@@ -561,13 +561,14 @@ def _qp(G, d, m, lin, Minv, tau, dq, mu, scratch):
 def constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
                  gaps, gap_s, F, Fs):
     """Linearised non-penetration rows at q (see :func:`_constraints`); returns the number of rows."""
+    k = table.shape[1]
     return _constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
-                        gaps, gap_s, F, Fs, _feet_scratch(A.shape[0]))
+                        gaps, gap_s, F, Fs, _feet_scratch(A.shape[0]), np.empty(G.shape[0]), np.empty((k, 3)), -1.0)
 
 
 @njit(cache=True)
 def _constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
-                 gaps, gap_s, F, Fs, scratch):
+                 gaps, gap_s, F, Fs, scratch, trig, ref, far):
     """Linearised non-penetration rows at q: for each finger, its local feet facing it within
     ``window`` of its distance; row G . dq >= -d with d the distance to the foot's tangent line.
     Also fills gaps (true signed distance of each finger) and gap_s (its closest parameter).
@@ -577,8 +578,18 @@ def _constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_t
     with P1, n1 / P2, n2 the point and outward normal where the spot begins / ends. A foot inside a spot is
     replaced by the wedge of the two tangent lines there (the spot's own nanometre-scale rounding is an
     artefact of the spline), and the finger's gap is the smaller of its distances to the two lines.
-    ``scratch``: :func:`_feet_scratch` of the curve, allocated once by a caller that queries many q. Returns the
-    number of rows."""
+    ``scratch``: :func:`_feet_scratch` of the curve, allocated once by a caller that queries many q. ``trig``
+    (rows): per row the distance (m) that decides whether its foot is within a window (the foot's distance, or
+    the nearer wedge line), so that the rows of a smaller window at the same q are found without a new query
+    (:func:`_shrink_rows`).
+
+    ``ref`` (k, 3) and ``far`` (m): with far >= 0, a finger whose true distance is known to exceed window + far
+    is not queried: ref[f] = (distance (m), x, y) of finger f at a point where its closest foot was a plain foot
+    (not a sharp spot's wedge); the signed distance is 1-Lipschitz in the finger's position, so at F[f] it is at
+    least ref[f, 0] - |F[f] - ref[f, 1:]|. Such a finger has no row (its nearest foot is beyond the window, and
+    no finger farther than a sharp spot's radius of curvature has its closest foot in the spot); its gap is then
+    that lower bound (positive) and gap_s is not updated. Every finger queried with a plain nearest foot updates
+    ref[f] (a wedge sets ref[f, 0] = -inf). far < 0: every finger is queried. Returns the number of rows."""
     k = table.shape[1]
     fingers_at(q, table, sig0, dsig, F, Fs)
     fs, fd, fn, fr, cand_s, cand_d2, ids, pre = scratch
@@ -586,9 +597,20 @@ def _constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_t
     _c = math.cos(q[2])
     _s = math.sin(q[2])
     for f in range(k):
+        if far >= 0.0:
+            ex = F[f, 0] - ref[f, 1]
+            ey = F[f, 1] - ref[f, 2]
+            lb = ref[f, 0] - math.sqrt(ex * ex + ey * ey)
+            if lb > window + far:
+                gaps[f] = lb
+                continue
         nf = _feet_into(F[f, 0], F[f, 1], A, B, C, spans, window, fs, fd, fn, fr, cand_s, cand_d2, ids, pre)
         gaps[f] = fd[0]
         gap_s[f] = fs[0]
+        if far >= 0.0:
+            ref[f, 0] = fd[0] if nf > 0 and _corner_of(fs[0], corners, A.shape[0]) < 0 else -np.inf
+            ref[f, 1] = F[f, 0]
+            ref[f, 2] = F[f, 1]
         relx = F[f, 0] - q[0]
         rely = F[f, 1] - q[1]
         kept = 0
@@ -613,6 +635,7 @@ def _constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_t
                     ny = corners[ci, 6 + 4 * w]
                     _row(G, m, nx, ny, relx, rely, Fs[f, 0], Fs[f, 1])
                     d[m] = d1 if w == 0 else d2
+                    trig[m] = min(d1, d2)
                     owner[m] = f
                     foot_s[m] = corners[ci, 2]
                     m += 1
@@ -628,11 +651,39 @@ def _constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_t
                 break
             _row(G, m, fn[t, 0], fn[t, 1], relx, rely, Fs[f, 0], Fs[f, 1])
             d[m] = fd[t]
+            trig[m] = fd[t]
             owner[m] = f
             foot_s[m] = fs[t]
             m += 1
             kept += 1
     return m
+
+
+@njit(cache=True)
+def _shrink_rows(G, d, owner, foot_s, trig, m, window):
+    """The rows (first m, in place) that :func:`_constraints` gives at the same q for a smaller ``window`` (m):
+    per finger (its rows are contiguous, in its feet's order) those before the first whose ``trig`` exceeds the
+    window, where that smaller window's scan of the same feet stops. Returns their count."""
+    mm = 0
+    cur = -1
+    stop = False
+    for r in range(m):
+        if owner[r] != cur:
+            cur = owner[r]
+            stop = False
+        if stop:
+            continue
+        if trig[r] > window:
+            stop = True
+            continue
+        for v in range(4):
+            G[mm, v] = G[r, v]
+        d[mm] = d[r]
+        owner[mm] = owner[r]
+        foot_s[mm] = foot_s[r]
+        trig[mm] = trig[r]
+        mm += 1
+    return mm
 
 
 @njit(cache=True)
@@ -739,6 +790,15 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
     qt = np.empty(4)
     fsc = _feet_scratch(A.shape[0])
     qsc = _qp_scratch()
+    trig = np.zeros(nrow)
+    trig2 = np.zeros(nrow)
+    trigm = np.zeros(nrow)
+    # per finger (distance, x, y) where its distance was last found (a plain foot): a finger farther than the window
+    # plus `far` by the Lipschitz bound is not queried in the loop (see _constraints); the start, the stall test
+    # and the final state query every finger
+    ref = np.full((k, 3), -np.inf)
+    far = 1e-3 * L
+    nofar = -1.0
     active_tol = 1e-7 * L
     active_window = 1e-4 * L    # rows this close count as touching for the step limit
     hmax = 0.02 * L             # largest finger displacement in one step (m)
@@ -751,7 +811,7 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
     path[0] = q
     # start: restore contacts the caller placed on the curve (tiny violations)
     m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
-                     gaps, gap_s, F, Fs, fsc)
+                     gaps, gap_s, F, Fs, fsc, trig, ref, nofar)
     for _it in range(6):
         worst = 0.0
         for f in range(k):
@@ -763,7 +823,7 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
         for v in range(4):
             q[v] += dq[v]
         m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
-                         gaps, gap_s, F, Fs, fsc)
+                         gaps, gap_s, F, Fs, fsc, trig, ref, nofar)
     worst = 0.0
     for f in range(k):
         worst = min(worst, gaps[f])
@@ -777,6 +837,9 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
     code = CODE_MAX_STEPS
     # the rows at q are those the last accepted step's check left in G2.. (same q, same window): no recompute
     reuse = False
+    # after a rejected step the rows at q (unchanged) for the halved window are those of the last window whose
+    # foot lies within the new one (_shrink_rows): no new query
+    shrink = False
     m2 = 0
     while steps < max_steps:
         steps += 1
@@ -807,13 +870,18 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
                 d[r] = d2[r]
                 owner[r] = owner2[r]
                 foot_s[r] = foot2[r]
+                trig[r] = trig2[r]
             for f in range(k):
                 gaps[f] = gaps2[f]
                 gap_s[f] = gap_s2[f]
+        elif shrink:
+            fingers_at(q, table, sig0, dsig, F, Fs)      # F, Fs hold the last trial point's
+            m = _shrink_rows(G, d, owner, foot_s, trig, m, 2.0 * h + active_tol)
         else:
             m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol, G, d,
-                             owner, foot_s, gaps, gap_s, F, Fs, fsc)
+                             owner, foot_s, gaps, gap_s, F, Fs, fsc, trig, ref, far)
         reuse = False
+        shrink = False
         # the current configuration is accepted (every finger within pen_tol of free): a contact a hair inside
         # counts as touching, or the QP would spend the step pushing it out, raising sigma at small steps
         for r in range(m):
@@ -855,7 +923,7 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
         # never above the current sigma
         for soc in range(4):
             m2 = _constraints(qt, A, B, C, spans, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol,
-                              G2, d2, owner2, foot2, gaps2, gap_s2, F, Fs, fsc)
+                              G2, d2, owner2, foot2, gaps2, gap_s2, F, Fs, fsc, trig2, ref, far)
             worst = 0.0
             for f in range(k):
                 worst = min(worst, gaps2[f])
@@ -864,7 +932,7 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
                 for v in range(4):
                     qm[v] = 0.5 * (q[v] + qt[v])
                 _constraints(qm, A, B, C, spans, corners, table, sig0, dsig, active_tol, active_tol,
-                             Gm, dm, ownm, footm, gapsm, gap_sm, Fm, Fsm, fsc)
+                             Gm, dm, ownm, footm, gapsm, gap_sm, Fm, Fsm, fsc, trigm, ref, far)
                 mid_ok = True
                 for f in range(k):
                     if gapsm[f] < -2.0 * seg_tol:
@@ -920,13 +988,14 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
         else:
             h *= 0.5
             tau *= 0.5
+            shrink = True
             if h < hmin:
                 code = CODE_STALLED
                 # no step is accepted: a point where the best step within 1e-3 L would lower sigma by less than
                 # 1e-11 L (slope 1e-8, e.g. a finger in a wedge while another sits on the penetration
                 # tolerance, so that every step, however small, is rejected) is a minimum, not a stall
                 m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, 2e-3 * L, active_tol, G, d, owner,
-                                 foot_s, gaps, gap_s, F, Fs, fsc)
+                                 foot_s, gaps, gap_s, F, Fs, fsc, trig, ref, nofar)
                 for r in range(m):
                     if d[r] < 0.0:
                         d[r] = 0.0
@@ -935,7 +1004,7 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
                 break
     # final state
     m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, active_tol, active_tol, G, d, owner, foot_s,
-                     gaps, gap_s, F, Fs, fsc)
+                     gaps, gap_s, F, Fs, fsc, trig, ref, nofar)
     _qp(G, d, m, lin, Minv, 1e-6 * L, dq, mu, qsc)
     mu_f = np.zeros(k)
     for r in range(m):
@@ -953,6 +1022,8 @@ def min_gap_along(qa, dq, m, A, B, C, spans, corners, table, sig0, dsig, floor):
     k = table.shape[1]
     G, d, owner, foot_s, gaps, gap_s, F, Fs = _workspace(k)
     fsc = _feet_scratch(A.shape[0])
+    trig = np.zeros(G.shape[0])
+    ref = np.zeros((k, 3))
     q = np.zeros(4)
     worst = np.inf
     stride = 1
@@ -967,7 +1038,7 @@ def min_gap_along(qa, dq, m, A, B, C, spans, corners, table, sig0, dsig, floor):
             for v in range(4):
                 q[v] = qa[v] + t * dq[v]
             _constraints(q, A, B, C, spans, corners, table, sig0, dsig, 0.0, 0.0, G, d, owner, foot_s,
-                         gaps, gap_s, F, Fs, fsc)
+                         gaps, gap_s, F, Fs, fsc, trig, ref, -1.0)
             for f in range(k):
                 if gaps[f] < worst:
                     worst = gaps[f]
