@@ -158,7 +158,7 @@ def _cell(x, x0, cs, nc):
     return int(c)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _nearest_start(px, py, A, spans):
     """min_i |A_i - p|^2 (m^2) over the span start points, the same float as a scan of all of them (the min
     of the same squared distances): rings of grid cells around p's cell until every point not yet seen lies
@@ -209,7 +209,7 @@ def _nearest_start(px, py, A, spans):
         r += 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _spans_near(px, py, lim, spans, ids):
     """Writes into ``ids`` (ascending, each once) a superset of the spans whose box lies within ``lim`` (m)
     of p in each coordinate: the spans listed in the grid cells that the square of half-side lim around p
@@ -407,7 +407,7 @@ def _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, c
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def fingers_at(q, table, sig0, dsig, F, Fs):
     """Object-frame finger positions F (k, 2) at q and their derivative by sigma Fs (k, 2)."""
     m = table.shape[0]
@@ -686,7 +686,7 @@ def _shrink_rows(G, d, owner, foot_s, trig, m, window):
     return mm
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _concave_curvature(s, A, B, C):
     """-curvature at s where the curve is concave (turns inwards, CCW), else 0 (1/m)."""
     n = A.shape[0]
@@ -703,7 +703,7 @@ def _concave_curvature(s, A, B, C):
     return -cr / (tn * tn * tn)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _row(G, m, nx, ny, relx, rely, fsx, fsy):
     """Gradient of n . f(q) by q = (x, y, theta, sigma): d f / dq = [I | perp(rel) | d f / d sigma]."""
     G[m, 0] = nx
@@ -720,7 +720,7 @@ def _feet_scratch(n):
             np.empty(3 * n), np.empty(3 * n), np.empty(n, np.int64), np.empty((2, 7)))
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _wedge_distances(px, py, corners, ci):
     """Signed distances (m) of point p to the two tangent lines of sharp concave spot ``ci`` (rows of
     ``corners``: see :func:`constraints`), positive on the free side."""
@@ -729,7 +729,7 @@ def _wedge_distances(px, py, corners, ci):
     return d1, d2
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _corner_of(s, corners, n):
     """Index of the sharp concave spot whose parameter interval holds s (periodic in [0, n)), or -1."""
     for ci in range(corners.shape[0]):
@@ -743,7 +743,7 @@ def _corner_of(s, corners, n):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _finger_move(F, Fs, q, dq, f):
     """Length (m) of finger f's first-order displacement for the configuration step dq at q (F, Fs: finger
     positions and their sigma derivatives at q)."""
