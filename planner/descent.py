@@ -288,17 +288,21 @@ class Descender:
                     label = self.family_member(q)
                 if label == UNKNOWN and len(self._alias_k):
                     label = self._alias(q)
-        touching = {f: float(gap_s[f]) for f in range(len(gaps)) if abs(gaps[f]) < 1e-6 * self.L}
-        pose, contacts = self.g.canonical_pose(q[:3], touching)
-        # an infeasible start returns no multipliers (the kernel's mu is empty): none are reported
-        _, mults = self.g.canonical_pose(q[:3], {f: float(mu[f]) for f in touching if f < len(mu)})
-        sigma_end = float(q[3])
         if status == "grasp":
-            # arrived in the grasp's small neighbourhood, where closing converges to it: report the grasp
+            # arrived in the grasp's small neighbourhood, where closing converges to it: report the grasp (canonical
+            # pose and relabelling once for its contacts and multipliers: Gripper.canonical_pose's)
             gp = self.grasps[label]
-            pose, contacts = self.g.canonical_pose(gp.pose, dict(zip(gp.fingers, gp.contacts)))
-            _, mults = self.g.canonical_pose(gp.pose, dict(zip(gp.fingers, gp.multipliers)))
+            pose, mapping = self.g.canonical_relabel(gp.pose)
+            contacts = {mapping[f]: v for f, v in zip(gp.fingers, gp.contacts)}
+            mults = {mapping[f]: v for f, v in zip(gp.fingers, gp.multipliers)}
             sigma_end = float(gp.sigma)
+        else:
+            touching = {f: float(gap_s[f]) for f in range(len(gaps)) if abs(gaps[f]) < 1e-6 * self.L}
+            pose, mapping = self.g.canonical_relabel(q[:3])
+            contacts = {mapping[f]: v for f, v in touching.items()}
+            # an infeasible start returns no multipliers (the kernel's mu is empty): none are reported
+            mults = {mapping[f]: float(mu[f]) for f in touching if f < len(mu)}
+            sigma_end = float(q[3])
         p = np.array(path) if record else np.array([q0, q])
         return DescentResult(label=label, pose=tuple(float(x) for x in pose), sigma=sigma_end,
                              contacts=contacts or {}, path=p, steps=int(steps), status=status,

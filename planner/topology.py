@@ -43,11 +43,12 @@ __all__ = ["DescentResult", "descend", "assign_punctures", "OUTSIDE", "UNKNOWN",
 
 
 def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: list[ContactChain] | None,
-                drop: float | None = None) -> list[tuple[np.ndarray, dict]]:
+                drop: float | None = None, L: float | None = None) -> list[tuple[np.ndarray, dict]]:
     """The two starting configurations just below an index-1 critical point (q, contacts): for a two-finger
     saddle A +- sqrt(2 eps / |lambda|) e along the negative eigenvector (paper, Figure 5); for a three-finger
-    maximum the neighbouring points of its F_123 chain on either side."""
-    L = contour.size
+    maximum the neighbouring points of its F_123 chain on either side. ``L``: the contour's size (m), if the
+    caller has it."""
+    L = contour.size if L is None else L
     eps = (1e-5 * L) if drop is None else drop
     starts = []
     if cp.kind == TWO_FINGER:
@@ -61,7 +62,8 @@ def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: l
         steps = np.array([[1.0], [-1.0]]) * deltas  # both sides at once (row 0: +e, row 1: -e), elementwise
         si = (cp.contacts[0] + steps * e[0]) % contour.n
         sj = (cp.contacts[1] + steps * e[1]) % contour.n
-        pose, sigma, valid = gripper.pose_from_pair(i, j, contour.eval(si), contour.eval(sj))
+        P = contour.eval(np.stack([si, sj]))        # both fingers' points at once (elementwise)
+        pose, sigma, valid = gripper.pose_from_pair(i, j, P[0], P[1])
         ok = np.asarray(valid, bool) & (cp.sigma - 1e-6 * L < sigma) & (sigma < cp.sigma)
         for side in range(2):
             if ok[side].any():
@@ -367,7 +369,7 @@ def _one_pass(desc, contour, gripper, known, found, candidates, chains, L, probe
                 and all(dd is not None for dd in death):
             break
         labels, ends = [], []
-        for q0, act in side_starts(contour, gripper, cp, chains):
+        for q0, act in side_starts(contour, gripper, cp, chains, L=L):
             res = desc.run(q0, act)
             lab = res.label
             if lab == UNKNOWN:
