@@ -128,15 +128,15 @@ def sharp_concave_spots(contour: Contour, r_sharp: float) -> np.ndarray:
     if len(merged) > 1 and merged[0][0] < 1e-9 and n - merged[-1][1] < 1e-9:
         merged[0][0] = merged[-1][0] - n
         merged.pop()
-    rows = []
-    for lo, hi in merged:
-        ss = np.linspace(lo, hi, 33) % n
-        apex = float(ss[np.argmax(np.abs(contour.curvature(ss)))])
-        lo, hi = lo % n, hi % n
-        P = contour.eval(np.array([lo, hi]))
-        N = contour.normal(np.array([lo, hi]))
-        rows.append([lo, hi, apex, *P[0], *N[0], *P[1], *N[1]])
-    return np.ascontiguousarray(np.array(rows, float))
+    # every spot at once (elementwise: the floats of one spot at a time): the apex, the sharpest of 33 samples
+    lohi = np.array(merged, float)
+    ss = np.linspace(lohi[:, 0], lohi[:, 1], 33, axis=1) % n
+    apex = ss[np.arange(len(ss)), np.argmax(np.abs(contour.curvature(ss)), axis=1)]
+    ends = lohi % n
+    P = contour.eval(ends)
+    N = contour.normal(ends)
+    rows = np.c_[ends, apex, P[:, 0], N[:, 0], P[:, 1], N[:, 1]]
+    return np.ascontiguousarray(rows, float)
 
 
 def _finger_table(gripper: Gripper, sigma_hi: float) -> tuple[np.ndarray, float, float]:

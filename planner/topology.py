@@ -209,7 +209,8 @@ def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPo
     desc = Descender(contour, gripper, known, others=candidates, reuse=True)
     probes: list = []
     for round_ in range(max_rounds):
-        desc.set_grasps(known, candidates)
+        if round_:                # round 0: the Descender was just built with these grasps
+            desc.set_grasps(known, candidates)
         result, new = _one_pass(desc, contour, gripper, known, found, candidates, chains, L, probes)
         if not new:
             # a grasp the candidates left without an escape (an index-1 point the enumeration missed, e.g.
