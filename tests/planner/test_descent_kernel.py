@@ -42,3 +42,63 @@ def test_feet_with_the_grid_are_those_of_a_full_scan(name):
         assert got[0] == ref[0]
         for x, y in zip(got[1:], ref[1:]):
             assert np.array_equal(x, y)
+
+
+def _rows_at(q, args, window, far=-1.0, ref=None):
+    """The kernel's rows at q (G, d, owner, foot_s, trig, gaps) with the window (m), ``far`` and ``ref`` as given."""
+    A, B, C, spans, corners, table = args
+    k = table.shape[1]
+    G, d, owner, foot_s, gaps, gap_s, F, Fs = K._workspace(k)
+    trig = np.zeros(len(d))
+    ref = np.full((k, 3), -np.inf) if ref is None else ref
+    m = K._constraints(q, A, B, C, spans, corners, table, 0.0, table_dsig(table), window, 1e-7, G, d, owner, foot_s,
+                       gaps, gap_s, F, Fs, K._feet_scratch(A.shape[0]), trig, ref, far)
+    return m, G[:m].copy(), d[:m].copy(), owner[:m].copy(), foot_s[:m].copy(), trig[:m].copy(), gaps.copy()
+
+
+def table_dsig(table):
+    return 0.5 / (table.shape[0] - 1)
+
+
+def _setup(name):
+    from planner.descent import _SHARP, _finger_table, sharp_concave_spots
+    from planner.grippers import EquilateralGripper
+    c = getattr(shapes, name)()
+    a, b, cc = (np.ascontiguousarray(x, float) for x in c.coefficients)
+    bz = c.bezier
+    boxes = np.ascontiguousarray(np.c_[bz.min(axis=1), bz.max(axis=1)])
+    table, _, dsig = _finger_table(EquilateralGripper(3 * c.size), 0.5)
+    assert dsig == table_dsig(table)
+    return c, (a, b, cc, span_index(a, boxes), sharp_concave_spots(c, _SHARP * c.size), table)
+
+
+@pytest.mark.parametrize("name", ["pear", "star", "rounded_l"])
+def test_rows_of_a_smaller_window_and_of_far_fingers_are_the_full_query_s(name):
+    """_shrink_rows gives the rows of the smaller window at the same q, and a finger skipped by the Lipschitz bound
+    (far >= 0) has no row and a positive gap below its true one, the other rows bit for bit the full query's."""
+    c, args = _setup(name)
+    L = c.size
+    rng = np.random.default_rng(3)
+    k = args[-1].shape[1]
+    for _ in range(150):
+        # a configuration with a finger near the curve: the pose puts finger 0 at a point just outside
+        q = np.r_[rng.normal(scale=0.3 * L, size=2), rng.random() * 2 * np.pi, (0.2 + rng.random()) * L]
+        for w_big, w_small in ((0.04 * L, 0.02 * L), (0.01 * L, 0.005 * L), (2e-3 * L, 1e-3 * L)):
+            full = _rows_at(q, args, w_big)
+            small = _rows_at(q, args, w_small)
+            G, d, owner, foot_s, trig = (x.copy() for x in full[1:6])
+            m = K._shrink_rows(G, d, owner, foot_s, trig, full[0], w_small)
+            assert m == small[0]
+            for x, y in zip((G, d, owner, foot_s, trig), small[1:6]):
+                assert np.array_equal(x[:m], y)
+        # far fingers: a reference taken at q itself, then at a nearby q
+        ref = np.full((k, 3), -np.inf)
+        _rows_at(q, args, 0.01 * L, far=1e-3 * L, ref=ref)
+        q2 = q + np.r_[rng.normal(scale=0.01 * L, size=2), rng.normal(scale=0.01), -0.005 * L]
+        got = _rows_at(q2, args, 0.01 * L, far=1e-3 * L, ref=ref.copy())
+        want = _rows_at(q2, args, 0.01 * L)
+        assert got[0] == want[0]
+        for x, y in zip(got[1:6], want[1:6]):
+            assert np.array_equal(x, y)
+        skipped = got[6] != want[6]
+        assert np.all(got[6][skipped] > 0.01 * L) and np.all(got[6][skipped] <= want[6][skipped])
