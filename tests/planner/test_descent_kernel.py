@@ -1,5 +1,6 @@
-"""The descent kernel's span grid only prunes: closest points (feet) with the grid are those of a scan of every
-span, bit for bit (planner._descent_kernel, planner.descent.span_index)."""
+"""The descent kernel's shortcuts only prune: closest points (feet) with the span grid are those of a scan of every
+span, and the rows of a halved window filtered from the last ones or with far fingers skipped are those of the full
+query, bit for bit (planner._descent_kernel, planner.descent.span_index)."""
 import numpy as np
 import pytest
 
