@@ -39,14 +39,15 @@ MAX_FEET = 3           # constraint rows kept per finger
 
 
 @njit(cache=True)
-def _cubic_roots01(a3, a2, a1, a0, out):
+def _cubic_roots01(a3, a2, a1, a0):
     """Real roots of a3 u^3 + a2 u^2 + a1 u + a0 in [0, 1] (monotone pieces + safeguarded Newton).
-    Writes them into ``out``; returns how many."""
-    # split [0, 1] at the roots of the derivative 3 a3 u^2 + 2 a2 u + a1
-    cuts = np.empty(4)
-    nc = 0
-    cuts[nc] = 0.0
-    nc += 1
+    Returns (how many, the roots in increasing order; unused ones -1). Scalars only: no array to count
+    references of in the closest-point loops."""
+    # split [0, 1] at the roots of the derivative 3 a3 u^2 + 2 a2 u + a1: the pieces' ends are 0, c1, c2, 1
+    # (nc of them; scalars, no scratch array)
+    nc = 1
+    c1 = 1.0
+    c2 = 1.0
     qa, qb, qc = 3.0 * a3, 2.0 * a2, a1
     scale = abs(qa) + abs(qb) + abs(qc)
     if abs(qa) > 1e-14 * scale:
@@ -62,68 +63,87 @@ def _cubic_roots01(a3, a2, a1, a0, out):
             if r1 > r2:
                 r1, r2 = r2, r1
             if 0.0 < r1 < 1.0:
-                cuts[nc] = r1
+                c1 = r1
                 nc += 1
             if 0.0 < r2 < 1.0 and r2 != r1:
-                cuts[nc] = r2
+                if nc == 1:
+                    c1 = r2
+                else:
+                    c2 = r2
                 nc += 1
     elif abs(qb) > 1e-14 * scale:
         r = -qc / qb
         if 0.0 < r < 1.0:
-            cuts[nc] = r
+            c1 = r
             nc += 1
-    cuts[nc] = 1.0
     nc += 1
     nr = 0
+    r0 = -1.0
+    r1 = -1.0
+    r2 = -1.0
     for k in range(nc - 1):
-        lo = cuts[k]
-        hi = cuts[k + 1]
-        flo = ((a3 * lo + a2) * lo + a1) * lo + a0
-        fhi = ((a3 * hi + a2) * hi + a1) * hi + a0
-        if flo == 0.0:
-            out[nr] = lo
-            nr += 1
-            continue
-        if flo * fhi > 0.0:
-            continue
-        if fhi == 0.0:
-            if k == nc - 2:
-                out[nr] = hi
-                nr += 1
-            continue
-        # safeguarded Newton on the bracket [lo, hi]
-        u = 0.5 * (lo + hi)
-        for _ in range(60):
-            f = ((a3 * u + a2) * u + a1) * u + a0
-            if (f < 0.0) == (flo < 0.0):
-                lo = u
+        lo = 0.0 if k == 0 else (c1 if k == 1 else c2)
+        hi = c1 if k == 0 else (c2 if k == 1 else 1.0)
+        if k == nc - 2:
+            hi = 1.0
+        u = _root_on(a3, a2, a1, a0, lo, hi, k == nc - 2)
+        if u >= 0.0:
+            if nr == 0:
+                r0 = u
+            elif nr == 1:
+                r1 = u
             else:
-                hi = u
-            df = (3.0 * a3 * u + 2.0 * a2) * u + a1
-            un = u - f / df if df != 0.0 else 0.5 * (lo + hi)
-            if not (lo < un < hi):
-                un = 0.5 * (lo + hi)
-            if abs(un - u) < 1e-16:
-                u = un
-                break
-            u = un
-        out[nr] = u
-        nr += 1
-    return nr
+                r2 = u
+            nr += 1
+    return nr, r0, r1, r2
 
 
 @njit(cache=True)
-def _box_dist2(px, py, box):
+def _root_on(a3, a2, a1, a0, lo, hi, last):
+    """The root of the cubic on the monotone piece [lo, hi] of [0, 1] (a root at hi only on the last piece, the
+    next piece's lo else), or -1 when it has none."""
+    flo = ((a3 * lo + a2) * lo + a1) * lo + a0
+    fhi = ((a3 * hi + a2) * hi + a1) * hi + a0
+    if flo == 0.0:
+        return lo
+    if flo * fhi > 0.0:
+        return -1.0
+    if fhi == 0.0:
+        if last:
+            return hi
+        return -1.0
+    # safeguarded Newton on the bracket [lo, hi]
+    u = 0.5 * (lo + hi)
+    for _ in range(60):
+        f = ((a3 * u + a2) * u + a1) * u + a0
+        if (f < 0.0) == (flo < 0.0):
+            lo = u
+        else:
+            hi = u
+        df = (3.0 * a3 * u + 2.0 * a2) * u + a1
+        un = u - f / df if df != 0.0 else 0.5 * (lo + hi)
+        if not (lo < un < hi):
+            un = 0.5 * (lo + hi)
+        if abs(un - u) < 1e-16:
+            u = un
+            break
+        u = un
+    return u
+
+
+@njit(cache=True)
+def _box_dist2(px, py, x0, y0, x1, y1):
+    """Squared distance (m^2) of p to the box [x0, x1] x [y0, y1]."""
     dx = 0.0
-    if px < box[0]:
-        dx = box[0] - px
-    elif px > box[2]:
-        dx = px - box[2]
+    if px < x0:
+        dx = x0 - px
+    elif px > x1:
+        dx = px - x1
     dy = 0.0
-    if py < box[1]:
-        dy = box[1] - py
-    elif py > box[3]:
-        dy = py - box[3]
+    if py < y0:
+        dy = y0 - py
+    elif py > y1:
+        dy = py - y1
     return dx * dx + dy * dy
 
 
@@ -138,16 +158,18 @@ def _cell(x, x0, cs, nc):
     return int(c)
 
 
-@njit(cache=True)
-def _nearest_start2(px, py, A, spans):
+@njit(cache=True, inline='always')
+def _nearest_start(px, py, A, spans):
     """min_i |A_i - p|^2 (m^2) over the span start points, the same float as a scan of all of them (the min
     of the same squared distances): rings of grid cells around p's cell until every point not yet seen lies
-    farther than the best so far; a scan of all when p lies off the grid."""
+    farther than the best so far; a scan of all when p lies off the grid. Returns (that min, the index i of a
+    start point at it)."""
     gm, gi, pstart, pidx = spans[1], spans[2], spans[3], spans[4]
     n = A.shape[0]
     x0, y0, cs = gm[0], gm[1], gm[2]
     nx, ny = gi[0], gi[1]
     best = np.inf
+    ib = 0
     fx = (px - x0) / cs
     fy = (py - y0) / cs
     if not (fx >= 0.0 and fy >= 0.0 and fx < nx and fy < ny):
@@ -157,7 +179,8 @@ def _nearest_start2(px, py, A, spans):
             d2 = dx * dx + dy * dy
             if d2 < best:
                 best = d2
-        return best
+                ib = i
+        return best, ib
     cx = int(math.floor(fx))
     cy = int(math.floor(fy))
     r = 0
@@ -175,17 +198,18 @@ def _nearest_start2(px, py, A, spans):
                     d2 = dx * dx + dy * dy
                     if d2 < best:
                         best = d2
+                        ib = i
         if cx - r <= 0 and cy - r <= 0 and cx + r >= nx - 1 and cy + r >= ny - 1:
-            return best                    # every cell seen
+            return best, ib                # every cell seen
         # every point not yet seen lies outside the (2 r + 1)^2 cells around p's cell
         dmin = min(px - (x0 + (cx - r) * cs), x0 + (cx + r + 1) * cs - px,
                    py - (y0 + (cy - r) * cs), y0 + (cy + r + 1) * cs - py) - 1e-9 * cs
         if dmin > 0.0 and dmin * dmin > best * (1.0 + 1e-9):
-            return best
+            return best, ib
         r += 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _spans_near(px, py, lim, spans, ids):
     """Writes into ``ids`` (ascending, each once) a superset of the spans whose box lies within ``lim`` (m)
     of p in each coordinate: the spans listed in the grid cells that the square of half-side lim around p
@@ -232,61 +256,119 @@ def feet(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r):
     (foot points), sorted by distance; the global closest point is entry 0. Returns the count (<= the
     arrays' length). ``spans``: the span index (module docstring)."""
     n = A.shape[0]
-    return _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, np.empty(3), np.empty(3 * n),
-                      np.empty(3 * n), np.empty(n, np.int64))
+    return _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, np.empty(3 * n), np.empty(3 * n),
+                      np.empty(n, np.int64), np.empty((2, 7)))
 
 
 @njit(cache=True)
-def _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, roots, cand_s, cand_d2, ids):
-    """:func:`feet` with its scratch arrays given (roots (3,), cand_s and cand_d2 (3 n,), ids (n,) int64), so
+def _span_minima(px, py, i, ax0, ay0, bx, by, cx, cy):
+    """The local minima of |p - r_i(u)|^2 on span i, r_i(u) = a + b u + c u^2 (roots of the cubic (r - p) . r'):
+    (count, then (s = i + u, squared distance m^2) of each of up to 3; unused ones 0). Scalars only."""
+    ax = ax0 - px
+    ay = ay0 - py
+    # d/du |r - p|^2 / 2 = (r - p) . r'  (cubic)
+    a3 = 2.0 * (cx * cx + cy * cy)
+    a2 = 3.0 * (bx * cx + by * cy)
+    a1 = bx * bx + by * by + 2.0 * (ax * cx + ay * cy)
+    a0 = ax * bx + ay * by
+    nr, u0, u1, u2 = _cubic_roots01(a3, a2, a1, a0)
+    cnt = 0
+    s0 = d0 = s1 = d1 = s2 = d2 = 0.0
+    for k in range(nr):
+        u = u0 if k == 0 else (u1 if k == 1 else u2)
+        # second derivative of the squared distance / 2: |r'|^2 + (r - p) . r''  (> 0: a minimum)
+        rx = ax + bx * u + cx * u * u
+        ry = ay + by * u + cy * u * u
+        dx1 = bx + 2 * cx * u
+        dy1 = by + 2 * cy * u
+        h2 = dx1 * dx1 + dy1 * dy1 + 2.0 * (rx * cx + ry * cy)
+        if h2 < 0.0:
+            continue
+        sv = i + min(u, 1.0 - 1e-16)
+        dv = rx * rx + ry * ry
+        if cnt == 0:
+            s0, d0 = sv, dv
+        elif cnt == 1:
+            s1, d1 = sv, dv
+        else:
+            s2, d2 = sv, dv
+        cnt += 1
+    return cnt, s0, d0, s1, d1, s2, d2
+
+
+@njit(cache=True)
+def _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, cand_s, cand_d2, ids, pre):
+    """:func:`feet` with its scratch arrays given (cand_s and cand_d2 (3 n,), ids (n,) int64, pre (2, 7)), so
     that a caller querying several points allocates them once."""
     n = A.shape[0]
     boxes = spans[0]
     cap = feet_s.shape[0]
     best2 = np.inf
-    # spans pruned by their boxes: a span whose box is farther than the nearest span start point (a point of
-    # the curve: an upper bound of the distance) plus the window cannot hold a foot that matters (the grid
-    # gives the same bound and, in increasing order, the same spans as a scan of all)
-    ub2 = _nearest_start2(px, py, A, spans)
+    # spans pruned by their boxes: a span whose box is farther than an upper bound of the distance (a point of the
+    # curve) plus the window cannot hold a foot that matters (the grid gives, in increasing order, the same spans
+    # as a scan of all). The bound: the nearest span start point A_j (grid) and the minima of the two spans
+    # meeting there (usually the closest point itself), kept in ``pre`` (row: count, then s and d2 of <= 3
+    # minima) so that the loop below takes them instead of solving those spans again. The candidates a tighter
+    # bound leaves out lie farther than it plus the window: they are never feet.
+    ub2, j = _nearest_start(px, py, A, spans)
+    j0 = j - 1 if j > 0 else n - 1
+    for w in range(2):
+        i = j0 if w == 0 else j
+        cnt, s0, d0, s1, d1, s2, d2 = _span_minima(px, py, i, A[i, 0], A[i, 1], B[i, 0], B[i, 1], C[i, 0], C[i, 1])
+        pre[w, 0] = cnt
+        pre[w, 1] = s0
+        pre[w, 2] = s1
+        pre[w, 3] = s2
+        pre[w, 4] = d0
+        pre[w, 5] = d1
+        pre[w, 6] = d2
+        for t in range(cnt):
+            if pre[w, 4 + t] < ub2:
+                ub2 = pre[w, 4 + t]
     lim = math.sqrt(ub2) + window
     lim2 = lim * lim
     nc = 0
     nid = _spans_near(px, py, lim, spans, ids)
     for t_ in range(nid):
         i = ids[t_]
-        if _box_dist2(px, py, boxes[i]) > lim2:
+        if _box_dist2(px, py, boxes[i, 0], boxes[i, 1], boxes[i, 2], boxes[i, 3]) > lim2:
             continue
-        ax = A[i, 0] - px
-        ay = A[i, 1] - py
-        bx, by, cx, cy = B[i, 0], B[i, 1], C[i, 0], C[i, 1]
-        # d/du |r - p|^2 / 2 = (r - p) . r'  (cubic)
-        a3 = 2.0 * (cx * cx + cy * cy)
-        a2 = 3.0 * (bx * cx + by * cy)
-        a1 = bx * bx + by * by + 2.0 * (ax * cx + ay * cy)
-        a0 = ax * bx + ay * by
-        nr = _cubic_roots01(a3, a2, a1, a0, roots)
-        for k in range(nr):
-            u = roots[k]
-            # second derivative of the squared distance / 2: |r'|^2 + (r - p) . r''  (> 0: a minimum)
-            rx = ax + bx * u + cx * u * u
-            ry = ay + by * u + cy * u * u
-            dx1 = bx + 2 * cx * u
-            dy1 = by + 2 * cy * u
-            h2 = dx1 * dx1 + dy1 * dy1 + 2.0 * (rx * cx + ry * cy)
-            if h2 < 0.0:
-                continue
-            d2 = rx * rx + ry * ry
-            cand_s[nc] = i + min(u, 1.0 - 1e-16)
-            cand_d2[nc] = d2
+        w = 0 if i == j0 else (1 if i == j else -1)
+        if w >= 0:
+            cnt = int(pre[w, 0])
+            s0, s1, s2, d0, d1, d2 = pre[w, 1], pre[w, 2], pre[w, 3], pre[w, 4], pre[w, 5], pre[w, 6]
+        else:
+            cnt, s0, d0, s1, d1, s2, d2 = _span_minima(px, py, i, A[i, 0], A[i, 1], B[i, 0], B[i, 1], C[i, 0], C[i, 1])
+        for t in range(cnt):
+            sv = s0 if t == 0 else (s1 if t == 1 else s2)
+            dv = d0 if t == 0 else (d1 if t == 1 else d2)
+            cand_s[nc] = sv
+            cand_d2[nc] = dv
             nc += 1
-            if d2 < best2:
-                best2 = d2
+            if dv < best2:
+                best2 = dv
     if nc == 0:
         return 0
     best = math.sqrt(best2)
-    idx = np.argsort(cand_d2[:nc])
+    if nc <= min(15, ids.shape[0]):
+        # the candidates within the window, in the order of np.argsort: for at most 15 keys numba's argsort is an
+        # insertion sort (stable, NaN last), so that the ones kept come first in that same order
+        nk = 0
+        for t in range(nc):
+            if math.sqrt(cand_d2[t]) > best + window:
+                continue
+            v = cand_d2[t]
+            j = nk
+            while j > 0 and (math.isnan(cand_d2[ids[j - 1]]) or v < cand_d2[ids[j - 1]]):
+                ids[j] = ids[j - 1]
+                j -= 1
+            ids[j] = t
+            nk += 1
+        idx = ids[:nk]
+    else:
+        idx = np.argsort(cand_d2[:nc])
     m = 0
-    for t in range(nc):
+    for t in range(idx.shape[0]):
         k = idx[t]
         d = math.sqrt(cand_d2[k])
         if d > best + window:
@@ -325,7 +407,7 @@ def _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, r
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def fingers_at(q, table, sig0, dsig, F, Fs):
     """Object-frame finger positions F (k, 2) at q and their derivative by sigma Fs (k, 2)."""
     m = table.shape[0]
@@ -393,13 +475,21 @@ def qp_step(G, d, m, lin, Minv, tau, dq, mu):
     """min_dq  lin . dq + (1 / 2 tau) dq^T M dq  subject to  G[r] . dq >= -d[r] (r < m), by enumerating
     active sets of at most 4 rows (exact for this small convex QP). Writes dq and the multipliers mu
     (mu[r] = 0 off the active set); returns False when no active set satisfies the KKT conditions."""
+    return _qp(G, d, m, lin, Minv, tau, dq, mu, _qp_scratch())
+
+
+@njit(cache=True)
+def _qp_scratch():
+    """Scratch arrays of :func:`_qp`: (sel (4,) int64, Mt (4, 4), rhs (4,), x (4,), wa (4, 4), wb (4,))."""
+    return np.empty(4, np.int64), np.empty((4, 4)), np.empty(4), np.empty(4), np.empty((4, 4)), np.empty(4)
+
+
+@njit(cache=True)
+def _qp(G, d, m, lin, Minv, tau, dq, mu, scratch):
+    """:func:`qp_step` with its scratch arrays given (:func:`_qp_scratch`), allocated once by a caller that
+    solves many."""
     best_found = False
-    sel = np.empty(4, np.int64)
-    Mt = np.empty((4, 4))
-    rhs = np.empty(4)
-    x = np.empty(4)
-    wa = np.empty((4, 4))
-    wb = np.empty(4)
+    sel, Mt, rhs, x, wa, wb = scratch
     full = 1 << m
     for size in range(0, min(4, m) + 1):
         # the masks of this many rows in increasing order (Gosper's hack: the next larger integer with the same
@@ -470,6 +560,15 @@ def qp_step(G, d, m, lin, Minv, tau, dq, mu):
 @njit(cache=True)
 def constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
                  gaps, gap_s, F, Fs):
+    """Linearised non-penetration rows at q (see :func:`_constraints`); returns the number of rows."""
+    k = table.shape[1]
+    return _constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
+                        gaps, gap_s, F, Fs, _feet_scratch(A.shape[0]), np.empty(G.shape[0]), np.empty((k, 3)), -1.0)
+
+
+@njit(cache=True)
+def _constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
+                 gaps, gap_s, F, Fs, scratch, trig, ref, far):
     """Linearised non-penetration rows at q: for each finger, its local feet facing it within
     ``window`` of its distance; row G . dq >= -d with d the distance to the foot's tangent line.
     Also fills gaps (true signed distance of each finger) and gap_s (its closest parameter).
@@ -479,18 +578,39 @@ def constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_to
     with P1, n1 / P2, n2 the point and outward normal where the spot begins / ends. A foot inside a spot is
     replaced by the wedge of the two tangent lines there (the spot's own nanometre-scale rounding is an
     artefact of the spline), and the finger's gap is the smaller of its distances to the two lines.
-    Returns the number of rows."""
+    ``scratch``: :func:`_feet_scratch` of the curve, allocated once by a caller that queries many q. ``trig``
+    (rows): per row the distance (m) that decides whether its foot is within a window (the foot's distance, or
+    the nearer wedge line), so that the rows of a smaller window at the same q are found without a new query
+    (:func:`_shrink_rows`).
+
+    ``ref`` (k, 3) and ``far`` (m): with far >= 0, a finger whose true distance is known to exceed window + far
+    is not queried: ref[f] = (distance (m), x, y) of finger f at a point where its closest foot was a plain foot
+    (not a sharp spot's wedge); the signed distance is 1-Lipschitz in the finger's position, so at F[f] it is at
+    least ref[f, 0] - |F[f] - ref[f, 1:]|. Such a finger has no row (its nearest foot is beyond the window, and
+    no finger farther than a sharp spot's radius of curvature has its closest foot in the spot); its gap is then
+    that lower bound (positive) and gap_s is not updated. Every finger queried with a plain nearest foot updates
+    ref[f] (a wedge sets ref[f, 0] = -inf). far < 0: every finger is queried. Returns the number of rows."""
     k = table.shape[1]
     fingers_at(q, table, sig0, dsig, F, Fs)
-    n = A.shape[0]
-    fs, fd, fn, fr, roots, cand_s, cand_d2, ids = _feet_scratch(n)
+    fs, fd, fn, fr, cand_s, cand_d2, ids, pre = scratch
     m = 0
     _c = math.cos(q[2])
     _s = math.sin(q[2])
     for f in range(k):
-        nf = _feet_into(F[f, 0], F[f, 1], A, B, C, spans, window, fs, fd, fn, fr, roots, cand_s, cand_d2, ids)
+        if far >= 0.0:
+            ex = F[f, 0] - ref[f, 1]
+            ey = F[f, 1] - ref[f, 2]
+            lb = ref[f, 0] - math.sqrt(ex * ex + ey * ey)
+            if lb > window + far:
+                gaps[f] = lb
+                continue
+        nf = _feet_into(F[f, 0], F[f, 1], A, B, C, spans, window, fs, fd, fn, fr, cand_s, cand_d2, ids, pre)
         gaps[f] = fd[0]
         gap_s[f] = fs[0]
+        if far >= 0.0:
+            ref[f, 0] = fd[0] if nf > 0 and _corner_of(fs[0], corners, A.shape[0]) < 0 else -np.inf
+            ref[f, 1] = F[f, 0]
+            ref[f, 2] = F[f, 1]
         relx = F[f, 0] - q[0]
         rely = F[f, 1] - q[1]
         kept = 0
@@ -515,6 +635,7 @@ def constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_to
                     ny = corners[ci, 6 + 4 * w]
                     _row(G, m, nx, ny, relx, rely, Fs[f, 0], Fs[f, 1])
                     d[m] = d1 if w == 0 else d2
+                    trig[m] = min(d1, d2)
                     owner[m] = f
                     foot_s[m] = corners[ci, 2]
                     m += 1
@@ -530,6 +651,7 @@ def constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_to
                 break
             _row(G, m, fn[t, 0], fn[t, 1], relx, rely, Fs[f, 0], Fs[f, 1])
             d[m] = fd[t]
+            trig[m] = fd[t]
             owner[m] = f
             foot_s[m] = fs[t]
             m += 1
@@ -538,6 +660,33 @@ def constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_to
 
 
 @njit(cache=True)
+def _shrink_rows(G, d, owner, foot_s, trig, m, window):
+    """The rows (first m, in place) that :func:`_constraints` gives at the same q for a smaller ``window`` (m):
+    per finger (its rows are contiguous, in its feet's order) those before the first whose ``trig`` exceeds the
+    window, where that smaller window's scan of the same feet stops. Returns their count."""
+    mm = 0
+    cur = -1
+    stop = False
+    for r in range(m):
+        if owner[r] != cur:
+            cur = owner[r]
+            stop = False
+        if stop:
+            continue
+        if trig[r] > window:
+            stop = True
+            continue
+        for v in range(4):
+            G[mm, v] = G[r, v]
+        d[mm] = d[r]
+        owner[mm] = owner[r]
+        foot_s[mm] = foot_s[r]
+        trig[mm] = trig[r]
+        mm += 1
+    return mm
+
+
+@njit(cache=True, inline='always')
 def _concave_curvature(s, A, B, C):
     """-curvature at s where the curve is concave (turns inwards, CCW), else 0 (1/m)."""
     n = A.shape[0]
@@ -554,7 +703,7 @@ def _concave_curvature(s, A, B, C):
     return -cr / (tn * tn * tn)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _row(G, m, nx, ny, relx, rely, fsx, fsy):
     """Gradient of n . f(q) by q = (x, y, theta, sigma): d f / dq = [I | perp(rel) | d f / d sigma]."""
     G[m, 0] = nx
@@ -565,13 +714,13 @@ def _row(G, m, nx, ny, relx, rely, fsx, fsy):
 
 @njit(cache=True)
 def _feet_scratch(n):
-    """Scratch arrays of :func:`_feet_into` for a curve of n spans: (feet_s, feet_d, feet_n, feet_r, roots,
-    cand_s, cand_d2, ids), allocated once per kernel call."""
+    """Scratch arrays of :func:`_feet_into` for a curve of n spans: (feet_s, feet_d, feet_n, feet_r, cand_s,
+    cand_d2, ids, pre), allocated once per kernel call."""
     return (np.empty(MAX_FEET + 2), np.empty(MAX_FEET + 2), np.empty((MAX_FEET + 2, 2)), np.empty((MAX_FEET + 2, 2)),
-            np.empty(3), np.empty(3 * n), np.empty(3 * n), np.empty(n, np.int64))
+            np.empty(3 * n), np.empty(3 * n), np.empty(n, np.int64), np.empty((2, 7)))
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _wedge_distances(px, py, corners, ci):
     """Signed distances (m) of point p to the two tangent lines of sharp concave spot ``ci`` (rows of
     ``corners``: see :func:`constraints`), positive on the free side."""
@@ -580,7 +729,7 @@ def _wedge_distances(px, py, corners, ci):
     return d1, d2
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _corner_of(s, corners, n):
     """Index of the sharp concave spot whose parameter interval holds s (periodic in [0, n)), or -1."""
     for ci in range(corners.shape[0]):
@@ -594,7 +743,7 @@ def _corner_of(s, corners, n):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def _finger_move(F, Fs, q, dq, f):
     """Length (m) of finger f's first-order displacement for the configuration step dq at q (F, Fs: finger
     positions and their sigma derivatives at q)."""
@@ -638,6 +787,18 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
     pen_tol = 1e-9 * L          # a finger this far inside counts as touching (m)
     seg_tol = 1e-5 * L          # largest sagitta of a finger's chord along a concave stretch (m)
     qm = np.zeros(4)
+    qt = np.empty(4)
+    fsc = _feet_scratch(A.shape[0])
+    qsc = _qp_scratch()
+    trig = np.zeros(nrow)
+    trig2 = np.zeros(nrow)
+    trigm = np.zeros(nrow)
+    # per finger (distance, x, y) where its distance was last found (a plain foot): a finger farther than the window
+    # plus `far` by the Lipschitz bound is not queried in the loop (see _constraints); the start, the stall test
+    # and the final state query every finger
+    ref = np.full((k, 3), -np.inf)
+    far = 1e-3 * L
+    nofar = -1.0
     active_tol = 1e-7 * L
     active_window = 1e-4 * L    # rows this close count as touching for the step limit
     hmax = 0.02 * L             # largest finger displacement in one step (m)
@@ -649,20 +810,20 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
     q = q0.copy()
     path[0] = q
     # start: restore contacts the caller placed on the curve (tiny violations)
-    m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
-                     gaps, gap_s, F, Fs)
+    m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
+                     gaps, gap_s, F, Fs, fsc, trig, ref, nofar)
     for _it in range(6):
         worst = 0.0
         for f in range(k):
             worst = min(worst, gaps[f])
         if worst >= -pen_tol:
             break
-        if not qp_step(G, d, m, zero, Minv, 1.0, dq, mu):
+        if not _qp(G, d, m, zero, Minv, 1.0, dq, mu, qsc):
             break
         for v in range(4):
             q[v] += dq[v]
-        m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
-                         gaps, gap_s, F, Fs)
+        m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, hmax, active_tol, G, d, owner, foot_s,
+                         gaps, gap_s, F, Fs, fsc, trig, ref, nofar)
     worst = 0.0
     for f in range(k):
         worst = min(worst, gaps[f])
@@ -676,6 +837,9 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
     code = CODE_MAX_STEPS
     # the rows at q are those the last accepted step's check left in G2.. (same q, same window): no recompute
     reuse = False
+    # after a rejected step the rows at q (unchanged) for the halved window are those of the last window whose
+    # foot lies within the new one (_shrink_rows): no new query
+    shrink = False
     m2 = 0
     while steps < max_steps:
         steps += 1
@@ -706,19 +870,24 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
                 d[r] = d2[r]
                 owner[r] = owner2[r]
                 foot_s[r] = foot2[r]
+                trig[r] = trig2[r]
             for f in range(k):
                 gaps[f] = gaps2[f]
                 gap_s[f] = gap_s2[f]
+        elif shrink:
+            fingers_at(q, table, sig0, dsig, F, Fs)      # F, Fs hold the last trial point's
+            m = _shrink_rows(G, d, owner, foot_s, trig, m, 2.0 * h + active_tol)
         else:
-            m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol, G, d,
-                             owner, foot_s, gaps, gap_s, F, Fs)
+            m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol, G, d,
+                             owner, foot_s, gaps, gap_s, F, Fs, fsc, trig, ref, far)
         reuse = False
+        shrink = False
         # the current configuration is accepted (every finger within pen_tol of free): a contact a hair inside
         # counts as touching, or the QP would spend the step pushing it out, raising sigma at small steps
         for r in range(m):
             if d[r] < 0.0:
                 d[r] = 0.0
-        if not qp_step(G, d, m, lin, Minv, tau, dq, mu):
+        if not _qp(G, d, m, lin, Minv, tau, dq, mu, qsc):
             code = CODE_STALLED
             break
         # stationary: the best step within the trust radius barely lowers sigma (slope below 1e-10; at a
@@ -748,14 +917,13 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
                     if vf * scale > lim:
                         scale = lim / vf
         accepted = False
-        qt = np.empty(4)
         for v in range(4):
             qt[v] = q[v] + scale * dq[v]
         # second-order correction: project back onto the linearised free space at the trial point,
         # never above the current sigma
         for soc in range(4):
-            m2 = constraints(qt, A, B, C, spans, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol,
-                              G2, d2, owner2, foot2, gaps2, gap_s2, F, Fs)
+            m2 = _constraints(qt, A, B, C, spans, corners, table, sig0, dsig, 2.0 * h + active_tol, active_tol,
+                              G2, d2, owner2, foot2, gaps2, gap_s2, F, Fs, fsc, trig2, ref, far)
             worst = 0.0
             for f in range(k):
                 worst = min(worst, gaps2[f])
@@ -763,8 +931,8 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
                 # and the straight segment between q and qt: its midpoint must be free too
                 for v in range(4):
                     qm[v] = 0.5 * (q[v] + qt[v])
-                constraints(qm, A, B, C, spans, corners, table, sig0, dsig, active_tol, active_tol,
-                             Gm, dm, ownm, footm, gapsm, gap_sm, Fm, Fsm)
+                _constraints(qm, A, B, C, spans, corners, table, sig0, dsig, active_tol, active_tol,
+                             Gm, dm, ownm, footm, gapsm, gap_sm, Fm, Fsm, fsc, trigm, ref, far)
                 mid_ok = True
                 for f in range(k):
                     if gapsm[f] < -2.0 * seg_tol:
@@ -782,7 +950,7 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
             d2[m2] = 0.5 * (q[3] - qt[3])
             if d2[m2] <= 0.0:
                 break
-            if not qp_step(G2, d2, m2 + 1, zero, Minv, 1.0, dq2, mu2):
+            if not _qp(G2, d2, m2 + 1, zero, Minv, 1.0, dq2, mu2, qsc):
                 break
             # a correction is a small repair of the step: one that moves a finger further than the step itself
             # (nearly parallel rows, e.g. at a wedge) is no repair: reject the step instead
@@ -820,23 +988,24 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
         else:
             h *= 0.5
             tau *= 0.5
+            shrink = True
             if h < hmin:
                 code = CODE_STALLED
                 # no step is accepted: a point where the best step within 1e-3 L would lower sigma by less than
                 # 1e-11 L (slope 1e-8, e.g. a finger in a wedge while another sits on the penetration
                 # tolerance, so that every step, however small, is rejected) is a minimum, not a stall
-                m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, 2e-3 * L, active_tol, G, d, owner,
-                                 foot_s, gaps, gap_s, F, Fs)
+                m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, 2e-3 * L, active_tol, G, d, owner,
+                                 foot_s, gaps, gap_s, F, Fs, fsc, trig, ref, nofar)
                 for r in range(m):
                     if d[r] < 0.0:
                         d[r] = 0.0
-                if qp_step(G, d, m, lin, Minv, 1e-3 * L, dq, mu) and -dq[3] < 1e-11 * L:
+                if _qp(G, d, m, lin, Minv, 1e-3 * L, dq, mu, qsc) and -dq[3] < 1e-11 * L:
                     code = CODE_CONVERGED
                 break
     # final state
-    m = constraints(q, A, B, C, spans, corners, table, sig0, dsig, active_tol, active_tol, G, d, owner, foot_s,
-                     gaps, gap_s, F, Fs)
-    qp_step(G, d, m, lin, Minv, 1e-6 * L, dq, mu)
+    m = _constraints(q, A, B, C, spans, corners, table, sig0, dsig, active_tol, active_tol, G, d, owner, foot_s,
+                     gaps, gap_s, F, Fs, fsc, trig, ref, nofar)
+    _qp(G, d, m, lin, Minv, 1e-6 * L, dq, mu, qsc)
     mu_f = np.zeros(k)
     for r in range(m):
         mu_f[owner[r]] += mu[r]
@@ -852,6 +1021,9 @@ def min_gap_along(qa, dq, m, A, B, C, spans, corners, table, sig0, dsig, floor):
     a few points. Each point's gaps are the ones the full scan computes."""
     k = table.shape[1]
     G, d, owner, foot_s, gaps, gap_s, F, Fs = _workspace(k)
+    fsc = _feet_scratch(A.shape[0])
+    trig = np.zeros(G.shape[0])
+    ref = np.zeros((k, 3))
     q = np.zeros(4)
     worst = np.inf
     stride = 1
@@ -865,8 +1037,8 @@ def min_gap_along(qa, dq, m, A, B, C, spans, corners, table, sig0, dsig, floor):
             t = i / m
             for v in range(4):
                 q[v] = qa[v] + t * dq[v]
-            constraints(q, A, B, C, spans, corners, table, sig0, dsig, 0.0, 0.0, G, d, owner, foot_s,
-                         gaps, gap_s, F, Fs)
+            _constraints(q, A, B, C, spans, corners, table, sig0, dsig, 0.0, 0.0, G, d, owner, foot_s,
+                         gaps, gap_s, F, Fs, fsc, trig, ref, -1.0)
             for f in range(k):
                 if gaps[f] < worst:
                     worst = gaps[f]
@@ -884,9 +1056,9 @@ def point_gaps(P, A, B, C, spans, corners, out):
     :func:`constraints` computes a finger's gap (a sharp concave spot's wedge included); -inf where no
     closest point was found (so that a clearance test fails). ``spans``: the span index (module docstring)."""
     n = A.shape[0]
-    fs, fd, fn, fr, roots, cand_s, cand_d2, ids = _feet_scratch(n)
+    fs, fd, fn, fr, cand_s, cand_d2, ids, pre = _feet_scratch(n)
     for i in range(P.shape[0]):
-        nf = _feet_into(P[i, 0], P[i, 1], A, B, C, spans, 0.0, fs, fd, fn, fr, roots, cand_s, cand_d2, ids)
+        nf = _feet_into(P[i, 0], P[i, 1], A, B, C, spans, 0.0, fs, fd, fn, fr, cand_s, cand_d2, ids, pre)
         if nf == 0:
             out[i] = -np.inf
             continue
