@@ -11,7 +11,10 @@ condition of the paper is the theta row of this system.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numpy.linalg import _umath_linalg
 
 from .contour import Contour
 from .grippers import Gripper
@@ -45,11 +48,35 @@ def contact_multipliers_rows(contour: Contour, gripper: Gripper, poses, sigmas, 
     sigmas = np.asarray(sigmas, float).reshape(-1)
     if poses.shape[0] == 0:
         return []
+    m = poses.shape[0]
     J = gripper.finger_jacobian(poses, sigmas)  # (m, n, 2, 4)
-    nrm = contour.normal(np.asarray(contacts, dtype=float).reshape(poses.shape[0], -1))  # (m, k, 2) outward
-    L = contour.size
-    return [_multipliers(np.stack([nrm[r, a] @ J[r, f] for a, f in enumerate(fingers)]), L)
-            for r in range(poses.shape[0])]
+    nrm = contour.normal(np.asarray(contacts, dtype=float).reshape(m, -1))  # (m, k, 2) outward
+    k = len(fingers)
+    # every step is the single call's operation stacked over the rows (numpy's matmul and lstsq gufuncs run the
+    # same kernel per row): n_a @ J_f, G @ W, the least-squares solve, A mu - e and its norm
+    G = np.matmul(nrm[:, :k, None, :], J[:, list(fingers)])[:, :, 0, :]  # (m, k, 4) rows grad d_a
+    W = np.diag([1.0, 1.0, 1.0 / contour.size, 1.0])
+    A = np.swapaxes(np.matmul(G, W), -1, -2)  # (m, 4, k)
+    e = W @ np.array([0.0, 0.0, 0.0, 1.0])
+    mu = _lstsq_rows(A, e)
+    r = np.matmul(A, mu[:, :, None])[:, :, 0] - e  # (m, 4)
+    en = np.linalg.norm(e)
+    return [(mu[q].copy(), float(math.sqrt(r[q].dot(r[q])) / en)) for q in range(m)]
+
+
+def _lstsq_rows(A: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """``np.linalg.lstsq(A[r], e, rcond=None)[0]`` of each row r of A (m, 4, k), by numpy's own stacked lstsq
+    gufunc (the LAPACK driver np.linalg.lstsq calls, once per row). Returns (m, k)."""
+    m, n4, k = A.shape
+    rcond = np.finfo(np.float64).eps * max(n4, k)
+    b = np.broadcast_to(e[:, None], (m, n4, 1))
+    with np.errstate(call=_raise_lstsq, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        x, _, _, _ = _umath_linalg.lstsq(A, b, rcond, signature="ddd->ddid")
+    return x[:, :, 0]
+
+
+def _raise_lstsq(err, flag):
+    raise np.linalg.LinAlgError("SVD did not converge in Linear Least Squares")
 
 
 def _multipliers(G: np.ndarray, L: float) -> tuple[np.ndarray, float]:
