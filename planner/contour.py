@@ -281,6 +281,34 @@ class Contour:
         """Local parameter u of points that lie on span ``i``'s parabola: ``u = (w x c)/(b x c)``
         (straight spans: the projection onto b)."""
         a, b, c = self.coefficients
+        idx = np.asarray(i)
+        if idx.ndim == 0 or idx.dtype.kind not in "iu":
+            return self._span_parameter_ref(i, pts)
+        # the reference's floats: b x c, |b|^2 and the straight test are per span (gathered per point they are the
+        # same numbers), and u_line is only needed (and computed) where the span is straight
+        bc, bb, straight_span, any_straight = self._span_parameter_consts
+        w = pts - a[idx]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = _cross(w, c[idx]) / bc[idx]
+        if any_straight:
+            straight = np.broadcast_to(straight_span[idx], u.shape)
+            if straight.any():
+                ws, bs = w[straight], b[np.broadcast_to(idx, u.shape)[straight]]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    u[straight] = np.einsum("...k,...k", ws, bs) / np.einsum("...k,...k", bs, bs)
+        return u
+
+    @cached_property
+    def _span_parameter_consts(self):
+        """Per span: b x c (1 on straight spans), |b|^2, straight (|b x c| <= 1e-14 |b|^2), any straight."""
+        a, b, c = self.coefficients
+        bc = _cross(b, c)
+        bb = np.einsum("...k,...k", b, b)
+        straight = np.abs(bc) <= 1e-14 * np.maximum(bb, 1e-300)
+        return np.where(straight, 1.0, bc), bb, straight, bool(straight.any())
+
+    def _span_parameter_ref(self, i, pts: np.ndarray) -> np.ndarray:
+        a, b, c = self.coefficients
         w = pts - a[i]
         bc = _cross(b[i], c[i])
         straight = np.abs(bc) <= 1e-14 * np.maximum(np.einsum("...k,...k", b[i], b[i]), 1e-300)
