@@ -159,7 +159,8 @@ def brute_force_cages(contour, gripper, spec: GridSpec | None = None, *, min_per
     events: list[CageEvent] = []
     n_noise = 0
     t_local = 0.0
-    for rec in coarse["records"]:
+    recs = coarse["records"]
+    for rec in recs:
         if rec["vanished"]:
             continue
         end = rec["death_sigma"] if rec["death_sigma"] is not None else spec.sigma_top
@@ -177,9 +178,15 @@ def brute_force_cages(contour, gripper, spec: GridSpec | None = None, *, min_per
         if f > 1:
             ev = refine_birth(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, rate_max, err_c,
                               f, gain, radius, hr, turning)
+        # the coarse births of the cages in the component this one dies into (followed on finer grids)
+        partners = None
+        if relative_error is not None and rec["merged_with"] == "component":
+            partners = [(recs[k - 1]["birth_sigma"], recs[k - 1]["birth_pose"], err_c(recs[k - 1]["birth_sigma"]))
+                        for k in rec.get("partner_labels", ()) if k > 0]
         if death_factor > 1 and rec["extent"] is not None and ev.death_sigma is not None and not ev.boundary_death:
             ev = refine_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, err_c,
-                              death_factor, death_max_cells, gain, radius, rate_max, hr, turning)
+                              death_factor, death_max_cells, gain, radius, rate_max, hr, turning,
+                              follow=relative_error is not None, partners=partners)
         if relative_error is not None and ev.death_sigma is not None and not ev.boundary_death:
             # finer local grids until the cage's error (birth + death) is at most relative_error of its depth
             fb, fd = f, death_factor
@@ -190,7 +197,8 @@ def brute_force_cages(contour, gripper, spec: GridSpec | None = None, *, min_per
                 ff = death_factor // 2
                 while ff >= 2 and not ev.death_refined:
                     ev = refine_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, err_c,
-                                      ff, death_max_cells, gain, radius, rate_max, hr, turning)
+                                      ff, death_max_cells, gain, radius, rate_max, hr, turning, follow=True,
+                                      partners=partners)
                     ff //= 2
                 death_stuck = not ev.death_refined
             while True:
@@ -213,7 +221,8 @@ def brute_force_cages(contour, gripper, spec: GridSpec | None = None, *, min_per
                     grew = True
                     before = ev.death_error
                     ev = refine_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, err_c,
-                                      fd, death_max_cells, gain, radius, rate_max, hr, turning)
+                                      fd, death_max_cells, gain, radius, rate_max, hr, turning, follow=True,
+                                      partners=partners)
                     death_stuck = not ev.death_error < before  # out of budget or not found: finer will not do
                 if not grew:
                     break

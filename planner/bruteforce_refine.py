@@ -56,7 +56,7 @@ def refine_birth(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_pe
     return CageEvent(birth_sigma=best["birth_sigma"], birth_pose=best["birth_pose"], death_sigma=ev.death_sigma,
                      merged_with=ev.merged_with, label=ev.label, boundary_death=ev.boundary_death,
                      birth_error=err_f(best["birth_sigma"]), death_error=ev.death_error, refined=True,
-                     death_refined=ev.death_refined)
+                     death_refined=ev.death_refined, group_death_sigma=ev.group_death_sigma)
 
 
 def _birth_spec(S: GridSpec, rec: dict, err: float, f: int, pad: int, radius=None) -> GridSpec | None:
@@ -83,11 +83,11 @@ def _birth_spec(S: GridSpec, rec: dict, err: float, f: int, pad: int, radius=Non
 
 
 def _death_spec(S: GridSpec, rec: dict, err: float, f: int, max_cells: float, pad: int = _DEATH_PAD,
-                pad_t: int | None = None) -> GridSpec | None:
+                pad_t: int | None = None, window: tuple[float, float] | None = None) -> GridSpec | None:
     """A grid ``f`` times finer around the whole cage of ``rec`` (its extent just before it dies, plus
     ``pad`` coarse cells in x and y and ``pad_t`` (default ``pad``) in theta; the edges count as outside)
-    over sigma in [birth - 2 err - step, death + 2 err + step]; None when that holds more than ``max_cells``
-    cells."""
+    over sigma in [birth - 2 err - step, death + 2 err + step] (or ``window``, m); None when that holds more
+    than ``max_cells`` cells."""
     a_lo, a_hi, b_lo, b_hi, ths = rec["extent"]
     pad_t = pad if pad_t is None else int(pad_t)
     a_lo, b_lo = max(0, a_lo - pad), max(0, b_lo - pad)
@@ -110,6 +110,8 @@ def _death_spec(S: GridSpec, rec: dict, err: float, f: int, max_cells: float, pa
             count = (span - 1 + 2 * pad_t) * f + 1
     lo = max(S.sigma_min, rec["birth_sigma"] - 2 * err - S.sigma_step)
     hi = min(S.sigma_top, rec["death_sigma"] + 2 * err + S.sigma_step)
+    if window is not None:
+        lo, hi = max(S.sigma_min, window[0]), min(S.sigma_top, window[1])
     step = S.sigma_step / f
     layers = int(math.floor((hi - lo) / step + 1e-9)) + 1
     nth = count if count is not None else S.theta_steps * f
@@ -131,52 +133,131 @@ def _theta_pad(S: GridSpec, radius, sigma: float, pad: int) -> int:
 
 
 def refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_persistence, refine_iterations,
-                 err_c, f, max_cells, gain, radius, rate_max, hr, turning) -> CageEvent:
+                 err_c, f, max_cells, gain, radius, rate_max, hr, turning, follow: bool = False,
+                 partners: list | None = None) -> CageEvent:
     """Re-sweep a whole cage on a finer grid around it; return the event with the refined death (or ``ev``
     when the cage is too large for ``max_cells`` or is not found). A cage that dies by reaching the edge of
     that box (its extent on the fine grid exceeds the coarse one: a merge with a big neighbour whose saddle
     lies beyond the pad, or a flat valley) is swept again in a box with twice the pad, and again, while the
     box fits ``max_cells``; only then is the coarse death kept. The same sweep refines the birth when the
-    local birth refinement could not (a young cage elongated beyond its small box)."""
+    local birth refinement could not (a young cage elongated beyond its small box).
+
+    follow (the cross-check's refinement, ``relative_error``): the sigma window is cut to the errors the
+    birth and death have now (instead of twice the coarse death error each way), and for a cage that joins
+    the outside on the coarse grid, when no fine record dies within the
+    coarse death's error, follow the fine component of the record born at the coarse birth through its
+    merges to its merge with the outside (the fine grid resolves the coarse cage into a group of cages
+    whose first merges are internal): that sigma, the group's escape, is the refined death, with the fine
+    grid's error at it (the error grows with sigma, so it also bounds the group's internal merges below
+    it); the record's own first merge is kept as ``group_death_sigma``. Likewise for a cage that dies into
+    another bounded component on the coarse grid (``partners``: the coarse births (sigma, pose, error) of
+    the cages that component holds, see ``partner_labels`` of the sweep's records): the refined death is the
+    first merge of the fine component with one holding a fine record born at a partner's birth."""
     err0 = max(err_c(rec["birth_sigma"]), ev.death_error)
+    window = None
+    if follow:
+        # the sigma window from the errors the cage's birth and death have now (the birth's from its local
+        # refinement) and the fine grid's: it holds every fine record that _death_candidates can accept
+        fine = dataclasses.replace(spec, nx=3, ny=3, xy_step=spec.xy_step / f, theta_steps=spec.theta_steps * f,
+                                   sigma_step=spec.sigma_step / f, sigma_layers=2, raster_factor=spec.raster_factor // f,
+                                   theta_min=0.0, theta_count=None)
+        ef = error_function(fine, gain, radius, rate_max, hr, turning)
+        window = (ev.birth_sigma - ev.birth_error - ef(ev.birth_sigma) - 2 * fine.sigma_step,
+                  ev.death_sigma + ev.death_error + ef(ev.death_sigma + ev.death_error) + 2 * fine.sigma_step)
     base_t = _theta_pad(spec, radius, ev.death_sigma, _DEATH_PAD)
-    edge = None  # (grow, record, err_f) of the largest box in which the cage reached the edge
+    edge = None  # (grow, record, err_f, key) of the largest box in which the cage reached the edge
     for grow in (1, 2, 4):
-        sub = _death_spec(spec, rec, err0, f, max_cells, pad=_DEATH_PAD * grow, pad_t=base_t * grow)
+        sub = _death_spec(spec, rec, err0, f, max_cells, pad=_DEATH_PAD * grow, pad_t=base_t * grow,
+                          window=window)
         if sub is None:
             # Out of budget. An escape (a merge with the outside on the coarse grid) leads out of any box:
             # there, reaching the edge of a box grown beyond the cage's coarse extent by twice the pad is the
             # escape itself (pear: 42.652 mm at pad 8 vs 42.695 mm at pad 16, where it no longer touches it).
             if edge is not None and edge[0] >= 2 and ev.merged_with == "outside":
-                best, err_f = edge[1], edge[2]
+                _, best, err_f, death_key = edge
                 break
+            log.info("death refinement of the cage born at sigma=%.5f: the %dx re-sweep (pad %d) exceeds %.3g "
+                     "cells", ev.birth_sigma, f, _DEATH_PAD * grow, max_cells)
             return ev
-        out = sweep(sub, gripper, rast, min_persistence, refine_iterations, keep_bounded=False)
+        out = sweep(sub, gripper, rast, min_persistence, refine_iterations, keep_bounded=False,
+                    track_escape=follow)
         err_f = error_function(sub, gain, radius, rate_max, hr, turning)
-        cands = [r for r in out["records"] if not r["vanished"] and r["death_sigma"] is not None
-                 and abs(r["birth_sigma"] - ev.birth_sigma) <= ev.birth_error + err_f(r["birth_sigma"])
-                 and abs(r["death_sigma"] - ev.death_sigma) <= ev.death_error + err_f(r["death_sigma"])
-                 and r["death_sigma"] - r["birth_sigma"] >= out["thr"]]
+        keys = [("death_sigma", "boundary_death")]
+        if follow and ev.merged_with == "outside":  # a group already (a coarser re-sweep): its escape first
+            keys.insert(0 if ev.group_death_sigma is not None else 1, ("escape_sigma", "escape_boundary"))
+        if follow and ev.merged_with == "component" and partners:
+            _partner_merges(ev, out, err_f, partners, spec, radius)
+            keys.insert(0 if ev.group_death_sigma is not None else 1, ("partner_sigma", "partner_boundary"))
+        for key in keys:
+            cands = _death_candidates(ev, out, err_f, key[0])
+            if cands:
+                break
+        death_key, edge_key = key
+        if cands and death_key != "death_sigma":
+            log.info("cage born at sigma=%.5f: a group on the fine grid, its merges followed to the outside",
+                     ev.birth_sigma)
         if not cands:
             log.info("death refinement did not find the cage born at sigma=%.5f", ev.birth_sigma)
             return ev
         best = min(cands, key=lambda r: abs(r["birth_sigma"] - ev.birth_sigma))
-        if not best["boundary_death"]:
+        if not best[edge_key]:
             break
-        edge = (grow, best, err_f)
+        edge = (grow, best, err_f, death_key)
         log.info("cage born at sigma=%.5f reached the edge of its death box (pad %d): growing it",
                  ev.birth_sigma, _DEATH_PAD * grow)
     else:
         if not (edge[0] >= 2 and ev.merged_with == "outside"):
             return ev
-        best, err_f = edge[1], edge[2]
+        _, best, err_f, death_key = edge
     birth = dict(birth_sigma=ev.birth_sigma, birth_pose=ev.birth_pose, birth_error=ev.birth_error,
                  refined=ev.refined)
     eb = err_f(best["birth_sigma"])
     if not ev.refined and eb < ev.birth_error:
         birth = dict(birth_sigma=best["birth_sigma"], birth_pose=best["birth_pose"], birth_error=eb, refined=True)
-    return CageEvent(death_sigma=best["death_sigma"], merged_with=ev.merged_with, label=ev.label,
-                     boundary_death=False, death_error=err_f(best["death_sigma"]), death_refined=True, **birth)
+    death = best[death_key]
+    group = best["death_sigma"] if death_key != "death_sigma" else None
+    return CageEvent(death_sigma=death, merged_with=ev.merged_with, label=ev.label, boundary_death=False,
+                     death_error=err_f(death), death_refined=True, group_death_sigma=group, **birth)
+
+
+def _partner_merges(ev: CageEvent, out: dict, err_f, partners: list, spec: GridSpec, radius) -> None:
+    """For each fine record (a ``track_escape`` sweep) born at ``ev``'s birth, store as ``partner_sigma``
+    the first merge (m) of its component with one holding a record born at a partner's birth (sigma within
+    the partner's coarse error plus the fine one, pose within three coarse cells), when its component has
+    not reached the outside or the box edge before; ``partner_boundary`` is False (a merge inside the
+    box)."""
+    recs = out["records"]
+    P = spec.theta_period
+
+    def born_at(r, sigma, pose, err) -> bool:
+        if abs(r["birth_sigma"] - sigma) > err + err_f(r["birth_sigma"]):
+            return False
+        R = radius[0] + radius[1] * sigma
+        dth = (r["birth_pose"][2] - pose[2] + P / 2) % P - P / 2
+        d = math.hypot(r["birth_pose"][0] - pose[0], r["birth_pose"][1] - pose[1]) + R * abs(dth)
+        return d <= 3 * (spec.xy_step + R * spec.theta_step)
+
+    held = {k for k, r in enumerate(recs) if not r["vanished"] and any(born_at(r, *p) for p in partners)}
+    for r in recs:
+        r["partner_sigma"], r["partner_boundary"] = None, False
+        if r["vanished"] or abs(r["birth_sigma"] - ev.birth_sigma) > ev.birth_error + err_f(r["birth_sigma"]):
+            continue
+        for s, others, _ in sorted(r.get("merges", ())):
+            if any(o in held for o in others):
+                if r.get("escape_sigma") is None or r["escape_sigma"] >= s:
+                    r["partner_sigma"] = s
+                break
+
+
+def _death_candidates(ev: CageEvent, out: dict, err_f, key: str) -> list:
+    """The fine sweep's persistent records that are ``ev``: born within the birth errors of ``ev``'s birth,
+    with ``key`` ("death_sigma"; "escape_sigma" for the merge of its component with the outside,
+    "partner_sigma" for its merge with a partner, see :func:`_partner_merges`) within the death errors of
+    ``ev``'s death."""
+    return [r for r in out["records"] if not r["vanished"] and r.get(key) is not None
+            and abs(r["birth_sigma"] - ev.birth_sigma) <= ev.birth_error + err_f(r["birth_sigma"])
+            and abs(r[key] - ev.death_sigma) <= ev.death_error + err_f(r[key])
+            and r[key] - r["birth_sigma"] >= out["thr"]]
 
 
 def polish_birth(ev: CageEvent, gripper, esd: ExactSD, spec: GridSpec, radius, hr: float,

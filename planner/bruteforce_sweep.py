@@ -23,9 +23,18 @@ _STRUCT3 = np.ones((3, 3, 3), bool)  # 26-neighbour adjacency in (theta, x, y)
 
 # ---------------------------------------------------------------------------------------------- the sweep
 def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_iterations: int,
-          keep_bounded: bool) -> dict:
+          keep_bounded: bool, track_escape: bool = False) -> dict:
     """Sweep the grid ``S``; returns records of every birth (dicts), per-layer bounded cells, the cell free
-    test and timings. See the docstring of :mod:`planner.bruteforce`."""
+    test and timings. See the docstring of :mod:`planner.bruteforce`.
+
+    track_escape (for the death refinement, off by default): follow each record's component through its
+    merges, also after the record dies (elder rule: into the older component), up to its merge with the
+    outside, and store that sigma (m; placed by bisection like a death) as ``escape_sigma`` (None when it
+    does not happen in the sweep) and ``escape_boundary`` (it got there by reaching the box edge, not a
+    merge inside the box), and in ``merges`` the component's merges with other cages before that (see
+    ``log_merge``). In this mode only the lowest layer's components that touch the box edge are the
+    outside; the others are bounded components older than the sweep (a record merging into one dies
+    ``merged_with`` "component", as into an older cage)."""
     nth, nx, ny, nl = S.n_theta, S.nx, S.ny, S.sigma_layers
     thetas, sigmas = S.thetas, S.sigmas
     dsig = S.sigma_step
@@ -87,6 +96,7 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
     cl_rec = np.array([-1])       # per cluster: alive record index or -1 (cluster 0 = outside)
     cl_lab = np.array([0])        # per cluster: component label (0 = outside)
     cl_age = np.array([-np.inf])  # per cluster: birth sigma of its oldest member (-inf: outside)
+    cl_held = np.full(1, None, object)  # track_escape: per cluster, the records whose escape is pending
     thr = min_persistence * dsig
     records: list[dict] = []
     bounded: list[tuple[np.ndarray, np.ndarray]] = []
@@ -100,8 +110,9 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
         rows, cols = [], []
         if n:
             if first:
-                rows.append(np.arange(n))
-                cols.append(np.full(n, n))
+                if not track_escape:  # every component of the lowest layer is the outside
+                    rows.append(np.arange(n))
+                    cols.append(np.full(n, n))
             else:
                 both = free_prev & free_t
                 key = clcell_prev[both] * (n + 1) + lab[both]
@@ -148,6 +159,63 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
             t = np.maximum(t, np.where(cross, p / np.where(cross, p - c, -1.0), 0.0))
         return sigmas[j - 1] + dsig * np.clip(t, 0.0, 1.0)
 
+    def escape(c: int, held: list, j: int, free_cur: np.ndarray, substep) -> None:
+        """Cluster ``c`` of layer j-1 (holding the records ``held``) joins the outside at layer j: place that
+        sigma by bisection (as a death) and store it in the records."""
+        if not any(sigmas[j] - records[r]["birth_sigma"] >= thr for r in held):
+            s_esc, at_edge = float(sigmas[j]), False  # noise only: not worth the bisection
+        else:
+            nidx, sn = substep()
+
+            def meets(free_t, with_boundary=True):
+                _, _, _, cpt = layer_graph(free_t, False, with_boundary=with_boundary)
+                return bool(cpt[0] == cpt[c])
+
+            at_edge = not meets(free_cur, with_boundary=False)
+            lo_t, hi_t = float(sigmas[j - 1]), float(sigmas[j])
+            for _ in range(refine_iterations):
+                mid = 0.5 * (lo_t + hi_t)
+                free_t = free_cur.copy()
+                free_t.ravel()[nidx[sn > mid]] = False
+                if meets(free_t):
+                    hi_t = mid
+                else:
+                    lo_t = mid
+            s_esc = hi_t
+        for r in held:
+            records[r].update(escape_sigma=s_esc, escape_boundary=at_edge)
+
+    def log_merge(cs: list, j: int, free_cur: np.ndarray, substep) -> None:
+        """Clusters ``cs`` of layer j-1 merge (not with the outside) at layer j: for each one that holds a
+        record persistent by now, append (sigma at which it meets the others, by bisection; the records the
+        others hold; whether one of them holds none, i.e. is older than the sweep) to its records'
+        ``merges``."""
+        pers = [c for c in cs if cl_held[c] and any(sigmas[j] - records[r]["birth_sigma"] >= thr
+                                                    for r in cl_held[c])]
+        if not pers or (len(pers) == 1 and all(cl_held[d] for d in cs)):
+            return  # only noise joins the persistent side: not a merge of cages
+        nidx, sn = substep()
+        for c in pers:
+            pa = np.array([d for d in cs if d != c])
+
+            def meets(free_t):
+                _, _, _, cpt = layer_graph(free_t, False)
+                return bool(np.any(cpt[pa] == cpt[c]))
+
+            lo_t, hi_t = float(sigmas[j - 1]), float(sigmas[j])
+            for _ in range(refine_iterations):
+                mid = 0.5 * (lo_t + hi_t)
+                free_t = free_cur.copy()
+                free_t.ravel()[nidx[sn > mid]] = False
+                if meets(free_t):
+                    hi_t = mid
+                else:
+                    lo_t = mid
+            others = tuple(r for d in cs if d != c and cl_held[d] for r in cl_held[d])
+            older = any(not cl_held[d] for d in cs if d != c)
+            for r in cl_held[c]:
+                records[r]["merges"].append((hi_t, others, older))
+
     for j in range(nl):
         for kk, k in enumerate(mov):
             finger_sd(j, k, sd_cur[kk])
@@ -175,12 +243,15 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
         new_rec = np.full(n_new, -1, np.int64)
         new_lab = np.zeros(n_new, np.int64)
         new_age = np.full(n_new, -np.inf)
+        new_held = np.full(n_new, None, object) if track_escape else None
         valid = np.nonzero(pc_new >= 0)[0]
         counts = np.bincount(pc_new[valid], minlength=n_new)
         single = valid[counts[pc_new[valid]] == 1]
         new_rec[pc_new[single]] = cl_rec[single]
         new_lab[pc_new[single]] = cl_lab[single]
         new_age[pc_new[single]] = cl_age[single]
+        if track_escape:
+            new_held[pc_new[single]] = cl_held[single]
         members: dict[int, list[int]] = {}
         for c in valid[counts[pc_new[valid]] >= 2]:
             members.setdefault(int(pc_new[c]), []).append(int(c))
@@ -216,6 +287,9 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
                 new_rec[X] = rid
                 new_lab[X] = rid + 1
                 new_age[X] = float(sv[q])
+                if track_escape:
+                    records[rid].update(escape_sigma=None, escape_boundary=False, merges=[])
+                    new_held[X] = [rid]
         # ---- merges (elder rule for noise, see the docstring of planner.bruteforce)
         for X, cs in members.items():
             # the merged component keeps the label of its oldest member (0 when it is the outside)
@@ -234,6 +308,7 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
                 rec = records[cl_rec[c]]
                 rec["death_sigma"] = float(sigmas[j])
                 rec["merged_with"] = "outside" if 0 in partners else "component"
+                rec["partner_labels"] = sorted({int(cl_lab[d]) for d in partners})  # 0: the outside
                 if sigmas[j] - rec["birth_sigma"] >= thr:
                     tr = time.perf_counter()
                     if keep_bounded:
@@ -261,7 +336,21 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
                     t_refine += time.perf_counter() - tr
                 persistent[c] = rec["death_sigma"] - rec["birth_sigma"] >= thr
             new_rec[X] = cl_rec[survivor] if survivor >= 0 else -1
+            if track_escape:
+                if X != 0:
+                    new_held[X] = [r for c in cs if cl_held[c] for r in cl_held[c]] or None
+                    tr = time.perf_counter()
+                    log_merge(cs, j, free_cur, substep)
+                    t_refine += time.perf_counter() - tr
+                else:
+                    tr = time.perf_counter()
+                    for c in cs:
+                        if c != 0 and cl_held[c]:
+                            escape(c, cl_held[c], j, free_cur, substep)
+                    t_refine += time.perf_counter() - tr
         cl_lab, cl_rec, cl_age = new_lab, new_rec, new_age
+        if track_escape:
+            cl_held = new_held
         if keep_bounded:
             lab_glab = cl_lab[cl_of_lab]
             lab_glab[0] = 0

@@ -5,7 +5,8 @@ For every outline (point-finger ``*.contour.json``, grown by ``--finger-radius``
 ``planner.analyze`` and ``planner.bruteforce.brute_force_cages`` and matches every persistent brute-force
 cage whose depth is clearly above its grid error with an analytic grasp (birth vs sigma_0 and pose) and its
 puncture (death vs sigma_1, or vs a later merge of the grasp's group when the reference absorbed the
-shallow grasps in between: the escape when it says ``merged_with outside``). It also checks the physical
+shallow grasps in between: the escape when it says ``merged_with outside``; or when its finer grid resolved
+the cage into a group whose merges it followed, ``CageEvent.group_death_sigma``). It also checks the physical
 bound (no escape above D / sqrt 3 for the equilateral gripper, D for the two-finger one, D the grown
 outline's diameter) and lists deep analytic cages the reference does not see.
 
@@ -168,6 +169,7 @@ def match_outline(report, bf, gripper, depth_factor: float, bound=None) -> dict:
         rec = dict(birth_sigma=e.birth_sigma, birth_pose=list(e.birth_pose), death_sigma=e.death_sigma,
                    merged_with=e.merged_with, birth_refined=e.refined, death_refined=e.death_refined,
                    birth_polished=bool(getattr(e, "polished", False)), boundary_death=e.boundary_death,
+                   group_death_sigma=getattr(e, "group_death_sigma", None),
                    birth_tol=tb, death_tol=td, depth=depth,
                    error_fraction=(tb + td) / depth if depth > 0 else math.inf)
         rec["resolved"] = bool(depth > 0 and tb + td <= depth / depth_factor + 1e-12)
@@ -273,7 +275,12 @@ def _match_cage(rec: dict, e, report, bf, gripper, grasps, used: set, thr: float
             # a later merge than the puncture is the reference's death only when every grasp the component
             # swallowed before it is too shallow for the reference (absorbed, not persistent)
             ok = why == "puncture"
-            if not ok:
+            if not ok and getattr(e, "group_death_sigma", None) is not None:
+                # the reference's finer grid resolved the cage into a group and followed its merges: its death
+                # is the group's merge with the outside (the escape) or with the partner's component (a merge
+                # of the grasp's group), whatever the depths of the grasps merged before it
+                ok = why == ("escape" if e.merged_with == "outside" else "group-merge")
+            elif not ok:
                 shallow = [h for h in group_of(report, g) if h is not g and h.sigma1 is not None
                            and h.sigma0 >= g.sigma0 - tb and (h.sigma1 - h.sigma0) < thr + 2 * err
                            and h.sigma1 < s - 1e-12]

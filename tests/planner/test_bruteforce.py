@@ -429,3 +429,33 @@ def test_duplicate_polished_births_are_one_cage():
     d = CageEvent(0.01826, (0.007, 0.011, 1.2), 0.029, "outside", polished=False)
     out, n = merge_duplicates([b, a, c, d], P, (0.0, 1.0))
     assert n == 1 and out == [a, c, d]
+
+
+def test_sweep_follows_each_component_to_the_outside(lobed_two):
+    """track_escape (the death refinement's mode): the records' births and deaths are those of the plain
+    sweep; each persistent record also gets the sigma at which its component, through its merges, joins the
+    outside: not below its death, and equal to it (the same bisection) when it dies into the outside."""
+    from planner.bruteforce_geometry import Raster, dense_polygon
+    from planner.bruteforce_grid import gripper_rates
+    from planner.bruteforce_sweep import sweep
+
+    c, g, _ = lobed_two
+    spec = GridSpec.auto(c, g)
+    hr = spec.xy_step / spec.raster_factor
+    _, _, rate_max = gripper_rates(g, spec.sigmas)
+    poly = dense_polygon(c, spacing=min(4 * hr, spec.xy_step / 2))
+    rast = Raster(poly, (spec.x_min, spec.y_min), hr, band=1.5 * rate_max * spec.sigma_step + 4 * hr)
+    plain = sweep(spec, g, rast, 2.0, 7, keep_bounded=False)
+    tracked = sweep(spec, g, rast, 2.0, 7, keep_bounded=False, track_escape=True)
+    assert len(plain["records"]) == len(tracked["records"])
+    n = 0
+    for a, b in zip(plain["records"], tracked["records"]):
+        assert (a["birth_sigma"], a["death_sigma"], a["vanished"]) == (b["birth_sigma"], b["death_sigma"],
+                                                                     b["vanished"])
+        if b["vanished"] or b["death_sigma"] is None or b["death_sigma"] - b["birth_sigma"] < tracked["thr"]:
+            continue
+        n += 1
+        assert b["escape_sigma"] is not None and b["escape_sigma"] >= b["death_sigma"] - 1e-12
+        if b["merged_with"] == "outside":
+            assert b["escape_sigma"] == pytest.approx(b["death_sigma"], abs=spec.sigma_step / 2 ** 6)
+    assert n == 2
