@@ -180,13 +180,14 @@ def brute_force_cages(contour, gripper, spec: GridSpec | None = None, *, min_per
                               f, gain, radius, hr, turning)
         # the coarse births of the cages in the component this one dies into (followed on finer grids)
         partners = None
+        cb = coarse["bounded"] if relative_error is not None else None
         if relative_error is not None and rec["merged_with"] == "component":
             partners = [(recs[k - 1]["birth_sigma"], recs[k - 1]["birth_pose"], err_c(recs[k - 1]["birth_sigma"]))
                         for k in rec.get("partner_labels", ()) if k > 0]
         if death_factor > 1 and rec["extent"] is not None and ev.death_sigma is not None and not ev.boundary_death:
             ev = refine_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, err_c,
                               death_factor, death_max_cells, gain, radius, rate_max, hr, turning,
-                              follow=relative_error is not None, partners=partners)
+                              follow=relative_error is not None, partners=partners, coarse_bounded=cb)
         if relative_error is not None and ev.death_sigma is not None and not ev.boundary_death:
             # finer local grids until the cage's error (birth + death) is at most relative_error of its depth
             fb, fd = f, death_factor
@@ -198,7 +199,7 @@ def brute_force_cages(contour, gripper, spec: GridSpec | None = None, *, min_per
                 while ff >= 2 and not ev.death_refined:
                     ev = refine_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, err_c,
                                       ff, death_max_cells, gain, radius, rate_max, hr, turning, follow=True,
-                                      partners=partners)
+                                      partners=partners, coarse_bounded=cb)
                     ff //= 2
                 death_stuck = not ev.death_refined
             while True:
@@ -222,7 +223,7 @@ def brute_force_cages(contour, gripper, spec: GridSpec | None = None, *, min_per
                     before = ev.death_error
                     ev = refine_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, err_c,
                                       fd, death_max_cells, gain, radius, rate_max, hr, turning, follow=True,
-                                      partners=partners)
+                                      partners=partners, coarse_bounded=cb)
                     death_stuck = not ev.death_error < before  # out of budget or not found: finer will not do
                 if not grew:
                     break

@@ -134,7 +134,7 @@ def _theta_pad(S: GridSpec, radius, sigma: float, pad: int) -> int:
 
 def refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_persistence, refine_iterations,
                  err_c, f, max_cells, gain, radius, rate_max, hr, turning, follow: bool = False,
-                 partners: list | None = None) -> CageEvent:
+                 partners: list | None = None, coarse_bounded: list | None = None) -> CageEvent:
     """Re-sweep a whole cage on a finer grid around it; return the event with the refined death (or ``ev``
     when the cage is too large for ``max_cells`` or is not found). A cage that dies by reaching the edge of
     that box (its extent on the fine grid exceeds the coarse one: a merge with a big neighbour whose saddle
@@ -152,7 +152,9 @@ def refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_pe
     it); the record's own first merge is kept as ``group_death_sigma``. Likewise for a cage that dies into
     another bounded component on the coarse grid (``partners``: the coarse births (sigma, pose, error) of
     the cages that component holds, see ``partner_labels`` of the sweep's records): the refined death is the
-    first merge of the fine component with one holding a fine record born at a partner's birth."""
+    first merge of the fine component with one holding a fine record born at a partner's birth. When the
+    whole cage does not fit ``max_cells`` or is not found, it is swept over a window around its death only
+    (:func:`_local_death`, with ``coarse_bounded``: the coarse sweep's per-layer labels)."""
     err0 = max(err_c(rec["birth_sigma"]), ev.death_error)
     window = None
     if follow:
@@ -165,6 +167,14 @@ def refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_pe
         window = (ev.birth_sigma - ev.birth_error - ef(ev.birth_sigma) - 2 * fine.sigma_step,
                   ev.death_sigma + ev.death_error + ef(ev.death_sigma + ev.death_error) + 2 * fine.sigma_step)
     base_t = _theta_pad(spec, radius, ev.death_sigma, _DEATH_PAD)
+
+    def local() -> CageEvent:
+        if not follow or coarse_bounded is None:
+            return ev
+        return _local_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, f, max_cells,
+                            ef, base_t, partners, coarse_bounded, error_function_of=lambda sub: error_function(
+                                sub, gain, radius, rate_max, hr, turning))
+
     edge = None  # (grow, record, err_f, key) of the largest box in which the cage reached the edge
     for grow in (1, 2, 4):
         sub = _death_spec(spec, rec, err0, f, max_cells, pad=_DEATH_PAD * grow, pad_t=base_t * grow,
@@ -178,7 +188,7 @@ def refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_pe
                 break
             log.info("death refinement of the cage born at sigma=%.5f: the %dx re-sweep (pad %d) exceeds %.3g "
                      "cells", ev.birth_sigma, f, _DEATH_PAD * grow, max_cells)
-            return ev
+            return local()
         out = sweep(sub, gripper, rast, min_persistence, refine_iterations, keep_bounded=False,
                     track_escape=follow)
         err_f = error_function(sub, gain, radius, rate_max, hr, turning)
@@ -198,7 +208,7 @@ def refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_pe
                      ev.birth_sigma)
         if not cands:
             log.info("death refinement did not find the cage born at sigma=%.5f", ev.birth_sigma)
-            return ev
+            return local()
         best = min(cands, key=lambda r: abs(r["birth_sigma"] - ev.birth_sigma))
         if not best[edge_key]:
             break
@@ -207,7 +217,7 @@ def refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_pe
                  ev.birth_sigma, _DEATH_PAD * grow)
     else:
         if not (edge[0] >= 2 and ev.merged_with == "outside"):
-            return ev
+            return local()
         _, best, err_f, death_key = edge
     birth = dict(birth_sigma=ev.birth_sigma, birth_pose=ev.birth_pose, birth_error=ev.birth_error,
                  refined=ev.refined)
@@ -218,6 +228,102 @@ def refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_pe
     group = best["death_sigma"] if death_key != "death_sigma" else None
     return CageEvent(death_sigma=death, merged_with=ev.merged_with, label=ev.label, boundary_death=False,
                      death_error=err_f(death), death_refined=True, group_death_sigma=group, **birth)
+
+
+def _fine_cells(S: GridSpec, sub: GridSpec, f: int, flat: np.ndarray) -> np.ndarray:
+    """The cells of ``sub`` (``f`` times finer than ``S``) at the coarse cells ``flat`` ((theta, x, y) flat
+    indices of ``S``), as flat indices of ``sub``; the ones outside it dropped."""
+    i, rem = np.divmod(np.asarray(flat, np.int64), S.nx * S.ny)
+    a, b = np.divmod(rem, S.ny)
+    a = (a - int(round((sub.x_min - S.x_min) / S.xy_step))) * f
+    b = (b - int(round((sub.y_min - S.y_min) / S.xy_step))) * f
+    t = np.rint((S.theta_min + i * S.theta_step - sub.theta_min) / sub.theta_step).astype(np.int64) % sub.theta_steps
+    ok = (a >= 0) & (a < sub.nx) & (b >= 0) & (b < sub.ny) & (t < sub.n_theta)
+    return (t[ok] * sub.nx + a[ok]) * sub.ny + b[ok]
+
+
+def _local_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_persistence, refine_iterations,
+                 f: int, max_cells: float, ef, base_t: int, partners, coarse_bounded: list,
+                 error_function_of) -> CageEvent:
+    """Refine the death of ``ev`` on a grid ``f`` times finer swept over a sigma window around its death only
+    (its present death error and the fine grid's, each way), in the box of its whole cage (grown twice if
+    it reaches the box edge): for a cage too large for ``max_cells`` over its whole life. The cage and the
+    component it dies into are the fine components, at the window's lowest layer, holding the cells the
+    coarse sweep labels as them in its last layer before the death (``coarse_bounded``; ``rec`` and
+    ``partner_labels``). The refined death is the first sigma at which one of the cage's fine components
+    joins the outside (a coarse death ``merged_with`` "outside") or one of the partner's (a coarse death into
+    a bounded component; when the box holds no bounded component of the partner's, the edge-connected
+    component: the same assumption as the whole-cage re-sweep's, whose box edges count as outside), followed
+    through their
+    merges with the other cages in the window; its error is
+    the fine grid's error there. Returns ``ev`` unchanged when the cells are ambiguous (one fine component
+    holds cells of both), the cage is not found, or its death falls outside the present death error."""
+    step_f = spec.sigma_step / f
+    lo = ev.death_sigma - ev.death_error - ef(ev.death_sigma) - 2 * step_f
+    hi = ev.death_sigma + ev.death_error + ef(ev.death_sigma + ev.death_error) + 2 * step_f
+    jc = int(math.floor((rec["death_sigma"] - spec.sigma_min) / spec.sigma_step - 1e-9))
+    if not (0 <= jc < len(coarse_bounded)):
+        return ev
+    flat, lab = coarse_bounded[jc]
+    mine_c = flat[lab == rec["label"]]
+    outside = ev.merged_with == "outside"
+    plabels = [k for k in rec.get("partner_labels", ()) if k > 0]
+    theirs_c = flat[np.isin(lab, plabels)] if not outside else flat[:0]
+    if mine_c.size == 0 or (not outside and theirs_c.size == 0):
+        return ev
+    for grow in (1, 2, 4):
+        sub = _death_spec(spec, rec, 0.0, f, max_cells, pad=_DEATH_PAD * grow, pad_t=base_t * grow, window=(lo, hi))
+        if sub is None:
+            log.info("local death refinement of the cage born at sigma=%.5f: the %dx window sweep (pad %d) exceeds "
+                     "%.3g cells", ev.birth_sigma, f, _DEATH_PAD * grow, max_cells)
+            return ev
+        mine, theirs = _fine_cells(spec, sub, f, mine_c), _fine_cells(spec, sub, f, theirs_c)
+        out = sweep(sub, gripper, rast, min_persistence, refine_iterations, keep_bounded=False, track_escape=True,
+                    seeds=np.r_[mine, theirs])
+        sr = out["seed_records"]
+        sm, st = sr[:mine.size], sr[mine.size:]
+        ours, part = set(sm[sm >= 0].tolist()), set(st[st >= 0].tolist())
+        # no bounded component of the partner in the box at its lowest layer: the partner lies beyond the box
+        # edge (or is connected to it), and joining it is joining the edge-connected component, as an escape
+        via_edge = not outside and not part
+        recs = out["records"]
+        if not ours or ours & part or (not outside and not part and not via_edge):
+            log.info("local death refinement of the cage born at sigma=%.5f: its fine components not told apart "
+                     "(%d, %d, shared %d; seeds %d/%d of %d/%d coarse cells, %d/%d free)", ev.birth_sigma, len(ours),
+                     len(part), len(ours & part), mine.size, theirs.size, mine_c.size, theirs_c.size,
+                     int(np.sum(sm != -1)), int(np.sum(st != -1)))
+            if not ours and grow < 4:
+                continue  # its cells are on the box edge there: a wider box
+            return ev
+        escapes = [(recs[r]["escape_sigma"], recs[r]["escape_boundary"]) for r in ours
+                   if recs[r]["escape_sigma"] is not None]
+        esc = min(escapes) if escapes else None
+        merges = sorted(m for r in ours for m in recs[r]["merges"])
+        if outside or via_edge:
+            death, at_edge = esc if esc is not None else (None, False)
+        else:
+            death = next((s_m for s_m, others, _ in merges if part.intersection(others)), None)
+            at_edge = esc is not None and (death is None or esc[0] < death) and esc[1]
+            if esc is not None and (death is None or esc[0] < death) and not esc[1]:
+                return ev  # it joins the outside first: not the coarse cage's story
+        if at_edge and grow < 4:
+            continue
+        if death is None or at_edge:
+            return ev
+        err_f = error_function_of(sub)
+        if abs(death - ev.death_sigma) > ev.death_error + err_f(death):
+            log.info("local death refinement of the cage born at sigma=%.5f: death %.5f outside the window",
+                     ev.birth_sigma, death)
+            return ev
+        first = merges[0][0] if merges and merges[0][0] < death else None
+        group = first if first is not None or len(ours) > 1 else None
+        if group is None and ev.group_death_sigma is not None:
+            group = ev.group_death_sigma
+        log.info("cage born at sigma=%.5f: death %.5f +- %.5f from a %dx window sweep (%d fine components)",
+                 ev.birth_sigma, death, err_f(death), f, len(ours))
+        return dataclasses.replace(ev, death_sigma=death, death_error=err_f(death), death_refined=True,
+                                   boundary_death=False, group_death_sigma=group)
+    return ev
 
 
 def _partner_merges(ev: CageEvent, out: dict, err_f, partners: list, spec: GridSpec, radius) -> None:
@@ -237,7 +343,8 @@ def _partner_merges(ev: CageEvent, out: dict, err_f, partners: list, spec: GridS
         d = math.hypot(r["birth_pose"][0] - pose[0], r["birth_pose"][1] - pose[1]) + R * abs(dth)
         return d <= 3 * (spec.xy_step + R * spec.theta_step)
 
-    held = {k for k, r in enumerate(recs) if not r["vanished"] and any(born_at(r, *p) for p in partners)}
+    held = {k for k, r in enumerate(recs) if not r["vanished"] and not r.get("pre")
+            and any(born_at(r, *p) for p in partners)}
     for r in recs:
         r["partner_sigma"], r["partner_boundary"] = None, False
         if r["vanished"] or abs(r["birth_sigma"] - ev.birth_sigma) > ev.birth_error + err_f(r["birth_sigma"]):
@@ -254,7 +361,7 @@ def _death_candidates(ev: CageEvent, out: dict, err_f, key: str) -> list:
     with ``key`` ("death_sigma"; "escape_sigma" for the merge of its component with the outside,
     "partner_sigma" for its merge with a partner, see :func:`_partner_merges`) within the death errors of
     ``ev``'s death."""
-    return [r for r in out["records"] if not r["vanished"] and r.get(key) is not None
+    return [r for r in out["records"] if not r["vanished"] and not r.get("pre") and r.get(key) is not None
             and abs(r["birth_sigma"] - ev.birth_sigma) <= ev.birth_error + err_f(r["birth_sigma"])
             and abs(r[key] - ev.death_sigma) <= ev.death_error + err_f(r[key])
             and r[key] - r["birth_sigma"] >= out["thr"]]

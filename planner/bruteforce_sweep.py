@@ -23,7 +23,7 @@ _STRUCT3 = np.ones((3, 3, 3), bool)  # 26-neighbour adjacency in (theta, x, y)
 
 # ---------------------------------------------------------------------------------------------- the sweep
 def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_iterations: int,
-          keep_bounded: bool, track_escape: bool = False) -> dict:
+          keep_bounded: bool, track_escape: bool = False, seeds=None) -> dict:
     """Sweep the grid ``S``; returns records of every birth (dicts), per-layer bounded cells, the cell free
     test and timings. See the docstring of :mod:`planner.bruteforce`.
 
@@ -33,8 +33,10 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
     does not happen in the sweep) and ``escape_boundary`` (it got there by reaching the box edge, not a
     merge inside the box), and in ``merges`` the component's merges with other cages before that (see
     ``log_merge``). In this mode only the lowest layer's components that touch the box edge are the
-    outside; the others are bounded components older than the sweep (a record merging into one dies
-    ``merged_with`` "component", as into an older cage)."""
+    outside; each of the others gets a record marked ``pre`` (a cage born below the sweep, older than every
+    birth in it; its birth sigma is the lowest layer's). seeds (track_escape only): flat cell indices
+    (theta, x, y) of the lowest layer; ``seed_records`` in the result gives the record of each one's
+    component there (-1: not free, -2: the outside)."""
     nth, nx, ny, nl = S.n_theta, S.nx, S.ny, S.sigma_layers
     thetas, sigmas = S.thetas, S.sigmas
     dsig = S.sigma_step
@@ -97,6 +99,7 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
     cl_lab = np.array([0])        # per cluster: component label (0 = outside)
     cl_age = np.array([-np.inf])  # per cluster: birth sigma of its oldest member (-inf: outside)
     cl_held = np.full(1, None, object)  # track_escape: per cluster, the records whose escape is pending
+    seed_records = None
     thr = min_persistence * dsig
     records: list[dict] = []
     bounded: list[tuple[np.ndarray, np.ndarray]] = []
@@ -290,6 +293,30 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
                 if track_escape:
                     records[rid].update(escape_sigma=None, escape_boundary=False, merges=[])
                     new_held[X] = [rid]
+        if first and track_escape:
+            # the bounded components of the lowest layer: cages born below the sweep ("pre" records, older
+            # than every birth in it), so that a sweep over a window around a death can follow them
+            flat = np.flatnonzero(free_cur)
+            uniq, at = np.unique(clcell.ravel()[flat], return_index=True)
+            rep = dict(zip(uniq.tolist(), flat[at].tolist()))
+            for X in births.tolist():
+                i, rem = divmod(rep[X], nx * ny)
+                a, b = divmod(rem, ny)
+                rid = len(records)
+                records.append(dict(birth_sigma=float(sigmas[0]), birth_cell=(i, a, b),
+                                    birth_pose=(float(S.x_min + a * S.xy_step), float(S.y_min + b * S.xy_step),
+                                                float(thetas[i] % S.theta_period)),
+                                    death_sigma=None, merged_with="none", label=rid + 1, boundary_death=False,
+                                    vanished=False, extent=None, pre=True, escape_sigma=None,
+                                    escape_boundary=False, merges=[]))
+                new_rec[X] = rid
+                new_lab[X] = rid + 1
+                new_age[X] = float(sigmas[0]) - 1.0
+                new_held[X] = [rid]
+            if seeds is not None:
+                sd = np.asarray(seeds, np.int64)
+                X = clcell.ravel()[sd]
+                seed_records = np.where(X > 0, new_rec[X], np.where(free_cur.ravel()[sd], -2, -1))
         # ---- merges (elder rule for noise, see the docstring of planner.bruteforce)
         for X, cs in members.items():
             # the merged component keeps the label of its oldest member (0 when it is the outside)
@@ -361,4 +388,4 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
         free_prev = free_cur
         sd_prev, sd_cur = sd_cur, sd_prev
     return dict(records=records, bounded=bounded, lookup=lookup_free, n_vanished=n_vanished,
-                t_sweep=time.perf_counter() - t0 - t_refine, t_refine=t_refine, thr=thr)
+                t_sweep=time.perf_counter() - t0 - t_refine, t_refine=t_refine, thr=thr, seed_records=seed_records)

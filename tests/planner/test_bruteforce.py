@@ -447,9 +447,10 @@ def test_sweep_follows_each_component_to_the_outside(lobed_two):
     rast = Raster(poly, (spec.x_min, spec.y_min), hr, band=1.5 * rate_max * spec.sigma_step + 4 * hr)
     plain = sweep(spec, g, rast, 2.0, 7, keep_bounded=False)
     tracked = sweep(spec, g, rast, 2.0, 7, keep_bounded=False, track_escape=True)
-    assert len(plain["records"]) == len(tracked["records"])
+    born = [r for r in tracked["records"] if not r.get("pre")]  # "pre": bounded at the lowest layer
+    assert len(plain["records"]) == len(born)
     n = 0
-    for a, b in zip(plain["records"], tracked["records"]):
+    for a, b in zip(plain["records"], born):
         assert (a["birth_sigma"], a["death_sigma"], a["vanished"]) == (b["birth_sigma"], b["death_sigma"],
                                                                      b["vanished"])
         if b["vanished"] or b["death_sigma"] is None or b["death_sigma"] - b["birth_sigma"] < tracked["thr"]:
