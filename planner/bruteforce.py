@@ -61,7 +61,16 @@ Method
   width of that interval (at most the grid's).
 * Adaptive refinement (``relative_error``): a cage whose birth + death error exceeds that fraction of its
   depth is refined again on local grids twice, four times as fine (up to ``max_factor``), birth and death
-  separately.
+  separately. In this mode the death re-sweeps follow components (``track_escape`` sweeps,
+  :func:`planner.bruteforce_refine.refine_death`): their sigma window comes from the errors the birth and
+  death have by then; a coarse cage that the finer grid resolves into a group of cages (whose first merges
+  are internal, so no fine record dies within the coarse death's error) takes as its death the group's
+  merge with the outside, or with the component of the coarse partner it died into, followed through the
+  group's merges (:attr:`CageEvent.group_death_sigma`: the first of those); a cage too large for
+  ``death_max_cells`` over its whole life is swept over a window around its death only, told apart from
+  its partner by the coarse labels at the window's lowest layer. The error stated is the fine grid's at
+  the refined sigma (the error grows with sigma, so it also covers the group's merges below it). The
+  default path (``relative_error`` None) is unchanged.
 
 Grid error (:attr:`CageEvent.birth_error`, :attr:`CageEvent.death_error`, :meth:`BruteForceResult.error_at`):
 a cell centre is at most half a cell diagonal away from the true grasp or puncture configuration, which moves a

@@ -246,8 +246,9 @@ def _local_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_pe
                  f: int, max_cells: float, ef, base_t: int, partners, coarse_bounded: list,
                  error_function_of) -> CageEvent:
     """Refine the death of ``ev`` on a grid ``f`` times finer swept over a sigma window around its death only
-    (its present death error and the fine grid's, each way), in the box of its whole cage (grown twice if
-    it reaches the box edge): for a cage too large for ``max_cells`` over its whole life. The cage and the
+    (its present death error and the fine grid's, each way), in the box of its whole cage (its extent plus
+    two coarse cells, then four and eight if it reaches the box edge): for a cage too large for
+    ``max_cells`` over its whole life. The cage and the
     component it dies into are the fine components, at the window's lowest layer, holding the cells the
     coarse sweep labels as them in its last layer before the death (``coarse_bounded``; ``rec`` and
     ``partner_labels``). The refined death is the first sigma at which one of the cage's fine components
@@ -271,11 +272,12 @@ def _local_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_pe
     theirs_c = flat[np.isin(lab, plabels)] if not outside else flat[:0]
     if mine_c.size == 0 or (not outside and theirs_c.size == 0):
         return ev
-    for grow in (1, 2, 4):
-        sub = _death_spec(spec, rec, 0.0, f, max_cells, pad=_DEATH_PAD * grow, pad_t=base_t * grow, window=(lo, hi))
+    for grow in (0.5, 1, 2):  # the coarse merge is within a cell of the cage's extent: half the pad first
+        pad, pad_t = int(_DEATH_PAD * grow), max(1, int(base_t * grow))
+        sub = _death_spec(spec, rec, 0.0, f, max_cells, pad=pad, pad_t=pad_t, window=(lo, hi))
         if sub is None:
             log.info("local death refinement of the cage born at sigma=%.5f: the %dx window sweep (pad %d) exceeds "
-                     "%.3g cells", ev.birth_sigma, f, _DEATH_PAD * grow, max_cells)
+                     "%.3g cells", ev.birth_sigma, f, pad, max_cells)
             return ev
         mine, theirs = _fine_cells(spec, sub, f, mine_c), _fine_cells(spec, sub, f, theirs_c)
         out = sweep(sub, gripper, rast, min_persistence, refine_iterations, keep_bounded=False, track_escape=True,
@@ -292,7 +294,7 @@ def _local_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_pe
                      "(%d, %d, shared %d; seeds %d/%d of %d/%d coarse cells, %d/%d free)", ev.birth_sigma, len(ours),
                      len(part), len(ours & part), mine.size, theirs.size, mine_c.size, theirs_c.size,
                      int(np.sum(sm != -1)), int(np.sum(st != -1)))
-            if not ours and grow < 4:
+            if not ours and grow < 2:
                 continue  # its cells are on the box edge there: a wider box
             return ev
         escapes = [(recs[r]["escape_sigma"], recs[r]["escape_boundary"]) for r in ours
@@ -306,7 +308,7 @@ def _local_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_pe
             at_edge = esc is not None and (death is None or esc[0] < death) and esc[1]
             if esc is not None and (death is None or esc[0] < death) and not esc[1]:
                 return ev  # it joins the outside first: not the coarse cage's story
-        if at_edge and grow < 4:
+        if at_edge and grow < 2:
             continue
         if death is None or at_edge:
             return ev

@@ -140,13 +140,33 @@ def group_of(report, g) -> list:
 
 def merge_chain(report, g, sigma_top: float) -> list[tuple[float, str]]:
     """The openings at which ``g``'s component merges, as far as the report tells: its puncture, the
-    punctures of the other grasps of its group above it (merges inside the group), its escape."""
+    punctures of the other grasps of its group above it (merges inside the group) and every merge of its
+    own component between its puncture and its escape (the report's merge events, ``report.merges``: also
+    a merge of two parts of the group that is no grasp's puncture, e.g. random-745's grasp 0 joining grasps
+    6 and 7 at 35.32 mm after each had merged with another), its escape."""
     out = []
     if g.sigma1 is not None:
         out.append((g.sigma1, "puncture"))
     esc = g.escape_sigma
     lo = g.sigma1 if g.sigma1 is not None else -np.inf
     hi = esc if esc is not None else np.inf
+    events = getattr(report, "merges", None)
+    if events:
+        k = next(i for i, h in enumerate(report.grasps) if h is g)
+        parent: dict = {}
+
+        def root(x):
+            while parent.setdefault(x, x) != x:
+                x = parent[x]
+            return x
+
+        for s, a, b in events:
+            ra, rb = root(a), root(b)
+            if ra == rb:
+                continue
+            if root(k) in (ra, rb) and lo + 1e-12 < s < hi - 1e-12:
+                out.append((s, "group-merge"))
+            parent[ra] = rb
     for h in group_of(report, g):
         if h is not g and h.sigma1 is not None and lo + 1e-12 < h.sigma1 < hi - 1e-12:
             out.append((h.sigma1, "group-merge"))

@@ -460,3 +460,25 @@ def test_sweep_follows_each_component_to_the_outside(lobed_two):
         if b["merged_with"] == "outside":
             assert b["escape_sigma"] == pytest.approx(b["death_sigma"], abs=spec.sigma_step / 2 ** 6)
     assert n == 2
+
+
+def test_fine_cells_of_coarse_cells_are_at_the_same_pose():
+    """The death window sweep finds a cage by the coarse cells it holds: each maps to the fine cell at the
+    same (x, y, theta); the ones outside the fine box are dropped."""
+    from planner.bruteforce_refine import _death_spec, _fine_cells
+
+    S = GridSpec(x_min=-0.05, y_min=-0.04, nx=40, ny=30, xy_step=0.0025, theta_period=2 * math.pi / 3,
+                 theta_steps=24, sigma_min=0.01, sigma_step=0.001, sigma_layers=40, raster_factor=16)
+    rec = dict(extent=(10, 14, 5, 9, np.array([22, 23, 0, 1])), birth_sigma=0.02, death_sigma=0.03)
+    f = 4
+    sub = _death_spec(S, rec, 0.001, f, 1e12, pad=2, pad_t=2, window=(0.029, 0.031))
+    assert sub is not None and not sub.periodic
+    i, a, b = np.array([23, 0, 1, 12, 5]), np.array([12, 9, 16, 12, 12]), np.array([7, 4, 11, 7, 20])
+    fine = _fine_cells(S, sub, f, (i * S.nx + a) * S.ny + b)
+    assert fine.size == 3  # the last two lie outside the theta window (step 12) and the y range (cell 20)
+    it, rem = np.divmod(fine, sub.nx * sub.ny)
+    fa, fb = np.divmod(rem, sub.ny)
+    assert np.allclose(sub.x_min + fa * sub.xy_step, S.x_min + a[:3] * S.xy_step)
+    assert np.allclose(sub.y_min + fb * sub.xy_step, S.y_min + b[:3] * S.xy_step)
+    dth = (sub.theta_min + it * sub.theta_step - i[:3] * S.theta_step + S.theta_period / 2) % S.theta_period
+    assert np.allclose(dth, S.theta_period / 2)

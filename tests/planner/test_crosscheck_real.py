@@ -170,3 +170,21 @@ def test_a_reference_birth_is_disproved_only_by_a_checked_closing_path_below_it(
     assert cc.birth_certificate(c, g, gr.grasp.pose, gr.sigma0, 1e-4, r.grasps) is None
     # nor a start with a finger inside the object
     assert cc.birth_certificate(c, g, gr.grasp.pose, gr.sigma0 - 3e-3, 1e-4, []) is None
+
+
+def test_merge_chain_has_every_merge_of_the_grasps_component():
+    """The chain of a grasp's merges holds the merges of its own component that are no grasp's puncture (a
+    join of two parts of its group, each already holding merged grasps): random-745, equilateral, grasp 0
+    joins grasps 6 and 7 at 35.324 mm, then escapes at 36.078 mm."""
+    from types import SimpleNamespace as NS
+
+    cc = _script()
+    esc = NS(sigma=0.036078)
+    s1 = {0: 0.030695, 2: 0.030431, 4: 0.030431, 6: 0.033862, 7: 0.033862}
+    grasps = [NS(sigma1=s1.get(k), escape=esc, escape_sigma=esc.sigma) for k in range(8)]
+    merges = [(0.030431, 4, 2), (0.030695, 0, 2), (0.033862, 7, 6), (0.035324, 6, 0), (0.036078, 2, -1)]
+    report = NS(grasps=grasps, merges=merges)
+    chain = cc.merge_chain(report, grasps[0], 0.1)
+    assert chain[0] == (0.030695, "puncture") and chain[-1] == (0.036078, "escape")
+    assert (0.035324, "group-merge") in chain
+    assert (0.035324, "group-merge") not in cc.merge_chain(NS(grasps=grasps, merges=[]), grasps[0], 0.1)
