@@ -34,7 +34,8 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
     merge inside the box), and in ``merges`` the component's merges with other cages before that (see
     ``log_merge``). In this mode only the lowest layer's components that touch the box edge are the
     outside; each of the others gets a record marked ``pre`` (a cage born below the sweep, older than every
-    birth in it; its birth sigma is the lowest layer's). seeds (track_escape only): flat cell indices
+    birth in it; its birth sigma is the lowest layer's; its death is not placed by bisection, and its
+    merges and escape only when it holds a seed). seeds (track_escape only): flat cell indices
     (theta, x, y) of the lowest layer; ``seed_records`` in the result gives the record of each one's
     component there (-1: not free, -2: the outside)."""
     nth, nx, ny, nl = S.n_theta, S.nx, S.ny, S.sigma_layers
@@ -162,10 +163,17 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
             t = np.maximum(t, np.where(cross, p / np.where(cross, p - c, -1.0), 0.0))
         return sigmas[j - 1] + dsig * np.clip(t, 0.0, 1.0)
 
+    watch: set = set()  # the "pre" records of the seeds: the only ones whose merges are followed
+
+    def followed(r: int, j: int) -> bool:
+        """Record r's merges and escape are placed by bisection: persistent by layer j, or a seed's."""
+        rr = records[r]
+        return r in watch if rr.get("pre") else sigmas[j] - rr["birth_sigma"] >= thr
+
     def escape(c: int, held: list, j: int, free_cur: np.ndarray, substep) -> None:
         """Cluster ``c`` of layer j-1 (holding the records ``held``) joins the outside at layer j: place that
         sigma by bisection (as a death) and store it in the records."""
-        if not any(sigmas[j] - records[r]["birth_sigma"] >= thr for r in held):
+        if not any(followed(r, j) for r in held):
             s_esc, at_edge = float(sigmas[j]), False  # noise only: not worth the bisection
         else:
             nidx, sn = substep()
@@ -190,11 +198,10 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
 
     def log_merge(cs: list, j: int, free_cur: np.ndarray, substep) -> None:
         """Clusters ``cs`` of layer j-1 merge (not with the outside) at layer j: for each one that holds a
-        record persistent by now, append (sigma at which it meets the others, by bisection; the records the
-        others hold; whether one of them holds none, i.e. is older than the sweep) to its records'
-        ``merges``."""
-        pers = [c for c in cs if cl_held[c] and any(sigmas[j] - records[r]["birth_sigma"] >= thr
-                                                    for r in cl_held[c])]
+        record persistent by now (or a seed's "pre" record), append (sigma at which it meets the others, by
+        bisection; the records the others hold; whether one of them holds none, i.e. is older than the
+        sweep) to its records' ``merges``."""
+        pers = [c for c in cs if cl_held[c] and any(followed(r, j) for r in cl_held[c])]
         if not pers or (len(pers) == 1 and all(cl_held[d] for d in cs)):
             return  # only noise joins the persistent side: not a merge of cages
         nidx, sn = substep()
@@ -317,6 +324,7 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
                 sd = np.asarray(seeds, np.int64)
                 X = clcell.ravel()[sd]
                 seed_records = np.where(X > 0, new_rec[X], np.where(free_cur.ravel()[sd], -2, -1))
+                watch.update(int(r) for r in np.unique(seed_records) if r >= 0)
         # ---- merges (elder rule for noise, see the docstring of planner.bruteforce)
         for X, cs in members.items():
             # the merged component keeps the label of its oldest member (0 when it is the outside)
@@ -336,7 +344,7 @@ def sweep(S: GridSpec, gripper, rast: Raster, min_persistence: float, refine_ite
                 rec["death_sigma"] = float(sigmas[j])
                 rec["merged_with"] = "outside" if 0 in partners else "component"
                 rec["partner_labels"] = sorted({int(cl_lab[d]) for d in partners})  # 0: the outside
-                if sigmas[j] - rec["birth_sigma"] >= thr:
+                if sigmas[j] - rec["birth_sigma"] >= thr and not rec.get("pre"):  # a "pre" death: unused
                     tr = time.perf_counter()
                     if keep_bounded:
                         ii, aa, bb = np.nonzero(free_prev & (clcell_prev == c))
