@@ -144,12 +144,13 @@ def refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_pe
 
     follow (the cross-check's refinement, ``relative_error``): the sigma window is cut to the errors the
     birth and death have now (instead of twice the coarse death error each way), and for a cage that joins
-    the outside on the coarse grid, when no fine record dies within the
-    coarse death's error, follow the fine component of the record born at the coarse birth through its
-    merges to its merge with the outside (the fine grid resolves the coarse cage into a group of cages
-    whose first merges are internal): that sigma, the group's escape, is the refined death, with the fine
-    grid's error at it (the error grows with sigma, so it also bounds the group's internal merges below
-    it); the record's own first merge is kept as ``group_death_sigma``. Likewise for a cage that dies into
+    the outside on the coarse grid, the fine component of the record born at the coarse birth is followed
+    through its merges to its merge with the outside (when the fine grid resolves the coarse cage into a
+    group of cages, their first merges are internal: random-745's grasp 0 joins grasp 6's group at 35.4 mm
+    and escapes at 36.06 mm): that sigma is the refined death, with the fine grid's error at it (the error
+    grows with sigma, so it also bounds the group's internal merges below it); the record's own first merge,
+    when earlier, is kept as ``group_death_sigma``. The record's own death is taken only when that escape is
+    not found within the coarse death's error. Likewise for a cage that dies into
     another bounded component on the coarse grid (``partners``: the coarse births (sigma, pose, error) of
     the cages that component holds, see ``partner_labels`` of the sweep's records): the refined death is the
     first merge of the fine component with one holding a fine record born at a partner's birth. When the
@@ -192,20 +193,22 @@ def refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_pe
         out = sweep(sub, gripper, rast, min_persistence, refine_iterations, keep_bounded=False,
                     track_escape=follow)
         err_f = error_function(sub, gain, radius, rate_max, hr, turning)
+        # the coarse death is a merge with the outside (or a partner): on the fine grid, that of the cage's
+        # component, followed through its merges; the fine record's own death only when that is not found
         keys = [("death_sigma", "boundary_death")]
-        if follow and ev.merged_with == "outside":  # a group already (a coarser re-sweep): its escape first
-            keys.insert(0 if ev.group_death_sigma is not None else 1, ("escape_sigma", "escape_boundary"))
+        if follow and ev.merged_with == "outside":
+            keys.insert(0, ("escape_sigma", "escape_boundary"))
         if follow and ev.merged_with == "component" and partners:
             _partner_merges(ev, out, err_f, partners, spec, radius)
-            keys.insert(0 if ev.group_death_sigma is not None else 1, ("partner_sigma", "partner_boundary"))
+            keys.insert(0, ("partner_sigma", "partner_boundary"))
         for key in keys:
             cands = _death_candidates(ev, out, err_f, key[0])
             if cands:
                 break
         death_key, edge_key = key
         if cands and death_key != "death_sigma":
-            log.info("cage born at sigma=%.5f: a group on the fine grid, its merges followed to the outside",
-                     ev.birth_sigma)
+            log.info("cage born at sigma=%.5f: its merges followed to the %s on the fine grid", ev.birth_sigma,
+                     ev.merged_with)
         if not cands:
             log.info("death refinement did not find the cage born at sigma=%.5f", ev.birth_sigma)
             return local()
@@ -225,7 +228,10 @@ def refine_death(ev: CageEvent, rec: dict, spec: GridSpec, gripper, rast, min_pe
     if not ev.refined and eb < ev.birth_error:
         birth = dict(birth_sigma=best["birth_sigma"], birth_pose=best["birth_pose"], birth_error=eb, refined=True)
     death = best[death_key]
-    group = best["death_sigma"] if death_key != "death_sigma" else None
+    # a group on the fine grid: the cage's own first merge (with another cage of it) comes before
+    group = None
+    if death_key != "death_sigma" and best["death_sigma"] is not None and best["death_sigma"] < death - 1e-9:
+        group = best["death_sigma"]
     return CageEvent(death_sigma=death, merged_with=ev.merged_with, label=ev.label, boundary_death=False,
                      death_error=err_f(death), death_refined=True, group_death_sigma=group, **birth)
 
