@@ -17,8 +17,11 @@ Contract, equilateral and two-finger grippers:
    penetration-free densely by the exact signed distance, ends below its birth); a matched cage's death is
    matched by the grasp's puncture, or by a later merge
    of the grasp's group when every grasp merged before it is too shallow for the reference (the escape when
-   the reference says it merged with the outside). The tolerance is the reference's own grid error on the
-   grid the estimate comes from (see the script's docstring);
+   the reference says it merged with the outside), or, when the reference's finer grid resolved the cage
+   into a group whose merges it followed (``CageEvent.group_death_sigma``), by the group's escape (or its
+   merge with the partner's component). The chain of merges comes from the report's merge events (also the
+   merges of two parts of the group that are no grasp's puncture). The tolerance is the reference's own grid
+   error on the grid the estimate comes from (see the script's docstring);
 3. the physical bound: no grasp's escape above D / sqrt 3 (equilateral) or D (two-finger), D the grown
    outline's diameter; a grasp without an escape while sigma_max exceeds the bound is a violation unless
    it is marked uncertified (``certified`` False).
