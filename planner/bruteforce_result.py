@@ -31,11 +31,11 @@ class CageEvent:
         grid when ``refined``).
     refined: the birth comes from the local refinement sweep.
     death_refined: the death comes from the re-sweep of the whole cage on a finer grid.
-    group_death_sigma: set when the fine re-sweep resolved the cage (one component on the coarse grid,
-        joining the outside) into a group of cages: the first merge (m) of the one born at its birth with
-        another of the group, while ``death_sigma`` is the group's merge with the outside (its escape,
-        followed through the group's merges, see :func:`planner.bruteforce_refine.refine_death`). None
-        otherwise.
+    group_death_sigma: set when the fine re-sweep (``relative_error``) resolved the cage, one component on
+        the coarse grid, into a group of cages: the first merge (m) of the fine cage with another, while
+        ``death_sigma`` is the group's merge with the outside (its escape) or, for a coarse death into a
+        bounded component, with that component, followed through the group's merges (see
+        :func:`planner.bruteforce_refine.refine_death`). None otherwise.
     polished: the birth sigma and pose come from the continuous polish
         (:func:`planner.bruteforce_refine.polish_birth`) of the grid's birth: a configuration of the cage's
         component, joined to the birth cell by a free path.
