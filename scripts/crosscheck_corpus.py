@@ -299,8 +299,11 @@ def _match_cage(rec: dict, e, report, bf, gripper, grasps, used: set, thr: float
                 # the reference's finer grid resolved the cage into a group and followed its merges: its death
                 # is the group's merge with the outside (the escape) or with the partner's component (a merge
                 # of the grasp's group), whatever the depths of the grasps merged before it
-                ok = why == ("escape" if e.merged_with == "outside" else "group-merge")
-            elif not ok:
+                want = [h for h in hits if h[2] == ("escape" if e.merged_with == "outside" else "group-merge")]
+                if want:
+                    _, s, why = min(want)
+                    ok = True
+            if not ok:
                 shallow = [h for h in group_of(report, g) if h is not g and h.sigma1 is not None
                            and h.sigma0 >= g.sigma0 - tb and (h.sigma1 - h.sigma0) < thr + 2 * err
                            and h.sigma1 < s - 1e-12]
