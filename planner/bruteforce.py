@@ -61,7 +61,16 @@ Method
   width of that interval (at most the grid's).
 * Adaptive refinement (``relative_error``): a cage whose birth + death error exceeds that fraction of its
   depth is refined again on local grids twice, four times as fine (up to ``max_factor``), birth and death
-  separately.
+  separately. In this mode the death re-sweeps follow components (``track_escape`` sweeps,
+  :func:`planner.bruteforce_refine.refine_death`): their sigma window comes from the errors the birth and
+  death have by then; a coarse cage that the finer grid resolves into a group of cages (whose first merges
+  are internal, so no fine record dies within the coarse death's error) takes as its death the group's
+  merge with the outside, or with the component of the coarse partner it died into, followed through the
+  group's merges (:attr:`CageEvent.group_death_sigma`: the first of those); a cage too large for
+  ``death_max_cells`` over its whole life is swept over a window around its death only, told apart from
+  its partner by the coarse labels at the window's lowest layer. The error stated is the fine grid's at
+  the refined sigma (the error grows with sigma, so it also covers the group's merges below it). The
+  default path (``relative_error`` None) is unchanged.
 
 Grid error (:attr:`CageEvent.birth_error`, :attr:`CageEvent.death_error`, :meth:`BruteForceResult.error_at`):
 a cell centre is at most half a cell diagonal away from the true grasp or puncture configuration, which moves a
@@ -159,7 +168,8 @@ def brute_force_cages(contour, gripper, spec: GridSpec | None = None, *, min_per
     events: list[CageEvent] = []
     n_noise = 0
     t_local = 0.0
-    for rec in coarse["records"]:
+    recs = coarse["records"]
+    for rec in recs:
         if rec["vanished"]:
             continue
         end = rec["death_sigma"] if rec["death_sigma"] is not None else spec.sigma_top
@@ -177,9 +187,16 @@ def brute_force_cages(contour, gripper, spec: GridSpec | None = None, *, min_per
         if f > 1:
             ev = refine_birth(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, rate_max, err_c,
                               f, gain, radius, hr, turning)
+        # the coarse births of the cages in the component this one dies into (followed on finer grids)
+        partners = None
+        cb = coarse["bounded"] if relative_error is not None else None
+        if relative_error is not None and rec["merged_with"] == "component":
+            partners = [(recs[k - 1]["birth_sigma"], recs[k - 1]["birth_pose"], err_c(recs[k - 1]["birth_sigma"]))
+                        for k in rec.get("partner_labels", ()) if k > 0]
         if death_factor > 1 and rec["extent"] is not None and ev.death_sigma is not None and not ev.boundary_death:
             ev = refine_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, err_c,
-                              death_factor, death_max_cells, gain, radius, rate_max, hr, turning)
+                              death_factor, death_max_cells, gain, radius, rate_max, hr, turning,
+                              follow=relative_error is not None, partners=partners, coarse_bounded=cb)
         if relative_error is not None and ev.death_sigma is not None and not ev.boundary_death:
             # finer local grids until the cage's error (birth + death) is at most relative_error of its depth
             fb, fd = f, death_factor
@@ -190,7 +207,8 @@ def brute_force_cages(contour, gripper, spec: GridSpec | None = None, *, min_per
                 ff = death_factor // 2
                 while ff >= 2 and not ev.death_refined:
                     ev = refine_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, err_c,
-                                      ff, death_max_cells, gain, radius, rate_max, hr, turning)
+                                      ff, death_max_cells, gain, radius, rate_max, hr, turning, follow=True,
+                                      partners=partners, coarse_bounded=cb)
                     ff //= 2
                 death_stuck = not ev.death_refined
             while True:
@@ -213,7 +231,8 @@ def brute_force_cages(contour, gripper, spec: GridSpec | None = None, *, min_per
                     grew = True
                     before = ev.death_error
                     ev = refine_death(ev, rec, spec, gripper, rast, min_persistence, refine_iterations, err_c,
-                                      fd, death_max_cells, gain, radius, rate_max, hr, turning)
+                                      fd, death_max_cells, gain, radius, rate_max, hr, turning, follow=True,
+                                      partners=partners, coarse_bounded=cb)
                     death_stuck = not ev.death_error < before  # out of budget or not found: finer will not do
                 if not grew:
                     break

@@ -17,8 +17,11 @@ Contract, equilateral and two-finger grippers:
    penetration-free densely by the exact signed distance, ends below its birth); a matched cage's death is
    matched by the grasp's puncture, or by a later merge
    of the grasp's group when every grasp merged before it is too shallow for the reference (the escape when
-   the reference says it merged with the outside). The tolerance is the reference's own grid error on the
-   grid the estimate comes from (see the script's docstring);
+   the reference says it merged with the outside), or, when the reference's finer grid resolved the cage
+   into a group whose merges it followed (``CageEvent.group_death_sigma``), by the group's escape (or its
+   merge with the partner's component). The chain of merges comes from the report's merge events (also the
+   merges of two parts of the group that are no grasp's puncture). The tolerance is the reference's own grid
+   error on the grid the estimate comes from (see the script's docstring);
 3. the physical bound: no grasp's escape above D / sqrt 3 (equilateral) or D (two-finger), D the grown
    outline's diameter; a grasp without an escape while sigma_max exceeds the bound is a violation unless
    it is marked uncertified (``certified`` False).
@@ -170,3 +173,21 @@ def test_a_reference_birth_is_disproved_only_by_a_checked_closing_path_below_it(
     assert cc.birth_certificate(c, g, gr.grasp.pose, gr.sigma0, 1e-4, r.grasps) is None
     # nor a start with a finger inside the object
     assert cc.birth_certificate(c, g, gr.grasp.pose, gr.sigma0 - 3e-3, 1e-4, []) is None
+
+
+def test_merge_chain_has_every_merge_of_the_grasps_component():
+    """The chain of a grasp's merges holds the merges of its own component that are no grasp's puncture (a
+    join of two parts of its group, each already holding merged grasps): random-745, equilateral, grasp 0
+    joins grasps 6 and 7 at 35.324 mm, then escapes at 36.078 mm."""
+    from types import SimpleNamespace as NS
+
+    cc = _script()
+    esc = NS(sigma=0.036078)
+    s1 = {0: 0.030695, 2: 0.030431, 4: 0.030431, 6: 0.033862, 7: 0.033862}
+    grasps = [NS(sigma1=s1.get(k), escape=esc, escape_sigma=esc.sigma) for k in range(8)]
+    merges = [(0.030431, 4, 2), (0.030695, 0, 2), (0.033862, 7, 6), (0.035324, 6, 0), (0.036078, 2, -1)]
+    report = NS(grasps=grasps, merges=merges)
+    chain = cc.merge_chain(report, grasps[0], 0.1)
+    assert chain[0] == (0.030695, "puncture") and chain[-1] == (0.036078, "escape")
+    assert (0.035324, "group-merge") in chain
+    assert (0.035324, "group-merge") not in cc.merge_chain(NS(grasps=grasps, merges=[]), grasps[0], 0.1)
