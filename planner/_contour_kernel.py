@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["split", "curve", "contains_pairwise", "closest_newton"]
+__all__ = ["split", "curve", "contains_pairwise", "closest_newton", "convex_diameter"]
 
 
 @njit(cache=True)
@@ -162,3 +162,34 @@ def closest_newton(abc, n, q, s, h):
         dy = (abc[i, 0, 1] + abc[i, 1, 1] * u + abc[i, 2, 1] * u * u) - q[t, 1]
         d[t] = math.sqrt(dx * dx + dy * dy)
     return s, d, True
+
+
+@njit(cache=True)
+def convex_diameter(P):
+    """Largest distance (m) between two vertices of the convex polygon P (h, 2), vertices in counter-clockwise
+    order (as ``scipy.spatial.ConvexHull(...).vertices`` gives them in 2-D): rotating calipers, O(h), instead of
+    all h (h - 1) / 2 pairs (``pdist``: 30 ms for the 1500 hull vertices of a 90-span contour)."""
+    h = P.shape[0]
+    if h < 2:
+        return 0.0
+    best = 0.0
+    j = 1
+    for i in range(h):
+        i2 = (i + 1) % h
+        ex = P[i2, 0] - P[i, 0]
+        ey = P[i2, 1] - P[i, 1]
+        for _ in range(h):   # advance j while it gets farther from the edge (i, i2)
+            j2 = (j + 1) % h
+            a_next = ex * (P[j2, 1] - P[i, 1]) - ey * (P[j2, 0] - P[i, 0])
+            a_cur = ex * (P[j, 1] - P[i, 1]) - ey * (P[j, 0] - P[i, 0])
+            if a_next > a_cur:
+                j = j2
+            else:
+                break
+        for k in (i, i2):
+            dx = P[k, 0] - P[j, 0]
+            dy = P[k, 1] - P[j, 1]
+            d2 = dx * dx + dy * dy
+            if d2 > best:
+                best = d2
+    return math.sqrt(best)

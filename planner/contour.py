@@ -218,12 +218,12 @@ class Contour:
     @cached_property
     def diameter(self) -> float:
         """Largest distance between two points of the curve (m): the farthest pair of the convex hull of a
-        dense sampling (64 points per span; the curve between samples bulges by less than 1e-6 of a span)."""
+        dense sampling (64 points per span; the curve between samples bulges by less than 1e-6 of a span), by
+        rotating calipers."""
         from scipy.spatial import ConvexHull
-        from scipy.spatial.distance import pdist
         pts = self.eval(np.linspace(0.0, self.n, 64 * self.n, endpoint=False))
-        hull = pts[ConvexHull(pts).vertices]
-        return float(pdist(hull).max())
+        hull = np.ascontiguousarray(pts[ConvexHull(pts).vertices])
+        return float(_ck.convex_diameter(hull))   # rotating calipers (the hull's vertices are counter-clockwise)
 
     @cached_property
     def length(self) -> float:

@@ -631,4 +631,5 @@ def warm_up() -> float:
     c.d2(np.array([0.5]))
     c.contains(np.zeros((1, 2)))
     c.closest(np.zeros((1, 2)))
+    _ = c.diameter
     return time.perf_counter() - t0

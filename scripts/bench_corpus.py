@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from planner import analyze
 from planner.analysis import prepare_contour
+from planner.contour import Contour
 from planner.io import load_contour, load_gripper
 from planner.offset import offset_contour
 from planner.target import DEFAULT_MIN_PERSISTENCE, TargetError, plan_target
@@ -48,11 +49,12 @@ def bench_one(path: Path, gripper, rho: float, repeats: int, bruteforce: bool, i
         t0 = time.perf_counter()
         contour = offset_contour(contour, rho, input_error=input_error)
         offset_s = time.perf_counter() - t0
-    analyze(contour, gripper)                        # warm (kernel load, caches)
+    analyze(Contour(contour.control_points), gripper)   # warm: the kernels' load, reported apart by analyze
     runs = []
     for _ in range(repeats):
+        fresh = Contour(contour.control_points)          # a new object: its cached geometry is computed and timed
         t0 = time.perf_counter()
-        report = analyze(contour, gripper)
+        report = analyze(fresh, gripper)
         runs.append(time.perf_counter() - t0)
     ranked = report.ranked(DEFAULT_MIN_PERSISTENCE)
     row = {"outline": path.name.replace(".contour.json", ""), "spans": contour.n, "grasps": len(report.grasps),

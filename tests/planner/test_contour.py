@@ -204,3 +204,25 @@ def test_compiled_contains_and_closest_are_the_numpy_loops(name):
     s0 = ss[tree.query(pts)[1]].copy()
     rs, rd = c._closest_newton_numpy(pts, s0, 1.0 / c._samples_per_span)
     assert np.array_equal(s.view(np.int64), rs.view(np.int64)) and np.array_equal(d.view(np.int64), rd.view(np.int64))
+
+
+def test_convex_diameter_is_the_farthest_pair():
+    """The rotating calipers of Contour.diameter give pdist's farthest pair of the hull, on random point sets
+    (with duplicates and collinear points) and on a corpus outline."""
+    from scipy.spatial import ConvexHull
+    from scipy.spatial.distance import pdist
+
+    from planner import _contour_kernel as ck
+    rng = np.random.default_rng(0)
+    for t in range(300):
+        P = rng.normal(size=(int(rng.integers(3, 60)), 2)) * rng.uniform(0.01, 10, size=2)
+        if t % 3 == 0:
+            P = np.round(P, 1)
+        try:
+            hull = np.ascontiguousarray(P[ConvexHull(P).vertices])
+        except Exception:   # noqa: BLE001 - degenerate (all collinear) sets have no 2-D hull
+            continue
+        assert ck.convex_diameter(hull) == pytest.approx(float(pdist(hull).max()), rel=1e-15)
+    c = ellipse(24, 0.05, 0.03)
+    pts = c.eval(np.linspace(0.0, c.n, 64 * c.n, endpoint=False))   # the old definition: all pairs of the samples
+    assert c.diameter == pytest.approx(float(pdist(pts).max()), rel=1e-15)
