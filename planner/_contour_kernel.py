@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["split", "curve", "contains_pairwise", "closest_newton", "convex_diameter"]
+__all__ = ["split", "curve", "contains_pairwise", "closest_newton", "convex_diameter", "segment_crossings"]
 
 
 @njit(cache=True)
@@ -193,3 +193,58 @@ def convex_diameter(P):
             if d2 > best:
                 best = d2
     return math.sqrt(best)
+
+
+@njit(cache=True)
+def segment_crossings(A, B):
+    """Pairs (i, j), i < j, of non-adjacent segments A_i B_i, A_j B_j of a closed polyline (k segments, B_i =
+    A_{i+1}) that cross strictly (each segment's end points on opposite sides of the other's line), as an
+    (m, 2) int64 array in no particular order. Sort-and-sweep on the bounding boxes along the polyline's longer
+    extent (segments whose boxes are disjoint cannot cross), then the exact test, with the same arithmetic as
+    :func:`planner.fit.polyline_crossings`' vectorised form. Typically O(k log k + overlaps) instead of the
+    O(k^2) of a fixed search radius when one segment is long."""
+    k = A.shape[0]
+    lo = np.empty((k, 2))
+    hi = np.empty((k, 2))
+    for i in range(k):
+        for v in range(2):
+            lo[i, v] = min(A[i, v], B[i, v])
+            hi[i, v] = max(A[i, v], B[i, v])
+    ax = 0
+    if k and hi[:, 1].max() - lo[:, 1].min() > hi[:, 0].max() - lo[:, 0].min():
+        ax = 1
+    ot = 1 - ax
+    order = np.argsort(lo[:, ax], kind="mergesort")
+    cap = 16
+    out = np.empty((cap, 2), np.int64)
+    m = 0
+    for a in range(k):
+        ia = order[a]
+        for b in range(a + 1, k):
+            ib = order[b]
+            if lo[ib, ax] > hi[ia, ax]:
+                break
+            if lo[ib, ot] > hi[ia, ot] or hi[ib, ot] < lo[ia, ot]:
+                continue
+            i = min(ia, ib)
+            j = max(ia, ib)
+            if j - i <= 1 or j - i == k - 1:
+                continue
+            p1x, p1y, p2x, p2y = A[i, 0], A[i, 1], B[i, 0], B[i, 1]
+            q1x, q1y, q2x, q2y = A[j, 0], A[j, 1], B[j, 0], B[j, 1]
+            ux, uy = p2x - p1x, p2y - p1y
+            d1 = ux * (q1y - p1y) - uy * (q1x - p1x)
+            d2 = ux * (q2y - p1y) - uy * (q2x - p1x)
+            wx, wy = q2x - q1x, q2y - q1y
+            d3 = wx * (p1y - q1y) - wy * (p1x - q1x)
+            d4 = wx * (p2y - q1y) - wy * (p2x - q1x)
+            if d1 * d2 < 0.0 and d3 * d4 < 0.0:
+                if m == cap:
+                    grown = np.empty((2 * cap, 2), np.int64)
+                    grown[:m] = out[:m]
+                    out = grown
+                    cap *= 2
+                out[m, 0] = i
+                out[m, 1] = j
+                m += 1
+    return out[:m]

@@ -36,7 +36,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import sparse
 from scipy.sparse import linalg as splinalg
-from scipy.spatial import cKDTree
 
 from .contour import Contour, ContourError, polygon_signed_area
 
@@ -358,26 +357,18 @@ def estimate_noise(points) -> float:
 
 
 def polyline_crossings(X: np.ndarray) -> list[tuple[int, int]]:
-    """Pairs (i, j), i < j, of non-adjacent segments ``X_i X_{i+1}`` of the closed polyline X that cross."""
-    k = X.shape[0]
-    A, B = X, np.roll(X, -1, axis=0)
-    L = np.linalg.norm(B - A, axis=1)
-    tree = cKDTree(0.5 * (A + B))
-    pairs = tree.query_pairs(float(L.max()) * 1.0001 + 1e-300, output_type="ndarray")
-    if pairs.size == 0:
+    """Pairs (i, j), i < j, of non-adjacent segments ``X_i X_{i+1}`` of the closed polyline X that cross
+    (strictly: each segment's end points on opposite sides of the other's line), sorted. Compiled sort-and-sweep
+    on the segments' bounding boxes (:func:`planner._contour_kernel.segment_crossings`): a k-d tree of the
+    midpoints with the longest segment as radius was O(k^2) as soon as one segment was long (a flat side
+    sampled 24 times per span: 0.24 s a call on a 4000-segment outline, 100 s of a 112 s offset)."""
+    from ._contour_kernel import segment_crossings
+
+    X = np.ascontiguousarray(X, dtype=float)
+    if X.shape[0] < 4:
         return []
-    i, j = pairs.min(axis=1), pairs.max(axis=1)
-    adj = (j - i <= 1) | (j - i == k - 1)
-    i, j = i[~adj], j[~adj]
-
-    def cross(u, v):
-        return u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
-
-    p1, p2, q1, q2 = A[i], B[i], A[j], B[j]
-    d1, d2 = cross(p2 - p1, q1 - p1), cross(p2 - p1, q2 - p1)
-    d3, d4 = cross(q2 - q1, p1 - q1), cross(q2 - q1, p2 - q1)
-    hit = (d1 * d2 < 0) & (d3 * d4 < 0)
-    return sorted(zip(i[hit].tolist(), j[hit].tolist()))
+    pairs = segment_crossings(X, np.ascontiguousarray(np.roll(X, -1, axis=0)))
+    return sorted(zip(pairs[:, 0].tolist(), pairs[:, 1].tolist()))
 
 
 def _check_simple_input(X: np.ndarray) -> None:

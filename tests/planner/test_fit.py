@@ -181,3 +181,41 @@ def test_measure_fit_time_for_500_points(record_property):
     record_property("fit_500_points_s", dt)
     log.info("fit of 500 star points: n=%d in %.3f s", fit.n, dt)
     assert max_point_distance(fit, X) <= 2e-4
+
+
+def _all_pairs_crossings(X):
+    """Reference: every pair of non-adjacent segments of the closed polyline X, tested by the same strict rule."""
+    k = len(X)
+    A, B = X, np.roll(X, -1, axis=0)
+    out = []
+    for i in range(k):
+        for j in range(i + 2, k):
+            if j - i == k - 1:
+                continue
+            p1, p2, q1, q2 = A[i], B[i], A[j], B[j]
+
+            def cr(u, v):
+                return u[0] * v[1] - u[1] * v[0]
+            d1, d2 = cr(p2 - p1, q1 - p1), cr(p2 - p1, q2 - p1)
+            d3, d4 = cr(q2 - q1, p1 - q1), cr(q2 - q1, p2 - q1)
+            if d1 * d2 < 0 and d3 * d4 < 0:
+                out.append((i, j))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_polyline_crossings_equal_the_all_pairs_test(seed):
+    """The sweep finds exactly the crossings of the all-pairs test: random walks (many crossings, tall and wide
+    ones), a star whose long spikes make the old fixed search radius cover everything, and a simple curve."""
+    from planner.fit import polyline_crossings
+
+    rng = np.random.default_rng(seed)
+    walk = np.cumsum(rng.normal(size=(120, 2)) * (1.0, 0.2 + seed), axis=0)
+    t = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+    star = np.c_[np.cos(t), np.sin(t)] * (1 + 3 * (np.arange(200) % 17 == 0))[:, None]
+    star = star + rng.normal(scale=0.02, size=star.shape)
+    circle = np.c_[np.cos(t), 0.3 * np.sin(t)]
+    for X in (walk, star, circle):
+        assert polyline_crossings(X) == _all_pairs_crossings(X)
+    assert polyline_crossings(circle) == []
+    assert len(polyline_crossings(walk)) > 10
