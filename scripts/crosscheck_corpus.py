@@ -220,6 +220,106 @@ def match_outline(report, bf, gripper, depth_factor: float, bound=None) -> dict:
 CERT_SAMPLES = 21
 #: m: the deepest finger penetration a certificate path may show (the curve's own evaluation noise)
 CERT_PENETRATION = 1e-9
+#: m: the exact gap a repaired certificate vertex is pushed to (see :func:`_repair_path`)
+CERT_TARGET = 1e-9
+#: halvings a repaired segment may take (its chord's penetration shrinks 4x with each)
+CERT_DEPTH = 12
+
+
+def _exact_gaps(contour, gripper, Q: np.ndarray) -> np.ndarray:
+    """Exact signed distance (m, positive outside) of every finger at each configuration (m, 4): (m, K)."""
+    Q = np.atleast_2d(np.asarray(Q, float))
+    F = np.asarray(gripper.fingers(Q[:, :3], Q[:, 3]), float).reshape(len(Q), -1, 2)
+    return contour.signed_distance(F.reshape(-1, 2))[0].reshape(len(Q), -1)
+
+
+def _segment_worst(contour, gripper, a: np.ndarray, b: np.ndarray) -> float:
+    t = np.linspace(0.0, 1.0, CERT_SAMPLES)[:, None]
+    return float(_exact_gaps(contour, gripper, a + t * (b - a)).min())
+
+
+def _project_free(contour, gripper, q: np.ndarray, iters: int = 30) -> np.ndarray | None:
+    """q moved in (x, y, theta) at its own sigma until every finger's exact gap is >= CERT_TARGET (Gauss-Newton,
+    least-norm steps; the gap's gradient is the outward normal at the closest point). Every finger within
+    ``band`` (m) of the curve has a row: those below the target are pushed to twice it, the others keep their
+    gap (to first order), so that a finger touching the curve is not pushed in while another is pushed out.
+    None when that does not converge."""
+    q = np.asarray(q, float).copy()
+    L = float(contour.size)
+    h = 1e-7
+    band = 1e-6
+    for _ in range(iters):
+        F = np.asarray(gripper.fingers(q[:3], q[3]), float).reshape(-1, 2)
+        sd, s = contour.signed_distance(F)
+        if not (sd < CERT_TARGET).any():
+            return q
+        low = sd < band
+        n = np.asarray(contour.normal(np.asarray(s)[low]), float).reshape(-1, 2)
+        J = np.empty((int(low.sum()), 3))
+        for j, scale in enumerate((1.0, 1.0, 1.0 / L)):  # theta scaled by the contour size
+            e = np.zeros(3)
+            e[j] = h * scale
+            dF = (np.asarray(gripper.fingers(q[:3] + e, q[3]), float).reshape(-1, 2)
+                  - np.asarray(gripper.fingers(q[:3] - e, q[3]), float).reshape(-1, 2)) / (2 * h)
+            J[:, j] = np.einsum("kc,kc->k", n, dF[low])
+        step = np.linalg.lstsq(J, np.maximum(2 * CERT_TARGET - sd[low], 0.0), rcond=None)[0]
+        q[:3] += step * np.array([1.0, 1.0, 1.0 / L])
+    F = np.asarray(gripper.fingers(q[:3], q[3]), float).reshape(-1, 2)
+    return q if float(contour.signed_distance(F)[0].min()) >= CERT_TARGET else None
+
+
+def _refine_segment(contour, gripper, a: np.ndarray, b: np.ndarray, depth: int) -> list | None:
+    """Configurations after ``a`` up to ``b`` (both free) whose straight segments pass the re-check: midpoints
+    (sigma the mean of its ends, so the path stays monotone) projected onto free space where a segment does not."""
+    if _segment_worst(contour, gripper, a, b) >= -CERT_PENETRATION:
+        return [b]
+    if depth <= 0:
+        return None
+    m = _project_free(contour, gripper, 0.5 * (a + b))
+    if m is None:
+        return None
+    left = _refine_segment(contour, gripper, a, m, depth - 1)
+    right = None if left is None else _refine_segment(contour, gripper, m, b, depth - 1)
+    return None if right is None else left + right
+
+
+def _repair_path(contour, gripper, P: np.ndarray, sigma_end: float) -> np.ndarray | None:
+    """A descent path whose re-check fails, made into one that passes, or None. The descent treats a sharp
+    concave spot of the curve (radius of curvature below 3e-4 L) as the wedge of its two tangent lines, so in a
+    narrow one its fingers go up to microns inside the exact curve (random-466, two-finger: 1.6 and 2.9 um at
+    the grasp at 63.80 mm, both fingers in such notches). The path is cut at its first configuration below
+    ``sigma_end`` (or, when that one cannot be freed, at a point of its last segment still below
+    ``sigma_end``), every configuration is moved at its own sigma onto the exact free space
+    (:func:`_project_free`), and segments that still cut into the curve are split (:func:`_refine_segment`)."""
+    below = np.nonzero(P[:, 3] < sigma_end)[0]
+    if not len(below) or below[0] == 0:
+        return None
+    k = int(below[0])
+    out = [P[0]]
+    for q in P[1:k]:
+        p = _project_free(contour, gripper, q)
+        if p is None:
+            return None
+        out.append(p)
+    a, b = out[-1], P[k]
+    t_cross = (a[3] - sigma_end) / (a[3] - b[3])   # where the last segment crosses sigma_end
+    end = None
+    for i in range(10):
+        t = t_cross + (1.0 - t_cross) * 0.5 ** i
+        end = _project_free(contour, gripper, a + t * (b - a))
+        if end is not None and end[3] < sigma_end:
+            break
+        end = None
+    if end is None:
+        return None
+    out.append(end)
+    path = [out[0]]
+    for u, v in zip(out[:-1], out[1:]):
+        seg = _refine_segment(contour, gripper, u, v, CERT_DEPTH)
+        if seg is None:
+            return None
+        path += seg
+    return np.array(path)
 
 
 def birth_certificate(contour, gripper, pose, sigma_b: float, tol: float, grasps) -> dict | None:
@@ -229,9 +329,12 @@ def birth_certificate(contour, gripper, pose, sigma_b: float, tol: float, grasps
     inside) and ends below sigma_b - tol. The configuration at sigma_b + tol then lies in a component of
     that sublevel set that already holds a configuration at the lower end, so it was born below
     sigma_b - tol: the reference's birth is a grid artefact (a closing motion finer than its cells, e.g. a
-    finger leaving the curve tangentially). The path comes from the planner's descent
-    (planner.descent.Descender) and is judged only by the re-check. None when no such path is found (the
-    start is not free, the descent does not get below sigma_b - tol, or the re-check fails)."""
+    finger leaving the curve tangentially, or a pocket between narrow concave notches that the reference's
+    error model, which assumes the fingers open along their contact normals, does not cover). The path
+    comes from the planner's descent (planner.descent.Descender), repaired where it cuts into the exact curve
+    (:func:`_repair_path`: the descent's wedges at sharp concave spots), and is judged only by the re-check.
+    None when no such path is found (the start is not free, the descent does not get below sigma_b - tol,
+    or the re-check fails and the repair does not mend it)."""
     from planner.descent import Descender
 
     q0 = np.r_[np.asarray(pose, float), float(sigma_b) + float(tol)]
@@ -243,11 +346,23 @@ def birth_certificate(contour, gripper, pose, sigma_b: float, tol: float, grasps
         return None
     t = np.linspace(0.0, 1.0, CERT_SAMPLES)
     Q = (P[:-1, None, :] + t[None, :, None] * (P[1:, None, :] - P[:-1, None, :])).reshape(-1, 4)
-    worst = float(contour.signed_distance(gripper.fingers(Q[:, :3], Q[:, 3]).reshape(-1, 2))[0].min())
+    worst = float(_exact_gaps(contour, gripper, Q).min())
+    repaired = None
     if worst < -CERT_PENETRATION:
-        return None
-    return dict(start_sigma=float(q0[3]), end_sigma=float(P[-1, 3]), end_status=res.status, end_label=int(res.label),
+        R = _repair_path(contour, gripper, P, sigma_b - tol)
+        if R is None or np.any(np.diff(R[:, 3]) > 0.0) or R[-1, 3] >= sigma_b - tol:
+            return None
+        Q = (R[:-1, None, :] + t[None, :, None] * (R[1:, None, :] - R[:-1, None, :])).reshape(-1, 4)
+        repaired = dict(descent_worst_gap=worst, descent_steps=int(len(P) - 1), descent_end_sigma=float(P[-1, 3]))
+        worst = float(_exact_gaps(contour, gripper, Q).min())
+        if worst < -CERT_PENETRATION:
+            return None
+        P = R
+    cert = dict(start_sigma=float(q0[3]), end_sigma=float(P[-1, 3]), end_status=res.status, end_label=int(res.label),
                 steps=int(len(P) - 1), worst_gap=worst)
+    if repaired is not None:
+        cert["repaired"] = repaired
+    return cert
 
 
 def _match_cage(rec: dict, e, report, bf, gripper, grasps, used: set, thr: float, pose_tol, top: float) -> None:

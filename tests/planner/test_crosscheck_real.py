@@ -32,6 +32,7 @@ import importlib.util
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -173,6 +174,39 @@ def test_a_reference_birth_is_disproved_only_by_a_checked_closing_path_below_it(
     assert cc.birth_certificate(c, g, gr.grasp.pose, gr.sigma0, 1e-4, r.grasps) is None
     # nor a start with a finger inside the object
     assert cc.birth_certificate(c, g, gr.grasp.pose, gr.sigma0 - 3e-3, 1e-4, []) is None
+
+
+def test_a_certificate_path_is_repaired_where_the_descent_cuts_into_a_sharp_concave_notch():
+    # random-466, two-finger: the reference's 4x grid sees a cage born at 65.258 +- 0.856 mm beside the grasp at
+    # 63.804 mm whose fingers sit in two narrow concave notches of the grown outline (the nearest exactly free 4x
+    # cell opens at 65.374 mm, more than its stated error above the grasp; benchmarks/probes/random466_notch_birth.py).
+    # The descent from its birth + error closes into that grasp, but it takes each notch as the wedge of its tangent
+    # lines and ends 4.4 um of sigma below the grasp with the fingers 1.6 and 2.9 um inside the exact curve; the
+    # certificate moves its configurations onto the exact free space (at their own sigma) and splits its segments
+    from planner import analyze
+    from planner.descent import Descender
+
+    cc = _script()
+    g = cc.load_gripper_named("two-finger")
+    c = cc.grown_contour(CORPUS / "random-466.contour.json", FINGER_RADIUS)
+    r = analyze(c, g)
+    k = next(i for i, h in enumerate(r.grasps) if abs(h.sigma0 - 0.063804) < 2e-6)
+    pose, sb, tb = (-0.010441425841937524, 0.0010148699082781218, 1.5651459802956345), 0.06525816149598626, 8.5625e-4
+    res = Descender(c, g, [h.grasp for h in r.grasps]).run(np.r_[pose, sb + tb], record=True)
+    assert res.label == k and float(cc._exact_gaps(c, g, res.path).min()) < -1e-6   # the descent alone: no proof
+    cert = cc.birth_certificate(c, g, pose, sb, tb, r.grasps)
+    assert cert is not None and cert["end_label"] == k and "repaired" in cert
+    assert cert["end_sigma"] < sb - tb and cert["worst_gap"] >= -1e-9 and cert["start_sigma"] <= sb + tb
+    # the repaired path itself: monotone, and free when re-checked 10x more densely than the certificate does
+    R = cc._repair_path(c, g, np.asarray(res.path, float), sb - tb)
+    assert R is not None and np.all(np.diff(R[:, 3]) <= 0.0) and R[-1, 3] < sb - tb
+    t = np.linspace(0.0, 1.0, 201)[:, None]
+    assert min(float(cc._exact_gaps(c, g, a + t * (b - a)).min()) for a, b in zip(R[:-1], R[1:])) >= -1e-9
+    # the grasp itself stays a minimum: from just above it the repair cannot get below it, although the
+    # descent's wedges end 4.4 um lower
+    gr = r.grasps[k]
+    for tol in (1e-4, 3e-6):
+        assert cc.birth_certificate(c, g, gr.grasp.pose, gr.sigma0, tol, r.grasps) is None
 
 
 def test_merge_chain_has_every_merge_of_the_grasps_component():
