@@ -302,6 +302,53 @@ class Plist:
     N: int
 
 
+def _symmetry_images(gripper: Gripper) -> list[tuple[int, tuple[int, ...]]]:
+    """(m, p_m) for m = 1 .. copies - 1: finger k at theta + m symmetry_period is finger p_m[k] at theta
+    (:meth:`Gripper.symmetry_permutation` composed m times). Empty for a gripper without a rotation symmetry."""
+    copies = gripper.copies
+    if copies <= 1 or gripper.n_fingers != 3:
+        return []
+    perm = tuple(int(v) for v in gripper.symmetry_permutation())
+    if sorted(perm) != [0, 1, 2]:
+        return []
+    out = []
+    pm = tuple(range(3))
+    for m in range(1, copies):
+        pm = tuple(perm[v] for v in pm)  # p_m[k] = perm[p_{m-1}[k]]
+        out.append((m, pm))
+    return out
+
+
+def _relabel_states(z: np.ndarray, m: int, pm: tuple[int, ...], period: float) -> np.ndarray:
+    """States of F_123 mapped by the gripper symmetry: with fingers(theta + m P)[k] = fingers(theta)[p_m[k]],
+    the fingers of (x, y, theta - m P, sigma) are those of (x, y, theta, sigma) relabelled, finger p_m[k]
+    where finger k was; so s'_{p_m[k]} = s_k (the plane s_f = const becomes s_{p_m[f]} = const)."""
+    out = z.copy()
+    out[:, 2] = z[:, 2] - m * period
+    for k in range(3):
+        out[:, 4 + pm[k]] = z[:, 4 + k]
+    return out
+
+
+def _derived_slice(eq: Equations, zsrc: np.ndarray, f: int, m: int, pm: tuple[int, ...]) -> np.ndarray:
+    """Slice f (s_f on the grid) from the polished states zsrc of slice pm^-1[f] by the gripper symmetry: the
+    relabelled states, re-polished (slice coordinate held) where the residual is not below RES_TOL, kept
+    when they solve the equations and are valid, as for a solved slice."""
+    z = _relabel_states(zsrc, m, pm, eq.gripper.symmetry_period)
+    if z.shape[0] == 0:
+        return eq.normalise(z)
+    err = np.abs(eq.evaluate(z, jac=False)).max(axis=1)
+    bad = ~(err < RES_TOL)
+    if bad.any():
+        zb, eb = eq.solve_fixed(z[bad], 4 + f)
+        z[bad] = zb
+        err[bad] = eb
+    keep = (err < RES_TOL) & eq.valid(z)
+    log.debug("slice %d: %d states by symmetry from slice %d (%d re-polished), %d kept", f, z.shape[0],
+              pm.index(f), int(bad.sum()), int(keep.sum()))
+    return eq.normalise(z[keep])
+
+
 def compute_plist(contour: Contour, gripper: Gripper, N: int) -> tuple[Equations, Plist]:
     eq = Equations(contour, gripper)
     n = eq.n
@@ -310,7 +357,7 @@ def compute_plist(contour: Contour, gripper: Gripper, N: int) -> tuple[Equations
     lin = {f: gripper.linear_third_finger(f, (f + 1) % 3) for f in range(3)}
     if not all(v is not None for v in lin.values()):
         layout = _fixed_pair_layout(gripper)
-    parts = []
+    parts = []  # (f, slice solver, pair)
     if layout is not None:
         i, j, k, _, _ = layout
         sliced = (i, j)
@@ -318,41 +365,52 @@ def compute_plist(contour: Contour, gripper: Gripper, N: int) -> tuple[Equations
             raise ValueError("a fixed-pair gripper needs a monotone contact pair to place the thumb")
         pair = tuple(gripper.contact_pairs[0])
         for f in sliced:
-            parts.append((f, _slice_fixed_pair(eq, layout, f, svals), pair))
+            parts.append((f, lambda f=f: _slice_fixed_pair(eq, layout, f, svals), pair))
     else:
         sliced_l = []
         for f in range(3):
             if lin[f] is not None:
                 g = (f + 1) % 3
-                parts.append((f, _slice_linear(eq, f, g, lin[f], svals), (f, g)))
+                parts.append((f, lambda f=f, g=g: _slice_linear(eq, f, g, lin[f], svals), (f, g)))
                 sliced_l.append(f)
                 continue
             g = _pair_for(gripper, f)
             if g is None:
                 log.warning("finger %d is in no monotone contact pair: not sliced", f)
                 continue
-            parts.append((f, _slice_generic(eq, f, g, svals), (f, g)))
+            parts.append((f, lambda f=f, g=g: _slice_generic(eq, f, g, svals), (f, g)))
             sliced_l.append(f)
         sliced = tuple(sliced_l)
     if len(sliced) < 2:
         raise ValueError("the gripper's contact pairs allow fewer than two sliced fingers: F_123 cannot be built")
+    images = _symmetry_images(gripper)
+    solved: dict[int, np.ndarray] = {}  # slice axis -> its polished, valid states
     zs, axes = [], []
-    for f, s, pair in parts:
-        if s.shape[0] == 0:
+    for f, solve, pair in parts:
+        # the gripper symmetry maps an already solved slice f0 onto this one: relabel its states
+        src = next(((m, pm) for m, pm in images for f0 in solved if pm[f0] == f), None)
+        if src is not None:
+            m, pm = src
+            zf = _derived_slice(eq, solved[pm.index(f)], f, m, pm)
+        else:
+            s = solve()
+            # drop the trivial solution: fingers of the pair at the same point (sigma = 0)
+            a_, b_ = pair
+            dpair = np.linalg.norm(contour.eval(s[:, a_]) - contour.eval(s[:, b_]), axis=1)
+            s = s[dpair > 1e-9 * eq.L]
+            z0, ok = _initial_states(eq, s, pair)
+            z0 = z0[ok]
+            z, err = eq.solve_fixed(z0, 4 + f)
+            keep = (err < RES_TOL) & eq.valid(z)
+            # the slice coordinate must still be the grid value (it is held fixed; guard against NaN)
+            keep &= z[:, 4 + f] == z0[:, 4 + f]
+            zf = eq.normalise(z[keep])
+            log.debug("slice %d: %d candidates, %d polished and valid", f, z0.shape[0], int(keep.sum()))
+        solved[f] = zf
+        if zf.shape[0] == 0:
             continue
-        # drop the trivial solution: fingers of the pair at the same point (sigma = 0)
-        a_, b_ = pair
-        dpair = np.linalg.norm(contour.eval(s[:, a_]) - contour.eval(s[:, b_]), axis=1)
-        s = s[dpair > 1e-9 * eq.L]
-        z0, ok = _initial_states(eq, s, pair)
-        z0 = z0[ok]
-        z, err = eq.solve_fixed(z0, 4 + f)
-        keep = (err < RES_TOL) & eq.valid(z)
-        # the slice coordinate must still be the grid value (it is held fixed; guard against NaN)
-        keep &= z[:, 4 + f] == z0[:, 4 + f]
-        zs.append(eq.normalise(z[keep]))
-        axes.append(np.full(int(keep.sum()), f))
-        log.debug("slice %d: %d candidates, %d polished and valid", f, z0.shape[0], int(keep.sum()))
+        zs.append(zf)
+        axes.append(np.full(zf.shape[0], f))
     if not zs:
         return eq, Plist(np.zeros((0, 7)), np.zeros((0, 7)), np.zeros(0, int), sliced, N)
     z = np.concatenate(zs)
