@@ -1,0 +1,59 @@
+#!/usr/bin/env python3
+"""Write the hold-out set of outlines: parts the corpus does not contain, made the way the cell sees a mesh part.
+
+    python scripts/make_holdout.py [--out data/holdout]
+
+Every 29th mesh of pybullet_data's ``random_urdfs`` from 007 on (``random_urdfs/007``, ``/036``, ... ``/964``),
+skipping the 30 the corpus (``data/corpus``) already holds and any that cannot be outlined (``/297`` is 0.7 mm
+tall), 32 tried, 31 written: each made into the part the cell spawns and outlined as the silhouette of its slab
+above the fingertip height, fitted with a closed quadratic B-spline (``cell-mesh-to-contour``, i.e.
+:mod:`cell.cli.mesh_to_contour`; point-finger outlines, metres). The outlines were chosen by index, not by
+shape, and are not used to tune anything: they are the benchmark of parts the planner has not been developed
+on (BENCHMARKS.md, "Hold-out parts"). ``MANIFEST.json`` lists each file's part and the command.
+
+Regenerated files agree with the shipped ones to about 1e-10 m (the part's resting pose comes from a physics
+settle); nothing is downloaded.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+CORPUS_INDICES = {57, 119, 123, 191, 226, 230, 295, 355, 369, 415, 455, 456, 466, 513, 573, 617, 660, 700, 708,
+                  709, 713, 731, 745, 762, 792, 859, 883, 885, 985, 986}
+
+
+def indices(count: int = 32) -> list[int]:
+    """The random_urdfs indices tried: every 29th from 7, not in the corpus, the first ``count``."""
+    return [i for i in range(7, 1000, 29) if i not in CORPUS_INDICES][:count]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default=str(ROOT / "data" / "holdout"), help="folder to write (default data/holdout)")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    from cell.cli.mesh_to_contour import main as mesh_to_contour
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = []
+    for i in indices():
+        part, path = f"random_urdfs/{i:03d}", out / f"holdout-{i:03d}.contour.json"
+        rc = mesh_to_contour([part, str(path)])
+        if rc != 0:
+            logging.warning("%s: skipped (cell-mesh-to-contour exit %d)", part, rc)
+            continue
+        manifest.append({"name": path.name.removesuffix(".contour.json"), "file": path.name, "part": part,
+                         "command": f"cell-mesh-to-contour {part} {path.name}"})
+    (out / "MANIFEST.json").write_text(json.dumps({"outlines": manifest}, indent=1) + "\n")
+    print(f"{len(manifest)} outlines -> {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
