@@ -35,11 +35,13 @@ GRIPPERS = ROOT / "data" / "grippers"
 
 def outline_errors(corpus: Path) -> dict[str, float]:
     """Each outline's own error (m): the max distance of its B-spline from the object's sampled outline, as
-    the corpus MANIFEST.json records it (``fit_max_error_m``); empty without a manifest."""
+    the corpus MANIFEST.json records it (``fit_max_error_m``); an outline without one (no manifest, or a manifest
+    without the field, e.g. data/holdout's) is taken as exact."""
     man = corpus / "MANIFEST.json"
     if not man.is_file():
         return {}
-    return {o["file"]: float(o["fit_max_error_m"]) for o in json.loads(man.read_text())["outlines"]}
+    return {o["file"]: float(o["fit_max_error_m"]) for o in json.loads(man.read_text()).get("outlines", [])
+            if "file" in o and "fit_max_error_m" in o}
 
 
 def bench_one(path: Path, gripper, rho: float, repeats: int, bruteforce: bool, input_error: float = 0.0) -> dict:
