@@ -134,6 +134,15 @@ def main(argv=None) -> int:
         gripper = load_gripper(GRIPPERS / f"{name}.gripper.json")
         rows = []
         errors = outline_errors(Path(args.corpus)) if args.outline_error == "manifest" else {}
+        # the compiled kernels' first load (numba's disk cache; compiled once per machine) is not the outline's
+        # cost: the first outline is run once untimed and its wall time reported apart
+        t0 = time.perf_counter()
+        try:
+            bench_one(files[0], gripper, args.finger_radius, 1, args.bruteforce, errors.get(files[0].name, 0.0))
+        except Exception:                     # reported below with the outline's own row
+            pass
+        print(f"{name}: first outline with the kernels' load (untimed warm-up): {time.perf_counter() - t0:.2f} s",
+              file=sys.stderr)
         for f in tqdm(files, desc=name, file=sys.stderr):
             try:
                 rows.append(bench_one(f, gripper, args.finger_radius, args.repeats, args.bruteforce,
