@@ -443,7 +443,8 @@ def grasp_dict(g) -> dict:
                 fingers=list(g.grasp.fingers), contacts=list(g.grasp.contacts), kind=g.grasp.kind,
                 puncture_kind=None if g.puncture is None else g.puncture.kind,
                 puncture_pose=None if g.puncture is None else list(g.puncture.pose),
-                certified=bool(getattr(g, "certified", True)), family_size=g.family_size)
+                certified=bool(getattr(g, "certified", True)), family_size=g.family_size,
+                found_by_descent=bool(getattr(g, "found_by_descent", False)))
 
 
 def bound_violations(report, gripper, D: float) -> list[dict]:
