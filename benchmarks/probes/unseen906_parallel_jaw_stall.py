@@ -11,7 +11,7 @@ tolerance" case, which its fallback test (a best step within 1e-3 L lowering sig
 not classify as a minimum here.
 
     PYTHONPATH=. OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/probes/unseen906_parallel_jaw_stall.py \
-        [/work/unseen/unseen-906.contour.json]
+        [data/holdout/holdout-906.contour.json]
 """
 
 import importlib.util
@@ -62,4 +62,4 @@ def main(path: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "/work/unseen/unseen-906.contour.json")
+    main(sys.argv[1] if len(sys.argv) > 1 else "data/holdout/holdout-906.contour.json")

@@ -15,7 +15,7 @@ at c = 49.5 mm the birth configuration reaches the outside through a tube at lea
 50 mm, 1.05 mm at 52 mm), too thin for the coarse grid (about 1.4 mm of finger error) below about 54 mm.
 
     PYTHONPATH=. OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/probes/unseen964_notch_passage.py \
-        [/work/unseen/unseen-964.contour.json] [--no-reference]
+        [data/holdout/holdout-964.contour.json] [--no-reference]
 """
 
 import importlib.util
@@ -125,4 +125,4 @@ def main(path: str, with_reference: bool) -> None:
 
 if __name__ == "__main__":
     args = [a for a in sys.argv[1:] if not a.startswith("--")]
-    main(args[0] if args else "/work/unseen/unseen-964.contour.json", "--no-reference" not in sys.argv)
+    main(args[0] if args else "data/holdout/holdout-964.contour.json", "--no-reference" not in sys.argv)

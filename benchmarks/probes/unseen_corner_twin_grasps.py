@@ -10,7 +10,7 @@ pair's distance in ``_match``'s metric against the enumerated one's 4 x radius. 
 sub-micron-deep grasp (persistence < 0.3 um), far below any persistence threshold a target uses.
 
     PYTHONPATH=. OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/probes/unseen_corner_twin_grasps.py \
-        [DIR] [NNN:GRIPPER ...]     # default /work/unseen and the 9 pairs found on 2026-12-18
+        [DIR] [NNN:GRIPPER ...]     # default data/holdout and the 9 pairs found on 2026-12-18
 """
 
 import importlib.util
@@ -48,7 +48,7 @@ def main(folder: Path, cases) -> None:
     for case in cases:
         name, gname = case.split(":")
         g = cc.load_gripper_named(gname)
-        c = cc.grown_contour(folder / f"unseen-{name}.contour.json", 0.005)
+        c = cc.grown_contour(folder / f"holdout-{name}.contour.json", 0.005)
         r = analyze(c, g)
         D = report_descender(r, c)
         for i, j in twins(r, g):
@@ -72,5 +72,5 @@ def main(folder: Path, cases) -> None:
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    folder = Path(args.pop(0)) if args and ":" not in args[0] else Path("/work/unseen")
+    folder = Path(args.pop(0)) if args and ":" not in args[0] else Path("data/holdout")
     main(folder, args or CASES)
