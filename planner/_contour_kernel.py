@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["split", "curve", "contains_pairwise", "closest_newton", "convex_diameter", "segment_crossings"]
+__all__ = ["split", "curve", "contains_pairwise", "closest_newton", "convex_diameter", "convex_hull", "segment_crossings"]
 
 
 @njit(cache=True)
@@ -162,6 +162,38 @@ def closest_newton(abc, n, q, s, h):
         dy = (abc[i, 0, 1] + abc[i, 1, 1] * u + abc[i, 2, 1] * u * u) - q[t, 1]
         d[t] = math.sqrt(dx * dx + dy * dy)
     return s, d, True
+
+
+@njit(cache=True)
+def convex_hull(P):
+    """Vertices of the convex hull of the points P (m, 2), counter-clockwise from the lowest-leftmost, points on
+    an edge left out: Andrew's monotone chain (O(m log m); exact orientation signs, so the extreme points are
+    scipy's qhull's, without its 3 ms of set-up on the 6000 samples of a 90-span contour)."""
+    m = P.shape[0]
+    # sort by x, then y (a stable sort by y, then by x)
+    o1 = np.argsort(P[:, 1], kind="mergesort")
+    o2 = np.argsort(P[o1, 0], kind="mergesort")
+    order = o1[o2]
+    H = np.empty((2 * m + 1, 2))
+    h = 0
+    for t in range(m):                      # lower hull
+        i = order[t]
+        while h >= 2 and ((H[h - 1, 0] - H[h - 2, 0]) * (P[i, 1] - H[h - 2, 1])
+                          - (H[h - 1, 1] - H[h - 2, 1]) * (P[i, 0] - H[h - 2, 0])) <= 0.0:
+            h -= 1
+        H[h, 0] = P[i, 0]
+        H[h, 1] = P[i, 1]
+        h += 1
+    low = h + 1
+    for t in range(m - 2, -1, -1):          # upper hull
+        i = order[t]
+        while h >= low and ((H[h - 1, 0] - H[h - 2, 0]) * (P[i, 1] - H[h - 2, 1])
+                            - (H[h - 1, 1] - H[h - 2, 1]) * (P[i, 0] - H[h - 2, 0])) <= 0.0:
+            h -= 1
+        H[h, 0] = P[i, 0]
+        H[h, 1] = P[i, 1]
+        h += 1
+    return H[: max(h - 1, 1)].copy()
 
 
 @njit(cache=True)

@@ -220,10 +220,9 @@ class Contour:
         """Largest distance between two points of the curve (m): the farthest pair of the convex hull of a
         dense sampling (64 points per span; the curve between samples bulges by less than 1e-6 of a span), by
         rotating calipers."""
-        from scipy.spatial import ConvexHull
         pts = self.eval(np.linspace(0.0, self.n, 64 * self.n, endpoint=False))
-        hull = np.ascontiguousarray(pts[ConvexHull(pts).vertices])
-        return float(_ck.convex_diameter(hull))   # rotating calipers (the hull's vertices are counter-clockwise)
+        hull = _ck.convex_hull(np.ascontiguousarray(pts))   # monotone chain, counter-clockwise (scipy's qhull: 3 ms)
+        return float(_ck.convex_diameter(hull))             # rotating calipers
 
     @cached_property
     def length(self) -> float:
@@ -438,34 +437,17 @@ class Contour:
 
     # ------------------------------------------------------------------ validity
     def self_intersections(self, per_span: int = 24) -> list[tuple[int, int]]:
-        """Pairs of non-adjacent polyline segments (dense sampling) that cross: empty for a simple curve."""
+        """Pairs (i, j), i < j, of non-adjacent polyline segments (dense sampling, ``per_span`` per span) that
+        cross properly (strict signs; touching ends do not count), sorted: empty for a simple curve. Compiled
+        sort-and-sweep on the segments' boxes (:func:`planner._contour_kernel.segment_crossings`, the same test
+        as :func:`planner.fit.polyline_crossings`); a k-d tree of midpoints with the longest segment as radius was
+        O(k^2) on outlines with one long segment."""
         _, p = self.sample(per_span)
-        m = p.shape[0]
-        A = p
-        Bp = np.roll(p, -1, axis=0)
-        lo = np.minimum(A, Bp)
-        hi = np.maximum(A, Bp)
-        # candidate pairs by box overlap
-        order = np.argsort(lo[:, 0])
-        hits: list[tuple[int, int]] = []
-        tree = cKDTree((A + Bp) / 2)
-        seglen = np.linalg.norm(Bp - A, axis=1).max()
-        pairs = tree.query_pairs(seglen * 1.01, output_type="ndarray")
-        del order, lo, hi
-        if not len(pairs):
-            return hits
-        i, j = pairs[:, 0], pairs[:, 1]
-        gap = np.abs(i - j)
-        keep = (gap > 1) & (gap != m - 1)
-        i, j = i[keep], j[keep]
-        # all candidate pairs at once: proper crossings only (strict signs; touching ends do not count)
-        p1, p2, q1, q2 = A[i], Bp[i], A[j], Bp[j]
-        d1 = _cross(p2 - p1, q1 - p1)
-        d2 = _cross(p2 - p1, q2 - p1)
-        d3 = _cross(q2 - q1, p1 - q1)
-        d4 = _cross(q2 - q1, p2 - q1)
-        cross = (d1 * d2 < 0) & (d3 * d4 < 0)
-        return [(int(a), int(b)) for a, b in zip(i[cross], j[cross])]
+        p = np.ascontiguousarray(p, dtype=float)
+        if p.shape[0] < 4:
+            return []
+        pairs = _ck.segment_crossings(p, np.ascontiguousarray(np.roll(p, -1, axis=0)))
+        return sorted((int(a), int(b)) for a, b in pairs)
 
     def validate(self) -> None:
         """Raise ContourError if the curve is degenerate (zero area, zero-length spans) or self-intersecting."""

@@ -226,3 +226,33 @@ def test_convex_diameter_is_the_farthest_pair():
     c = ellipse(24, 0.05, 0.03)
     pts = c.eval(np.linspace(0.0, c.n, 64 * c.n, endpoint=False))   # the old definition: all pairs of the samples
     assert c.diameter == pytest.approx(float(pdist(pts).max()), rel=1e-15)
+
+
+def test_convex_hull_is_qhulls():
+    """The monotone chain of Contour.diameter gives scipy's qhull's extreme points, counter-clockwise, on random
+    point sets (with duplicates and collinear points: rounded coordinates) and on the dense sampling of corpus
+    outlines, and the same diameter to the bit."""
+    from scipy.spatial import ConvexHull
+
+    from planner import _contour_kernel as ck
+    from planner.io import load_contour
+    rng = np.random.default_rng(1)
+    sets = []
+    for t in range(300):
+        P = rng.normal(size=(int(rng.integers(3, 80)), 2)) * rng.uniform(0.01, 10, size=2)
+        sets.append(np.round(P, 1) if t % 3 == 0 else P)
+    import pathlib
+    root = pathlib.Path(__file__).resolve().parents[2] / "data" / "corpus"
+    for name in ("teddy", "jenga", "hex-nut-flat", "coin-0"):
+        c = load_contour(root / f"{name}.contour.json")
+        sets.append(c.eval(np.linspace(0.0, c.n, 64 * c.n, endpoint=False)))
+    for P in sets:
+        P = np.ascontiguousarray(P)
+        try:
+            ref = P[ConvexHull(P).vertices]
+        except Exception:   # noqa: BLE001 - degenerate (all collinear) sets have no 2-D hull
+            continue
+        H = ck.convex_hull(P)
+        assert sorted(map(tuple, H)) == sorted(map(tuple, ref))
+        assert np.sum(H[:, 0] * np.roll(H[:, 1], -1) - np.roll(H[:, 0], -1) * H[:, 1]) > 0      # counter-clockwise
+        assert ck.convex_diameter(H) == ck.convex_diameter(np.ascontiguousarray(ref))
