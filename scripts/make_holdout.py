@@ -11,14 +11,19 @@ above the fingertip height, fitted with a closed quadratic B-spline (``cell-mesh
 shape, and are not used to tune anything: they are the benchmark of parts the planner has not been developed
 on (BENCHMARKS.md, "Hold-out parts"). ``MANIFEST.json`` lists each file's part and the command.
 
-Regenerated files agree with the shipped ones to about 1e-10 m (the part's resting pose comes from a physics
-settle); nothing is downloaded.
+The parts are imported into an empty, temporary part cache (``CELL_MESH_DIR``): regenerated files then equal the
+shipped ones to the bit. With a warm cache they can differ (8 of 31 on 2026-12-18, control points up to 2.5 mm
+apart, one fit of 64 control points instead of 79): a cached part's convex pieces are read back rounded from its OBJ
+file, and the outline fit's choice of the number of control points can flip on such a change, both fits within
+their tolerance. Nothing is downloaded.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import logging
+import os
+import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -37,9 +42,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "data" / "holdout"), help="folder to write (default data/holdout)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    with tempfile.TemporaryDirectory(prefix="holdout_parts_") as cache:
+        os.environ["CELL_MESH_DIR"] = cache          # an empty part cache: every part imported afresh
+        return _write(Path(args.out))
+
+
+def _write(out: Path) -> int:
     from cell.cli.mesh_to_contour import main as mesh_to_contour
 
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     manifest = []
     for i in indices():
