@@ -416,6 +416,31 @@ def solve_rows(M, rhs):
 
 
 @njit(cache=True)
+def _add_clipped_step(z, r, x, t, c, clip, st):
+    """z[r] += the Newton step x[t] (6 values: the 7 state coordinates but the held column c, which gets 0),
+    scaled so that its largest contact-parameter component (4..6) is at most ``clip``; a NaN there makes the
+    whole row NaN. ``st`` is a (7,) scratch array."""
+    q = 0
+    for j in range(7):
+        if j == c:
+            st[j] = 0.0
+        else:
+            st[j] = x[t, q]
+            q += 1
+    big = 0.0
+    nan = False
+    for j in range(4, 7):
+        v = abs(st[j])
+        if v != v:
+            nan = True
+        elif v > big:
+            big = v
+    f = np.nan if nan else min(1.0, clip / max(big, 1e-300))
+    for j in range(7):
+        z[r, j] += st[j] * f
+
+
+@njit(cache=True)
 def fixed_slope_iteration(z, col, L, Ls, a, b, c, n, step, clip):
     """One iteration of :meth:`planner.stratum3_equations.Equations.solve_fixed_slope` at states z (m, 7), column
     col (m,) held: E and J by :func:`equations`, the reduced Jacobian (the six free columns) solved by
@@ -461,24 +486,7 @@ def fixed_slope_iteration(z, col, L, Ls, a, b, c, n, step, clip):
         return err, slope, x1, sing, False
     st = np.empty(7)
     for r in range(m):
-        q = 0
-        for j in range(7):
-            if j == col[r]:
-                st[j] = 0.0
-            else:
-                st[j] = x1[r, q]
-                q += 1
-        big = 0.0
-        nan = False
-        for j in range(4, 7):
-            v = abs(st[j])
-            if v != v:
-                nan = True
-            elif v > big:
-                big = v
-        f = np.nan if nan else min(1.0, clip / max(big, 1e-300))
-        for j in range(7):
-            z[r, j] += st[j] * f
+        _add_clipped_step(z, r, x1, r, col[r], clip, st)
     return err, slope, x1, sing, True
 
 
@@ -529,24 +537,7 @@ def fixed_iteration(z, col, L, Ls, a, b, c, n, tol, clip):
     st = np.empty(7)
     for t in range(k):
         r = rows[t]
-        q = 0
-        for j in range(7):
-            if j == col[r]:
-                st[j] = 0.0
-            else:
-                st[j] = x[t, q]
-                q += 1
-        big = 0.0
-        nan = False
-        for j in range(4, 7):
-            v = abs(st[j])
-            if v != v:
-                nan = True
-            elif v > big:
-                big = v
-        f = np.nan if nan else min(1.0, clip / max(big, 1e-300))
-        for j in range(7):
-            z[r, j] += st[j] * f
+        _add_clipped_step(z, r, x, t, col[r], clip, st)
     return err, conv, True
 
 

@@ -438,16 +438,8 @@ class Contour:
     # ------------------------------------------------------------------ validity
     def self_intersections(self, per_span: int = 24) -> list[tuple[int, int]]:
         """Pairs (i, j), i < j, of non-adjacent polyline segments (dense sampling, ``per_span`` per span) that
-        cross properly (strict signs; touching ends do not count), sorted: empty for a simple curve. Compiled
-        sort-and-sweep on the segments' boxes (:func:`planner._contour_kernel.segment_crossings`, the same test
-        as :func:`planner.fit.polyline_crossings`); a k-d tree of midpoints with the longest segment as radius was
-        O(k^2) on outlines with one long segment."""
-        _, p = self.sample(per_span)
-        p = np.ascontiguousarray(p, dtype=float)
-        if p.shape[0] < 4:
-            return []
-        pairs = _ck.segment_crossings(p, np.ascontiguousarray(np.roll(p, -1, axis=0)))
-        return sorted((int(a), int(b)) for a, b in pairs)
+        cross properly (:func:`polyline_crossings`): empty for a simple curve."""
+        return polyline_crossings(self.sample(per_span)[1])
 
     def validate(self) -> None:
         """Raise ContourError if the curve is degenerate (zero area, zero-length spans) or self-intersecting."""
@@ -476,6 +468,20 @@ class Contour:
         if self.is_ccw:
             return self, False
         return self.reversed(), True
+
+
+def polyline_crossings(X: np.ndarray) -> list[tuple[int, int]]:
+    """Pairs (i, j), i < j, of non-adjacent segments ``X_i X_{i+1}`` of the closed polyline X that cross
+    (strictly: each segment's end points on opposite sides of the other's line; touching ends do not count),
+    sorted. Compiled sort-and-sweep on the segments' bounding boxes
+    (:func:`planner._contour_kernel.segment_crossings`): a k-d tree of the midpoints with the longest segment as
+    radius was O(k^2) as soon as one segment was long (a flat side sampled 24 times per span: 0.24 s a call on a
+    4000-segment outline, 100 s of a 112 s offset)."""
+    X = np.ascontiguousarray(X, dtype=float)
+    if X.shape[0] < 4:
+        return []
+    pairs = _ck.segment_crossings(X, np.ascontiguousarray(np.roll(X, -1, axis=0)))
+    return sorted((int(a), int(b)) for a, b in pairs)
 
 
 def _flat(x: np.ndarray, cols: int = 0) -> np.ndarray:

@@ -37,7 +37,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import linalg as splinalg
 
-from .contour import Contour, ContourError, polygon_signed_area
+from .contour import Contour, ContourError, polygon_signed_area, polyline_crossings
 
 __all__ = ["fit_closed_bspline", "fit_outline", "FitResult", "clean_points", "max_point_distance",
            "estimate_noise", "polyline_crossings"]
@@ -354,21 +354,6 @@ def estimate_noise(points) -> float:
     dn = np.einsum("ij,ij->i", X - 0.5 * (prev + nxt), np.stack([T[:, 1], -T[:, 0]], axis=1))
     mad = np.median(np.abs(dn - np.median(dn)))
     return float(1.4826 * mad / np.sqrt(1.5))
-
-
-def polyline_crossings(X: np.ndarray) -> list[tuple[int, int]]:
-    """Pairs (i, j), i < j, of non-adjacent segments ``X_i X_{i+1}`` of the closed polyline X that cross
-    (strictly: each segment's end points on opposite sides of the other's line), sorted. Compiled sort-and-sweep
-    on the segments' bounding boxes (:func:`planner._contour_kernel.segment_crossings`): a k-d tree of the
-    midpoints with the longest segment as radius was O(k^2) as soon as one segment was long (a flat side
-    sampled 24 times per span: 0.24 s a call on a 4000-segment outline, 100 s of a 112 s offset)."""
-    from ._contour_kernel import segment_crossings
-
-    X = np.ascontiguousarray(X, dtype=float)
-    if X.shape[0] < 4:
-        return []
-    pairs = segment_crossings(X, np.ascontiguousarray(np.roll(X, -1, axis=0)))
-    return sorted(zip(pairs[:, 0].tolist(), pairs[:, 1].tolist()))
 
 
 def _check_simple_input(X: np.ndarray) -> None:

@@ -28,13 +28,19 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 
-CORPUS_INDICES = {57, 119, 123, 191, 226, 230, 295, 355, 369, 415, 455, 456, 466, 513, 573, 617, 660, 700, 708,
-                  709, 713, 731, 745, 762, 792, 859, 883, 885, 985, 986}
+
+
+def corpus_indices() -> set[int]:
+    """The random_urdfs indices the corpus already holds (its MANIFEST.json's ``source`` fields)."""
+    man = json.loads((ROOT / "data" / "corpus" / "MANIFEST.json").read_text())["outlines"]
+    return {int(o["source"].split("random_urdfs/")[1].split("/")[0]) for o in man
+            if "random_urdfs/" in o.get("source", "")}
 
 
 def indices(count: int = 32) -> list[int]:
     """The random_urdfs indices tried: every 29th from 7, not in the corpus, the first ``count``."""
-    return [i for i in range(7, 1000, 29) if i not in CORPUS_INDICES][:count]
+    taken = corpus_indices()
+    return [i for i in range(7, 1000, 29) if i not in taken][:count]
 
 
 def main(argv=None) -> int:
