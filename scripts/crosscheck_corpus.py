@@ -23,13 +23,20 @@ palm centre; the sub-step term at most half a sigma step at sharp corners), on t
 from. The grid is chosen per cage: births on the 4x local refinement (then polished, see
 ``planner.bruteforce_refine.polish_birth``), deaths on the ``--death-factor`` (default 4) re-sweep of the whole
 cage, and every cage whose birth + death error exceeds ``1 / --depth-factor`` (default 1/4) of its depth is
-refined again on local grids 8x and 16x finer (``brute_force_cages(relative_error=...)``). The tolerance of a
-match is that error plus 0.05 mm for the analysis.
+refined again on local grids 8x and 16x finer (``brute_force_cages(relative_error=...)``); an outline with a cage
+still unresolved then is run again on a raster twice as fine (ESCALATED_RASTER) with a death re-sweep budget of
+ESCALATED_MAX_CELLS cells, and that run is the reference. The tolerance of a match is that error plus 0.05 mm
+for the analysis.
 
 Every persistent brute-force cage is reported with a status: ``matched``; a disagreement (``no-grasp``,
 ``death-early``, ``death-off``, ``death-missed``, ``death-unexplained``, ``reference-above-bound``);
 ``reference-not-a-birth`` for a cage no grasp matches whose birth the analysis disproves (:func:`birth_certificate`:
-a checked closing path from just above the reference's birth configuration to below its birth); or
+a checked closing path from just above the reference's birth configuration to below its birth; how well the grid
+places the death of such a record does not matter); ``reference-late-death`` for a cage whose matched grasp has a
+checked escape path (:func:`escape_certificate`) below the reference's death minus its error, and
+``escape-overstated`` (a disagreement: the analysis' error) when such a path escapes below the analysis' own
+escape (see :func:`certify_death`, which also tightens the death of a cage whose grid error is too large a part
+of its depth to [reference death - error, the path's largest opening]); or
 ``unresolved`` when even the finest local grid leaves its error above 1 / depth-factor of its depth (its
 match against the analysis is still recorded in ``match_status``, at the error reached). A cage is
 ``checked`` when it is resolved and did not reach the box edge.
@@ -56,6 +63,8 @@ from planner.analysis import analyze, prepare_contour  # noqa: E402
 from planner.bruteforce import GridSpec, brute_force_cages  # noqa: E402
 from planner.io import load_contour, load_gripper  # noqa: E402
 
+log = logging.getLogger("crosscheck_corpus")
+
 GRIPPER_FILES = {name: ROOT / "data" / "grippers" / f"{name}.gripper.json"
                  for name in ("equilateral", "two-finger", "parallel-jaw")}
 ANALYTIC_TOL = 5e-5       # m: allowance for the analytic planner's own numerical error
@@ -63,6 +72,8 @@ GRID_SCALES = {"default": 1.0, "fine": 0.75, "coarse": 1.25}  # xy and sigma ste
 REFINE_FACTOR = 4
 MAX_FACTOR = 16           # finest local grid (x the default one) the per-cage refinement may use
 BOUND_TOL = 1e-6          # m: slack on the physical bound
+ESCALATED_RASTER = 32     # raster factor of the second reference run for an outline with unresolved cages
+ESCALATED_MAX_CELLS = 1e9  # its cell budget for a death re-sweep
 
 
 # ---------------------------------------------------------------------------------------------- inputs
@@ -200,6 +211,11 @@ def match_outline(report, bf, gripper, depth_factor: float, bound=None) -> dict:
             rec.update(status="reference-above-bound", checked=not e.boundary_death, grasp=None)
             continue
         _match_cage(rec, e, report, bf, gripper, grasps, used, thr, pose_tol, top)
+        if rec["status"] == "reference-not-a-birth":
+            # the birth is disproved by a checked closing path (which depends on the birth's error only): how
+            # well the grid places the death of a cage that is not one does not matter
+            rec.update(resolved=True, checked=not e.boundary_death)
+        certify_death(rec, e, report, depth_factor)
         if not rec["resolved"]:
             rec["match_status"] = rec["status"]
             rec["status"] = "unresolved"
@@ -224,6 +240,10 @@ CERT_PENETRATION = 1e-9
 CERT_TARGET = 1e-9
 #: halvings a repaired segment may take (its chord's penetration shrinks 4x with each)
 CERT_DEPTH = 12
+#: m: the largest finger motion between two re-checked points of an escape certificate's path
+CERT_STEP = 1e-5
+#: weight of sigma against the pose when an escape path's configuration is repaired (see :func:`_project_free`)
+CERT_LIFT = 0.3
 
 
 def _exact_gaps(contour, gripper, Q: np.ndarray) -> np.ndarray:
@@ -238,7 +258,7 @@ def _segment_worst(contour, gripper, a: np.ndarray, b: np.ndarray) -> float:
     return float(_exact_gaps(contour, gripper, a + t * (b - a)).min())
 
 
-def _project_free(contour, gripper, q: np.ndarray, iters: int = 30) -> np.ndarray | None:
+def _project_free(contour, gripper, q: np.ndarray, iters: int = 30, lift: float = 0.0) -> np.ndarray | None:
     """q moved in (x, y, theta) at its own sigma until every finger's exact gap is >= CERT_TARGET (Gauss-Newton,
     least-norm steps; the gap's gradient is the outward normal at the closest point). Every finger within
     ``band`` (m) of the curve has a row: those below the target are pushed to twice it, the others keep their
@@ -255,31 +275,38 @@ def _project_free(contour, gripper, q: np.ndarray, iters: int = 30) -> np.ndarra
             return q
         low = sd < band
         n = np.asarray(contour.normal(np.asarray(s)[low]), float).reshape(-1, 2)
-        J = np.empty((int(low.sum()), 3))
-        for j, scale in enumerate((1.0, 1.0, 1.0 / L)):  # theta scaled by the contour size
-            e = np.zeros(3)
+        scales = np.array([1.0, 1.0, 1.0 / L, lift])[: 4 if lift > 0 else 3]  # theta by the contour size
+        J = np.empty((int(low.sum()), len(scales)))
+        for j, scale in enumerate(scales):
+            e = np.zeros(4)
             e[j] = h * scale
-            dF = (np.asarray(gripper.fingers(q[:3] + e, q[3]), float).reshape(-1, 2)
-                  - np.asarray(gripper.fingers(q[:3] - e, q[3]), float).reshape(-1, 2)) / (2 * h)
+            dF = (np.asarray(gripper.fingers(q[:3] + e[:3], q[3] + e[3]), float).reshape(-1, 2)
+                  - np.asarray(gripper.fingers(q[:3] - e[:3], q[3] - e[3]), float).reshape(-1, 2)) / (2 * h)
             J[:, j] = np.einsum("kc,kc->k", n, dF[low])
         step = np.linalg.lstsq(J, np.maximum(2 * CERT_TARGET - sd[low], 0.0), rcond=None)[0]
-        q[:3] += step * np.array([1.0, 1.0, 1.0 / L])
+        q[: len(scales)] += step * scales
     F = np.asarray(gripper.fingers(q[:3], q[3]), float).reshape(-1, 2)
     return q if float(contour.signed_distance(F)[0].min()) >= CERT_TARGET else None
 
 
-def _refine_segment(contour, gripper, a: np.ndarray, b: np.ndarray, depth: int) -> list | None:
+def _refine_segment(contour, gripper, a: np.ndarray, b: np.ndarray, depth: int, lift: float = 0.0) -> list | None:
     """Configurations after ``a`` up to ``b`` (both free) whose straight segments pass the re-check: midpoints
-    (sigma the mean of its ends, so the path stays monotone) projected onto free space where a segment does not."""
-    if _segment_worst(contour, gripper, a, b) >= -CERT_PENETRATION:
+    (sigma the mean of its ends, so a monotone path stays monotone; with ``lift`` > 0, an escape path's, sigma
+    may rise and the re-check is the dense one of :func:`_segment_worst_gaps`) projected onto free space where
+    a segment does not."""
+    if lift > 0:
+        worst = float(_segment_worst_gaps(contour, gripper, np.array([a, b]))[0])
+    else:
+        worst = _segment_worst(contour, gripper, a, b)
+    if worst >= -CERT_PENETRATION:
         return [b]
     if depth <= 0:
         return None
-    m = _project_free(contour, gripper, 0.5 * (a + b))
+    m = _project_free(contour, gripper, 0.5 * (a + b), lift=lift)
     if m is None:
         return None
-    left = _refine_segment(contour, gripper, a, m, depth - 1)
-    right = None if left is None else _refine_segment(contour, gripper, m, b, depth - 1)
+    left = _refine_segment(contour, gripper, a, m, depth - 1, lift)
+    right = None if left is None else _refine_segment(contour, gripper, m, b, depth - 1, lift)
     return None if right is None else left + right
 
 
@@ -363,6 +390,251 @@ def birth_certificate(contour, gripper, pose, sigma_b: float, tol: float, grasps
     if repaired is not None:
         cert["repaired"] = repaired
     return cert
+
+
+def _segment_worst_gaps(contour, gripper, P: np.ndarray) -> np.ndarray:
+    """Worst exact finger gap (m) on each straight segment of the path ``P`` (m, 4): sampled so that no finger
+    moves more than CERT_STEP between samples (at least CERT_SAMPLES a segment, both ends included)."""
+    F = np.asarray(gripper.fingers(P[:, :3], P[:, 3]), float)          # (m, K, 2)
+    move = np.linalg.norm(np.diff(F, axis=0), axis=-1).max(axis=1)      # (m - 1,): largest finger chord
+    # theta moves a finger on an arc: its sagitta is below the chord for the small steps of a path
+    n = np.clip(np.ceil(move / CERT_STEP).astype(np.int64), CERT_SAMPLES - 1, 20000) + 1
+    seg = np.repeat(np.arange(len(P) - 1), n)
+    t = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+    t = t / np.repeat(n - 1, n)
+    Q = P[seg] + t[:, None] * (P[seg + 1] - P[seg])
+    worst = np.full(len(P) - 1, np.inf)
+    np.minimum.at(worst, seg, _exact_gaps(contour, gripper, Q).min(axis=1))
+    return worst
+
+
+def _checked_path(contour, gripper, P: np.ndarray) -> tuple[np.ndarray | None, float]:
+    """``P`` (m, 4) made into a path whose straight segments pass the exact re-check (:func:`_segment_worst_gaps`,
+    at most CERT_PENETRATION inside): a vertex inside the object moved onto free space, sigma included
+    (:func:`_project_free` with CERT_LIFT), a segment that still cuts into the curve split
+    (:func:`_refine_segment`) and re-checked. Returns (path, worst gap) or (None, worst gap of ``P``).
+    Monotonicity is not asked for (an escape path rises)."""
+    per_seg = _segment_worst_gaps(contour, gripper, P)
+    worst0 = float(per_seg.min())
+    if worst0 >= -CERT_PENETRATION:
+        return P, worst0
+    vert = _exact_gaps(contour, gripper, P).min(axis=1)
+    Q = P.copy()
+    for i in np.nonzero(vert < -CERT_PENETRATION)[0]:
+        q = _project_free(contour, gripper, P[i], lift=CERT_LIFT)
+        if q is None:
+            return None, worst0
+        Q[i] = q
+    out = [Q[0]]
+    for i in range(len(Q) - 1):
+        if per_seg[i] >= -CERT_PENETRATION and vert[i] >= -CERT_PENETRATION and vert[i + 1] >= -CERT_PENETRATION:
+            out.append(Q[i + 1])
+            continue
+        piece = _refine_segment(contour, gripper, Q[i], Q[i + 1], CERT_DEPTH, CERT_LIFT)
+        if piece is None:
+            return None, worst0
+        out += piece
+    R = np.array(out)
+    worst = float(_segment_worst_gaps(contour, gripper, R).min())
+    return (R, worst) if worst >= -CERT_PENETRATION else (None, worst)
+
+
+def escape_certificate(report, k: int, sigma_top: float, targets=None) -> dict | None:
+    """Proof that grasp ``k``'s component of the sublevel set {sigma <= U} holds the outside, U the largest
+    opening along a path from the grasp to a freely closed gripper: an upper bound of the grasp's escape,
+    independent of the analysis' claims. The path is assembled from the planner's own motions, but judged only
+    by the exact re-check (:func:`_checked_path`): for each index-1 critical point of the report up to
+    ``sigma_top`` (m), in increasing sigma, the closing descents from its two side starts
+    (``planner.topology.side_starts``) join the two components they reach, until grasp k's holds the outside;
+    the path runs from the grasp's configuration up each joining descent (reversed) through its critical point
+    and down the other side, grasp to grasp, to the descent that closes the gripper without touching (sigma below
+    the descender's ``sigma_out``, far below every grasp). ``targets``: grasp indices instead of the outside (a
+    path to one of them: an upper bound of the opening at which k's component merges with theirs).
+    Configurations are taken modulo the gripper's symmetry (theta + its period is the same set of finger
+    positions). None when no such path passes the re-check."""
+    from planner.descent import OUTSIDE, UNKNOWN, Descender
+    from planner.topology import side_starts
+
+    contour, gripper = report.contour, report.gripper
+    grasps = list(report.grasps)
+    index1 = [c for c in report.critical_points if c.index == 1]
+    aliases = [(m, i) for i, g in enumerate(grasps) for m in getattr(g, "members", ())]
+    desc = Descender(contour, gripper, [g.grasp for g in grasps], others=index1, aliases=aliases)
+    period = float(gripper.symmetry_period)
+    parent: dict = {}
+
+    def root(x):
+        while parent.setdefault(x, x) != x:
+            x = parent[x]
+        return x
+
+    goal = {OUTSIDE} if targets is None else set(int(t) for t in targets)
+
+    def reached() -> bool:
+        return any(root(k) == root(t) for t in goal)
+
+    def grasp_q(i: int) -> np.ndarray:
+        gp = grasps[i].grasp
+        return np.r_[np.asarray(gp.pose, float), float(gp.sigma)][None, :]
+
+    def aligned(piece: np.ndarray, end: np.ndarray) -> np.ndarray:
+        """``piece`` shifted in theta by whole symmetry periods to start nearest ``end``."""
+        piece = piece.copy()
+        piece[:, 2] += round((end[2] - piece[0, 2]) / period) * period
+        return piece
+
+    adj: dict = {}
+    cps = sorted((c for c in index1 if c.sigma <= sigma_top + 1e-12), key=lambda c: c.sigma)
+    # the joins of a continuous family's members (planner.families: at their common opening, no critical point
+    # of their own): tried as the straight segment between the two grasps, used only when it passes the re-check
+    cp_sigmas = np.array([c.sigma for c in cps])
+    joins = [(float(s_m), a, b) for s_m, a, b in getattr(report, "merges", ())
+             if a >= 0 and b >= 0 and s_m <= sigma_top + 1e-12
+             and not (cp_sigmas.size and np.min(np.abs(cp_sigmas - s_m)) < 1e-12)]
+    events = sorted([(c.sigma, 1, c) for c in cps] + [(s_m, 0, (a, b)) for s_m, a, b in joins],
+                    key=lambda e: (e[0], e[1]))
+    for _, kind, cp in events:
+        if reached():
+            break
+        if kind == 0:
+            a, b = (int(v) for v in cp)
+            if root(a) == root(b):
+                continue
+            qa, qb = grasp_q(a), grasp_q(b)
+            seg = np.vstack([qa, aligned(qb, qa[0])])
+            if float(_segment_worst_gaps(contour, gripper, seg).min()) < -CERT_PENETRATION:
+                continue
+            adj.setdefault(a, []).append((b, [seg[1:]]))
+            adj.setdefault(b, []).append((a, [aligned(qa, qb[0])]))
+            parent[root(a)] = root(b)
+            continue
+        sides = side_starts(contour, gripper, cp, list(report.chains))
+        if len(sides) != 2:
+            continue
+        ends = [desc.run(q0, record=True) for q0, _ in sides]
+        a, b = (int(e.label) for e in ends)
+        if UNKNOWN in (a, b) or root(a) == root(b):
+            continue
+        q_cp = np.r_[np.asarray(cp.pose, float), float(cp.sigma)]
+        pa, pb = np.asarray(ends[0].path, float), np.asarray(ends[1].path, float)
+        adj.setdefault(a, []).append((b, [pa[::-1], q_cp[None, :], pb]))
+        adj.setdefault(b, []).append((a, [pb[::-1], q_cp[None, :], pa]))
+        parent[root(a)] = root(b)
+    if not reached():
+        log.info("escape certificate of grasp %d: the descents from %d index-1 points up to %.6f m do not join it "
+                 "to its target", k, len(cps), sigma_top)
+        return None
+    prev, queue = {k: None}, [k]          # breadth-first: the chain of joins from the grasp to the goal
+    while queue and not goal.intersection(prev):
+        u = queue.pop(0)
+        if u == OUTSIDE:
+            continue                    # two closings outside are not joined by any path built here
+        for v, pieces in adj.get(u, ()):
+            if v not in prev:
+                prev[v] = (u, pieces)
+                queue.append(v)
+    hops, v = [], next(t for t in goal if t in prev)
+    last = v
+    while prev[v] is not None:
+        u, pieces = prev[v]
+        hops.append((u, pieces))
+        v = u
+    hops.reverse()
+    if last != OUTSIDE:
+        hops.append((last, []))         # end at the target grasp's own configuration
+
+    path = [grasp_q(k)]
+    for u, pieces in hops:
+        for piece in ([grasp_q(u)] if u != k else []) + pieces:
+            path.append(aligned(piece, path[-1][-1]))   # the copy of the piece nearest the path
+    P = np.vstack(path)
+    keep = np.r_[True, np.any(np.abs(np.diff(P, axis=0)) > 0.0, axis=1)]
+    P = P[keep]
+    R, worst = _checked_path(contour, gripper, P)
+    if R is None:
+        log.info("escape certificate of grasp %d: the path does not pass the re-check (worst gap %.3g m)", k, worst)
+        return None
+    return dict(max_sigma=float(R[:, 3].max()), end_sigma=float(R[-1, 3]), hops=len(hops), vertices=int(len(R)),
+                worst_gap=worst, repaired=R is not P)
+
+
+def merge_partners(report, k: int, sigma: float) -> set | None:
+    """The grasps (or {OUTSIDE}) of the component that grasp k's component merges with at opening ``sigma`` (m),
+    from the report's merge events; None when no merge of k's component happens there."""
+    from planner.descent import OUTSIDE
+
+    parent: dict = {}
+
+    def root(x):
+        while parent.setdefault(x, x) != x:
+            x = parent[x]
+        return x
+
+    for s_m, a, b in getattr(report, "merges", ()):
+        ra, rb = root(a), root(b)
+        if ra == rb:
+            continue
+        if abs(s_m - sigma) < 1e-12 and root(k) in (ra, rb):
+            other = rb if root(k) == ra else ra
+            members = {x for x in [OUTSIDE, *range(len(report.grasps))] if root(x) == other}
+            return {OUTSIDE} if OUTSIDE in members else members
+        parent[ra] = rb
+    return None
+
+
+def certify_death(rec: dict, e, report, depth_factor: float) -> None:
+    """Tighten or overturn the reference's death of a matched cage by an exact escape path
+    (:func:`escape_certificate`) of its grasp at the grasp's escape (a cage that dies into the outside), or by a
+    checked path to a grasp of the component the analysis' matched merge joins it with (one that dies into
+    another bounded component, :func:`merge_partners`): the path's largest opening U is an upper bound of the
+    true death, the reference's death minus its error the lower one. Applied only where
+    it decides something: a cage whose grid error is too large a part of its depth (the death is then known
+    within [reference death - error, min(reference death + error, U)]: its death and one-sided error become
+    that interval's top and width, as the reference's own birth polish does for births), or a ``death-off``
+    whose escape lies below the reference's lower bound (status ``reference-late-death`` when U is below it:
+    the reference's grid missed a passage, typically a finger sliding through a narrow concave notch, which
+    its error model, fingers opening along their normals, does not cover). Writes into ``rec``."""
+    if e.death_sigma is None or rec.get("grasp") is None or e.boundary_death:
+        return
+    targets = None
+    if e.merged_with == "outside":
+        esc = rec.get("escape")
+    elif rec["status"] == "matched" and rec.get("death_diff") is not None:
+        # a death into another bounded component: the merge of the chain the reference's death matched
+        esc = e.death_sigma - rec["death_diff"]
+        targets = merge_partners(report, rec["grasp"], esc)
+        if targets is None:
+            return
+    else:
+        return
+    lo = e.death_sigma - e.death_error
+    late = rec["status"] == "death-off" and esc is not None and esc < lo - ANALYTIC_TOL
+    if esc is None or not (late or rec["status"] == "matched" and not rec["resolved"]):
+        return
+    cert = escape_certificate(report, rec["grasp"], esc, targets)
+    if cert is None:
+        return
+    if targets is not None:
+        cert["targets"] = sorted(int(t) for t in targets)
+    rec["escape_certificate"] = cert
+    U = cert["max_sigma"]
+    if U < esc - ANALYTIC_TOL:
+        rec.update(status="escape-overstated")  # a checked path escapes below the analysis' escape: its error
+        return
+    if late and U < lo - ANALYTIC_TOL:
+        depth = U - e.birth_sigma
+        resolved = bool(depth > 0 and e.birth_error <= depth / depth_factor + 1e-12)
+        rec.update(status="reference-late-death", resolved=resolved, checked=resolved)
+        return
+    hi = min(e.death_sigma + e.death_error, U)
+    if late or hi < lo or abs(esc - hi) > (hi - lo) + ANALYTIC_TOL:
+        return
+    depth = hi - e.birth_sigma
+    rec.update(reference_death_sigma=e.death_sigma, reference_death_tol=e.death_error, death_sigma=hi,
+               death_tol=hi - lo, depth=depth, death_certified=True,
+               error_fraction=(e.birth_error + hi - lo) / depth if depth > 0 else math.inf)
+    rec["resolved"] = bool(depth > 0 and e.birth_error + (hi - lo) <= depth / depth_factor + 1e-12)
+    rec["checked"] = rec["resolved"]
 
 
 def _match_cage(rec: dict, e, report, bf, gripper, grasps, used: set, thr: float, pose_tol, top: float) -> None:
@@ -509,7 +781,33 @@ def crosscheck(path: Path, gname: str, finger_radius: float, grid: str, depth_fa
                                birth=1e3 * max((e.birth_error for e in ev), default=0.0),
                                death=1e3 * max((e.death_error for e in ev), default=0.0),
                                analytic=1e3 * ANALYTIC_TOL)
-    out.update(match_outline(report, bf, gripper, depth_factor, out["bound"]))
+    matched = match_outline(report, bf, gripper, depth_factor, out["bound"])
+    unresolved = [c for c in matched["cages"] if not c["resolved"]]
+    if unresolved and death_max_cells < ESCALATED_MAX_CELLS:
+        # the reference could not resolve every cage: once more on a finer raster (its pixel term is half the
+        # fine grid's error at 16x) with a larger cell budget for the death re-sweeps; its answer replaces the
+        # first one's (recorded in "first_pass")
+        log.info("%s %s: %d unresolved cage(s); the reference again with raster factor %d and %.0e cells",
+                 path.name, gname, len(unresolved), ESCALATED_RASTER, ESCALATED_MAX_CELLS)
+        out["first_pass"] = dict(unresolved=[dict(birth_sigma=c["birth_sigma"], death_sigma=c["death_sigma"],
+                                                  error_fraction=c["error_fraction"]) for c in unresolved],
+                                 t_bruteforce=out["t_bruteforce"])
+        spec = GridSpec.auto(contour, gripper, xy_step=base.xy_step * sc, sigma_step=base.sigma_step * sc,
+                             raster_factor=ESCALATED_RASTER)
+        t0 = time.perf_counter()
+        bf = brute_force_cages(contour, gripper, spec, refine_factor=REFINE_FACTOR, death_factor=death_factor,
+                               death_max_cells=ESCALATED_MAX_CELLS, relative_error=1.0 / depth_factor,
+                               max_factor=MAX_FACTOR)
+        out["t_bruteforce"] = time.perf_counter() - t0
+        out["bruteforce_timings"] = bf.timings_s
+        out["grid_spec"].update(raster_factor=ESCALATED_RASTER, death_max_cells=ESCALATED_MAX_CELLS)
+        ev = bf.events
+        out["tolerance_mm"] = dict(coarse=1e3 * bf.error_at(spec.sigma_top),
+                                   birth=1e3 * max((e.birth_error for e in ev), default=0.0),
+                                   death=1e3 * max((e.death_error for e in ev), default=0.0),
+                                   analytic=1e3 * ANALYTIC_TOL)
+        matched = match_outline(report, bf, gripper, depth_factor, out["bound"])
+    out.update(matched)
     out["status"] = "ok"
     return out
 

@@ -21,7 +21,12 @@ Contract, equilateral and two-finger grippers:
    into a group whose merges it followed (``CageEvent.group_death_sigma``), by the group's escape (or its
    merge with the partner's component). The chain of merges comes from the report's merge events (also the
    merges of two parts of the group that are no grasp's puncture). The tolerance is the reference's own grid
-   error on the grid the estimate comes from (see the script's docstring);
+   error on the grid the estimate comes from (see the script's docstring). Where that error is too large a
+   part of the depth for a cage that escapes, the death's upper end is the largest opening of a checked
+   escape path of the grasp (``escape_certificate``: from the grasp through the analysis' saddles to a freely
+   closed gripper, every finger out of the object at points at most 10 um of finger motion apart), and its
+   error the width of [reference death - error, that opening]; an escape path below the reference's lower
+   bound disproves the reference's death (``reference-late-death``);
 3. the physical bound: no grasp's escape above D / sqrt 3 (equilateral) or D (two-finger), D the grown
    outline's diameter; a grasp without an escape while sigma_max exceeds the bound is a violation unless
    it is marked uncertified (``certified`` False).
@@ -101,12 +106,21 @@ def _check(path: Path, gname: str, bruteforce: bool = True) -> None:
     for c in checked:
         end = c["death_sigma"] if c["death_sigma"] is not None else None
         tol = c["birth_tol"] + c["death_tol"]
-        assert tol <= c["depth"] / DEPTH_FACTOR + 1e-12, info  # the tolerance is a small part of the depth
         if c["status"] == "reference-not-a-birth":   # the reference's birth disproved by a checked closing path
             cert = c["certificate"]
             assert cert["worst_gap"] >= -1e-9 and cert["end_sigma"] < c["birth_sigma"] - c["birth_tol"], info
             assert cert["start_sigma"] <= c["birth_sigma"] + c["birth_tol"] + 1e-12, info
             continue
+        if c["status"] == "reference-late-death":    # the reference's death disproved by a checked escape path
+            cert = c["escape_certificate"]
+            assert cert["worst_gap"] >= -1e-9 and cert["end_sigma"] < c["birth_sigma"], info
+            assert cert["max_sigma"] < c["death_sigma"] - c["death_tol"], info
+            assert c["birth_tol"] <= (cert["max_sigma"] - c["birth_sigma"]) / DEPTH_FACTOR + 1e-12, info
+            continue
+        assert tol <= c["depth"] / DEPTH_FACTOR + 1e-12, info  # the tolerance is a small part of the depth
+        if c.get("death_certified"):  # the death's upper end is a checked escape path's largest opening
+            cert = c["escape_certificate"]
+            assert cert["worst_gap"] >= -1e-9 and c["death_sigma"] <= cert["max_sigma"] + 1e-12, info
         assert c["status"] == "matched", (
             f"brute-force cage born at {c['birth_sigma'] * 1e3:.3f} mm (death {end}) not matched: "
             f"{c['status']}\n{info}")
