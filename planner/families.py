@@ -36,6 +36,7 @@ class FamilyLink:
     label: int
     sigma: float
     q: tuple
+    path: tuple = ()    # with ``record``: the configurations of the walk from the grasp up to q (x, y, theta, sigma)
 
 
 def _sigma_at(gripper, contour, i, j, si, sj):
@@ -109,9 +110,10 @@ def is_flat(gripper, contour, cp: CriticalPoint) -> bool:
 
 
 def walk_family(desc: Descender, cp: CriticalPoint, step: float = 0.05, max_steps: int | None = None,
-                ) -> list[FamilyLink]:
+                record: bool = False) -> list[FamilyLink]:
     """Follow the family of two-finger grasp ``cp`` both ways (see the module docstring). ``step``: contact
-    parameter advance per step (spans). Returns the links found (at most one per direction)."""
+    parameter advance per step (spans). Returns the links found (at most one per direction); with ``record``
+    each holds the walk's configurations (``FamilyLink.path``)."""
     contour, gripper, L = desc.c, desc.g, desc.L
     (i, j), (si0, sj0) = cp.fingers, cp.contacts
     if (i, j) not in gripper.contact_pairs:
@@ -127,6 +129,7 @@ def walk_family(desc: Descender, cp: CriticalPoint, step: float = 0.05, max_step
         s = np.array([si0, sj0], float)
         v = sign * v0
         link = None
+        walked: list = []
         for step_no in range(max_steps):
             cand = s + step * v
             perp = np.array([-v[1], v[0]])
@@ -135,6 +138,8 @@ def walk_family(desc: Descender, cp: CriticalPoint, step: float = 0.05, max_step
             if not valid or sigma > sig_f + eps:
                 break                      # the family rises here: it ends
             q = np.r_[pose, sigma]
+            if record:
+                walked.append(tuple(float(x) for x in q))
             gaps, _ = desc.signed_gaps(q)
             k = gripper.third_index(i, j)
             if k is not None and gaps[k] < -1e-9 * L:
@@ -144,11 +149,11 @@ def walk_family(desc: Descender, cp: CriticalPoint, step: float = 0.05, max_step
             if sigma < sig_f - eps or step_no % 4 == 3:
                 r = desc.run(q, record=False)
                 if r.sigma < sig_f - eps and r.label != UNKNOWN:
-                    link = FamilyLink(int(r.label), sig_f, tuple(q))
+                    link = FamilyLink(int(r.label), sig_f, tuple(q), tuple(walked))
                     break
             m = desc._match(q, tol=1e-3)
             if m != UNKNOWN and abs(desc.grasps[m].sigma - sig_f) < eps and desc.grasps[m] is not cp:
-                link = FamilyLink(int(m), sig_f, tuple(q))
+                link = FamilyLink(int(m), sig_f, tuple(q), tuple(walked))
                 break
             d = nxt - s
             v = d / np.linalg.norm(d) if np.linalg.norm(d) > 0 else v

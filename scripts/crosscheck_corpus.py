@@ -264,6 +264,7 @@ def _project_free(contour, gripper, q: np.ndarray, iters: int = 30, lift: float 
     ``band`` (m) of the curve has a row: those below the target are pushed to twice it, the others keep their
     gap (to first order), so that a finger touching the curve is not pushed in while another is pushed out.
     None when that does not converge."""
+    q_start = q
     q = np.asarray(q, float).copy()
     L = float(contour.size)
     h = 1e-7
@@ -286,7 +287,17 @@ def _project_free(contour, gripper, q: np.ndarray, iters: int = 30, lift: float 
         step = np.linalg.lstsq(J, np.maximum(2 * CERT_TARGET - sd[low], 0.0), rcond=None)[0]
         q[: len(scales)] += step * scales
     F = np.asarray(gripper.fingers(q[:3], q[3]), float).reshape(-1, 2)
-    return q if float(contour.signed_distance(F)[0].min()) >= CERT_TARGET else None
+    if float(contour.signed_distance(F)[0].min()) >= CERT_TARGET:
+        return q
+    if lift > 0 and iters > 0:
+        # Gauss-Newton can cycle where a finger sits at the apex of a sharp concave spot (its closest point jumps
+        # between the two sides): open the gripper a little first, then project from there
+        q0 = np.asarray(q_start, float)
+        for rise in (1e-8, 1e-7, 1e-6, 1e-5):
+            p = _project_free(contour, gripper, q0 + np.array([0.0, 0.0, 0.0, rise]), iters, lift=0.0)
+            if p is not None:
+                return p
+    return None
 
 
 def _refine_segment(contour, gripper, a: np.ndarray, b: np.ndarray, depth: int, lift: float = 0.0) -> list | None:
@@ -453,6 +464,7 @@ def escape_certificate(report, k: int, sigma_top: float, targets=None) -> dict |
     Configurations are taken modulo the gripper's symmetry (theta + its period is the same set of finger
     positions). None when no such path passes the re-check."""
     from planner.descent import OUTSIDE, UNKNOWN, Descender
+    from planner.families import walk_family
     from planner.topology import side_starts
 
     contour, gripper = report.contour, report.gripper
@@ -486,26 +498,71 @@ def escape_certificate(report, k: int, sigma_top: float, targets=None) -> dict |
     adj: dict = {}
     cps = sorted((c for c in index1 if c.sigma <= sigma_top + 1e-12), key=lambda c: c.sigma)
     # the joins of a continuous family's members (planner.families: at their common opening, no critical point
-    # of their own): tried as the straight segment between the two grasps, used only when it passes the re-check
-    cp_sigmas = np.array([c.sigma for c in cps])
-    joins = [(float(s_m), a, b) for s_m, a, b in getattr(report, "merges", ())
-             if a >= 0 and b >= 0 and s_m <= sigma_top + 1e-12
-             and not (cp_sigmas.size and np.min(np.abs(cp_sigmas - s_m)) < 1e-12)]
-    events = sorted([(c.sigma, 1, c) for c in cps] + [(s_m, 0, (a, b)) for s_m, a, b in joins],
-                    key=lambda e: (e[0], e[1]))
+    # of their own): the straight segment between the two grasps, or the walk along the family to where it
+    # leaves it, used only when the path passes the re-check
+    # a probe join (planner.topology.probe_joins: grasp a's configuration, a straight rise to the probe point,
+    # a closing descent from there to b) is recorded as a "probe" puncture or escape of the probed grasp
+    probes = {}
+    for g in grasps:
+        for c in (g.puncture, g.escape):
+            if c is not None and c.kind == "probe":
+                probes[float(c.sigma)] = c
+    joins = []
+    for s_m, a, b in getattr(report, "merges", ()):
+        if s_m > sigma_top + 1e-12 or a < 0:
+            continue
+        if float(s_m) in probes:
+            joins.append((float(s_m), 2, (a, b, probes[float(s_m)])))
+        else:
+            joins.append((float(s_m), 1, (a, b)))
+    # (a merge at a critical point's opening is tried after it: usually that point's descents made it already)
+    events = sorted([(c.sigma, 0, c) for c in cps] + joins, key=lambda e: (e[0], e[1]))
     for _, kind, cp in events:
         if reached():
             break
-        if kind == 0:
+        if kind == 2:
+            a, b, pc = cp
+            if root(a) == root(b):
+                continue
+            q = np.r_[np.asarray(pc.pose, float), float(pc.sigma)]
+            end = desc.run(q, record=True)
+            if int(end.label) != int(b):
+                continue
+            pb = np.asarray(end.path, float)
+            adj.setdefault(a, []).append((b, [q[None, :], pb]))
+            adj.setdefault(b, []).append((a, [pb[::-1], q[None, :], grasp_q(a)]))
+            parent[root(a)] = root(b)
+            continue
+        if kind == 1:
             a, b = (int(v) for v in cp)
             if root(a) == root(b):
                 continue
-            qa, qb = grasp_q(a), grasp_q(b)
-            seg = np.vstack([qa, aligned(qb, qa[0])])
-            if float(_segment_worst_gaps(contour, gripper, seg).min()) < -CERT_PENETRATION:
+            pieces = None
+            if b >= 0:
+                qa, qb = grasp_q(a), grasp_q(b)
+                seg = np.vstack([qa, aligned(qb, qa[0])])
+                if float(_segment_worst_gaps(contour, gripper, seg).min()) >= -CERT_PENETRATION:
+                    pieces = [seg[1:]]
+            if pieces is None:
+                # a walk along a's family at its opening (planner.families.walk_family), then the closing descent
+                # from where it leaves the family; the path is judged by the re-check only
+                for link in walk_family(desc, grasps[a].grasp, record=True):
+                    if int(link.label) != b:
+                        continue
+                    walk = np.array(link.path, float).reshape(-1, 4)
+                    q = np.asarray(link.q, float)
+                    end = desc.run(q, record=True) if b == OUTSIDE or \
+                        abs(float(q[3]) - float(grasps[b].grasp.sigma)) > 1e-9 else None
+                    tail = [np.asarray(end.path, float)] if end is not None and int(end.label) == b else []
+                    if end is not None and not tail:
+                        continue
+                    pieces = [walk, q[None, :], *tail]
+                    break
+            if pieces is None:
                 continue
-            adj.setdefault(a, []).append((b, [seg[1:]]))
-            adj.setdefault(b, []).append((a, [aligned(qa, qb[0])]))
+            back = [p[::-1] for p in reversed(pieces)] + [grasp_q(a)]
+            adj.setdefault(a, []).append((b, pieces))
+            adj.setdefault(b, []).append((a, back))
             parent[root(a)] = root(b)
             continue
         sides = side_starts(contour, gripper, cp, list(report.chains))

@@ -239,3 +239,56 @@ def test_merge_chain_has_every_merge_of_the_grasps_component():
     assert chain[0] == (0.030695, "puncture") and chain[-1] == (0.036078, "escape")
     assert (0.035324, "group-merge") in chain
     assert (0.035324, "group-merge") not in cc.merge_chain(NS(grasps=grasps, merges=[]), grasps[0], 0.1)
+
+
+@pytest.mark.parametrize("shape,gname", [("peanut", "two-finger"), ("pear", "equilateral"), ("star", "two-finger"),
+                                         ("ellipse", "equilateral"), ("rounded-l", "equilateral"), ("square", "equilateral")])
+def test_every_escape_has_a_checked_escape_path(shape, gname):
+    """The escape certificate (an exact, densely re-checked path from the grasp to a freely closed gripper) exists
+    for every cage of the textbook shapes (escape above sigma_0) and its largest opening is the analysis' escape:
+    the analysis' escapes are physically realisable and the certificate is as tight as the analysis."""
+    from planner import analyze, shapes
+    cc = _script()
+    rep = analyze(shapes.by_name(shape), cc.load_gripper_named(gname))
+    done = 0
+    for k, g in enumerate(rep.grasps):
+        if g.escape_sigma is None or g.escape_sigma - g.sigma0 <= 1e-6:
+            continue    # no cage (a flat family sliding off its side at its own opening: nothing to prove)
+        cert = cc.escape_certificate(rep, k, g.escape_sigma)
+        assert cert is not None, f"grasp {k} (sigma_0 {g.sigma0:.6f}): no checked escape path"
+        assert cert["worst_gap"] >= -1e-9
+        assert abs(cert["max_sigma"] - g.escape_sigma) < 1e-6, (k, cert, g.escape_sigma)
+        assert cert["end_sigma"] < min(h.sigma0 for h in rep.grasps)
+        done += 1
+    assert done >= 1
+
+
+def test_no_escape_path_below_the_true_escape():
+    """Soundness: the peanut's waist grasp (two-finger) escapes only at its saddle; with the critical points below
+    that opening alone there is no checked escape path, and a path to the outside is never lower than the escape."""
+    from planner import analyze, shapes
+    cc = _script()
+    rep = analyze(shapes.peanut(), cc.load_gripper_named("two-finger"))
+    for k, g in enumerate(rep.grasps):
+        if g.escape_sigma is None or g.escape_sigma - g.sigma0 < 1e-3:
+            continue
+        assert cc.escape_certificate(rep, k, g.escape_sigma - 1e-4) is None
+        cert = cc.escape_certificate(rep, k, g.escape_sigma + 1e-2)
+        assert cert is not None and cert["max_sigma"] >= g.escape_sigma - 1e-9
+
+
+def test_a_path_through_the_object_fails_the_dense_recheck():
+    """The dense re-check sees a finger passing through the object between two free configurations (a straight
+    slide of the closed two-finger gripper across the peanut), and the repair does not accept it as it is."""
+    from planner import shapes
+    cc = _script()
+    c = shapes.peanut()
+    g = cc.load_gripper_named("two-finger")
+    a = np.array([-0.12, 0.0, 0.0, 0.01])
+    b = np.array([0.12, 0.0, 0.0, 0.01])
+    assert cc._exact_gaps(c, g, np.array([a, b])).min() > 0
+    assert cc._segment_worst_gaps(c, g, np.array([a, b]))[0] < -0.01
+    R, _ = cc._checked_path(c, g, np.array([a, b]))
+    if R is not None:   # a repaired path goes around the object: every point of it is free
+        assert cc._segment_worst_gaps(c, g, R).min() >= -1e-9
+        assert np.abs(R[:, 1]).max() > 0.02
