@@ -311,6 +311,7 @@ def _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, c
     # minima) so that the loop below takes them instead of solving those spans again. The candidates a tighter
     # bound leaves out lie farther than it plus the window: they are never feet.
     ub2, j = _nearest_start(px, py, A, spans)
+    start2 = ub2
     j0 = j - 1 if j > 0 else n - 1
     for w in range(2):
         i = j0 if w == 0 else j
@@ -347,6 +348,13 @@ def _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, c
             nc += 1
             if dv < best2:
                 best2 = dv
+    if start2 < best2:
+        # the nearest span start is closer than every stationary point found: the closest point is that knot (a
+        # point exactly on it, whose roots at u = 0 of span j and u = 1 of span j - 1 the cubic solver can miss)
+        cand_s[nc] = float(j)
+        cand_d2[nc] = start2
+        nc += 1
+        best2 = start2
     if nc == 0:
         return 0
     best = math.sqrt(best2)

@@ -240,6 +240,9 @@ CERT_PENETRATION = 1e-9
 CERT_TARGET = 1e-9
 #: halvings a repaired segment may take (its chord's penetration shrinks 4x with each)
 CERT_DEPTH = 12
+#: m: the exact gap a repaired escape-path configuration is pushed to (the fingers' chords between repaired points
+#: bend by up to about this much where a finger rounds a sharp concave spot)
+CERT_ESCAPE_TARGET = 1e-7
 #: m: the largest finger motion between two re-checked points of an escape certificate's path
 CERT_STEP = 1e-5
 #: weight of sigma against the pose when an escape path's configuration is repaired (see :func:`_project_free`)
@@ -265,6 +268,7 @@ def _project_free(contour, gripper, q: np.ndarray, iters: int = 30, lift: float 
     gap (to first order), so that a finger touching the curve is not pushed in while another is pushed out.
     None when that does not converge."""
     q_start = q
+    target = CERT_TARGET if lift <= 0 else CERT_ESCAPE_TARGET
     q = np.asarray(q, float).copy()
     L = float(contour.size)
     h = 1e-7
@@ -272,7 +276,7 @@ def _project_free(contour, gripper, q: np.ndarray, iters: int = 30, lift: float 
     for _ in range(iters):
         F = np.asarray(gripper.fingers(q[:3], q[3]), float).reshape(-1, 2)
         sd, s = contour.signed_distance(F)
-        if not (sd < CERT_TARGET).any():
+        if not (sd < target).any():
             return q
         low = sd < band
         n = np.asarray(contour.normal(np.asarray(s)[low]), float).reshape(-1, 2)
@@ -284,10 +288,10 @@ def _project_free(contour, gripper, q: np.ndarray, iters: int = 30, lift: float 
             dF = (np.asarray(gripper.fingers(q[:3] + e[:3], q[3] + e[3]), float).reshape(-1, 2)
                   - np.asarray(gripper.fingers(q[:3] - e[:3], q[3] - e[3]), float).reshape(-1, 2)) / (2 * h)
             J[:, j] = np.einsum("kc,kc->k", n, dF[low])
-        step = np.linalg.lstsq(J, np.maximum(2 * CERT_TARGET - sd[low], 0.0), rcond=None)[0]
+        step = np.linalg.lstsq(J, np.maximum(2 * target - sd[low], 0.0), rcond=None)[0]
         q[: len(scales)] += step * scales
     F = np.asarray(gripper.fingers(q[:3], q[3]), float).reshape(-1, 2)
-    if float(contour.signed_distance(F)[0].min()) >= CERT_TARGET:
+    if float(contour.signed_distance(F)[0].min()) >= target:
         return q
     if lift > 0 and iters > 0:
         # Gauss-Newton can cycle where a finger sits at the apex of a sharp concave spot (its closest point jumps
@@ -464,7 +468,7 @@ def escape_certificate(report, k: int, sigma_top: float, targets=None) -> dict |
     Configurations are taken modulo the gripper's symmetry (theta + its period is the same set of finger
     positions). None when no such path passes the re-check."""
     from planner.descent import OUTSIDE, UNKNOWN, Descender
-    from planner.families import walk_family
+    from planner.families import is_flat, walk_family
     from planner.topology import side_starts
 
     contour, gripper = report.contour, report.gripper
@@ -502,17 +506,31 @@ def escape_certificate(report, k: int, sigma_top: float, targets=None) -> dict |
     # leaves it, used only when the path passes the re-check
     # a probe join (planner.topology.probe_joins: grasp a's configuration, a straight rise to the probe point,
     # a closing descent from there to b) is recorded as a "probe" puncture or escape of the probed grasp
-    probes = {}
+    probes: dict = {}   # opening -> the probe points recorded there (on any grasp the union punctured)
     for g in grasps:
         for c in (g.puncture, g.escape):
-            if c is not None and c.kind == "probe":
-                probes[float(c.sigma)] = c
+            if c is not None and c.kind == "probe" and all(c is not o for o in probes.get(float(c.sigma), ())):
+                probes.setdefault(float(c.sigma), []).append(c)
+
+    def probe_of(s_m: float, a: int):
+        """The probe point of grasp a's probe join at s_m: the one nearest a's configuration (it lies within
+        about 4e-3 L of it, see planner.topology.probe_joins)."""
+        qa = np.asarray(grasps[a].grasp.pose, float)
+        best, dist = None, np.inf
+        for c in probes.get(s_m, ()):
+            d = np.asarray(c.pose, float) - qa
+            d[2] = (d[2] + 0.5 * period) % period - 0.5 * period
+            n = float(np.hypot(d[0], d[1]) + contour.size * abs(d[2]))
+            if n < dist:
+                best, dist = c, n
+        return best if dist < 0.05 * contour.size else None
     joins = []
     for s_m, a, b in getattr(report, "merges", ()):
         if s_m > sigma_top + 1e-12 or a < 0:
             continue
-        if float(s_m) in probes:
-            joins.append((float(s_m), 2, (a, b, probes[float(s_m)])))
+        pc = probe_of(float(s_m), a)
+        if pc is not None:
+            joins.append((float(s_m), 2, (a, b, pc)))
         else:
             joins.append((float(s_m), 1, (a, b)))
     # (a merge at a critical point's opening is tried after it: usually that point's descents made it already)
@@ -546,7 +564,8 @@ def escape_certificate(report, k: int, sigma_top: float, targets=None) -> dict |
             if pieces is None:
                 # a walk along a's family at its opening (planner.families.walk_family), then the closing descent
                 # from where it leaves the family; the path is judged by the re-check only
-                for link in walk_family(desc, grasps[a].grasp, record=True):
+                flat = is_flat(gripper, contour, grasps[a].grasp)
+                for link in (walk_family(desc, grasps[a].grasp, record=True) if flat else ()):
                     if int(link.label) != b:
                         continue
                     walk = np.array(link.path, float).reshape(-1, 4)

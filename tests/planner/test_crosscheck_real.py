@@ -46,6 +46,7 @@ FINGER_RADIUS = 0.005
 GRIPPERS = ("equilateral", "two-finger")
 DEFAULT_COUNT = 2
 DEPTH_FACTOR = 4.0
+ESCAPE_TOL = 1e-5   # m: a checked escape path's largest opening vs the escape (its repair opens by up to ~1 um)
 
 
 def _script():
@@ -261,6 +262,33 @@ def test_every_escape_has_a_checked_escape_path(shape, gname):
         assert cert["end_sigma"] < min(h.sigma0 for h in rep.grasps)
         done += 1
     assert done >= 1
+
+
+def _check_escape_paths(path: Path, gname: str) -> None:
+    from planner import analyze
+    cc = _script()
+    rep = analyze(cc.grown_contour(path, FINGER_RADIUS), cc.load_gripper_named(gname))
+    missing = []
+    for k, g in enumerate(rep.grasps):
+        if g.escape_sigma is None or not g.certified or g.escape_sigma - g.sigma0 <= 1e-6:
+            continue
+        cert = cc.escape_certificate(rep, k, g.escape_sigma)
+        if cert is None or cert["worst_gap"] < -1e-9 or abs(cert["max_sigma"] - g.escape_sigma) > ESCAPE_TOL:
+            missing.append((k, g.sigma0, g.escape_sigma, cert))
+    assert not missing, f"cages without a checked escape path at their escape: {missing}"
+
+
+@pytest.mark.parametrize("path,gname", _params(_default_outlines()))
+def test_escape_paths(path, gname):
+    """Every certified cage of the outline (escape above sigma_0) has a checked escape path whose largest opening
+    is its escape (within ESCAPE_TOL): the analysis' escapes are physically realisable."""
+    _check_escape_paths(path, gname)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path,gname", _params(_outlines()))
+def test_escape_paths_all(path, gname):
+    _check_escape_paths(path, gname)
 
 
 def test_no_escape_path_below_the_true_escape():

@@ -45,6 +45,29 @@ def test_feet_with_the_grid_are_those_of_a_full_scan(name):
             assert np.array_equal(x, y)
 
 
+def test_a_point_on_a_knot_has_its_foot_there():
+    """The closest point of p = r(j) + delta n(j) (j a span start, n the outward normal, delta 0 or 1 nm) is the knot
+    itself at distance delta: the stationary roots at u = 0 and u = 1 of the two spans there may be missed by the cubic
+    solver, and the knot must then still be found (a finger sitting exactly on a fitted outline's knot had no
+    foot, its distance bound was taken from a foot 0.9 mm away and a descent stepped 0.22 mm into the object)."""
+    from pathlib import Path
+
+    from planner.io import load_contour
+    data = Path(__file__).parent / "data"
+    contours = [shapes.pear(), shapes.star(), shapes.rounded_l(), load_contour(data / "text_glyph_perceived.contour.json")]
+    for c in contours:
+        a, b, cc = (np.ascontiguousarray(x, float) for x in c.coefficients)
+        bz = c.bezier
+        spans = span_index(a, np.ascontiguousarray(np.c_[bz.min(axis=1), bz.max(axis=1)]))
+        knots = np.arange(c.n, dtype=float)
+        P0, N = c.eval(knots), c.normal(knots)
+        for delta in (0.0, 1e-9):
+            for j, p in enumerate(P0 + delta * N):
+                m, fs, fd, _, _ = _feet(p[0], p[1], a, b, cc, spans, 0.0)
+                assert m >= 1, (j, delta)
+                assert abs(fd[0] - delta) < 1e-9 * c.size, (j, delta, fs[0], fd[0])
+
+
 def _rows_at(q, args, window, far=-1.0, ref=None):
     """The kernel's rows at q (G, d, owner, foot_s, trig, gaps) with the window (m), ``far`` and ``ref`` as given."""
     A, B, C, spans, corners, table = args
