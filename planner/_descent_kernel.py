@@ -21,6 +21,10 @@ The descent is documented in :mod:`planner.descent`; this module only holds the 
 # call each other (descend_kernel -> constraints -> feet -> _cubic_roots01 ...), and numba's on-disk cache
 # (cache=True) checks only the source file of the function it compiled, so a callee moved to another file
 # could change without invalidating its callers' cached machine code.
+# error_model="numpy" on every kernel: numba's default ("python") tests every float division for a zero divisor to
+# raise ZeroDivisionError, which costs about 4 % of a descent; no division here has a zero divisor on a valid contour
+# (the corpus' 6057 descents per gripper give the same outputs, bit for bit), and one would now give inf / nan
+# instead of raising.
 from __future__ import annotations
 
 import math
@@ -38,7 +42,7 @@ CODE_INFEASIBLE = -6   # the start configuration is not in free space
 MAX_FEET = 3           # constraint rows kept per finger
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cubic_roots01(a3, a2, a1, a0):
     """Real roots of a3 u^3 + a2 u^2 + a1 u + a0 in [0, 1] (monotone pieces + safeguarded Newton).
     Returns (how many, the roots in increasing order; unused ones -1). Scalars only: no array to count
@@ -98,7 +102,7 @@ def _cubic_roots01(a3, a2, a1, a0):
     return nr, r0, r1, r2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _root_on(a3, a2, a1, a0, lo, hi, last):
     """The root of the cubic on the monotone piece [lo, hi] of [0, 1] (a root at hi only on the last piece, the
     next piece's lo else), or -1 when it has none."""
@@ -131,7 +135,7 @@ def _root_on(a3, a2, a1, a0, lo, hi, last):
     return u
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _box_dist2(px, py, x0, y0, x1, y1):
     """Squared distance (m^2) of p to the box [x0, x1] x [y0, y1]."""
     dx = 0.0
@@ -147,7 +151,7 @@ def _box_dist2(px, py, x0, y0, x1, y1):
     return dx * dx + dy * dy
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cell(x, x0, cs, nc):
     """Grid cell of coordinate x (cells of side cs from x0), clamped to [0, nc - 1]."""
     c = math.floor((x - x0) / cs)
@@ -158,7 +162,7 @@ def _cell(x, x0, cs, nc):
     return int(c)
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline='always', error_model="numpy")
 def _nearest_start(px, py, A, spans):
     """min_i |A_i - p|^2 (m^2) over the span start points, the same float as a scan of all of them (the min
     of the same squared distances): rings of grid cells around p's cell until every point not yet seen lies
@@ -209,7 +213,7 @@ def _nearest_start(px, py, A, spans):
         r += 1
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline='always', error_model="numpy")
 def _spans_near(px, py, lim, spans, ids):
     """Writes into ``ids`` (ascending, each once) a superset of the spans whose box lies within ``lim`` (m)
     of p in each coordinate: the spans listed in the grid cells that the square of half-side lim around p
@@ -248,7 +252,7 @@ def _spans_near(px, py, lim, spans, ids):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def feet(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r):
     """Local closest points ("feet") of point p on the curve: every local minimum of |p - r(s)| whose
     distance is within ``window`` (m) of the global minimum. Fills ``feet_s`` (parameters), ``feet_d``
@@ -260,7 +264,7 @@ def feet(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r):
                       np.empty(n, np.int64), np.empty((2, 7)))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _span_minima(px, py, i, ax0, ay0, bx, by, cx, cy):
     """The local minima of |p - r_i(u)|^2 on span i, r_i(u) = a + b u + c u^2 (roots of the cubic (r - p) . r'):
     (count, then (s = i + u, squared distance m^2) of each of up to 3; unused ones 0). Scalars only."""
@@ -296,7 +300,7 @@ def _span_minima(px, py, i, ax0, ay0, bx, by, cx, cy):
     return cnt, s0, d0, s1, d1, s2, d2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, cand_s, cand_d2, ids, pre):
     """:func:`feet` with its scratch arrays given (cand_s and cand_d2 (3 n,), ids (n,) int64, pre (2, 7)), so
     that a caller querying several points allocates them once."""
@@ -407,7 +411,7 @@ def _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, c
     return m
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline='always', error_model="numpy")
 def fingers_at(q, table, sig0, dsig, F, Fs):
     """Object-frame finger positions F (k, 2) at q and their derivative by sigma Fs (k, 2)."""
     m = table.shape[0]
@@ -432,7 +436,7 @@ def fingers_at(q, table, sig0, dsig, F, Fs):
         Fs[f, 1] = s * sx + c * sy
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _solve_small(Mt, rhs, k, out, a, b):
     """Solve the k x k system Mt x = rhs (Gaussian elimination with partial pivoting); False if singular.
     ``a`` (>= k x k) and ``b`` (>= k) are scratch: the copies of Mt and rhs eliminated in place."""
@@ -470,7 +474,7 @@ def _solve_small(Mt, rhs, k, out, a, b):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def qp_step(G, d, m, lin, Minv, tau, dq, mu):
     """min_dq  lin . dq + (1 / 2 tau) dq^T M dq  subject to  G[r] . dq >= -d[r] (r < m), by enumerating
     active sets of at most 4 rows (exact for this small convex QP). Writes dq and the multipliers mu
@@ -478,13 +482,13 @@ def qp_step(G, d, m, lin, Minv, tau, dq, mu):
     return _qp(G, d, m, lin, Minv, tau, dq, mu, _qp_scratch())
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _qp_scratch():
     """Scratch arrays of :func:`_qp`: (sel (4,) int64, Mt (4, 4), rhs (4,), x (4,), wa (4, 4), wb (4,))."""
     return np.empty(4, np.int64), np.empty((4, 4)), np.empty(4), np.empty(4), np.empty((4, 4)), np.empty(4)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _qp(G, d, m, lin, Minv, tau, dq, mu, scratch):
     """:func:`qp_step` with its scratch arrays given (:func:`_qp_scratch`), allocated once by a caller that
     solves many."""
@@ -557,7 +561,7 @@ def _qp(G, d, m, lin, Minv, tau, dq, mu, scratch):
     return best_found
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
                  gaps, gap_s, F, Fs):
     """Linearised non-penetration rows at q (see :func:`_constraints`); returns the number of rows."""
@@ -566,7 +570,7 @@ def constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_to
                         gaps, gap_s, F, Fs, _feet_scratch(A.shape[0]), np.empty(G.shape[0]), np.empty((k, 3)), -1.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_tol, G, d, owner, foot_s,
                  gaps, gap_s, F, Fs, scratch, trig, ref, far):
     """Linearised non-penetration rows at q: for each finger, its local feet facing it within
@@ -659,7 +663,7 @@ def _constraints(q, A, B, C, spans, corners, table, sig0, dsig, window, active_t
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _shrink_rows(G, d, owner, foot_s, trig, m, window):
     """The rows (first m, in place) that :func:`_constraints` gives at the same q for a smaller ``window`` (m):
     per finger (its rows are contiguous, in its feet's order) those before the first whose ``trig`` exceeds the
@@ -686,7 +690,7 @@ def _shrink_rows(G, d, owner, foot_s, trig, m, window):
     return mm
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline='always', error_model="numpy")
 def _concave_curvature(s, A, B, C):
     """-curvature at s where the curve is concave (turns inwards, CCW), else 0 (1/m)."""
     n = A.shape[0]
@@ -703,7 +707,7 @@ def _concave_curvature(s, A, B, C):
     return -cr / (tn * tn * tn)
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline='always', error_model="numpy")
 def _row(G, m, nx, ny, relx, rely, fsx, fsy):
     """Gradient of n . f(q) by q = (x, y, theta, sigma): d f / dq = [I | perp(rel) | d f / d sigma]."""
     G[m, 0] = nx
@@ -712,7 +716,7 @@ def _row(G, m, nx, ny, relx, rely, fsx, fsy):
     G[m, 3] = nx * fsx + ny * fsy
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _feet_scratch(n):
     """Scratch arrays of :func:`_feet_into` for a curve of n spans: (feet_s, feet_d, feet_n, feet_r, cand_s,
     cand_d2, ids, pre), allocated once per kernel call."""
@@ -720,7 +724,7 @@ def _feet_scratch(n):
             np.empty(3 * n), np.empty(3 * n), np.empty(n, np.int64), np.empty((2, 7)))
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline='always', error_model="numpy")
 def _wedge_distances(px, py, corners, ci):
     """Signed distances (m) of point p to the two tangent lines of sharp concave spot ``ci`` (rows of
     ``corners``: see :func:`constraints`), positive on the free side."""
@@ -729,7 +733,7 @@ def _wedge_distances(px, py, corners, ci):
     return d1, d2
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline='always', error_model="numpy")
 def _corner_of(s, corners, n):
     """Index of the sharp concave spot whose parameter interval holds s (periodic in [0, n)), or -1."""
     for ci in range(corners.shape[0]):
@@ -743,7 +747,7 @@ def _corner_of(s, corners, n):
     return -1
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline='always', error_model="numpy")
 def _finger_move(F, Fs, q, dq, f):
     """Length (m) of finger f's first-order displacement for the configuration step dq at q (F, Fs: finger
     positions and their sigma derivatives at q)."""
@@ -754,7 +758,7 @@ def _finger_move(F, Fs, q, dq, f):
     return math.sqrt(vx * vx + vy * vy)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _workspace(k):
     """Arrays constraints fills for k fingers: rows G, d, owner, foot_s; per finger gaps, gap_s, F, Fs."""
     nrow = k * (MAX_FEET + 1) + 1
@@ -762,7 +766,7 @@ def _workspace(k):
             np.zeros((k, 2)), np.zeros((k, 2)))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, period, sigma_out,
                    max_steps, record):
     """Monotone closing descent of sigma in free space from q0 (see planner.descent).
@@ -1012,7 +1016,7 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
     return code, q, steps, path[:npath], npath, mu_f, gaps, gap_s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def min_gap_along(qa, dq, m, A, B, C, spans, corners, table, sig0, dsig, floor):
     """Smallest true finger gap (m) at the m - 1 interior points qa + t dq, t = 1/m .. (m-1)/m, of a straight
     path in configuration space (the endpoints are not checked); as soon as a gap below ``floor`` (m) is
@@ -1050,7 +1054,7 @@ def min_gap_along(qa, dq, m, A, B, C, spans, corners, table, sig0, dsig, floor):
     return worst
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def point_gaps(P, A, B, C, spans, corners, out):
     """True signed distance (m, positive outside) of each point P[i] (m, 2) to the curve, as
     :func:`constraints` computes a finger's gap (a sharp concave spot's wedge included); -inf where no
