@@ -22,7 +22,7 @@ The descent is documented in :mod:`planner.descent`; this module only holds the 
 # (cache=True) checks only the source file of the function it compiled, so a callee moved to another file
 # could change without invalidating its callers' cached machine code.
 # error_model="numpy" on every kernel: numba's default ("python") tests every float division for a zero divisor to
-# raise ZeroDivisionError, which costs about 4 % of a descent; no division here has a zero divisor on a valid contour
+# raise ZeroDivisionError, which costs about 4 % of a descent; no division of the corpus' descents has a zero divisor
 # (the corpus' 6057 descents per gripper give the same outputs, bit for bit), and one would now give inf / nan
 # instead of raising.
 from __future__ import annotations
