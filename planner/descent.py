@@ -223,6 +223,7 @@ class Descender:
         """Replace the known grasps (e.g. after a descent found a new one). ``others``: the other critical
         points (index-1 candidates): each grasp's arrival neighbourhood stays well clear of them."""
         self.grasps = list(grasps)
+        self._grasp_end: dict = {}       # per grasp index, what run reports for a descent arriving there
         rows = [self._canon_row(gp) for gp in self.grasps]
         self._gq = np.array(rows, float).reshape(-1, 4)
         every = np.array([self._canon_row(cp) for cp in [*self.grasps, *others]], float).reshape(-1, 4)
@@ -290,12 +291,17 @@ class Descender:
                     label = self._alias(q)
         if status == "grasp":
             # arrived in the grasp's small neighbourhood, where closing converges to it: report the grasp (canonical
-            # pose and relabelling once for its contacts and multipliers: Gripper.canonical_pose's)
-            gp = self.grasps[label]
-            pose, mapping = self.g.canonical_relabel(gp.pose)
-            contacts = {mapping[f]: v for f, v in zip(gp.fingers, gp.contacts)}
-            mults = {mapping[f]: v for f, v in zip(gp.fingers, gp.multipliers)}
-            sigma_end = float(gp.sigma)
+            # pose and relabelling once for its contacts and multipliers: Gripper.canonical_pose's), worked out once
+            # per grasp (set_grasps forgets them)
+            end = self._grasp_end.get(label)
+            if end is None:
+                gp = self.grasps[label]
+                pose, mapping = self.g.canonical_relabel(gp.pose)
+                end = (tuple(float(x) for x in pose), {mapping[f]: v for f, v in zip(gp.fingers, gp.contacts)},
+                       {mapping[f]: v for f, v in zip(gp.fingers, gp.multipliers)}, float(gp.sigma))
+                self._grasp_end[label] = end
+            pose, contacts, mults, sigma_end = end
+            contacts, mults = dict(contacts), dict(mults)    # each result its own dicts, as before
         else:
             touching = {f: float(gap_s[f]) for f in range(len(gaps)) if abs(gaps[f]) < 1e-6 * self.L}
             pose, mapping = self.g.canonical_relabel(q[:3])

@@ -42,6 +42,19 @@ __all__ = ["DescentResult", "descend", "assign_punctures", "OUTSIDE", "UNKNOWN",
 
 
 
+# side_starts' halvings of the step along a saddle's negative eigenvector and its two sides (row 0: +e, row 1: -e)
+_HALVINGS = 0.5 ** np.arange(30)
+_SIDES = np.array([[1.0], [-1.0]])
+
+
+def _config(pose, sigma) -> np.ndarray:
+    """The configuration (x, y, theta, sigma) of a pose (3,) and an opening (the floats of np.r_[pose, sigma])."""
+    q = np.empty(4)
+    q[:3] = pose
+    q[3] = sigma
+    return q
+
+
 def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: list[ContactChain] | None,
                 drop: float | None = None, L: float | None = None) -> list[tuple[np.ndarray, dict]]:
     """The two starting configurations just below an index-1 critical point (q, contacts): for a two-finger
@@ -58,8 +71,8 @@ def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: l
         # a (near-)degenerate saddle has lam ~ 0: cap the step along the curve at 0.05 span, and halve it
         # until the start lies below the saddle (a side that cannot get below it is left out)
         delta0 = min(np.sqrt(2 * eps / max(abs(lam), 1e-300)), 0.05)
-        deltas = delta0 * 0.5 ** np.arange(30)      # every halving at once; the first that works is used
-        steps = np.array([[1.0], [-1.0]]) * deltas  # both sides at once (row 0: +e, row 1: -e), elementwise
+        deltas = delta0 * _HALVINGS                 # every halving at once; the first that works is used
+        steps = _SIDES * deltas                     # both sides at once (row 0: +e, row 1: -e), elementwise
         si = (cp.contacts[0] + steps * e[0]) % contour.n
         sj = (cp.contacts[1] + steps * e[1]) % contour.n
         P = contour.eval(np.stack([si, sj]))        # both fingers' points at once (elementwise)
@@ -68,7 +81,7 @@ def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: l
         for side in range(2):
             if ok[side].any():
                 t = int(np.argmax(ok[side]))
-                starts.append((np.r_[pose[side, t], sigma[side, t]], {i: float(si[side, t]), j: float(sj[side, t])}))
+                starts.append((_config(pose[side, t], sigma[side, t]), {i: float(si[side, t]), j: float(sj[side, t])}))
         return starts
     # three-finger maximum: walk along its chain to both sides
     ch = chains[cp.chain]
@@ -99,7 +112,7 @@ def side_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: l
             k = int(idx[t])
         else:
             k = int(idx[int(np.argmin(seq[:t]))])    # first point of the lowest sigma before t (t >= 1 here)
-        q = np.r_[ch.poses[k], ch.sigma[k]]
+        q = _config(ch.poses[k], ch.sigma[k])
         starts.append((q, {0: float(ch.s[k, 0]), 1: float(ch.s[k, 1]), 2: float(ch.s[k, 2])}))
     return starts
 
@@ -261,7 +274,7 @@ def probe_joins(desc: Descender, known: list[CriticalPoint], which: list[int], L
             for scale in (0.5, 1.0, 2.0, 4.0):
                 r = scale * dl * L
                 for v in u:
-                    q = qk + np.r_[r * v[0], r * v[1], r * v[2] / L, dl * L]
+                    q = qk + np.array([r * v[0], r * v[1], r * v[2] / L, dl * L])
                     if desc.signed_gaps(q)[0].min() < 0 or not desc.free_path(qk, q):
                         continue
                     res = desc.run(q, record=False)
