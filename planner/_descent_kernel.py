@@ -23,8 +23,8 @@ The descent is documented in :mod:`planner.descent`; this module only holds the 
 # could change without invalidating its callers' cached machine code.
 # error_model="numpy" on every kernel: numba's default ("python") tests every float division for a zero divisor to
 # raise ZeroDivisionError, which costs about 4 % of a descent; no division of the corpus' descents has a zero divisor
-# (the corpus' 6057 descents per gripper give the same outputs, bit for bit), and one would now give inf / nan
-# instead of raising.
+# (the corpus' 6057 equilateral descents give the same outputs, bit for bit); the one divisor that could be zero on
+# a degenerate curve, a foot's tangent length in _feet_into, raises ZeroDivisionError explicitly, as before.
 from __future__ import annotations
 
 import math
@@ -398,6 +398,9 @@ def _feet_into(px, py, A, B, C, spans, window, feet_s, feet_d, feet_n, feet_r, c
         tx = B[i, 0] + 2 * C[i, 0] * u
         ty = B[i, 1] + 2 * C[i, 1] * u
         tn = math.sqrt(tx * tx + ty * ty)
+        if tn == 0.0:
+            # a foot where the curve has no tangent: the error numba's default error model raised here
+            raise ZeroDivisionError("division by zero")
         nx, ny = ty / tn, -tx / tn
         feet_s[m] = s
         feet_d[m] = (px - rx) * nx + (py - ry) * ny
