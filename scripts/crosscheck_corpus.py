@@ -243,6 +243,8 @@ CERT_DEPTH = 12
 #: m: the exact gap a repaired escape-path configuration is pushed to (the fingers' chords between repaired points
 #: bend by up to about this much where a finger rounds a sharp concave spot)
 CERT_ESCAPE_TARGET = 1e-7
+#: the clearances tried in turn (m)
+CERT_ESCAPE_TARGETS = (1e-7, 1e-6, 1e-5)
 #: m: the largest finger motion between two re-checked points of an escape certificate's path
 CERT_STEP = 1e-5
 #: weight of sigma against the pose when an escape path's configuration is repaired (see :func:`_project_free`)
@@ -261,14 +263,16 @@ def _segment_worst(contour, gripper, a: np.ndarray, b: np.ndarray) -> float:
     return float(_exact_gaps(contour, gripper, a + t * (b - a)).min())
 
 
-def _project_free(contour, gripper, q: np.ndarray, iters: int = 30, lift: float = 0.0) -> np.ndarray | None:
+def _project_free(contour, gripper, q: np.ndarray, iters: int = 30, lift: float = 0.0,
+                  target: float | None = None) -> np.ndarray | None:
     """q moved in (x, y, theta) at its own sigma until every finger's exact gap is >= CERT_TARGET (Gauss-Newton,
     least-norm steps; the gap's gradient is the outward normal at the closest point). Every finger within
     ``band`` (m) of the curve has a row: those below the target are pushed to twice it, the others keep their
     gap (to first order), so that a finger touching the curve is not pushed in while another is pushed out.
     None when that does not converge."""
     q_start = q
-    target = CERT_TARGET if lift <= 0 else CERT_ESCAPE_TARGET
+    if target is None:
+        target = CERT_TARGET if lift <= 0 else CERT_ESCAPE_TARGET
     q = np.asarray(q, float).copy()
     L = float(contour.size)
     h = 1e-7
@@ -298,13 +302,15 @@ def _project_free(contour, gripper, q: np.ndarray, iters: int = 30, lift: float 
         # between the two sides): open the gripper a little first, then project from there
         q0 = np.asarray(q_start, float)
         for rise in (1e-8, 1e-7, 1e-6, 1e-5):
-            p = _project_free(contour, gripper, q0 + np.array([0.0, 0.0, 0.0, rise]), iters, lift=0.0)
+            p = _project_free(contour, gripper, q0 + np.array([0.0, 0.0, 0.0, rise]), iters, lift=0.0,
+                              target=target)
             if p is not None:
                 return p
     return None
 
 
-def _refine_segment(contour, gripper, a: np.ndarray, b: np.ndarray, depth: int, lift: float = 0.0) -> list | None:
+def _refine_segment(contour, gripper, a: np.ndarray, b: np.ndarray, depth: int, lift: float = 0.0,
+                    target: float | None = None) -> list | None:
     """Configurations after ``a`` up to ``b`` (both free) whose straight segments pass the re-check: midpoints
     (sigma the mean of its ends, so a monotone path stays monotone; with ``lift`` > 0, an escape path's, sigma
     may rise and the re-check is the dense one of :func:`_segment_worst_gaps`) projected onto free space where
@@ -317,11 +323,11 @@ def _refine_segment(contour, gripper, a: np.ndarray, b: np.ndarray, depth: int, 
         return [b]
     if depth <= 0:
         return None
-    m = _project_free(contour, gripper, 0.5 * (a + b), lift=lift)
+    m = _project_free(contour, gripper, 0.5 * (a + b), lift=lift, target=target)
     if m is None:
         return None
-    left = _refine_segment(contour, gripper, a, m, depth - 1, lift)
-    right = None if left is None else _refine_segment(contour, gripper, m, b, depth - 1, lift)
+    left = _refine_segment(contour, gripper, a, m, depth - 1, lift, target)
+    right = None if left is None else _refine_segment(contour, gripper, m, b, depth - 1, lift, target)
     return None if right is None else left + right
 
 
@@ -434,24 +440,41 @@ def _checked_path(contour, gripper, P: np.ndarray) -> tuple[np.ndarray | None, f
     if worst0 >= -CERT_PENETRATION:
         return P, worst0
     vert = _exact_gaps(contour, gripper, P).min(axis=1)
+    for target in CERT_ESCAPE_TARGETS:   # a wider clearance where the chords between repaired points still dip
+        R = _repaired(contour, gripper, P, per_seg, vert, target)
+        if R is None:
+            continue
+        worst = float(_segment_worst_gaps(contour, gripper, R).min())
+        if worst >= -CERT_PENETRATION:
+            return R, worst
+    return None, worst0
+
+
+def _repaired(contour, gripper, P, per_seg, vert, target) -> np.ndarray | None:
+    """One repair of :func:`_checked_path` at clearance ``target`` (m), or None."""
     Q = P.copy()
-    for i in np.nonzero(vert < -CERT_PENETRATION)[0]:
-        q = _project_free(contour, gripper, P[i], lift=CERT_LIFT)
+    # the vertices inside the object, and those touching it at the end of a segment that dips in (a straight
+    # approach to a finger resting in a notch's tip dips in however it is split): moved out to the clearance
+    bad = per_seg < -CERT_PENETRATION
+    near = np.zeros(len(P), bool)
+    near[:-1] |= bad
+    near[1:] |= bad
+    for i in np.nonzero((vert < -CERT_PENETRATION) | (near & (vert < target)))[0]:
+        q = _project_free(contour, gripper, P[i], lift=CERT_LIFT, target=target)
         if q is None:
-            return None, worst0
+            return None
         Q[i] = q
+    moved = np.any(Q != P, axis=1)
     out = [Q[0]]
     for i in range(len(Q) - 1):
-        if per_seg[i] >= -CERT_PENETRATION and vert[i] >= -CERT_PENETRATION and vert[i + 1] >= -CERT_PENETRATION:
+        if per_seg[i] >= -CERT_PENETRATION and not moved[i] and not moved[i + 1]:
             out.append(Q[i + 1])
             continue
-        piece = _refine_segment(contour, gripper, Q[i], Q[i + 1], CERT_DEPTH, CERT_LIFT)
+        piece = _refine_segment(contour, gripper, Q[i], Q[i + 1], CERT_DEPTH, CERT_LIFT, target)
         if piece is None:
-            return None, worst0
+            return None
         out += piece
-    R = np.array(out)
-    worst = float(_segment_worst_gaps(contour, gripper, R).min())
-    return (R, worst) if worst >= -CERT_PENETRATION else (None, worst)
+    return np.array(out)
 
 
 def escape_certificate(report, k: int, sigma_top: float, targets=None) -> dict | None:
