@@ -1,4 +1,5 @@
 #!/usr/bin/env python
+# ruff: noqa: E501  (EDITS holds verbatim lines of planner/_descent_kernel.py, which must match it exactly)
 """Closing descents of the corpus analyses, instrumented: which limit capped each step, why steps were rejected, how
 many SOC corrections an accepted step took, how many constraint queries a step made, and the steps per descent.
 
