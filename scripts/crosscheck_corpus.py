@@ -370,7 +370,8 @@ def _repair_path(contour, gripper, P: np.ndarray, sigma_end: float) -> np.ndarra
     return np.array(path)
 
 
-def birth_certificate(contour, gripper, pose, sigma_b: float, tol: float, grasps) -> dict | None:
+def birth_certificate(contour, gripper, pose, sigma_b: float, tol: float, grasps,
+                      polished: bool = False) -> dict | None:
     """Proof that no cage is born at (pose, sigma_b) within ``tol``: a closing path from (pose, sigma_b + tol)
     that is monotone in sigma, keeps every finger out of the object (exact signed distance at
     CERT_SAMPLES points of every straight segment between its configurations, at most CERT_PENETRATION
@@ -382,12 +383,19 @@ def birth_certificate(contour, gripper, pose, sigma_b: float, tol: float, grasps
     comes from the planner's descent (planner.descent.Descender), repaired where it cuts into the exact curve
     (:func:`_repair_path`: the descent's wedges at sharp concave spots), and is judged only by the re-check.
     None when no such path is found (the start is not free, the descent does not get below sigma_b - tol,
-    or the re-check fails and the repair does not mend it)."""
+    or the re-check fails and the repair does not mend it).
+
+    ``polished``: the birth is the reference's polish (``planner.bruteforce_refine.polish_birth``), an exactly free
+    configuration it joined to the cage's grid cell by a checked free path at openings up to the cell's. When the
+    start above is inside the object (opening moves a finger into it, e.g. a parallel jaw's thumb), the path may
+    start at that configuration itself: the cage's component then holds it, and with it the path's lower end."""
     from planner.descent import Descender
 
     q0 = np.r_[np.asarray(pose, float), float(sigma_b) + float(tol)]
     if float(contour.signed_distance(gripper.fingers(q0[:3], q0[3]))[0].min()) <= 0.0:
-        return None
+        q0 = np.r_[np.asarray(pose, float), float(sigma_b)]
+        if not polished or float(contour.signed_distance(gripper.fingers(q0[:3], q0[3]))[0].min()) < -CERT_PENETRATION:
+            return None
     res = Descender(contour, gripper, [g.grasp for g in grasps]).run(q0, record=True)
     P = np.asarray(res.path, float)
     if len(P) < 2 or P[-1, 3] >= sigma_b - tol or np.any(np.diff(P[:, 3]) > 0.0):
@@ -752,7 +760,8 @@ def _match_cage(rec: dict, e, report, bf, gripper, grasps, used: set, thr: float
         rec.update(status="no-grasp", grasp=None,
                    nearest_sigma0=None if near is None else near.sigma0,
                    nearest_pose=None if near is None else list(near.grasp.pose))
-        cert = birth_certificate(report.contour, gripper, e.birth_pose, e.birth_sigma, tb, grasps)
+        cert = birth_certificate(report.contour, gripper, e.birth_pose, e.birth_sigma, tb, grasps,
+                                 polished=bool(getattr(e, "polished", False)))
         if cert is not None:
             rec.update(status="reference-not-a-birth", certificate=cert)
         return

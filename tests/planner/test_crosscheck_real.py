@@ -320,3 +320,20 @@ def test_a_path_through_the_object_fails_the_dense_recheck():
     if R is not None:   # a repaired path goes around the object: every point of it is free
         assert cc._segment_worst_gaps(c, g, R).min() >= -1e-9
         assert np.abs(R[:, 1]).max() > 0.02
+
+
+def test_a_polished_birth_whose_opening_pushes_a_finger_in_is_disproved_from_itself():
+    """holdout-471, parallel jaw: the reference's polished birth (10.878 mm) has only the thumb touching, and opening
+    moves the thumb into the part, so the certificate's usual start (the birth plus its error) is inside it; from the
+    polished configuration itself the closing path drops below the birth (the thumb moves away): no cage is born
+    there. Without ``polished`` there is no certificate."""
+    from planner import analyze
+    cc = _script()
+    g = cc.load_gripper_named("parallel-jaw")
+    c = cc.grown_contour(ROOT / "data" / "holdout" / "holdout-471.contour.json", FINGER_RADIUS)
+    r = analyze(c, g)
+    pose, sb, tb = [0.009045134957102977, 0.002558555129194079, 5.430594073459998], 0.010877952040699603, 5.5397e-05
+    assert cc.birth_certificate(c, g, pose, sb, tb, list(r.grasps)) is None
+    cert = cc.birth_certificate(c, g, pose, sb, tb, list(r.grasps), polished=True)
+    assert cert is not None and cert["worst_gap"] >= -1e-9
+    assert cert["start_sigma"] <= sb + 1e-15 and cert["end_sigma"] < sb - tb
