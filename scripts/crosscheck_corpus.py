@@ -873,23 +873,29 @@ def crosscheck(path: Path, gname: str, finger_radius: float, grid: str, depth_fa
         return out
     base = GridSpec.auto(contour, gripper)
     sc = GRID_SCALES[grid]
-    spec = GridSpec.auto(contour, gripper, xy_step=base.xy_step * sc, sigma_step=base.sigma_step * sc)
-    t0 = time.perf_counter()
-    bf = brute_force_cages(contour, gripper, spec, refine_factor=REFINE_FACTOR, death_factor=death_factor,
-                           death_max_cells=death_max_cells, relative_error=1.0 / depth_factor,
-                           max_factor=MAX_FACTOR)
-    out["t_bruteforce"] = time.perf_counter() - t0
-    out["bruteforce_timings"] = bf.timings_s
-    out["grid_spec"] = dict(xy_step=spec.xy_step, theta_steps=spec.theta_steps, sigma_step=spec.sigma_step,
-                            cells=spec.n_cells, refine_factor=REFINE_FACTOR, death_factor=death_factor,
-                            max_factor=MAX_FACTOR, relative_error=1.0 / depth_factor,
-                            persistence=2 * spec.sigma_step, sigma_top=spec.sigma_top)
-    ev = bf.events
-    out["tolerance_mm"] = dict(coarse=1e3 * bf.error_at(spec.sigma_top),
-                               birth=1e3 * max((e.birth_error for e in ev), default=0.0),
-                               death=1e3 * max((e.death_error for e in ev), default=0.0),
-                               analytic=1e3 * ANALYTIC_TOL)
-    matched = match_outline(report, bf, gripper, depth_factor, out["bound"])
+
+    def reference(raster_factor: int, max_cells: float):
+        """The brute-force reference at this grid (timings, grid and tolerances into ``out``) and its matching."""
+        spec = GridSpec.auto(contour, gripper, xy_step=base.xy_step * sc, sigma_step=base.sigma_step * sc,
+                             raster_factor=raster_factor)
+        t0 = time.perf_counter()
+        bf = brute_force_cages(contour, gripper, spec, refine_factor=REFINE_FACTOR, death_factor=death_factor,
+                               death_max_cells=max_cells, relative_error=1.0 / depth_factor, max_factor=MAX_FACTOR)
+        out["t_bruteforce"] = time.perf_counter() - t0
+        out["bruteforce_timings"] = bf.timings_s
+        out["grid_spec"] = dict(xy_step=spec.xy_step, theta_steps=spec.theta_steps, sigma_step=spec.sigma_step,
+                                cells=spec.n_cells, refine_factor=REFINE_FACTOR, death_factor=death_factor,
+                                max_factor=MAX_FACTOR, relative_error=1.0 / depth_factor,
+                                persistence=2 * spec.sigma_step, sigma_top=spec.sigma_top,
+                                raster_factor=raster_factor, death_max_cells=max_cells)
+        ev = bf.events
+        out["tolerance_mm"] = dict(coarse=1e3 * bf.error_at(spec.sigma_top),
+                                   birth=1e3 * max((e.birth_error for e in ev), default=0.0),
+                                   death=1e3 * max((e.death_error for e in ev), default=0.0),
+                                   analytic=1e3 * ANALYTIC_TOL)
+        return match_outline(report, bf, gripper, depth_factor, out["bound"])
+
+    matched = reference(base.raster_factor, death_max_cells)
     unresolved = [c for c in matched["cages"] if not c["resolved"]]
     if unresolved and death_max_cells < ESCALATED_MAX_CELLS:
         # the reference could not resolve every cage: once more on a finer raster (its pixel term is half the
@@ -900,21 +906,7 @@ def crosscheck(path: Path, gname: str, finger_radius: float, grid: str, depth_fa
         out["first_pass"] = dict(unresolved=[dict(birth_sigma=c["birth_sigma"], death_sigma=c["death_sigma"],
                                                   error_fraction=c["error_fraction"]) for c in unresolved],
                                  t_bruteforce=out["t_bruteforce"])
-        spec = GridSpec.auto(contour, gripper, xy_step=base.xy_step * sc, sigma_step=base.sigma_step * sc,
-                             raster_factor=ESCALATED_RASTER)
-        t0 = time.perf_counter()
-        bf = brute_force_cages(contour, gripper, spec, refine_factor=REFINE_FACTOR, death_factor=death_factor,
-                               death_max_cells=ESCALATED_MAX_CELLS, relative_error=1.0 / depth_factor,
-                               max_factor=MAX_FACTOR)
-        out["t_bruteforce"] = time.perf_counter() - t0
-        out["bruteforce_timings"] = bf.timings_s
-        out["grid_spec"].update(raster_factor=ESCALATED_RASTER, death_max_cells=ESCALATED_MAX_CELLS)
-        ev = bf.events
-        out["tolerance_mm"] = dict(coarse=1e3 * bf.error_at(spec.sigma_top),
-                                   birth=1e3 * max((e.birth_error for e in ev), default=0.0),
-                                   death=1e3 * max((e.death_error for e in ev), default=0.0),
-                                   analytic=1e3 * ANALYTIC_TOL)
-        matched = match_outline(report, bf, gripper, depth_factor, out["bound"])
+        matched = reference(ESCALATED_RASTER, ESCALATED_MAX_CELLS)
     out.update(matched)
     out["status"] = "ok"
     return out
