@@ -110,39 +110,58 @@ def is_flat(gripper, contour, cp: CriticalPoint) -> bool:
 
 
 def walk_family(desc: Descender, cp: CriticalPoint, step: float = 0.05, max_steps: int | None = None,
-                record: bool = False) -> list[FamilyLink]:
+                record: bool = False, memo: dict | None = None) -> list[FamilyLink]:
     """Follow the family of two-finger grasp ``cp`` both ways (see the module docstring). ``step``: contact
     parameter advance per step (spans). Returns the links found (at most one per direction); with ``record``
-    each holds the walk's configurations (``FamilyLink.path``)."""
+    each holds the walk's configurations (``FamilyLink.path``).
+
+    ``memo``: a dict kept by the caller across walks of the same grasp on the same contour and gripper (the
+    rounds of the topological check): the walk's geometry (valley steps, configurations, the third finger's
+    gap) does not depend on the known grasps, so it is computed once and replayed; the closing descents and
+    the grasp matches, which do, are run every time."""
     contour, gripper, L = desc.c, desc.g, desc.L
     (i, j), (si0, sj0) = cp.fingers, cp.contacts
     if (i, j) not in gripper.contact_pairs:
         i, j, si0, sj0 = j, i, sj0, si0
     sig_f = float(cp.sigma)
     eps = 1e-6 * L
-    v0 = _flat_direction(gripper, contour, i, j, si0, sj0)
+    key = (id(cp), float(step))
+    kept = memo.get(key) if memo is not None else None
+    if kept is None or kept[0] is not cp:
+        kept = (cp, _flat_direction(gripper, contour, i, j, si0, sj0), {+1.0: [], -1.0: []})
+        if memo is not None:
+            memo[key] = kept
+    _, v0, geometry = kept
     if v0 is None:
         return []
     max_steps = max_steps or int(4 * contour.n / step)
+    k = gripper.third_index(i, j)
     links = []
     for sign in (+1.0, -1.0):
         s = np.array([si0, sj0], float)
         v = sign * v0
         link = None
         walked: list = []
+        steps = geometry[sign]
         for step_no in range(max_steps):
-            cand = s + step * v
-            perp = np.array([-v[1], v[0]])
-            nxt = cand + _valley_offset(gripper, contour, i, j, cand, perp, 2 * step) * perp
-            pose, sigma, valid = _sigma_at(gripper, contour, i, j, *nxt)
+            if step_no < len(steps):
+                nxt, pose, sigma, valid, blocked = steps[step_no]
+            else:
+                cand = s + step * v
+                perp = np.array([-v[1], v[0]])
+                nxt = cand + _valley_offset(gripper, contour, i, j, cand, perp, 2 * step) * perp
+                pose, sigma, valid = _sigma_at(gripper, contour, i, j, *nxt)
+                blocked = False
+                if valid and not sigma > sig_f + eps and k is not None:
+                    gaps, _ = desc.signed_gaps(np.r_[pose, sigma])
+                    blocked = bool(gaps[k] < -1e-9 * L)
+                steps.append((nxt, pose, sigma, valid, blocked))
             if not valid or sigma > sig_f + eps:
                 break                      # the family rises here: it ends
             q = np.r_[pose, sigma]
             if record:
                 walked.append(tuple(float(x) for x in q))
-            gaps, _ = desc.signed_gaps(q)
-            k = gripper.third_index(i, j)
-            if k is not None and gaps[k] < -1e-9 * L:
+            if blocked:
                 break                      # the third finger is blocked by the object
             # the closing descent from here (every few steps, and wherever the valley floor has dropped):
             # lower than the family means the family ends in a slope there

@@ -35,12 +35,12 @@ import math
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from . import _strata2_kernel as _K
 from .contour import Contour, ContourError
 from .equilibrium import contact_multipliers_batch
 from .grippers import Gripper
+from .periodic_pairs import close_pairs
 from .types import TWO_FINGER, CriticalPoint
 
 log = logging.getLogger(__name__)
@@ -351,8 +351,7 @@ def _dedupe(sa, sb, n, tol=_DEDUPE_TOL):
     if m == 0:
         return np.zeros((0, 2))
     pts = np.concatenate([np.c_[sa, sb], np.c_[sb, sa]])  # both orders: entry k and k + m
-    tree = cKDTree(np.minimum(_wrap(pts, n), np.nextafter(n, 0)), boxsize=[n, n])
-    links = tree.query_pairs(tol, p=np.inf, output_type="ndarray")
+    links = close_pairs(np.minimum(_wrap(pts, n), np.nextafter(n, 0)), tol, n)
     links = np.mod(links, m)
     graph = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(m, m))
     _, label = connected_components(graph, directed=False)

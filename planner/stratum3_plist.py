@@ -11,12 +11,12 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ._plist_kernel import overlapping_triples
 from ._stratum3_kernel import real_roots_unit
 from .contour import Contour
 from .grippers import Gripper
+from .periodic_pairs import close_pairs
 from .stratum3_equations import RES_TOL, Equations, check_inputs, illinois, wrap
 
 __all__ = ["Plist", "compute_plist", "three_finger_points", "DEFAULT_SAMPLES_PER_SPAN"]
@@ -425,8 +425,7 @@ def compute_plist(contour: Contour, gripper: Gripper, N: int) -> tuple[Equations
     z, axis, tau = z[cross], axis[cross], tau[cross]
     # merge duplicates (span-boundary roots found twice, points on cube edges found by two slices)
     if z.shape[0] > 1:
-        tree = cKDTree(z[:, 4:7], boxsize=n)
-        pairs = tree.query_pairs(_DEDUP_TOL, p=np.inf, output_type="ndarray")
+        pairs = close_pairs(z[:, 4:7], _DEDUP_TOL, n)
         if pairs.size:
             drop = np.zeros(z.shape[0], bool)
             drop[np.maximum(pairs[:, 0], pairs[:, 1])] = True

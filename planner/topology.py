@@ -221,10 +221,11 @@ def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPo
     found = [False] * len(known)
     desc = Descender(contour, gripper, known, others=candidates, reuse=True)
     probes: list = []
+    memo: dict = {}           # what the rounds share: side starts, flatness and family walks (grasp independent)
     for round_ in range(max_rounds):
         if round_:                # round 0: the Descender was just built with these grasps
             desc.set_grasps(known, candidates)
-        result, new = _one_pass(desc, contour, gripper, known, found, candidates, chains, L, probes)
+        result, new = _one_pass(desc, contour, gripper, known, found, candidates, chains, L, probes, memo)
         if not new:
             # a grasp the candidates left without an escape (an index-1 point the enumeration missed, e.g.
             # the micro-saddle between ripple twins): probe its neighbourhood for where it joins
@@ -309,7 +310,21 @@ def _family_point(grasp: CriticalPoint, sigma: float, q=None) -> CriticalPoint:
                          index=1, multipliers=grasp.multipliers, is_equilibrium=True, degenerate=True)
 
 
-def _one_pass(desc, contour, gripper, known, found, candidates, chains, L, probes=()):
+def _kept(memo: dict | None, tag: str, obj, make):
+    """make() for ``obj`` (a critical point), computed once per ``memo`` (kept with the object itself, so an id
+    reused by a new object is not mistaken for it); without a memo, make()."""
+    if memo is None:
+        return make()
+    key = (tag, id(obj))
+    hit = memo.get(key)
+    if hit is None or hit[0] is not obj:
+        hit = memo[key] = (obj, make())
+    return hit[1]
+
+
+def _one_pass(desc, contour, gripper, known, found, candidates, chains, L, probes=(), memo=None):
+    """One round of the topological check with the grasps ``known``; ``memo`` (see :func:`_kept`) carries what
+    does not depend on the known grasps from round to round."""
     n = len(known)
     uf = DisjointSet([OUTSIDE, *range(n)])
     punct: list = [None] * n
@@ -360,8 +375,8 @@ def _one_pass(desc, contour, gripper, known, found, candidates, chains, L, probe
     # continuous families: joined members (a straight path at constant sigma) and where a family leads
     events = [(s, 0, (i, j, _family_point(known[i], s))) for s, i, j in family_joins(desc, known, L)]
     for k, gp in enumerate(known):
-        if is_flat(gripper, contour, gp):
-            for link in walk_family(desc, gp):
+        if _kept(memo, "flat", gp, lambda gp=gp: is_flat(gripper, contour, gp)):
+            for link in walk_family(desc, gp, memo=memo):
                 if link.label != k:
                     events.append((link.sigma, 0, (k, link.label, _family_point(gp, link.sigma, link.q))))
     for sig, k, j, q in probes:
@@ -383,7 +398,7 @@ def _one_pass(desc, contour, gripper, known, found, candidates, chains, L, probe
                 and all(dd is not None for dd in death):
             break
         labels, ends = [], []
-        for q0, act in side_starts(contour, gripper, cp, chains, L=L):
+        for q0, act in _kept(memo, "sides", cp, lambda cp=cp: side_starts(contour, gripper, cp, chains, L=L)):
             res = desc.run(q0, act)
             lab = res.label
             if lab == UNKNOWN:
