@@ -22,6 +22,21 @@ from . import _contour_kernel as _ck
 __all__ = ["Contour", "ContourError"]
 
 
+def _gauss8() -> tuple[np.ndarray, np.ndarray]:
+    """8-point Gauss-Legendre nodes on [0, 1] and weights on [-1, 1] (computed once: leggauss costs 0.2 ms)."""
+    x, w = np.polynomial.legendre.leggauss(8)
+    return 0.5 * (x + 1), w
+
+
+_GAUSS8 = _gauss8()
+
+
+def _pow2(x: np.ndarray) -> np.ndarray:
+    """x ** 2 per element by the C library's pow, as a float's ``** 2`` (numpy's array power squares, which
+    can differ in the last bit): the conics keep the floats of their per-span formulas."""
+    return np.array([v ** 2 for v in x.tolist()], float)
+
+
 class ContourError(ValueError):
     """A contour that is not a valid closed, simple, counter-clockwise quadratic B-spline."""
 
@@ -207,7 +222,8 @@ class Contour:
     def bbox(self) -> np.ndarray:
         """Bounding box ``[[xmin, ymin], [xmax, ymax]]`` of the curve (m)."""
         _, pts = self.sample(64)
-        return np.stack([pts.min(axis=0), pts.max(axis=0)])
+        x, y = pts[:, 0], pts[:, 1]       # per column: the floats of pts.min(axis=0), without its strided cost
+        return np.array([[x.min(), y.min()], [x.max(), y.max()]])
 
     @property
     def size(self) -> float:
@@ -227,8 +243,7 @@ class Contour:
     @cached_property
     def length(self) -> float:
         """Arc length (m), by Gauss-Legendre quadrature per span."""
-        x, w = np.polynomial.legendre.leggauss(8)
-        u = 0.5 * (x + 1)
+        u, w = _GAUSS8
         s = (np.arange(self.n)[:, None] + u[None, :])
         return float(np.sum(np.linalg.norm(self.d1(s), axis=-1) * 0.5 * w))
 
@@ -245,28 +260,31 @@ class Contour:
         so that Q has units of (parameter)^2. Spans that are straight (b x c = 0) get the line
         equation ``(w x b) / |b|`` in D, E, F (A = B = C = 0)."""
         a, b, c = self.coefficients
+        ax, ay = a[:, 0], a[:, 1]
+        bx, by = b[:, 0], b[:, 1]
+        cx, cy = c[:, 0], c[:, 1]
+        k = _cross(b, c)
         out = np.zeros((self.n, 6))
-        bc = _cross(b, c)
-        for i in range(self.n):
-            ax, ay = a[i]
-            bx, by = b[i]
-            cx, cy = c[i]
-            k = bc[i]
-            if abs(k) <= 1e-14 * max(np.dot(b[i], b[i]), 1e-300):
-                # straight span: (w x b)/|b| = ((x-ax) by - (y-ay) bx)/|b|
-                nb = np.hypot(bx, by)
-                out[i] = [0, 0, 0, by / nb, -bx / nb, (-ax * by + ay * bx) / nb]
-                continue
-            # (w x c) = (x-ax) cy - (y-ay) cx = cy x - cx y + (ay cx - ax cy)
-            p = np.array([cy, -cx, ay * cx - ax * cy])  # linear form L1 = p0 x + p1 y + p2
-            q = np.array([by, -bx, ay * bx - ax * by]) * k  # (w x b)(b x c)
-            A = p[0] ** 2
-            B = 2 * p[0] * p[1]
-            C = p[1] ** 2
-            D = 2 * p[0] * p[2] + q[0]
-            E = 2 * p[1] * p[2] + q[1]
-            F = p[2] ** 2 + q[2]
-            out[i] = np.array([A, B, C, D, E, F]) / (k * k)
+        # (w x c) = (x-ax) cy - (y-ay) cx = cy x - cx y + (ay cx - ax cy): linear form p0 x + p1 y + p2;
+        # (w x b)(b x c) = q0 x + q1 y + q2 (elementwise over the spans: the floats of the per-span formulas)
+        p0, p1, p2 = cy, -cx, ay * cx - ax * cy
+        q0, q1, q2 = by * k, -bx * k, (ay * bx - ax * by) * k
+        kk = k * k
+        with np.errstate(divide="ignore", invalid="ignore"):     # straight spans (k = 0) are replaced below
+            out[:, 0] = _pow2(p0) / kk
+            out[:, 1] = 2 * p0 * p1 / kk
+            out[:, 2] = _pow2(p1) / kk
+            out[:, 3] = (2 * p0 * p2 + q0) / kk
+            out[:, 4] = (2 * p1 * p2 + q1) / kk
+            out[:, 5] = (_pow2(p2) + q2) / kk
+        # straight spans: the line equation (w x b)/|b| = ((x-ax) by - (y-ay) bx)/|b|
+        straight = np.abs(k) <= 1e-14 * np.maximum(bx * bx + by * by, 1e-300)
+        if straight.any():
+            nb = np.hypot(bx[straight], by[straight])
+            out[straight] = 0.0
+            out[straight, 3] = by[straight] / nb
+            out[straight, 4] = -bx[straight] / nb
+            out[straight, 5] = (-ax[straight] * by[straight] + ay[straight] * bx[straight]) / nb
         out.setflags(write=False)
         return out
 

@@ -197,16 +197,27 @@ class Gripper(ABC):
         fi = np.asarray(fi, dtype=float)
         fj = np.asarray(fj, dtype=float)
         v = fj - fi
-        d = np.linalg.norm(v, axis=-1)
+        vx, vy = v[..., 0], v[..., 1]
+        d = np.sqrt(vx * vx + vy * vy)                  # np.linalg.norm(v, axis=-1), the same floats
         sigma, _, _, valid = self.pair_sigma(i, j, d)
         sig_eval = np.where(valid, sigma, max(self.sigma_max, 1e-3) * 0.5)
-        L = self.local_fingers(sig_eval)
-        lv = L[..., j, :] - L[..., i, :]
-        theta = np.arctan2(v[..., 1], v[..., 0]) - np.arctan2(lv[..., 1], lv[..., 0])
+        li, lj = self._pair_local(sig_eval, i, j)
+        theta = np.arctan2(vy, vx) - np.arctan2(lj[..., 1] - li[..., 1], lj[..., 0] - li[..., 0])
         theta = np.mod(theta, 2 * np.pi)
-        p = fi - _rotate(theta, L[..., i, None, :])[..., 0, :]
-        pose = np.concatenate([p, theta[..., None]], axis=-1)
+        # p = f_i - R(theta) l_i (the floats of _rotate: the rotated vector plus +0.0)
+        c, s = np.cos(theta), np.sin(theta)
+        lx, ly = li[..., 0], li[..., 1]
+        pose = np.empty(np.broadcast_shapes(theta.shape, fi.shape[:-1]) + (3,))
+        pose[..., 0] = fi[..., 0] - ((c * lx - s * ly) + 0.0)
+        pose[..., 1] = fi[..., 1] - ((s * lx + c * ly) + 0.0)
+        pose[..., 2] = theta
         return pose, sigma, valid
+
+    def _pair_local(self, sigma: np.ndarray, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """Local positions of fingers i and j at openings sigma (...): two (..., 2) arrays, the rows i and j of
+        :meth:`local_fingers` (subclasses may compute just those two, with the same floats)."""
+        L = self.local_fingers(sigma)
+        return L[..., i, :], L[..., j, :]
 
     def third_finger(self, i: int, j: int, fi, fj) -> tuple[np.ndarray, np.ndarray]:
         """Position of the remaining finger given fingers i, j (arrays (..., 2)): (fk, valid)."""
@@ -334,6 +345,10 @@ class ScaledTriangleGripper(Gripper):
         e = float(np.linalg.norm(self.vertices[j] - self.vertices[i]))
         return d / e, np.full(d.shape, 1.0 / e), np.zeros(d.shape), d > 0
 
+    def _pair_local(self, sigma, i, j):
+        sigma = np.asarray(sigma, dtype=float)[..., None]
+        return sigma * self.vertices[i], sigma * self.vertices[j]
+
     def linear_third_finger(self, i, j):
         k = self.third_index(i, j)
         V = self.vertices
@@ -448,6 +463,12 @@ class TwoFingerGripper(Gripper):
     def pair_sigma(self, i, j, d):
         d = np.asarray(d, dtype=float)
         return d, np.ones(d.shape), np.zeros(d.shape), d > 0
+
+    def _pair_local(self, sigma, i, j):
+        sigma = np.asarray(sigma, dtype=float)
+        half = -sigma / 2, sigma / 2            # local_fingers' x of fingers 0 and 1 (y = 0)
+        zero = np.zeros(sigma.shape)
+        return np.stack([half[i], zero], axis=-1), np.stack([half[j], zero], axis=-1)
 
 
 _TYPES = {

@@ -1,4 +1,6 @@
 """Contour model: evaluation, derivatives, implicit conics, inside test, distances, validation."""
+import pathlib
+
 import numpy as np
 import pytest
 from matplotlib.path import Path
@@ -6,6 +8,8 @@ from scipy.spatial import cKDTree
 
 from planner.contour import Contour, ContourError
 from planner.shapes import SHAPES, ellipse, peanut, pear, star
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.parametrize("name", sorted(SHAPES))
@@ -256,3 +260,46 @@ def test_convex_hull_is_qhulls():
         assert sorted(map(tuple, H)) == sorted(map(tuple, ref))
         assert np.sum(H[:, 0] * np.roll(H[:, 1], -1) - np.roll(H[:, 0], -1) * H[:, 1]) > 0      # counter-clockwise
         assert ck.convex_diameter(H) == ck.convex_diameter(np.ascontiguousarray(ref))
+
+
+def _conics_per_span(contour):
+    """The per-span formulas of Contour.conics (the loop it replaced), as the reference."""
+    from planner.contour import _cross
+    a, b, c = contour.coefficients
+    out = np.zeros((contour.n, 6))
+    bc = _cross(b, c)
+    for i in range(contour.n):
+        ax, ay = a[i]
+        bx, by = b[i]
+        cx, cy = c[i]
+        k = bc[i]
+        if abs(k) <= 1e-14 * max(np.dot(b[i], b[i]), 1e-300):
+            nb = np.hypot(bx, by)
+            out[i] = [0, 0, 0, by / nb, -bx / nb, (-ax * by + ay * bx) / nb]
+            continue
+        p = np.array([cy, -cx, ay * cx - ax * cy])
+        q = np.array([by, -bx, ay * bx - ax * by]) * k
+        out[i] = np.array([p[0] ** 2, 2 * p[0] * p[1], p[1] ** 2, 2 * p[0] * p[2] + q[0], 2 * p[1] * p[2] + q[1],
+                           p[2] ** 2 + q[2]]) / (k * k)
+    return out
+
+
+@pytest.mark.parametrize("name", ["corpus/rect-rounded", "corpus/hex-nut-flat", "corpus/random-985", "corpus/teddy",
+                                  "corpus/l-bracket", "contours/square", "contours/rounded-l"])
+def test_conics_are_the_per_span_formulas_and_vanish_on_the_curve(name):
+    import warnings
+
+    from planner.io import load_contour
+    c = load_contour(ROOT / "data" / f"{name}.contour.json")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")        # no division warnings from the straight spans
+        Q = c.conics
+    np.testing.assert_array_equal(Q, _conics_per_span(c))
+    s = np.linspace(0, c.n, 7 * c.n, endpoint=False)
+    i, _ = c.split(s)
+    pts = c.eval(s)
+    # Q vanishes on the curve, to rounding of its terms (A x^2 ... F are large and cancel)
+    x, y = pts[..., 0], pts[..., 1]
+    A, B, C, D, E, F = np.moveaxis(Q[i], -1, 0)
+    scale = np.abs(A * x * x) + np.abs(B * x * y) + np.abs(C * y * y) + np.abs(D * x) + np.abs(E * y) + np.abs(F)
+    assert np.all(np.abs(c.conic_value(i, pts)) <= 1e-12 * scale)

@@ -195,3 +195,41 @@ def test_fingers_and_jacobian_are_the_einsum_formulas_bit_for_bit(gripper, shape
         th = np.mod(np.arctan2(v[..., 1], v[..., 0]) - np.arctan2(lv[..., 1], lv[..., 0]), 2 * np.pi)
         p = fi - np.einsum("...ab,...b->...a", _einsum_rotation(th), Lp[..., i, :])
         assert np.array_equal(bits(got[0]), bits(np.concatenate([p, th[..., None]], axis=-1)))
+
+
+def _pose_from_pair_reference(g, i, j, fi, fj):
+    """Gripper.pose_from_pair as first written (full local_fingers, norm, _rotate): the floats to keep."""
+    from planner.grippers import _rotate
+    fi = np.asarray(fi, dtype=float)
+    fj = np.asarray(fj, dtype=float)
+    v = fj - fi
+    d = np.linalg.norm(v, axis=-1)
+    sigma, _, _, valid = g.pair_sigma(i, j, d)
+    sig_eval = np.where(valid, sigma, max(g.sigma_max, 1e-3) * 0.5)
+    L = g.local_fingers(sig_eval)
+    lv = L[..., j, :] - L[..., i, :]
+    theta = np.mod(np.arctan2(v[..., 1], v[..., 0]) - np.arctan2(lv[..., 1], lv[..., 0]), 2 * np.pi)
+    p = fi - _rotate(theta, L[..., i, None, :])[..., 0, :]
+    return np.concatenate([p, theta[..., None]], axis=-1), sigma, valid
+
+
+@pytest.mark.parametrize("gripper", [EquilateralGripper(0.12), TwoFingerGripper(0.12), ParallelJawGripper(0.03, 0.12)])
+@pytest.mark.parametrize("shape", [(), (7,), (2, 5)])
+def test_pose_from_pair_keeps_its_floats(gripper, shape):
+    rng = np.random.default_rng(len(shape))
+    fi = rng.normal(scale=0.03, size=shape + (2,))
+    fj = rng.normal(scale=0.03, size=shape + (2,))
+    if shape:
+        fj.reshape(-1, 2)[0] = fi.reshape(-1, 2)[0]         # a degenerate pair (no opening gives distance 0)
+    for i, j in gripper.contact_pairs:
+        got = gripper.pose_from_pair(i, j, fi, fj)
+        want = _pose_from_pair_reference(gripper, i, j, fi, fj)
+        for a, b in zip(got, want):
+            assert np.shape(a) == np.shape(b)
+            np.testing.assert_array_equal(a, b)
+        # and it is the configuration it claims: finger i at fi, finger j at fj where valid
+        pose, sigma, valid = got
+        F = gripper.fingers(pose, np.where(valid, sigma, 0.06))
+        ok = np.asarray(valid)
+        np.testing.assert_allclose(F[..., i, :][ok], fi[ok], atol=1e-12)
+        np.testing.assert_allclose(F[..., j, :][ok], fj[ok], atol=1e-12)
