@@ -20,7 +20,7 @@ from .descent import warm_up
 from .grippers import Gripper
 from .strata2 import two_finger_critical_points
 from .stratum3 import three_finger_critical_points, three_finger_stratum
-from .topology import assign_punctures
+from .topology import assign_punctures, is_top
 from .types import CagingReport, CriticalPoint, Grasp
 
 log = logging.getLogger(__name__)
@@ -135,13 +135,15 @@ def analyze(contour: Contour, gripper: Gripper, *, samples_per_span: int = 8,
         _raise_if_too_large(contour, gripper, samples_per_span)
 
     t0 = time.perf_counter()
-    topo = assign_punctures(contour, gripper, grasp_cps, candidates, chains)
+    bound = gripper.caging_bound(contour.diameter)
+    tops = [c for c in cps if is_top(c) and c.sigma < bound]
+    topo = assign_punctures(contour, gripper, grasp_cps, candidates, chains, tops=tops)
     timings["topological_check"] = time.perf_counter() - t0
 
-    bound = gripper.caging_bound(contour.diameter)
     grasps = []
     for k, (g, p, e) in enumerate(zip(topo.grasps, topo.punctures, topo.escapes)):
-        why = _uncertified_reason(topo.uncertain[k], e, gripper, bound, contour.diameter, L)
+        why = _uncertified_reason(topo.uncertain[k], e, gripper, bound, contour.diameter, L,
+                                  topo.tops[k] if k < len(topo.tops) else ())
         if why:
             log.debug("grasp at sigma %.6f m is not certified: %s", g.sigma, why)
         grasps.append(Grasp(g, p, copies=gripper.copies, escape=e, death_sigma=topo.deaths[k],
@@ -162,16 +164,25 @@ def analyze(contour: Contour, gripper: Gripper, *, samples_per_span: int = 8,
                         caging_bound=bound)
 
 
-def _uncertified_reason(uncertain, escape, gripper: Gripper, bound: float, diameter: float, L: float) -> str | None:
+def _uncertified_reason(uncertain, escape, gripper: Gripper, bound: float, diameter: float, L: float,
+                        tops=()) -> str | None:
     """Why a grasp's answer cannot be certified, or None: a descent it rests on ended without an answer, or
     the answer breaks the physical bound (an escape above the opening at which at most one finger can touch,
-    or none found although sigma_max lies above that opening)."""
+    or none found although sigma_max lies above that opening). ``tops``: the openings of the local maxima of
+    sigma over free space that closing descents join to the grasp's component (named in the reason: the bound
+    assumes the component reaches it, which a bounded component does not)."""
     if uncertain:
         return uncertain
     if escape is None and gripper.sigma_max > bound + 1e-9 * L:
-        return (f"no escape found below the physical bound {bound * 1e3:.2f} mm (the outline's diameter is "
-                f"{diameter * 1e3:.2f} mm: above that opening at most one finger touches it), "
-                f"though sigma_max is {gripper.sigma_max * 1e3:.1f} mm")
+        why = (f"no escape found below the physical bound {bound * 1e3:.2f} mm (the outline's diameter is "
+               f"{diameter * 1e3:.2f} mm: above that opening at most one finger touches it), "
+               f"though sigma_max is {gripper.sigma_max * 1e3:.1f} mm")
+        if tops:
+            why += (f"; its component reaches local maxima of sigma over free space at "
+                    f"{', '.join(f'{t * 1e3:.3f}' for t in tops)} mm (three fingers that all pull: the gripper "
+                    f"cannot open further there), so it may be a bounded component of free space (the fingers "
+                    f"interlocked with the object) that has no escape at any opening; not proven")
+        return why
     if escape is not None and escape.sigma > bound + 1e-7 * L:
         return (f"escape at {escape.sigma * 1e3:.3f} mm lies above the physical bound {bound * 1e3:.3f} mm")
     return None

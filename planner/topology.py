@@ -135,6 +135,10 @@ class TopologyResult:
     merges: every union in increasing sigma, (sigma, a, b) with a, b grasp indices or OUTSIDE: replaying
         those below sigma gives the components of F_sigma (see :func:`component_at`).
     records: every candidate examined (sigma, kind, side labels, the descents' results).
+    tops: per grasp without an escape, the openings (m, increasing) of the local maxima of sigma over free space
+        (``tops`` of :func:`assign_punctures`) from which closing descents reach its component (empty for the
+        others): a component that ends at such maxima may be bounded (the fingers interlocked with the object,
+        no escape at any opening); they do not prove it.
     """
 
     grasps: list
@@ -147,6 +151,7 @@ class TopologyResult:
     absorbed_by: list = field(default_factory=list)
     merges: list = field(default_factory=list)
     records: list = field(default_factory=list)
+    tops: list = field(default_factory=list)
 
 
 def component_at(merges, n_grasps: int, k: int, sigma: float) -> frozenset:
@@ -208,20 +213,28 @@ def family_joins(desc: Descender, grasps: list[CriticalPoint], L: float) -> list
 
 def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPoint],
                      candidates: list[CriticalPoint], chains: list[ContactChain] | None = None,
-                     max_rounds: int = 6) -> TopologyResult:
+                     max_rounds: int = 6, tops: list[CriticalPoint] = ()) -> TopologyResult:
     """For each grasp, its puncture among ``candidates`` (index-1 equilibria) and its escape, by descents on
     both sides of every candidate and a union-find merge in increasing sigma (see the module docstring).
 
     A side whose descent stops at a minimum that no known grasp matches reveals a grasp the enumeration
     missed: it is certified (two or more contacts, positive multipliers), added, and the check is run again
     with it, until no new minimum turns up (at most ``max_rounds``). A side that ends without an answer
-    (stalled) makes every grasp whose answer lies above that candidate's sigma uncertain."""
+    (stalled) makes every grasp whose answer lies above that candidate's sigma uncertain.
+
+    ``tops``: local maxima of sigma over free space (see :func:`is_top`); for every grasp left without an escape,
+    the result's ``tops`` lists those whose closing descents reach its component."""
     L = contour.size
     known = list(grasps)
     found = [False] * len(known)
     desc = Descender(contour, gripper, known, others=candidates, reuse=True)
     probes: list = []
     memo: dict = {}           # what the rounds share: side starts, flatness and family walks (grasp independent)
+
+    def done(result: TopologyResult) -> TopologyResult:
+        result.tops = component_tops(desc, contour, gripper, result, tops, chains, L)
+        return result
+
     for round_ in range(max_rounds):
         if round_:                # round 0: the Descender was just built with these grasps
             desc.set_grasps(known, candidates)
@@ -234,7 +247,7 @@ def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPo
                     and not any(p[1] == k for p in probes)]
             extra = probe_joins(desc, known, lost, L) if lost else []
             if not extra:
-                return result
+                return done(result)
             log.info("topological check: %d probe joins for %d grasps without an escape", len(extra), len(lost))
             probes += extra
             continue
@@ -247,9 +260,41 @@ def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPo
                 added += 1
         log.info("topological check round %d: %d minima found by descent (%d new)", round_ + 1, len(new), added)
         if not added:
-            return result
+            return done(result)
     log.warning("topological check: new minima still turning up after %d rounds", max_rounds)
-    return result
+    return done(result)
+
+
+def is_top(cp: CriticalPoint, rtol: float = 1e-6) -> bool:
+    """A local maximum of sigma over free space: a three-finger maximum of F_123 (index 1 on its chain) where every
+    finger pulls (all multipliers negative, the KKT condition of a maximum): the gripper cannot open further
+    there while its three fingers stay out of the object."""
+    if cp.kind != THREE_FINGER or cp.index != 1 or cp.is_equilibrium or not cp.multipliers:
+        return False
+    mu = np.asarray(cp.multipliers, float)
+    return bool(mu.max() < -rtol * np.abs(mu).max())
+
+
+def component_tops(desc: Descender, contour: Contour, gripper: Gripper, result: TopologyResult,
+                   tops: list[CriticalPoint], chains: list[ContactChain] | None, L: float) -> list[tuple]:
+    """Per grasp of ``result`` without an escape: the openings (m, increasing) of the ``tops`` (local maxima of
+    sigma over free space) from which a closing descent (monotone, checked free) ends in its component of
+    F_sigma at the top's sigma; () for every other grasp. Only diagnostic: a component with such maxima may
+    still open elsewhere; that it is bounded is not proven."""
+    n = len(result.grasps)
+    out: list[tuple] = [()] * n
+    lost = {k for k in range(n) if result.escapes[k] is None}
+    if not lost or not tops:
+        return out
+    for cp in sorted(tops, key=lambda c: c.sigma):
+        reached: set[int] = set()
+        for q0, act in side_starts(contour, gripper, cp, chains, L=L):
+            lab = desc.run(q0, act, record=False).label
+            if isinstance(lab, (int, np.integer)) and 0 <= lab < n:
+                reached |= {int(k) for k in component_at(result.merges, n, int(lab), cp.sigma) if k >= 0}
+        for k in sorted(reached & lost):
+            out[k] = out[k] + (float(cp.sigma),)
+    return out
 
 
 PROBE = "probe"   # kind of the pseudo critical point of a probe join (an upper bound on the join's sigma)
