@@ -469,6 +469,16 @@ def _soft_profiles(contour: Contour, S: np.ndarray, vecs: np.ndarray, soft: np.n
     return np.linalg.norm(ri - rj, axis=-1)
 
 
+def _near_span_boxes(contour, pts: np.ndarray, tol: float) -> np.ndarray:
+    """Points (m, 2) within ``tol`` (m, max-norm) of some span's bounding box (m,): each span lies in its box, so
+    a point farther from every box is farther than ``tol`` from the curve."""
+    lo, hi = contour.span_boxes[:, 0], contour.span_boxes[:, 1]
+    x, y = pts[:, 0, None], pts[:, 1, None]
+    dx = np.maximum(lo[None, :, 0] - x, x - hi[None, :, 0])
+    dy = np.maximum(lo[None, :, 1] - y, y - hi[None, :, 1])
+    return np.any((dx <= tol) & (dy <= tol), axis=1)
+
+
 def two_finger_critical_points(contour, gripper) -> list[CriticalPoint]:
     """Critical points of sigma on every two-finger stratum X_ij, (i, j) in gripper.contact_pairs.
 
@@ -527,7 +537,12 @@ def two_finger_critical_points(contour, gripper) -> list[CriticalPoint]:
         if k is not None:
             fk = gripper.fingers(pose, np.where(keep, sigma, gripper.sigma_max))[:, k, :]
             inside = contour.contains(fk)
-            _, dk = contour.closest(fk)
+            # the distance matters only within THREE_FINGER_TOL of the curve: the closest points of the third
+            # fingers near a span's box (the others are farther than that from the curve)
+            near = _near_span_boxes(contour, fk, THREE_FINGER_TOL)
+            dk = np.full(len(fk), np.inf)
+            if near.any():
+                _, dk[near] = contour.closest(fk[near])
             sd = np.where(inside, -dk, dk)      # contour.signed_distance(fk), without a second contains()
             on_curve = ~inside & (np.abs(sd) < THREE_FINGER_TOL)
             stats["forbidden"] += int(np.sum(keep & inside))

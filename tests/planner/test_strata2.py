@@ -484,3 +484,25 @@ def test_bad_input():
         double_normals(np.zeros((5, 2)))
     with pytest.raises(TypeError, match="Gripper"):
         two_finger_critical_points(shapes.pear(), {"type": "two-finger"})
+
+
+def test_points_near_the_curve_are_near_a_span_box():
+    """_near_span_boxes may flag far points (a box is bigger than its span) but never misses a point within the
+    tolerance of the curve: the third-finger test asks the closest point only of flagged points."""
+    from planner.shapes import peanut
+    from planner.strata2 import _near_span_boxes
+    c = peanut(24)
+    rng = np.random.default_rng(3)
+    s = rng.uniform(0, c.n, 400)
+    on = c.eval(s)
+    t = c.d1(s)
+    nrm = np.c_[t[:, 1], -t[:, 0]] / np.linalg.norm(t, axis=1)[:, None]
+    tol = 1e-4
+    near = on + nrm * rng.uniform(-0.99 * tol, 0.99 * tol, 400)[:, None]
+    assert _near_span_boxes(c, on, 1e-9).all()
+    assert _near_span_boxes(c, near, tol).all()
+    anywhere = rng.uniform(-0.1, 0.1, (2000, 2))
+    flagged = _near_span_boxes(c, anywhere, tol)
+    _, d = c.closest(anywhere)
+    assert np.all(flagged[d <= tol])
+    assert not flagged.all()              # and far points are skipped
