@@ -43,3 +43,12 @@ def test_pairs_across_the_wrap_and_per_coordinate_periods():
 def test_no_pairs():
     assert close_pairs(np.zeros((1, 3)), 1e-8, 5.0).shape == (0, 2)
     assert close_pairs(np.array([[0.0, 0.0], [1.0, 1.0]]), 1e-8, 5.0).shape == (0, 2)
+
+
+def test_a_pair_that_wraps_both_ways():
+    n = 12.0
+    pts = np.array([[1e-9, 5.0, n - 1e-9], [n - 2e-9, 5.0 + 1e-9, 2e-9], [0.0, 0.0, 0.0], [n - 5e-9, n - 5e-9, 3e-9],
+                    [6.0, 6.0, 6.0], [6.0, 6.0, 6.0 + 2e-8]])
+    got = close_pairs(pts, 1e-8, n)
+    np.testing.assert_array_equal(got, [[0, 1], [2, 3]])
+    np.testing.assert_array_equal(got, _tree_pairs(pts, 1e-8, n))
