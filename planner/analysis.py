@@ -179,8 +179,8 @@ def _uncertified_reason(uncertain, escape, gripper: Gripper, bound: float, diame
                f"though sigma_max is {gripper.sigma_max * 1e3:.1f} mm")
         if tops:
             why += (f"; its component reaches local maxima of sigma over free space at "
-                    f"{', '.join(f'{t * 1e3:.3f}' for t in tops)} mm (three fingers that all pull: the gripper "
-                    f"cannot open further there), so it may be a bounded component of free space (the fingers "
+                    f"{', '.join(f'{t * 1e3:.3f}' for t in tops)} mm (two or three touching fingers that all "
+                    f"pull: the gripper cannot open further there), so it may be a bounded component of free space (the fingers "
                     f"interlocked with the object) that has no escape at any opening; not proven")
         return why
     if escape is not None and escape.sigma > bound + 1e-7 * L:

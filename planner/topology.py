@@ -23,7 +23,7 @@ at once. Symmetric relabelled copies of a grasp are one node (they are the same 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.cluster.hierarchy import DisjointSet
@@ -36,7 +36,7 @@ from .types import THREE_FINGER, TWO_FINGER, ContactChain, CriticalPoint
 
 log = logging.getLogger(__name__)
 
-__all__ = ["DescentResult", "descend", "assign_punctures", "OUTSIDE", "UNKNOWN", "side_starts", "TopologyResult"]
+__all__ = ["DescentResult", "descend", "assign_punctures", "OUTSIDE", "UNKNOWN", "side_starts", "top_starts", "is_top", "TopologyResult"]
 
 
 
@@ -266,13 +266,43 @@ def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPo
 
 
 def is_top(cp: CriticalPoint, rtol: float = 1e-6) -> bool:
-    """A local maximum of sigma over free space: a three-finger maximum of F_123 (index 1 on its chain) where every
-    finger pulls (all multipliers negative, the KKT condition of a maximum): the gripper cannot open further
-    there while its three fingers stay out of the object."""
-    if cp.kind != THREE_FINGER or cp.index != 1 or cp.is_equilibrium or not cp.multipliers:
+    """A local maximum of sigma over free space: a maximum of sigma on its contact stratum where every touching
+    finger pulls (all multipliers negative, the KKT condition of a maximum): the gripper cannot open further there
+    while its fingers stay out of the object. Either a three-finger maximum of F_123 (index 1 on its chain), or a
+    two-finger maximum of X_ij (index 2 on the two-dimensional stratum, a non-degenerate Hessian; the third finger
+    is strictly free there, see :func:`planner.strata2.two_finger_critical_points`), e.g. two fingers pulling at
+    the far corners of a cavity of the object, the third finger clear of it."""
+    if cp.is_equilibrium or not cp.multipliers:
+        return False
+    if cp.kind == THREE_FINGER:
+        if cp.index != 1:
+            return False
+    elif cp.kind == TWO_FINGER:
+        if cp.index != 2 or cp.degenerate:
+            return False
+    else:
         return False
     mu = np.asarray(cp.multipliers, float)
     return bool(mu.max() < -rtol * np.abs(mu).max())
+
+
+# a two-finger top's starts: steps along these unit directions (ds_i, ds_j) of its stratum, both signs (at a
+# non-degenerate maximum of X_ij every direction descends)
+_TOP_DIRECTIONS = ((1.0, 0.0), (0.0, 1.0), (0.5 ** 0.5, 0.5 ** 0.5), (0.5 ** 0.5, -(0.5 ** 0.5)))
+
+
+def top_starts(contour: Contour, gripper: Gripper, cp: CriticalPoint, chains: list[ContactChain] | None,
+               L: float | None = None) -> list[tuple[np.ndarray, dict]]:
+    """Starting configurations (q, contacts) just below a top (:func:`is_top`): for a three-finger maximum its
+    :func:`side_starts` (the neighbouring points of its chain); for a two-finger maximum of X_ij the
+    :func:`side_starts` along each of ``_TOP_DIRECTIONS`` (a two-finger maximum has no descent direction of its
+    own: every direction of its stratum descends)."""
+    if cp.kind != TWO_FINGER:
+        return side_starts(contour, gripper, cp, chains, L=L)
+    starts = []
+    for e in _TOP_DIRECTIONS:
+        starts += side_starts(contour, gripper, replace(cp, descent_directions=(e,)), chains, L=L)
+    return starts
 
 
 def component_tops(desc: Descender, contour: Contour, gripper: Gripper, result: TopologyResult,
@@ -288,7 +318,7 @@ def component_tops(desc: Descender, contour: Contour, gripper: Gripper, result: 
         return out
     for cp in sorted(tops, key=lambda c: c.sigma):
         reached: set[int] = set()
-        for q0, act in side_starts(contour, gripper, cp, chains, L=L):
+        for q0, act in top_starts(contour, gripper, cp, chains, L=L):
             lab = desc.run(q0, act, record=False).label
             if isinstance(lab, (int, np.integer)) and 0 <= lab < n:
                 reached |= {int(k) for k in component_at(result.merges, n, int(lab), cp.sigma) if k >= 0}
