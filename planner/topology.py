@@ -36,7 +36,8 @@ from .types import THREE_FINGER, TWO_FINGER, ContactChain, CriticalPoint
 
 log = logging.getLogger(__name__)
 
-__all__ = ["DescentResult", "descend", "assign_punctures", "OUTSIDE", "UNKNOWN", "side_starts", "top_starts", "is_top", "TopologyResult"]
+__all__ = ["DescentResult", "descend", "assign_punctures", "OUTSIDE", "UNKNOWN", "side_starts", "top_starts", "is_top",
+           "TopologyResult"]
 
 
 

@@ -873,11 +873,19 @@ def crosscheck(path: Path, gname: str, finger_radius: float, grid: str, depth_fa
         return out
     base = GridSpec.auto(contour, gripper)
     sc = GRID_SCALES[grid]
+    # the reference's lowest layer counts as the outside (GridSpec.auto: 0.1 L, too small to surround the part for a
+    # gripper whose opening is its finger spacing); a parallel jaw's jaws keep their spacing c at any opening (sigma
+    # is the thumb's distance), and its grasps can lie below that layer: then its reference starts at half the
+    # lowest grasp's opening
+    lowest = min((g.sigma0 for g in report.grasps), default=np.inf)
+    bottom = None
+    if gripper.type_name == "parallel-jaw" and lowest < base.sigma_min + 2 * base.sigma_step:
+        bottom = 0.5 * lowest
 
     def reference(raster_factor: int, max_cells: float):
         """The brute-force reference at this grid (timings, grid and tolerances into ``out``) and its matching."""
         spec = GridSpec.auto(contour, gripper, xy_step=base.xy_step * sc, sigma_step=base.sigma_step * sc,
-                             raster_factor=raster_factor)
+                             raster_factor=raster_factor, sigma_bottom=bottom)
         t0 = time.perf_counter()
         bf = brute_force_cages(contour, gripper, spec, refine_factor=REFINE_FACTOR, death_factor=death_factor,
                                death_max_cells=max_cells, relative_error=1.0 / depth_factor, max_factor=MAX_FACTOR)
@@ -887,7 +895,7 @@ def crosscheck(path: Path, gname: str, finger_radius: float, grid: str, depth_fa
                                 cells=spec.n_cells, refine_factor=REFINE_FACTOR, death_factor=death_factor,
                                 max_factor=MAX_FACTOR, relative_error=1.0 / depth_factor,
                                 persistence=2 * spec.sigma_step, sigma_top=spec.sigma_top,
-                                raster_factor=raster_factor, death_max_cells=max_cells)
+                                raster_factor=raster_factor, death_max_cells=max_cells, sigma_bottom=spec.sigma_min)
         ev = bf.events
         out["tolerance_mm"] = dict(coarse=1e3 * bf.error_at(spec.sigma_top),
                                    birth=1e3 * max((e.birth_error for e in ev), default=0.0),
