@@ -957,6 +957,16 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
                 break
             if soc == 3:
                 break
+            # the correction's target: a finger that is free at q is brought back to the curve (gap 0); one that
+            # already sits inside within the tolerance at q (the step's rows keep its gap there: d < 0 counts as
+            # touching) only back to that gap, plus a hair (1e-3 pen_tol: the gaps never ratchet down onto the
+            # tolerance). Asking it to undo the whole tolerance at once needs a sigma rise that a small step's half
+            # decrease (the sigma row) cannot pay where opposite fingers push (an equilibrium valley along a concave
+            # stretch): the correction then slides sideways, further than the step, and every step is rejected.
+            for r in range(m2):
+                gq = gaps[owner2[r]]
+                if gq < 0.0:
+                    d2[r] -= min(0.0, max(gq, -pen_tol) + 1e-3 * pen_tol)
             # sigma row: -dsigma >= -(q_sigma - qt_sigma) * 0.5 keeps sigma strictly below q's
             G2[m2, 0] = 0.0
             G2[m2, 1] = 0.0
