@@ -959,10 +959,12 @@ def descend_kernel(q0, A, B, C, spans, corners, table, sig0, dsig, L, grasps, pe
                 break
             # the correction's target: a finger that is free at q is brought back to the curve (gap 0); one that
             # already sits inside within the tolerance at q (the step's rows keep its gap there: d < 0 counts as
-            # touching) only back to that gap, plus a hair (1e-3 pen_tol: the gaps never ratchet down onto the
-            # tolerance). Asking it to undo the whole tolerance at once needs a sigma rise that a small step's half
-            # decrease (the sigma row) cannot pay where opposite fingers push (an equilibrium valley along a concave
-            # stretch): the correction then slides sideways, further than the step, and every step is rejected.
+            # touching) only back to that gap, plus a hair (1e-3 pen_tol; about _qp's 1e-13 m feasibility slack at
+            # L ~ 0.1 m, so in effect "no deeper than at q": such a finger then rides just above -pen_tol, which the
+            # acceptance test below still enforces). Asking it to undo the whole tolerance at once needs a sigma rise
+            # that a small step's half decrease (the sigma row) cannot pay where opposite fingers push (an equilibrium
+            # valley along a concave stretch): the correction then slides sideways, further than the step, and every
+            # step is rejected.
             for r in range(m2):
                 gq = gaps[owner2[r]]
                 if gq < 0.0:
