@@ -136,7 +136,10 @@ def analyze(contour: Contour, gripper: Gripper, *, samples_per_span: int = 8,
 
     t0 = time.perf_counter()
     bound = gripper.caging_bound(contour.diameter)
-    tops = [c for c in cps if is_top(c) and c.sigma < bound]
+    # the tops of bounded components only explain "no escape found below the physical bound" (see
+    # _uncertified_reason): none are sought when sigma_max does not reach the bound (or there is none)
+    reaches = gripper.sigma_max > bound + 1e-9 * L
+    tops = [c for c in cps if is_top(c) and c.sigma < bound] if reaches else []
     topo = assign_punctures(contour, gripper, grasp_cps, candidates, chains, tops=tops)
     timings["topological_check"] = time.perf_counter() - t0
 
