@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks" / "probes"))
 
-from random369_missing_saddle import slice_labels  # noqa: E402
+from random369_missing_saddle import cell_of, grasp_labels, slice_labels  # noqa: E402
 
 from planner import analyze  # noqa: E402
 from planner.analysis import prepare_contour  # noqa: E402
@@ -80,28 +80,14 @@ def main(argv):
     th = np.arange(nt) * period / nt
     rast = _InsideRaster(contour, h / 4)
 
-    def cell(p):
-        i, j = int(round((p[0] - x[0]) / h)), int(round((p[1] - y[0]) / h))
-        if not (0 <= i < len(x) and 0 <= j < len(y)):
-            return None
-        return i, j, int(round((p[2] % period) / (period / nt))) % nt
+    cell = cell_of(x, y, h, nt, period)
 
     K = lost[0]
     track = None
     s0 = rep.grasps[K].sigma0
     for sigma in s0 + 1.5e-4 + ds * np.arange(int(0.02 / ds)):
         lab, edge = slice_labels(rast, gripper, x, y, th, sigma)
-        glab = {}
-        for k, g in enumerate(rep.grasps):
-            cl = cell(g.grasp.pose) if g.sigma0 < sigma else None
-            if cl is None:
-                continue
-            i, j, t = cl
-            for r in range(6):
-                win = lab[max(i - r, 0):i + r + 1, max(j - r, 0):j + r + 1, [(t + d) % nt for d in range(-r, r + 1)]]
-                if (win > 0).any():
-                    glab[k] = int(np.bincount(win[win > 0]).argmax())
-                    break
+        glab = grasp_labels(rep, lab, cell, sigma, nt, 6)
         if track is None:
             if K not in glab:
                 print("sigma %.3f mm: grasp %d's cell not free yet" % (sigma * 1e3, K))

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from planner import analyze  # noqa: E402
 from planner.analysis import prepare_contour  # noqa: E402
-from planner.cage_slice import _InsideRaster  # noqa: E402
+from planner.cage_slice import _InsideRaster, _periodic_roots  # noqa: E402
 from planner.contour import Contour  # noqa: E402
 from planner.descent import report_descender  # noqa: E402
 from planner.io import load_contour, load_gripper  # noqa: E402
@@ -38,26 +38,41 @@ from planner.topology import side_starts  # noqa: E402
 
 
 def slice_labels(rast, gripper, x, y, th, sigma):
+    """Labels of the free (x, y, theta) cells of the slice at opening sigma (6-connected, theta periodic: joined across
+    the seam by planner.cage_slice's own union-find) and the labels touching the box edge."""
     off = gripper.fingers(np.c_[np.zeros((len(th), 2)), th], np.full(len(th), sigma))
     free = rast.free_grid(x, y, off)
     lab, n = ndimage.label(free, ndimage.generate_binary_structure(3, 1))
-    parent = np.arange(n + 1)
-
-    def find(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    a, b = lab[:, :, 0], lab[:, :, -1]
-    both = (a > 0) & (b > 0)
-    for u, v in set(zip(a[both].tolist(), b[both].tolist())):
-        ru, rv = find(u), find(v)
-        if ru != rv:
-            parent[ru] = rv
-    lab = np.array([find(i) for i in range(n + 1)])[lab]
+    lab = _periodic_roots((lab[:, :, 0], lab[:, :, -1]), n)[lab]
     edge = set(np.unique(np.r_[lab[0].ravel(), lab[-1].ravel(), lab[:, 0].ravel(), lab[:, -1].ravel()]).tolist())
     return lab, edge - {0}
+
+
+def cell_of(x, y, h, nt, period):
+    """The function giving the slice-grid cell (i, j, theta index) of a pose (x, y, theta), or None outside the box."""
+    def cell(p):
+        i, j = int(round((p[0] - x[0]) / h)), int(round((p[1] - y[0]) / h))
+        if not (0 <= i < len(x) and 0 <= j < len(y)):
+            return None
+        return i, j, int(round((p[2] % period) / (period / nt))) % nt
+    return cell
+
+
+def grasp_labels(rep, lab, cell, sigma, nt, reach):
+    """Per grasp born below sigma: the slice label most common among the free cells nearest its pose (windows of
+    growing radius, fewer than ``reach`` cells)."""
+    glab = {}
+    for k, g in enumerate(rep.grasps):
+        cl = cell(g.grasp.pose) if g.sigma0 < sigma else None
+        if cl is None:
+            continue
+        i, j, t = cl
+        for r in range(reach):
+            win = lab[max(i - r, 0):i + r + 1, max(j - r, 0):j + r + 1, [(t + d) % nt for d in range(-r, r + 1)]]
+            if (win > 0).any():
+                glab[k] = int(np.bincount(win[win > 0]).argmax())
+                break
+    return glab
 
 
 def main(argv):
@@ -83,28 +98,14 @@ def main(argv):
     th = np.arange(nt) * period / nt
     rast = _InsideRaster(contour, h / 4)
 
-    def cell(p):
-        i, j = int(round((p[0] - x[0]) / h)), int(round((p[1] - y[0]) / h))
-        if not (0 <= i < len(x) and 0 <= j < len(y)):
-            return None
-        return i, j, int(round((p[2] % period) / (period / nt))) % nt
+    cell = cell_of(x, y, h, nt, period)
 
     track: dict[int, np.ndarray] = {}
     s0 = min(rep.grasps[k].sigma0 for k in lost)
     for sigma in s0 + 3e-4 + 2.5e-4 * np.arange(40):
         lab, edge = slice_labels(rast, gripper, x, y, th, sigma)
         sizes = np.bincount(lab.ravel())
-        glab = {}
-        for k, g in enumerate(rep.grasps):
-            cl = cell(g.grasp.pose) if g.sigma0 < sigma else None
-            if cl is None:
-                continue
-            i, j, t = cl
-            for r in range(4):
-                win = lab[max(i - r, 0):i + r + 1, max(j - r, 0):j + r + 1, [(t + d) % nt for d in range(-r, r + 1)]]
-                if (win > 0).any():
-                    glab[k] = int(np.bincount(win[win > 0]).argmax())
-                    break
+        glab = grasp_labels(rep, lab, cell, sigma, nt, 4)
         for k in lost:
             if k not in track and k in glab and not any(glab.get(o) == glab[k] for o in track):
                 track[k] = lab == glab[k]

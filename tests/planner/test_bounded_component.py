@@ -52,8 +52,6 @@ def test_is_top_two_finger():
 @pytest.fixture(scope="module")
 def report():
     path = ROOT / "data" / "corpus" / "random-369.contour.json"
-    if not path.exists():
-        pytest.skip("corpus outline random-369 missing")
     c = offset_contour(prepare_contour(load_contour(path)), 0.005)
     return analyze(Contour(c.control_points), load_gripper(ROOT / "data" / "grippers" / "equilateral.gripper.json"))
 
@@ -84,8 +82,6 @@ def test_keyhole_plate_two_finger_tops():
     two-finger maxima at 37.982 / 37.985 mm (fingers pulling at opposite corners of the cavity, the third below the
     plate). The reason must name them; the grasps stay uncertified."""
     path = ROOT / "data" / "corpus" / "keyhole-plate.contour.json"
-    if not path.exists():
-        pytest.skip("corpus outline keyhole-plate missing")
     c = offset_contour(prepare_contour(load_contour(path)), 0.005)
     rep = analyze(Contour(c.control_points), load_gripper(ROOT / "data" / "grippers" / "equilateral.gripper.json"))
     lost = [g for g in rep.grasps if not g.certified]

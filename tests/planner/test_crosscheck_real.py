@@ -73,8 +73,8 @@ def _default_outlines() -> list[Path]:
 
 
 def _params(paths):
-    if not paths:
-        return [pytest.param(None, None, marks=pytest.mark.skip(reason=f"no corpus outlines in {CORPUS}"))]
+    if not paths:        # the corpus ships with the repository: its absence fails the tests (_require), never skips them
+        return [pytest.param(None, None, id="no-corpus")]
     return [pytest.param(p, g, id=f"{p.name.removesuffix('.contour.json')}-{g}") for g in GRIPPERS for p in paths]
 
 
@@ -91,11 +91,17 @@ def _describe(r: dict) -> str:
     return "\n".join(lines)
 
 
+def _require(path: Path | None) -> None:
+    if path is None:
+        pytest.fail(f"no corpus outlines in {CORPUS}: the corpus ships with the repository "
+                    "(python scripts/make_corpus.py regenerates it)")
+
+
 def _check(path: Path, gname: str, bruteforce: bool = True) -> None:
+    _require(path)
     cc = _script()
     r = cc.crosscheck(path, gname, FINGER_RADIUS, "default", depth_factor=DEPTH_FACTOR, bruteforce=bruteforce)
-    if r["status"] == "offset-error":
-        pytest.xfail(f"finger-radius offset failed: {r['error']}")  # offset hardening is tracked elsewhere
+    assert r["status"] != "offset-error", f"finger-radius offset failed: {r['error']}"
     assert r["status"] == "ok", r.get("error")
     info = _describe(r)
     assert not r["bound_violations"], f"physical bound broken: {r['bound_violations']}\n{info}"
@@ -265,6 +271,7 @@ def test_every_escape_has_a_checked_escape_path(shape, gname):
 
 
 def _check_escape_paths(path: Path, gname: str) -> None:
+    _require(path)
     from planner import analyze
     cc = _script()
     rep = analyze(cc.grown_contour(path, FINGER_RADIUS), cc.load_gripper_named(gname))
