@@ -479,11 +479,17 @@ def fit_outline(points, tol: float | None = None, noise: float | None = None, n_
 def fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_control: int = 8,
                 max_control: int = 96, iterations: int = 4, corners=None,
                 accept: Callable[[Contour], str | None] | None = None, *, noise: float | None = None,
-                relax: bool = False, start_n: int | None = None) -> FitResult:
+                relax: bool = False, start_n: int | None = None, memo: dict | None = None,
+               last_resort: bool = True) -> FitResult:
     """fit_closed_bspline, plus: ``corners``, a pair (indices (c,) into ``points``, unit travel directions
     (c, 2) along the input order) of sharp corners the curve must turn exactly (pinned at knots; ignored
     for n < 2c); ``accept``, an extra check returning why a candidate fit is unusable, or None;
-    ``start_n``: search upward from this n (x1.3 steps) instead of the smallest-n bisection."""
+    ``start_n``: search upward from this n (x1.3 steps) instead of the smallest-n bisection; ``memo``: a dict
+    shared by calls that differ only in ``tol`` (and in an ``accept`` that depends on it): the fits, which do not
+    depend on the tolerance, and the checks that never reached ``accept`` are computed once (the same answers;
+    a memo filled for other points, corners or iterations is cleared first); ``last_resort`` False: with
+    ``relax``, no fit within the tolerance and none of the six closest fits usable, raise ContourError at once
+    instead of trying smaller fits far outside the tolerance (for a caller that retries with a looser one)."""
     try:
         X, idx = _clean(points)
     except ContourError:
@@ -517,13 +523,25 @@ def fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_cont
     if tol_eff > tol:
         log.debug("fit: noise %.3g m raises the tolerance from %.3g to %.3g m", nz, tol, tol_eff)
     iterations = int(iterations)
+    if memo is None:
+        memo = {}
+    key = (X.tobytes(), iterations, None if cor is None else (cor[0].tobytes(), cor[1].tobytes()))
+    if memo.get("key") != key:
+        memo.clear()
+        memo["key"] = key
+    fits_memo: dict = memo.setdefault("fits", {})
+    checks_memo: dict = memo.setdefault("checks", {})
+    accept_calls = [0]
 
     def attempt(m: int, gamma: float) -> _Candidate:
-        c, t = _fit_fixed(X, m, iterations, cor, gamma)
-        _, d = c.closest(X)
-        cand = _Candidate(m, c, t, float(d.max()), gamma)
-        cand.pinned = _LAST_PINNED[0]
-        log.debug("fit n=%d gamma=%.1f: max point distance %.3g m", m, gamma, cand.err)
+        if (m, gamma) not in fits_memo:
+            c, t = _fit_fixed(X, m, iterations, cor, gamma)
+            _, d = c.closest(X)
+            fits_memo[m, gamma] = (c, t, float(d.max()), _LAST_PINNED[0])
+            log.debug("fit n=%d gamma=%.1f: max point distance %.3g m", m, gamma, fits_memo[m, gamma][2])
+        c, t, err, pinned = fits_memo[m, gamma]
+        cand = _Candidate(m, c, t, err, gamma)
+        cand.pinned = pinned
         return cand
 
     def usable(c: Contour, t: np.ndarray, pinned) -> tuple[str | None, str | None]:
@@ -535,6 +553,7 @@ def fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_cont
             if all(_fold_justified(c, X, t, f) for f in folds):
                 prob, note = None, f"hairpin at span(s) {folds.tolist()} kept: the data turn back there too"
         if prob is None and accept is not None:
+            accept_calls[0] += 1
             prob = accept(c)
         return prob, note
 
@@ -542,6 +561,12 @@ def fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_cont
         """Set cand.problem, repairing a fold-back or self-crossing first (may replace cand.c)."""
         if cand.problem is not _UNKNOWN:
             return cand
+        known = checks_memo.get((cand.m, cand.gamma))
+        if known is not None:       # an earlier call's check that never reached accept: the same answer
+            cand.c, cand.t, cand.err, notes, cand.problem = known
+            cand.notes = list(notes)
+            return cand
+        calls_before = accept_calls[0]
         prob, note = usable(cand.c, cand.t, cand.pinned)
         if prob is not None and ("folds back" in prob or "self-intersecting" in prob):
             spans = _problem_spans(cand.c, cand.pinned)
@@ -575,6 +600,8 @@ def fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_cont
         cand.problem = prob
         if prob:
             log.debug("fit n=%d: unusable (%s)", cand.m, prob)
+        if accept_calls[0] == calls_before:
+            checks_memo[cand.m, cand.gamma] = (cand.c, cand.t, cand.err, tuple(cand.notes), prob)
         return cand
 
     def evaluate(m: int, need_tol: bool, gamma: float = 0.0) -> _Candidate:
@@ -673,6 +700,9 @@ def fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_cont
     good = [q for q in sorted(every, key=lambda q: q.err)[:6] if check(q).problem is None]
     if good:
         return result(min(good, key=lambda q: q.err), (note,))
+    if not last_resort:
+        raise ContourError(f"no simple closed B-spline within {tol_eff:.3g} m of these {k} points with {lo_n}..{hi_n} "
+                           "control points")
     seen = {(q.m, q.gamma) for q in every}
     for extra in sorted({max(lo_n, int(round(hi_n * f))) for f in (0.9, 0.8, 0.7, 0.6, 0.5)}, reverse=True):  # last resort
         for gamma in (_GAMMA, 0.0):

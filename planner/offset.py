@@ -175,19 +175,22 @@ def offset_contour(contour: Contour, rho: float, tol: float = 1e-4, n_control: i
     """The contour grown by a finger of radius ``rho`` (m): the outer boundary of the Minkowski sum of the
     object with a disc of radius rho, refit as a closed quadratic B-spline (CCW, simple, validated).
 
-    With ``n_control`` None the number of control points is searched upward from the input's n plus two
-    per concave corner (x1.3 steps, at most ``max_control``, default max(96, 2 n + 4 corners)) until every raw
-    boundary point is within the tolerance of
-    the fit, no point of the fit comes closer than rho - tolerance to the object and the object lies
-    inside it; sharp concave corners are pinned (see the module docstring). The tolerance is
-    ``max(tol, input_error / 2)``: ``input_error`` (m) is how well ``contour`` itself is known (e.g. the
-    max error of its own fit to measured points), a bound the offset need not beat. If no fit meets the
-    tolerance, the best simple, non-penetrating fit found is returned and its error logged (WARNING); if no fit
-    is both simple and within rho - tolerance of the object (a slot barely wider than 2 rho pinches the grown
-    boundary), the search is repeated with the tolerance 1.5, 2 and 3 times larger (WARNING; the FitResult's
-    ``tol`` is the bound used) before ContourError; ``full_output`` returns the :class:`planner.fit.FitResult`
-    (achieved ``max_error``, ``tol``) instead of the Contour. rho == 0 returns ``contour`` unchanged (a FitResult
-    with zero error with ``full_output``); rho < 0 or a non-positive tol raise ValueError."""
+    With ``n_control`` None the number of control points is searched upward from the input's n plus two per
+    concave corner (x1.3 steps, at most ``max_control``, default max(96, 2 n + 4 corners)) until every raw
+    boundary point is within the tolerance of the fit, no point of the fit comes closer than rho - tolerance to
+    the object and the object lies inside it; sharp concave corners are pinned (see the module docstring). The
+    tolerance is ``max(tol, input_error / 2)``: ``input_error`` (m) is how well ``contour`` itself is known
+    (e.g. the max error of its own fit to measured points), a bound the offset need not beat.
+
+    If no fit meets the tolerance, the best simple, non-penetrating fit among those nearest the tolerance is
+    returned and its error logged (WARNING). If none is both simple and within rho - tolerance of the object (a
+    slot barely wider than 2 rho pinches the grown boundary), the search is repeated with the tolerance 1.5, 2
+    and 3 times larger (WARNING; the FitResult's ``tol`` is the bound used; the fits are computed once for all
+    attempts), and only at the last one are smaller fits far outside the tolerance tried before ContourError.
+
+    ``full_output`` returns the :class:`planner.fit.FitResult` (achieved ``max_error``, ``tol``) instead of the
+    Contour. rho == 0 returns ``contour`` unchanged (a FitResult with zero error with ``full_output``); rho < 0
+    or a non-positive tol raise ValueError."""
     _check_contour(contour)
     if not np.isfinite(rho) or rho < 0:
         raise ValueError(f"finger radius rho must be a finite length >= 0 (m), got {rho!r}")
@@ -213,10 +216,12 @@ def offset_contour(contour: Contour, rho: float, tol: float = 1e-4, n_control: i
     if max_control is None:
         max_control = max(96, 2 * c.n + 4 * mb.corner_index.size)
     tols = [tol_eff * f for f in (1.0,) + _RELAX_FACTORS]
+    memo: dict = {}     # the fits and the fold checks do not depend on the tolerance: computed once for all attempts
     for i, tol_eff in enumerate(tols):       # grown_ok reads tol_eff: the bound of this attempt
         try:
             res = fit_search(mb.points, n_control=n_control, tol=tol_eff, max_control=max_control, accept=grown_ok,
-                             corners=(mb.corner_index, mb.corner_direction), relax=True,
+                             corners=(mb.corner_index, mb.corner_direction), relax=True, memo=memo,
+                             last_resort=i == len(tols) - 1,
                              start_n=None if n_control is not None else c.n + 2 * mb.corner_index.size)
             break
         except ContourError as exc:

@@ -250,3 +250,47 @@ def test_a_pinched_grown_outline_is_fitted_within_a_looser_bound():
     _, inner = c.sample(32)
     assert o.contains(inner).all()
     assert o.closest(inner)[1].min() >= 0.005 - res.tol
+
+
+def test_the_looser_attempts_reuse_the_fits_and_give_the_answers_of_a_fresh_search(monkeypatch):
+    """holdout-877 grown by 5 mm needs a looser bound than 0.1 mm. The attempts share a memo: a repeated
+    call with the memo refits only what depends on the bound; each attempt's answer (control points, error,
+    bound, repairs) is bit for bit that of a search without the memo; without the last resort a bound that no
+    near fit meets raises ContourError."""
+    from pathlib import Path
+
+    from planner import fit as fit_mod
+    from planner.analysis import prepare_contour
+    from planner.contour import ContourError
+    from planner.io import load_contour
+
+    c = prepare_contour(load_contour(Path(__file__).resolve().parents[2] / "data" / "holdout"
+                                     / "holdout-877.contour.json"))
+    res = offset_contour(c, 0.005, full_output=True)
+    assert res.tol > 1e-4 and res.met
+    c, _ = c.oriented()
+    mb = minkowski_boundary(c, 0.005)
+    kw = dict(max_control=max(96, 2 * c.n + 4 * mb.corner_index.size), corners=(mb.corner_index, mb.corner_direction),
+              relax=True, start_n=c.n + 2 * mb.corner_index.size)
+    _, inner = c.sample(16)
+
+    def near(tol):      # offset_contour's check: no fit point closer than rho - tol to the object
+        return lambda fit: None if c.closest(fit.sample(32)[1])[1].min() >= 0.005 - tol else "too close"
+
+    calls = []
+    real = fit_mod._fit_fixed
+    monkeypatch.setattr(fit_mod, "_fit_fixed", lambda *a, **k: calls.append(a[1]) or real(*a, **k))
+    memo: dict = {}
+    counts = []
+    for _ in range(2):
+        calls.clear()
+        with pytest.raises(ContourError):
+            fit_mod.fit_search(mb.points, tol=1e-4, memo=memo, last_resort=False, accept=near(1e-4), **kw)
+        counts.append(len(calls))
+    # the repeat refits only the fold repairs of checks that reached the accept test (which depends on the bound)
+    assert counts[0] > 20 and counts[1] < counts[0] / 2
+    with_memo = fit_mod.fit_search(mb.points, tol=res.tol, memo=memo, accept=near(res.tol), **kw)
+    fresh = fit_mod.fit_search(mb.points, tol=res.tol, accept=near(res.tol), **kw)
+    assert np.array_equal(with_memo.contour.control_points, fresh.contour.control_points)
+    assert (with_memo.max_error, with_memo.tol, with_memo.repairs) == (fresh.max_error, fresh.tol, fresh.repairs)
+    assert np.array_equal(with_memo.contour.control_points, res.contour.control_points)
