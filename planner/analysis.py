@@ -43,7 +43,10 @@ def prepare_contour(contour: Contour) -> Contour:
 
 def _dedupe(gripper: Gripper, cps: list[CriticalPoint], L: float) -> list[CriticalPoint]:
     """Merge critical points that are relabelled copies of one physical configuration (same canonical
-    pose and sigma), keeping one representative with theta in [0, symmetry_period)."""
+    pose and sigma within 1e-7 L, same kind and index), keeping one representative with theta in
+    [0, symmetry_period). A minimum and a saddle that close are two critical points, not copies: a grasp and
+    the saddle that punctures it at once (e.g. a finger at a fit's pinned corner, where the curve turns concave
+    and then convex within microns; tests/planner/test_twin_critical_points.py)."""
     out: list[CriticalPoint] = []
     if not cps:
         return out
@@ -63,7 +66,7 @@ def _dedupe(gripper: Gripper, cps: list[CriticalPoint], L: float) -> list[Critic
         for k_, o in zip(reversed(keys), reversed(out)):
             if cp.sigma - o.sigma > win:
                 break
-            if o.kind == cp.kind and _close(key, k_, L):
+            if o.kind == cp.kind and o.index == cp.index and _close(key, k_, L):
                 dup = True
                 break
         if dup:
