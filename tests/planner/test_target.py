@@ -328,7 +328,9 @@ def test_a_grasp_that_closing_leaves_is_not_caged():
 def perceived_191_pj():
     """The cell's perceived outline of corpus part random-191 (grown by the 5 mm finger radius) with the parallel
     jaw: its deepest cage (three-finger grasp 0, 3.2 mm) is 3.6 x 3.0 mm and 11 degrees across at the top slice,
-    a handful of 1 mm / 2 degree cells; its four infinitely persistent two-finger grasps are spurious."""
+    a handful of 1 mm / 2 degree cells. Its four two-finger grasps at 33.519 mm (relabelled copies) each have a twin
+    saddle within 1e-7 L (a pinned corner of the fit): they are punctured there at once (they were reported without a
+    puncture, infinitely persistent, when the deduplication merged the twins)."""
     from pathlib import Path
 
     from planner.grippers import ParallelJawGripper
@@ -343,9 +345,11 @@ def test_perceived_parallel_jaw_part_gets_its_target(perceived_191_pj):
 
     r = perceived_191_pj
     order = r.ranked(1.15e-3)      # the cell's threshold for this outline: 3 x its 0.38 mm fit residual
-    assert order[:5] == [9, 10, 11, 12, 0]
-    for k in (10, 11, 12):          # closing from just above them ends elsewhere: rejected without slices
-        with pytest.raises(NotCagedError):
+    assert order[:5] == [0, 1, 2, 3, 4]
+    for k in (9, 10, 11, 12):       # the twin-saddle micro-grasps: no depth, and no cage for the target either
+        assert r.grasps[k].persistence < 1e-9 and r.grasps[k].puncture.index == 1
+    for k in (10, 11, 12):          # a cage 2.4e-10 m deep: no target, and the error says why
+        with pytest.raises(TargetError, match="too thin to place a target"):
             plan_target(r, k)
     # grasp 1, a finger-thumb pinch at sigma_0 = 8.2 mm: its 2.1 mm of sigma are 0.44 mm of finger distance
     # (d = sqrt(c^2 / 4 + sigma^2)); the cage is below the local slices' 0.26 mm too, and the error says so
