@@ -4,8 +4,9 @@ concave and then 3 degrees convex within 2e-3 of a span. The double normals ther
 the concave micro-turn) and a saddle (on the convex one) at the same opening to 1e-11 m. Deduplicating the
 critical points as "relabelled copies of one configuration" used to drop the saddle: the grasp lost its puncture
 and was reported as a cage 42.8 mm deep, ranked first, although the gripper opened by 65 um slides off
-(`tests/planner/data/unseen3-368.contour.json`: the slab silhouette of pybullet_data `random_urdfs/368`,
-`cell-mesh-to-contour random_urdfs/368`, a part the planner had not been developed on)."""
+(`data/holdout2/holdout2-368.contour.json`: the slab silhouette of pybullet_data `random_urdfs/368`, a part of the
+second hold-out set, which the planner had not been developed on; found by the cross-check against the brute
+force)."""
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 @pytest.fixture(scope="module")
 def report368():
-    c = offset_contour(prepare_contour(load_contour(ROOT / "tests" / "planner" / "data" / "unseen3-368.contour.json")),
+    c = offset_contour(prepare_contour(load_contour(ROOT / "data" / "holdout2" / "holdout2-368.contour.json")),
                        0.005)
     return analyze(c, load_gripper(ROOT / "data" / "grippers" / "two-finger.gripper.json"))
 
