@@ -1,0 +1,57 @@
+"""No persistent cage has an immediate way out: an audit of the topological check that does not rely on the critical
+points. From every certified grasp deeper than 0.1 mm, :func:`planner.topology.probe_joins` raises the gripper by
+1e-6 L and 1e-5 L along 24 seeded directions at four scales (each straight segment checked free) and closes: a
+closing that ends in another grasp or outside proves the grasp's component joins another at that opening, so its
+puncture cannot lie higher. It caught the twin critical points of holdout2-368 (a puncture reported at 59.57 mm, a
+join found at 16.7448 mm; tests/planner/test_twin_critical_points.py). A few outlines by default, the corpus and both
+hold-out sets with ``-m slow``."""
+from pathlib import Path
+
+import pytest
+
+from planner import analyze
+from planner.analysis import prepare_contour
+from planner.contour import Contour
+from planner.descent import Descender
+from planner.io import load_contour, load_gripper
+from planner.offset import offset_contour
+from planner.topology import probe_joins
+
+ROOT = Path(__file__).resolve().parents[2]
+SETS = ("corpus", "holdout", "holdout2")
+DEFAULT = [("holdout2/holdout2-368", "two-finger"), ("corpus/teddy", "equilateral"), ("holdout/holdout-181", "equilateral"),
+           ("corpus/random-230", "two-finger")]
+ALL = [(f"{s}/{p.name.split('.')[0]}", g) for s in SETS for p in sorted((ROOT / "data" / s).glob("*.contour.json"))
+       for g in ("equilateral", "two-finger")]
+
+
+def _contradictions(name: str, gname: str) -> tuple[int, list]:
+    c = Contour(offset_contour(prepare_contour(load_contour(ROOT / "data" / f"{name}.contour.json")), 0.005)
+                .control_points)
+    rep = analyze(c, load_gripper(ROOT / "data" / "grippers" / f"{gname}.gripper.json"))
+    known = [gr.grasp for gr in rep.grasps]
+    aliases = [(m, k) for k, gr in enumerate(rep.grasps) for m in gr.members]
+    desc = Descender(c, rep.gripper, known, others=list(rep.critical_points), aliases=aliases)
+    which = [k for k, gr in enumerate(rep.grasps) if gr.certified and gr.persistence > 1e-4]
+    bad = []
+    for sig, k, j, _q in probe_joins(desc, known, which, c.size, deltas=(1e-6, 1e-5)):
+        p = rep.grasps[k].puncture
+        if p is None or p.sigma > sig + 1e-9 * c.size:
+            bad.append(f"grasp {k} (sigma_0 {rep.grasps[k].sigma0 * 1e3:.4f} mm): puncture "
+                       f"{'none' if p is None else f'{p.sigma * 1e3:.4f} mm'}, but it joins "
+                       f"{'the outside' if j < 0 else f'grasp {j}'} at {sig * 1e3:.4f} mm")
+    return len(which), bad
+
+
+@pytest.mark.parametrize("name,gname", DEFAULT, ids=[f"{n.split('/')[1]}-{g}" for n, g in DEFAULT])
+def test_no_persistent_cage_has_an_immediate_join(name, gname):
+    probed, bad = _contradictions(name, gname)
+    assert probed > 0
+    assert not bad, bad
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,gname", ALL, ids=[f"{n.split('/')[1]}-{g}" for n, g in ALL])
+def test_no_persistent_cage_has_an_immediate_join_all(name, gname):
+    _, bad = _contradictions(name, gname)
+    assert not bad, bad
