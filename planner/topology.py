@@ -242,10 +242,12 @@ def assign_punctures(contour: Contour, gripper: Gripper, grasps: list[CriticalPo
         result, new = _one_pass(desc, contour, gripper, known, found, candidates, chains, L, probes, memo)
         if not new:
             # a grasp the candidates left without an escape (an index-1 point the enumeration missed, e.g.
-            # the micro-saddle between ripple twins): probe its neighbourhood for where it joins
+            # the micro-saddle between ripple twins): probe its neighbourhood for where it joins. Below a physical
+            # bound above sigma_max an escape may lie beyond sigma_max; a gripper without a bound (a parallel jaw
+            # whose fixed pair can be trapped around a neck) is always probed: "no escape" is then no proof of a cage
             bound = gripper.caging_bound(contour.diameter)
-            lost = [k for k in range(len(known)) if result.escapes[k] is None and gripper.sigma_max > bound
-                    and not any(p[1] == k for p in probes)]
+            lost = [k for k in range(len(known)) if result.escapes[k] is None
+                    and (gripper.sigma_max > bound or np.isinf(bound)) and not any(p[1] == k for p in probes)]
             extra = probe_joins(desc, known, lost, L) if lost else []
             if not extra:
                 return done(result)

@@ -3,8 +3,9 @@ points. From every certified grasp deeper than 0.1 mm, :func:`planner.topology.p
 1e-6 L and 1e-5 L along 24 seeded directions at four scales (each straight segment checked free) and closes: a
 closing that ends in another grasp or outside proves the grasp's component joins another at that opening, so its
 puncture cannot lie higher. It caught the twin critical points of holdout2-368 (a puncture reported at 59.57 mm, a
-join found at 16.7448 mm; tests/planner/test_twin_critical_points.py). A few outlines by default, the corpus and both
-hold-out sets with ``-m slow``."""
+join found at 16.7448 mm; tests/planner/test_twin_critical_points.py) and the parallel jaw's grasps reported without
+an escape that a probe lets out at once (before its grasps were probed too). A few outlines by default, the corpus and
+both hold-out sets with ``-m slow`` (three grippers; one known miss, KNOWN)."""
 from pathlib import Path
 
 import pytest
@@ -20,9 +21,16 @@ from planner.topology import probe_joins
 ROOT = Path(__file__).resolve().parents[2]
 SETS = ("corpus", "holdout", "holdout2")
 DEFAULT = [("holdout2/holdout2-368", "two-finger"), ("corpus/teddy", "equilateral"), ("holdout/holdout-181", "equilateral"),
-           ("corpus/random-230", "two-finger")]
-ALL = [(f"{s}/{p.name.split('.')[0]}", g) for s in SETS for p in sorted((ROOT / "data" / s).glob("*.contour.json"))
-       for g in ("equilateral", "two-finger")]
+           ("corpus/random-230", "two-finger"), ("holdout/holdout-500", "parallel-jaw")]
+# holdout-906, parallel jaw: grasps 11 and 13 (sigma_0 5.1295 mm) report their puncture at 5.8335 mm, but a probe joins
+# them to grasps 7 and 9 at 5.1309 mm: a saddle of the stall region next to a sharp corner is missing (open)
+KNOWN = {("holdout/holdout-906", "parallel-jaw")}
+ALL = [pytest.param(f"{s}/{p.name.split('.')[0]}", g,
+                    marks=[pytest.mark.xfail(strict=True, reason="a missing saddle (see KNOWN)")]
+                    if (f"{s}/{p.name.split('.')[0]}", g) in KNOWN else [],
+                    id=f"{p.name.split('.')[0]}-{g}")
+       for s in SETS for p in sorted((ROOT / "data" / s).glob("*.contour.json"))
+       for g in ("equilateral", "two-finger", "parallel-jaw")]
 
 
 def _contradictions(name: str, gname: str) -> tuple[int, list]:
@@ -51,7 +59,7 @@ def test_no_persistent_cage_has_an_immediate_join(name, gname):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name,gname", ALL, ids=[f"{n.split('/')[1]}-{g}" for n, g in ALL])
+@pytest.mark.parametrize("name,gname", ALL)
 def test_no_persistent_cage_has_an_immediate_join_all(name, gname):
     _, bad = _contradictions(name, gname)
     assert not bad, bad
