@@ -480,7 +480,7 @@ def fit_search(points, n_control: int | None = None, tol: float = 2e-4, min_cont
                 max_control: int = 96, iterations: int = 4, corners=None,
                 accept: Callable[[Contour], str | None] | None = None, *, noise: float | None = None,
                 relax: bool = False, start_n: int | None = None, memo: dict | None = None,
-               last_resort: bool = True) -> FitResult:
+                last_resort: bool = True) -> FitResult:
     """fit_closed_bspline, plus: ``corners``, a pair (indices (c,) into ``points``, unit travel directions
     (c, 2) along the input order) of sharp corners the curve must turn exactly (pinned at knots; ignored
     for n < 2c); ``accept``, an extra check returning why a candidate fit is unusable, or None;
