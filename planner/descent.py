@@ -422,12 +422,14 @@ def descend(contour: Contour, gripper: Gripper, q0, contacts: dict, grasps: list
     return Descender(contour, gripper, grasps).run(q0, contacts, max_steps=max_steps)
 
 
-def report_descender(report, contour: Contour | None = None) -> Descender:
+def report_descender(report, contour: Contour | None = None, others: Sequence[CriticalPoint] = ()) -> Descender:
     """The Descender of a CagingReport's grasps (labels are indices into ``report.grasps``), the minima folded
-    into each (Grasp.members) counting as that grasp; on ``contour`` (default the report's own)."""
+    into each (Grasp.members) counting as that grasp; on ``contour`` (default the report's own). ``others``: the
+    other critical points, which keep each grasp's arrival neighbourhood clear of them (as in the topological
+    check, whose Descender has the index-1 candidates)."""
     aliases = [(m, k) for k, g in enumerate(report.grasps) for m in getattr(g, "members", ())]
     return Descender(report.contour if contour is None else contour, report.gripper,
-                     [g.grasp for g in report.grasps], aliases=aliases)
+                     [g.grasp for g in report.grasps], others=others, aliases=aliases)
 
 
 _WARM = False

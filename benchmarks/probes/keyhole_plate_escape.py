@@ -37,15 +37,10 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks" / "probes"))
 
-from random369_missing_saddle import cell_of, grasp_labels, slice_labels  # noqa: E402
+from random369_missing_saddle import analysed, cell_of, grasp_labels, slice_labels  # noqa: E402
 
-from planner import analyze  # noqa: E402
-from planner.analysis import prepare_contour  # noqa: E402
 from planner.cage_slice import _InsideRaster  # noqa: E402
-from planner.contour import Contour  # noqa: E402
 from planner.descent import report_descender  # noqa: E402
-from planner.io import load_contour, load_gripper  # noqa: E402
-from planner.offset import offset_contour  # noqa: E402
 from planner.topology import is_top, top_starts  # noqa: E402
 
 
@@ -54,11 +49,7 @@ def main(argv):
     nt = int(argv[1]) if len(argv) > 1 else 300
     bx = [float(v) for v in argv[2].split(":")] if len(argv) > 2 else [-0.035, 0.035, -0.055, 0.01]
     ds = float(argv[3]) if len(argv) > 3 else 0.00025
-    c = offset_contour(prepare_contour(load_contour(ROOT / "data/corpus/keyhole-plate.contour.json")), 0.005)
-    contour = prepare_contour(Contour(c.control_points))
-    gripper = load_gripper(ROOT / "data/grippers/equilateral.gripper.json")
-    rep = analyze(contour, gripper)
-    lost = [k for k, g in enumerate(rep.grasps) if not g.certified]
+    contour, gripper, rep, lost = analysed("keyhole-plate")
     print("bound %.2f mm; uncertified:" % (rep.caging_bound * 1e3))
     for k in lost:
         g = rep.grasps[k].grasp

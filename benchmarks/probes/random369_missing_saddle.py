@@ -75,15 +75,20 @@ def grasp_labels(rep, lab, cell, sigma, nt, reach):
     return glab
 
 
+def analysed(outline: str):
+    """(contour, gripper, report, uncertified grasp indices) of corpus ``outline`` grown by 5 mm, equilateral."""
+    c = offset_contour(prepare_contour(load_contour(ROOT / "data" / "corpus" / f"{outline}.contour.json")), 0.005)
+    contour = prepare_contour(Contour(c.control_points))
+    gripper = load_gripper(ROOT / "data/grippers/equilateral.gripper.json")
+    rep = analyze(contour, gripper)
+    return contour, gripper, rep, [k for k, g in enumerate(rep.grasps) if not g.certified]
+
+
 def main(argv):
     h = float(argv[0]) if argv else 0.0005
     nt = int(argv[1]) if len(argv) > 1 else 240
     box = float(argv[2]) if len(argv) > 2 else 0.03
-    c = offset_contour(prepare_contour(load_contour(ROOT / "data/corpus/random-369.contour.json")), 0.005)
-    contour = prepare_contour(Contour(c.control_points))
-    gripper = load_gripper(ROOT / "data/grippers/equilateral.gripper.json")
-    rep = analyze(contour, gripper)
-    lost = [k for k, g in enumerate(rep.grasps) if not g.certified]
+    contour, gripper, rep, lost = analysed("random-369")
     print("uncertified:", [(k, round(rep.grasps[k].sigma0 * 1e3, 3)) for k in lost], "bound %.2f mm" % (rep.caging_bound * 1e3))
     desc = report_descender(rep)
     L = contour.size

@@ -13,7 +13,7 @@ import pytest
 from planner import analyze
 from planner.analysis import prepare_contour
 from planner.contour import Contour
-from planner.descent import Descender
+from planner.descent import report_descender
 from planner.io import load_contour, load_gripper
 from planner.offset import offset_contour
 from planner.topology import probe_joins
@@ -23,10 +23,13 @@ SETS = ("corpus", "holdout", "holdout2")
 DEFAULT = [("holdout2/holdout2-368", "two-finger"), ("corpus/teddy", "equilateral"), ("holdout/holdout-181", "equilateral"),
            ("corpus/random-230", "two-finger"), ("holdout/holdout-500", "parallel-jaw")]
 # holdout-906, parallel jaw: grasps 11 and 13 (sigma_0 5.1295 mm) report their puncture at 5.8335 mm, but a probe joins
-# them to grasps 7 and 9 at 5.1309 mm: a saddle of the stall region next to a sharp corner is missing (open)
+# them to grasps 7 and 9 at 5.1309 mm: their join goes over the vertex of the sharp corner at s = 53.0, where the
+# enumeration has no critical point (the saddle next to them, at 5.130731 mm, lies beyond the corner; open)
 KNOWN = {("holdout/holdout-906", "parallel-jaw")}
 ALL = [pytest.param(f"{s}/{p.name.split('.')[0]}", g,
-                    marks=[pytest.mark.xfail(strict=True, reason="a missing saddle (see KNOWN)")]
+                    marks=[pytest.mark.xfail(strict=True, reason="known miss: grasps 11 and 13 of holdout-906 (parallel jaw) "
+                                            "join grasps 7 and 9 over a sharp corner's vertex, which the enumeration of critical "
+                                            "points does not cover; their puncture is reported 0.7 mm too high")]
                     if (f"{s}/{p.name.split('.')[0]}", g) in KNOWN else [],
                     id=f"{p.name.split('.')[0]}-{g}")
        for s in SETS for p in sorted((ROOT / "data" / s).glob("*.contour.json"))
@@ -38,8 +41,7 @@ def _contradictions(name: str, gname: str) -> tuple[int, list]:
                 .control_points)
     rep = analyze(c, load_gripper(ROOT / "data" / "grippers" / f"{gname}.gripper.json"))
     known = [gr.grasp for gr in rep.grasps]
-    aliases = [(m, k) for k, gr in enumerate(rep.grasps) for m in gr.members]
-    desc = Descender(c, rep.gripper, known, others=list(rep.critical_points), aliases=aliases)
+    desc = report_descender(rep, others=list(rep.critical_points))
     which = [k for k, gr in enumerate(rep.grasps) if gr.certified and gr.persistence > 1e-4]
     bad = []
     for sig, k, j, _q in probe_joins(desc, known, which, c.size, deltas=(1e-6, 1e-5)):
